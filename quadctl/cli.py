@@ -1,0 +1,116 @@
+"""`quadctl …`: parses arguments, calls library code, prints. Nothing else lives here."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from quadctl.config import ConfigError, load_config
+
+if TYPE_CHECKING:
+    from quadctl.sim.scenario import Metrics
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "s500.yaml"
+
+
+def _config_path(arg: str | None) -> Path:
+    return Path(arg) if arg else DEFAULT_CONFIG
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from quadctl.sim.scenario import metrics, paper_scenario
+
+    config = load_config(_config_path(args.config))
+    factor = 1.0 + args.mismatch
+    records = {}
+    for kind in ("ndo", "baseline"):
+        records[kind] = paper_scenario(
+            config, kind, args.duration, args.rate, mass_factor=factor, inertia_factor=factor
+        )
+    t_from = min(10.0, args.duration / 2)
+    ms = {k: metrics(r, t_from) for k, r in records.items()}
+    rate = args.rate or config.loop.rate_hz
+    print(
+        f"paper scenario (eq. 84 circle, Sec. VII gust): {args.duration:g} s at {rate:g} Hz, "
+        f"plant mass and inertia x{factor:g}, metrics over t in [{t_from:g}, {args.duration:g}] s"
+    )
+    rows: list[tuple[str, Callable[[Metrics], str]]] = [
+        ("position error RMS (cm)", lambda m: f"{100 * m.rms_pos_err_m:.2f}"),
+        ("position error max (cm)", lambda m: f"{100 * m.max_pos_err_m:.2f}"),
+        (
+            "  RMS x / y / z (cm)",
+            lambda m: " / ".join(f"{100 * v:.2f}" for v in m.rms_pos_err_axis_m),
+        ),
+        ("attitude error RMS (deg)", lambda m: f"{m.rms_att_err_deg:.2f}"),
+        ("observer error d_p RMS (m/s^2)", lambda m: f"{m.rms_dist_pos_err_m_s2:.3f}"),
+        ("observer error d_att RMS (rad/s^2)", lambda m: f"{m.rms_dist_att_err_rad_s2:.3f}"),
+        ("time in saturation (%)", lambda m: f"{100 * m.saturated_fraction:.1f}"),
+        ("PWM range (us)", lambda m: f"{m.pwm_min_us:.0f} .. {m.pwm_max_us:.0f}"),
+        ("PWM tick-to-tick std (us)", lambda m: f"{m.pwm_step_std_us:.1f}"),
+    ]
+    width = max(len(r[0]) for r in rows)
+    print(f"{'':{width}}  {'NDO+BS+SMC':>16}  {'baseline BS':>16}")
+    for label, fmt in rows:
+        print(f"{label:{width}}  {fmt(ms['ndo']):>16}  {fmt(ms['baseline']):>16}")
+    ratio = ms["baseline"].rms_pos_err_m / ms["ndo"].rms_pos_err_m
+    print(f"baseline / NDO position RMS: {ratio:.1f}x")
+    if not args.no_plot:
+        from quadctl.plotting import pwm_figure, scenario_figure
+
+        out = Path(args.out)
+        fig = scenario_figure(records, out / "paper_scenario.png")
+        pwm = pwm_figure(records, out / "paper_scenario_pwm.png")
+        print(f"figures: {fig} {pwm}")
+    return 0
+
+
+def cmd_check_config(args: argparse.Namespace) -> int:
+    config = load_config(args.file)
+    from quadctl.core.allocation import Mixer
+
+    mixer = Mixer(config.vehicle)
+    hover = config.vehicle.weight_n / 4
+    print(
+        f"{args.file}: ok (frame {config.vehicle.frame}, mass {config.vehicle.mass_kg:g} kg, "
+        f"f_max {mixer.thrust_max_n:.2f} N/motor, "
+        f"hover {mixer.pwm.thrust_to_pwm_us(hover):.0f} us, "
+        f"loop {config.loop.rate_hz:g} Hz)"
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="quadctl", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("simulate", help="fly the paper's scenario in process, NDO vs baseline")
+    sim.add_argument("--config", help=f"vehicle/gain config (default {DEFAULT_CONFIG})")
+    sim.add_argument("--duration", type=float, default=40.0, help="seconds (default 40)")
+    sim.add_argument("--rate", type=float, default=None, help="control rate, Hz (default: config)")
+    sim.add_argument(
+        "--mismatch", type=float, default=0.0, help="plant mass/inertia error, e.g. 0.2 for +20%%"
+    )
+    sim.add_argument("--out", default="out", help="directory for the figures (default ./out)")
+    sim.add_argument("--no-plot", action="store_true", help="print the table only")
+    sim.set_defaults(func=cmd_simulate)
+
+    chk = sub.add_parser("check-config", help="validate a config file without flying")
+    chk.add_argument("file")
+    chk.set_defaults(func=cmd_check_config)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        print(f"quadctl: invalid config: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

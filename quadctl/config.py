@@ -1,0 +1,334 @@
+"""YAML → ``Config``, with errors that name the file, the key and the reason.
+
+Every key is required (a flight config should say what it means, not inherit a
+default silently), unknown keys are rejected (a typo would otherwise be ignored), and
+each number is checked for type, finiteness and range. Duplicate keys in a mapping are
+an error too: PyYAML would otherwise keep the last one without a word.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from quadctl.core.allocation import Mixer, PwmMap
+from quadctl.core.params import (
+    Config,
+    Gains,
+    LoopParams,
+    MotorSpec,
+    PwmPolynomial,
+    SimParams,
+    VehicleParams,
+)
+from quadctl.core.vec import Vec3
+
+LOOP_RATE_RANGE_HZ = (50.0, 500.0)
+
+
+class ConfigError(ValueError):
+    """A config file is unusable; the message names file, key and reason."""
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    pass
+
+
+def _construct_unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    seen: dict[Any, Any] = {}
+    for key_node, value_node in node.value:
+        key = loader.construct_object(key_node)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key {key!r}", key_node.start_mark
+            )
+        seen[key] = loader.construct_object(value_node, deep=True)
+    return seen
+
+
+_UniqueKeyLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping
+)
+
+
+def load_yaml(path: Path) -> Any:
+    """Parse a YAML file; a missing file or malformed YAML is a ConfigError."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(f"{path}: {where}malformed YAML: {problem}") from exc
+
+
+class Section:
+    """One YAML mapping with its dotted path; typed getters that record which keys were read."""
+
+    def __init__(self, data: object, path: str, source: str) -> None:
+        self.source = source
+        self.path = path
+        if not isinstance(data, dict):
+            raise self.error(f"expected a mapping, got {_type_name(data)}")
+        self.data = data
+        self.used: set[str] = set()
+
+    def error(self, reason: str, key: str | None = None) -> ConfigError:
+        where = f"{self.path}.{key}" if key and self.path else (key or self.path or "<top>")
+        return ConfigError(f"{self.source}: {where}: {reason}")
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str) -> object:
+        if key not in self.data:
+            raise self.error("missing required key", key)
+        self.used.add(key)
+        return self.data[key]
+
+    def section(self, key: str) -> Section:
+        return Section(self.raw(key), f"{self.path}.{key}" if self.path else key, self.source)
+
+    def number(
+        self,
+        key: str,
+        *,
+        gt: float | None = None,
+        ge: float | None = None,
+        le: float | None = None,
+        lt: float | None = None,
+    ) -> float:
+        return self._check_number(self.raw(key), key, gt=gt, ge=ge, le=le, lt=lt)
+
+    def _check_number(
+        self,
+        value: object,
+        key: str,
+        *,
+        gt: float | None = None,
+        ge: float | None = None,
+        le: float | None = None,
+        lt: float | None = None,
+    ) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.error(f"expected a number, got {_type_name(value)} {value!r}", key)
+        x = float(value)
+        if not math.isfinite(x):
+            raise self.error(f"must be finite, got {value!r}", key)
+        if gt is not None and not x > gt:
+            raise self.error(f"must be > {gt:g}, got {x:g}", key)
+        if ge is not None and not x >= ge:
+            raise self.error(f"must be >= {ge:g}, got {x:g}", key)
+        if le is not None and not x <= le:
+            raise self.error(f"must be <= {le:g}, got {x:g}", key)
+        if lt is not None and not x < lt:
+            raise self.error(f"must be < {lt:g}, got {x:g}", key)
+        return x
+
+    def vec3(self, key: str, *, gt: float | None = None, ge: float | None = None) -> Vec3:
+        value = self.raw(key)
+        if not isinstance(value, list) or len(value) != 3:
+            raise self.error(f"expected a list of 3 numbers, got {value!r}", key)
+        x, y, z = (self._check_number(v, f"{key}[{i}]", gt=gt, ge=ge) for i, v in enumerate(value))
+        return (x, y, z)
+
+    def integer(self, key: str, *, ge: int, le: int) -> int:
+        value = self.raw(key)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(f"expected an integer, got {_type_name(value)} {value!r}", key)
+        if not ge <= value <= le:
+            raise self.error(f"must be in [{ge}, {le}], got {value}", key)
+        return value
+
+    def choice(self, key: str, options: tuple[str, ...]) -> str:
+        value = self.raw(key)
+        if value not in options:
+            raise self.error(f"must be one of {', '.join(options)}, got {value!r}", key)
+        return str(value)
+
+    def finish(self) -> None:
+        """Reject keys nobody read: typos must not be ignored."""
+        unknown = sorted(str(k) for k in self.data if k not in self.used)
+        if unknown:
+            raise self.error("unknown key (not part of the config schema)", unknown[0])
+
+
+def _type_name(value: object) -> str:
+    return {dict: "mapping", list: "list", str: "string", type(None): "null"}.get(
+        type(value), type(value).__name__
+    )
+
+
+def frame_preset(frame: str, arm_length_m: float) -> list[tuple[float, float, int]]:
+    """Motor (x_m, y_m, spin) in motor-number order for the '+' and 'X' presets.
+
+    'plus' is the paper's eq. 3 layout: 1 front, 2 right, 3 back, 4 left; 1 and 3 turn
+    counter-clockwise, 2 and 4 clockwise (they push yaw positive). 'x' is ArduPilot's
+    Quad-X numbering: 1 front-right CCW, 2 back-left CCW, 3 front-left CW, 4 back-right CW.
+    """
+    h = arm_length_m
+    if frame == "plus":
+        return [(h, 0.0, +1), (0.0, -h, -1), (-h, 0.0, +1), (0.0, h, -1)]
+    d = h / math.sqrt(2.0)
+    return [(d, -d, +1), (-d, d, +1), (d, d, -1), (-d, -d, -1)]
+
+
+def _vehicle(sec: Section) -> VehicleParams:
+    mass = sec.number("mass_kg", gt=0.0, le=100.0)
+    inertia = sec.vec3("inertia_kg_m2", gt=0.0)
+    arm = sec.number("arm_length_m", gt=0.0, le=5.0)
+    poly_sec = sec.section("pwm_poly_us")
+    poly = PwmPolynomial(
+        a2_us_per_n2=poly_sec.number("a2"),
+        a1_us_per_n=poly_sec.number("a1", gt=0.0),
+        a0_us=poly_sec.number("a0", ge=500.0, le=2500.0),
+    )
+    poly_sec.finish()
+    pwm_min = sec.number("pwm_min_us", ge=500.0, le=2500.0)
+    pwm_max = sec.number("pwm_max_us", ge=500.0, le=2500.0)
+    if pwm_min > poly.a0_us:
+        raise sec.error(
+            f"{pwm_min:g} µs is above the zero-thrust pulse width a0 = {poly.a0_us:g} µs: "
+            "the stop command would spin the motors",
+            "pwm_min_us",
+        )
+    if pwm_max <= poly.a0_us:
+        raise sec.error(f"{pwm_max:g} µs gives no thrust (a0 = {poly.a0_us:g} µs)", "pwm_max_us")
+    pwm_map = PwmMap(poly)
+    if math.isfinite(pwm_map.vertex_n):
+        peak_us = pwm_map.thrust_to_pwm_us(pwm_map.vertex_n)
+        if peak_us < pwm_max:
+            raise sec.error(
+                f"not monotonic over the thrust range: it peaks at {peak_us:.1f} µs "
+                f"(f = {pwm_map.vertex_n:.3f} N), below pwm_max_us = {pwm_max:g}",
+                "pwm_poly_us",
+            )
+    frame = sec.choice("frame", ("plus", "x", "custom"))
+    channels_raw = sec.raw("output_channels")
+    if (
+        not isinstance(channels_raw, list)
+        or len(channels_raw) != 4
+        or not all(isinstance(c, int) and not isinstance(c, bool) for c in channels_raw)
+    ):
+        raise sec.error(f"expected a list of 4 integers, got {channels_raw!r}", "output_channels")
+    if len(set(channels_raw)) != 4 or not all(1 <= c <= 18 for c in channels_raw):
+        raise sec.error(
+            f"channels must be 4 distinct numbers in 1..18, got {channels_raw}", "output_channels"
+        )
+    if frame == "custom":
+        layout = _custom_motors(sec)
+    else:
+        if sec.has("motors"):
+            raise sec.error(f"only allowed with frame: custom (frame is {frame!r})", "motors")
+        layout = frame_preset(frame, arm)
+    motors = tuple(
+        MotorSpec(x, y, spin, ch) for (x, y, spin), ch in zip(layout, channels_raw, strict=True)
+    )
+    vehicle = VehicleParams(
+        mass_kg=mass,
+        inertia_kg_m2=inertia,
+        arm_length_m=arm,
+        rotor_inertia_kg_m2=sec.number("rotor_inertia_kg_m2", ge=0.0, le=1.0),
+        thrust_factor_n_s2=sec.number("thrust_factor_n_s2", gt=0.0),
+        reaction_torque_slope_n_per_n_m=sec.number("reaction_torque_slope_n_per_n_m", gt=0.0),
+        reaction_torque_offset_n=sec.number("reaction_torque_offset_n"),
+        pwm=poly,
+        pwm_min_us=pwm_min,
+        pwm_max_us=pwm_max,
+        gravity_m_s2=sec.number("gravity_m_s2", gt=0.0, le=30.0),
+        frame=frame,
+        motors=motors,
+    )
+    try:
+        mixer = Mixer(vehicle)
+    except ValueError as exc:
+        raise sec.error(str(exc), "motors" if frame == "custom" else "frame") from exc
+    if vehicle.weight_n >= 4.0 * mixer.thrust_max_n:
+        raise sec.error(
+            f"weight {vehicle.weight_n:.2f} N needs more than the four motors' "
+            f"{4.0 * mixer.thrust_max_n:.2f} N at pwm_max_us",
+            "mass_kg",
+        )
+    sec.finish()
+    return vehicle
+
+
+def _custom_motors(sec: Section) -> list[tuple[float, float, int]]:
+    raw = sec.raw("motors")
+    if not isinstance(raw, list) or len(raw) != 4:
+        raise sec.error(f"expected a list of 4 motors, got {raw!r}", "motors")
+    layout = []
+    for i, item in enumerate(raw):
+        m = Section(item, f"{sec.path}.motors[{i}]", sec.source)
+        spin = {"ccw": +1, "cw": -1}[m.choice("spin", ("ccw", "cw"))]
+        layout.append((m.number("x_m", ge=-5.0, le=5.0), m.number("y_m", ge=-5.0, le=5.0), spin))
+        m.finish()
+    if sum(s for _, _, s in layout) != 0:
+        raise sec.error("two motors must turn each way (cw and ccw) for a yaw balance", "motors")
+    return layout
+
+
+def _gains(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Gains:
+    pos = {"gt": 0.0}
+    gains = Gains(
+        k1=sec.vec3("k1", **pos),
+        k2=sec.vec3("k2", **pos),
+        k3=sec.vec3("k3", **pos),
+        k4=sec.vec3("k4", **pos),
+        a_smc=sec.vec3("a_smc", ge=0.0),
+        boundary_layer=sec.vec3("boundary_layer", **pos),
+        l_pos=sec.vec3("l_pos", **pos),
+        l_att=sec.vec3("l_att", **pos),
+        cmd_filter_bw_rad_s=sec.number("cmd_filter_bw_rad_s", gt=0.0),
+        tilt_max_rad=math.radians(sec.number("tilt_max_deg", gt=0.0, le=60.0)),
+        min_vertical_thrust_n=sec.number("min_vertical_thrust_n", gt=0.0, lt=vehicle.weight_n),
+    )
+    dt = 1.0 / loop_rate_hz
+    for key, gain in (("l_pos", gains.l_pos), ("l_att", gains.l_att)):
+        if max(gain) * dt >= 1.0:
+            raise sec.error(
+                f"{max(gain):g}/s is too fast for a {loop_rate_hz:g} Hz loop "
+                f"(L·dt = {max(gain) * dt:.2f}, must stay below 1)",
+                key,
+            )
+    if gains.cmd_filter_bw_rad_s * dt >= 1.0:
+        raise sec.error(
+            f"{gains.cmd_filter_bw_rad_s:g} rad/s is too fast for a {loop_rate_hz:g} Hz loop "
+            "(ω·dt must stay below 1)",
+            "cmd_filter_bw_rad_s",
+        )
+    sec.finish()
+    return gains
+
+
+def parse_config(data: object, source: str) -> Config:
+    top = Section(data, "", source)
+    vehicle = _vehicle(top.section("vehicle"))
+    loop_sec = top.section("loop")
+    loop = LoopParams(
+        rate_hz=loop_sec.number("rate_hz", ge=LOOP_RATE_RANGE_HZ[0], le=LOOP_RATE_RANGE_HZ[1])
+    )
+    loop_sec.finish()
+    gains = _gains(top.section("gains"), vehicle, loop.rate_hz)
+    sim_sec = top.section("sim")
+    sim = SimParams(
+        rate_hz=sim_sec.number("rate_hz", ge=1000.0, le=20000.0),
+        motor_time_constant_s=sim_sec.number("motor_time_constant_s", ge=0.0, le=0.5),
+        drag_n_per_m_s=sim_sec.number("drag_n_per_m_s", ge=0.0, le=100.0),
+    )
+    sim_sec.finish()
+    top.finish()
+    return Config(vehicle=vehicle, gains=gains, loop=loop, sim=sim, source=source)
+
+
+def load_config(path: str | Path) -> Config:
+    """Load and validate a config file; any problem is a ConfigError naming file and key."""
+    p = Path(path)
+    return parse_config(load_yaml(p), str(p))

@@ -1,0 +1,101 @@
+"""Figures in the spirit of the paper's Figs. 8–13 (matplotlib, headless Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadctl.sim.scenario import FlightRecord
+
+
+def _pyplot() -> Any:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise RuntimeError("figures need matplotlib: pip install 'quadctl[plot]'") from exc
+    return plt
+
+
+def scenario_figure(records: dict[str, FlightRecord], out_path: Path) -> Path:
+    """Position vs reference, position errors, observer estimates and PWM for each controller."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(4, 3, figsize=(15, 13), sharex=True)
+    colors = {"ndo": "tab:red", "baseline": "tab:blue"}
+    first = next(iter(records.values()))
+    for i, axis in enumerate("xyz"):
+        ax = axes[0, i]
+        ax.plot(first.t_s, first.pos_ref_m[:, i], color="tab:green", label="reference", lw=1.5)
+        for name, rec in records.items():
+            ax.plot(rec.t_s, rec.pos_m[:, i], color=colors.get(name), label=name, lw=1)
+        ax.set_ylabel(f"{axis} (m)")
+        ax.set_title(f"position {axis}")
+        ax = axes[1, i]
+        for name, rec in records.items():
+            ax.plot(
+                rec.t_s,
+                100 * (rec.pos_ref_m[:, i] - rec.pos_m[:, i]),
+                color=colors.get(name),
+                label=name,
+                lw=1,
+            )
+        ax.set_ylabel(f"e_{axis} (cm)")
+        ax.set_title(f"tracking error {axis}")
+        ax = axes[2, i]
+        ax.plot(first.t_s, first.dist_pos_true[:, i], color="k", lw=1.5, label="true d_p")
+        if "ndo" in records:
+            ax.plot(
+                records["ndo"].t_s,
+                records["ndo"].dist_pos_est[:, i],
+                color="tab:red",
+                lw=1,
+                ls="--",
+                label="NDO estimate",
+            )
+        ax.set_ylabel(f"d_{axis} (m/s²)")
+        ax.set_title(f"disturbance {axis}")
+    for name, rec in records.items():
+        for j in range(3):
+            axes[3, j].plot(
+                rec.t_s, np.degrees(rec.euler_rad[:, j]), color=colors.get(name), lw=1, label=name
+            )
+            axes[3, j].plot(
+                rec.t_s, np.degrees(rec.att_ref_rad[:, j]), color=colors.get(name), lw=0.8, ls=":"
+            )
+    for j, name in enumerate(("roll φ", "pitch θ", "yaw ψ")):
+        axes[3, j].set_title(f"attitude {name} (dotted: reference)")
+        axes[3, j].set_ylabel("deg")
+        axes[3, j].set_xlabel("t (s)")
+    for ax in axes.flat:
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[2, 0].legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=90)
+    plt.close(fig)
+    return out_path
+
+
+def pwm_figure(records: dict[str, FlightRecord], out_path: Path) -> Path:
+    """Per-motor pulse widths (the paper's Fig. 13, in µs rather than N)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(
+        len(records), 1, figsize=(12, 3.2 * len(records)), sharex=True, squeeze=False
+    )
+    for ax, (name, rec) in zip(axes[:, 0], records.items(), strict=True):
+        for m in range(rec.pwm_us.shape[1]):
+            ax.plot(rec.t_s, rec.pwm_us[:, m], lw=0.8, label=f"motor {m + 1}")
+        ax.set_title(f"{name}: motor pulse widths (eq. 82)")
+        ax.set_ylabel("µs")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8, ncol=4)
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=90)
+    plt.close(fig)
+    return out_path

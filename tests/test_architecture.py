@@ -1,0 +1,40 @@
+"""Dependency direction (architecture.md): core imports nothing of ours outside core, and no I/O."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parent.parent / "quadctl"
+FORBIDDEN_IN_CORE = {"asyncio", "time", "socket", "pymavlink", "mcap", "yaml", "os", "threading"}
+
+
+def _imports(path: Path) -> set[str]:
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module)
+    return names
+
+
+def test_core_imports_only_core_numpy_and_stdlib_without_io() -> None:
+    for path in (PKG / "core").rglob("*.py"):
+        for name in _imports(path):
+            top = name.split(".")[0]
+            assert not (top == "quadctl" and not name.startswith("quadctl.core")), (
+                f"{path}: imports {name}"
+            )
+            assert top not in FORBIDDEN_IN_CORE, f"{path}: imports {name}"
+
+
+def test_nothing_imports_the_cli() -> None:
+    for path in PKG.rglob("*.py"):
+        if path.name != "cli.py":
+            assert not any(n.startswith("quadctl.cli") for n in _imports(path)), path
+
+
+def test_sim_does_not_import_mavlink_or_daemon_into_core_paths() -> None:
+    for path in (PKG / "sim").rglob("*.py"):
+        assert not any(n.startswith("quadctl.daemon") for n in _imports(path)), path

@@ -1,0 +1,35 @@
+"""The `quadctl` entry point as a subprocess: simulate prints the table; bad config exits 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.conftest import DEFAULT_CONFIG
+
+
+def _quadctl(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_simulate_prints_side_by_side_table_and_writes_figures(tmp_path: Path) -> None:
+    res = _quadctl("simulate", "--duration", "12", "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    assert "NDO+BS+SMC" in res.stdout and "baseline BS" in res.stdout
+    assert "position error RMS (cm)" in res.stdout
+    for name in ("paper_scenario.png", "paper_scenario_pwm.png"):
+        png = tmp_path / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_check_config_accepts_default_and_rejects_broken(tmp_path: Path) -> None:
+    ok = _quadctl("check-config", str(DEFAULT_CONFIG))
+    assert ok.returncode == 0 and "hover 1629 us" in ok.stdout
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(DEFAULT_CONFIG.read_text().replace("mass_kg: 1.3", "mass_kg: -1.3"))
+    res = _quadctl("check-config", str(bad))
+    assert res.returncode == 2
+    assert f"{bad}: vehicle.mass_kg: must be > 0" in res.stderr

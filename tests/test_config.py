@@ -1,0 +1,189 @@
+"""Config loading: the default file loads; each kind of broken file names file, key and reason."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+from quadctl.config import ConfigError, load_config
+from tests.conftest import DEFAULT_CONFIG
+
+
+def test_default_config_loads_with_paper_values() -> None:
+    cfg = load_config(DEFAULT_CONFIG)
+    v = cfg.vehicle
+    assert v.arm_length_m == 0.225
+    assert v.rotor_inertia_kg_m2 == 3.357e-5
+    assert v.yaw_torque_per_thrust_m == pytest.approx(1 / 72.17)
+    assert (v.pwm.a2_us_per_n2, v.pwm.a1_us_per_n, v.pwm.a0_us) == (-13.0701, 227.6249, 1036.3)
+    assert [m.output_channel for m in v.motors] == [1, 2, 3, 4]
+    assert cfg.loop.rate_hz == 250
+    assert math.isclose(cfg.gains.tilt_max_rad, math.radians(45))
+
+
+def _write(tmp_path: Path, mutate) -> Path:  # type: ignore[no-untyped-def]
+    data = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    mutate(data)
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _set(path: str, value: object):  # type: ignore[no-untyped-def]
+    keys = path.split(".")
+
+    def mutate(data: dict) -> None:  # type: ignore[type-arg]
+        node = data
+        for k in keys[:-1]:
+            node = node[k]
+        node[keys[-1]] = value
+
+    return mutate
+
+
+def _delete(path: str):  # type: ignore[no-untyped-def]
+    keys = path.split(".")
+
+    def mutate(data: dict) -> None:  # type: ignore[type-arg]
+        node = data
+        for k in keys[:-1]:
+            node = node[k]
+        del node[keys[-1]]
+
+    return mutate
+
+
+BAD = [
+    ("unknown key", _set("vehicle.mass_kgs", 1.3), r"vehicle\.mass_kgs: unknown key"),
+    ("unknown section", _set("extras", {}), r"extras: unknown key"),
+    ("missing key", _delete("vehicle.mass_kg"), r"vehicle\.mass_kg: missing required key"),
+    ("missing section", _delete("gains"), r"gains: missing required key"),
+    (
+        "wrong type",
+        _set("vehicle.mass_kg", "heavy"),
+        r"vehicle\.mass_kg: expected a number, got string",
+    ),
+    (
+        "bool is not a number",
+        _set("loop.rate_hz", True),
+        r"loop\.rate_hz: expected a number, got bool",
+    ),
+    ("NaN", _set("vehicle.mass_kg", float("nan")), r"vehicle\.mass_kg: must be finite"),
+    ("infinity", _set("gains.k1", [1.0, float("inf"), 1.0]), r"gains\.k1\[1\]: must be finite"),
+    ("negative mass", _set("vehicle.mass_kg", -1.0), r"vehicle\.mass_kg: must be > 0, got -1"),
+    (
+        "zero inertia",
+        _set("vehicle.inertia_kg_m2", [0.01, 0.0, 0.02]),
+        r"inertia_kg_m2\[1\]: must be > 0",
+    ),
+    ("non-PD gain", _set("gains.k3", [10.0, -1.0, 6.0]), r"gains\.k3\[1\]: must be > 0"),
+    ("zero observer gain", _set("gains.l_att", [0.0, 1.0, 1.0]), r"gains\.l_att\[0\]: must be > 0"),
+    ("vector of 2", _set("gains.k2", [1.0, 2.0]), r"gains\.k2: expected a list of 3 numbers"),
+    (
+        "negative switching gain",
+        _set("gains.a_smc", [0.1, -0.1, 0.1]),
+        r"gains\.a_smc\[1\]: must be >= 0",
+    ),
+    (
+        "observer too fast for loop",
+        _set("gains.l_pos", [300.0, 300.0, 300.0]),
+        r"gains\.l_pos: 300/s is too fast for a 250 Hz loop",
+    ),
+    ("loop rate out of range", _set("loop.rate_hz", 1000), r"loop\.rate_hz: must be <= 500"),
+    (
+        "PWM polynomial not monotonic over the thrust range",
+        _set("vehicle.pwm_poly_us", {"a2": -40.0, "a1": 227.6249, "a0": 1036.3}),
+        r"vehicle\.pwm_poly_us: not monotonic over the thrust range: it peaks at 1360\.1 µs",
+    ),
+    (
+        "PWM polynomial decreasing at zero",
+        _set("vehicle.pwm_poly_us", {"a2": 1.0, "a1": -5.0, "a0": 1036.3}),
+        r"vehicle\.pwm_poly_us\.a1: must be > 0",
+    ),
+    (
+        "pwm_min spins motors",
+        _set("vehicle.pwm_min_us", 1100),
+        r"vehicle\.pwm_min_us: 1100 µs is above the zero-thrust",
+    ),
+    (
+        "unknown frame",
+        _set("vehicle.frame", "hexa"),
+        r"vehicle\.frame: must be one of plus, x, custom, got 'hexa'",
+    ),
+    (
+        "duplicate channels",
+        _set("vehicle.output_channels", [1, 1, 3, 4]),
+        r"vehicle\.output_channels: channels must be 4 distinct",
+    ),
+    (
+        "motors without custom frame",
+        _set("vehicle.motors", []),
+        r"vehicle\.motors: only allowed with frame: custom",
+    ),
+    (
+        "too heavy to hover",
+        _set("vehicle.mass_kg", 5.0),
+        r"vehicle\.mass_kg: weight 49\.05 N needs more than",
+    ),
+    ("tilt limit", _set("gains.tilt_max_deg", 80), r"gains\.tilt_max_deg: must be <= 60"),
+]
+
+
+@pytest.mark.parametrize(("name", "mutate", "message"), BAD, ids=[b[0] for b in BAD])
+def test_broken_config_is_rejected_naming_file_key_and_reason(
+    tmp_path, name, mutate, message
+) -> None:  # type: ignore[no-untyped-def]
+    path = _write(tmp_path, mutate)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    text = str(info.value)
+    assert text.startswith(f"{path}: "), text
+    assert re.search(message, text), text
+
+
+def test_custom_frame_needs_balanced_spins(tmp_path: Path) -> None:
+    motors = [
+        {"x_m": 0.2, "y_m": 0.0, "spin": "ccw"},
+        {"x_m": 0.0, "y_m": -0.2, "spin": "ccw"},
+        {"x_m": -0.2, "y_m": 0.0, "spin": "ccw"},
+        {"x_m": 0.0, "y_m": 0.2, "spin": "cw"},
+    ]
+    path = _write(tmp_path, lambda d: d["vehicle"].update(frame="custom", motors=motors))
+    with pytest.raises(ConfigError, match=r"vehicle\.motors: two motors must turn each way"):
+        load_config(path)
+
+
+def test_custom_frame_equal_to_preset_loads(tmp_path: Path) -> None:
+    motors = [
+        {"x_m": 0.225, "y_m": 0.0, "spin": "ccw"},
+        {"x_m": 0.0, "y_m": -0.225, "spin": "cw"},
+        {"x_m": -0.225, "y_m": 0.0, "spin": "ccw"},
+        {"x_m": 0.0, "y_m": 0.225, "spin": "cw"},
+    ]
+    path = _write(tmp_path, lambda d: d["vehicle"].update(frame="custom", motors=motors))
+    assert load_config(path).vehicle.motors == load_config(DEFAULT_CONFIG).vehicle.motors
+
+
+def test_malformed_yaml_names_line(tmp_path: Path) -> None:
+    path = tmp_path / "broken.yaml"
+    path.write_text("vehicle:\n  mass_kg: [1.3\n")
+    with pytest.raises(ConfigError, match=r"broken\.yaml: line \d+, column \d+: malformed YAML"):
+        load_config(path)
+
+
+def test_duplicate_key_is_rejected(tmp_path: Path) -> None:
+    path = tmp_path / "dup.yaml"
+    path.write_text(
+        DEFAULT_CONFIG.read_text().replace("  mass_kg: 1.3", "  mass_kg: 1.3\n  mass_kg: 2.0")
+    )
+    with pytest.raises(ConfigError, match=r"dup\.yaml: line \d+.*duplicate key 'mass_kg'"):
+        load_config(path)
+
+
+def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"nope\.yaml: cannot read"):
+        load_config(tmp_path / "nope.yaml")

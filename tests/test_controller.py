@@ -1,0 +1,99 @@
+"""The composed controller: hover equilibrium, predicted error decay, baseline wiring."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from quadctl.core.control.controller import baseline_controller, ndo_controller
+from quadctl.core.params import Config
+from quadctl.core.trajectory import Hover
+from quadctl.core.types import VehicleState
+from quadctl.sim.plant import Plant
+from quadctl.sim.scenario import fly
+
+HOVER = VehicleState((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def test_at_rest_at_hover_point_u1_is_mg_and_tau_zero(config: Config) -> None:
+    ctl = ndo_controller(config.vehicle, config.gains)
+    ctl.reset(HOVER)
+    out = ctl.step(HOVER, Hover((0.0, 0.0, 1.0)).sample(0.0), 1 / 250)
+    weight = config.vehicle.mass_kg * config.vehicle.gravity_m_s2
+    assert out.thrust_cmd_n == weight  # exactly: every error term is 0.0
+    assert out.torque_cmd_n_m == (0.0, 0.0, 0.0)
+    assert out.pwm_us == pytest.approx((1629.1683,) * 4, abs=1e-4)
+    assert out.dist_pos_m_s2 == (0.0, 0.0, 0.0)
+    assert not out.saturation.any and not out.tilt_clamped
+
+
+def test_closed_loop_stays_at_hover(config: Config) -> None:
+    plant = Plant(config.vehicle, config.sim)
+    plant.reset(pos_m=(0.0, 0.0, 1.0), hover=True)
+    ctl = ndo_controller(config.vehicle, config.gains)
+    ctl.reset(plant.measure())
+    rec = fly(ctl, plant, Hover((0.0, 0.0, 1.0)), 10.0, 250)
+    assert np.max(np.abs(rec.pos_m - [0.0, 0.0, 1.0])) < 1e-9
+    assert np.max(np.abs(rec.euler_rad)) < 1e-9
+    assert np.ptp(rec.pwm_us) < 1e-6
+
+
+@pytest.mark.parametrize("kind", ["ndo", "baseline"])
+def test_vertical_step_follows_predicted_error_dynamics(config: Config, kind: str) -> None:
+    """z error obeys s² + (k1+k2)s + (k1k2+1) = 0 (the corrected eq. 52 derivation).
+
+    Level attitude keeps z decoupled. Tolerance 2 % of the step: the controller's
+    zero-order hold at 500 Hz delays the loop by about a millisecond.
+    """
+    factory = ndo_controller if kind == "ndo" else baseline_controller
+    plant = Plant(config.vehicle, config.sim)
+    plant.reset(pos_m=(0.0, 0.0, 1.0), hover=True)
+    ctl = factory(config.vehicle, config.gains)
+    ctl.reset(plant.measure())
+    step = 0.1
+    rec = fly(ctl, plant, Hover((0.0, 0.0, 1.0 + step)), 3.0, 500)
+    k1, k2 = config.gains.k1[2], config.gains.k2[2]
+    b, c = k1 + k2, k1 * k2 + 1
+    disc = math.sqrt(b * b / 4 - c)
+    r1, r2 = -b / 2 + disc, -b / 2 - disc
+    # e(0) = step, ė(0) = 0
+    a1 = step * r2 / (r2 - r1)
+    a2 = -step * r1 / (r2 - r1)
+    predicted = a1 * np.exp(r1 * rec.t_s) + a2 * np.exp(r2 * rec.t_s)
+    error = rec.pos_ref_m[:, 2] - rec.pos_m[:, 2]
+    assert np.max(np.abs(error - predicted)) < 0.02 * step
+    assert abs(error[-1]) < 0.01 * step
+
+
+def test_baseline_has_no_observer_and_no_switching(config: Config) -> None:
+    ctl = baseline_controller(config.vehicle, config.gains)
+    assert ctl.attitude.a_smc == (0.0, 0.0, 0.0)
+    moving = VehicleState((0.1, 0.0, 1.0), (0.3, 0.0, 0.0), (0.05, 0.0, 0.0), (0.2, 0.0, 0.0))
+    ctl.reset(moving)
+    out = ctl.step(moving, Hover((0.0, 0.0, 1.0)).sample(0.0), 1 / 250)
+    assert out.dist_pos_m_s2 == (0.0, 0.0, 0.0)
+    assert out.dist_att_rad_s2 == (0.0, 0.0, 0.0)
+
+
+def test_yaw_error_is_wrapped(config: Config) -> None:
+    ctl = ndo_controller(config.vehicle, config.gains)
+    state = VehicleState(
+        (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, math.radians(179)), (0.0, 0.0, 0.0)
+    )
+    ctl.reset(state)
+    out = ctl.step(state, Hover((0.0, 0.0, 1.0), yaw_rad=math.radians(-179)).sample(0.0), 1 / 250)
+    assert out.att_err_rad[2] == pytest.approx(math.radians(2), abs=1e-12)
+
+
+def test_tilt_clamp_keeps_thrust_from_climbing(config: Config) -> None:
+    """A 10 m horizontal error: the tilt is clamped and U1 = Uz/(Cφ Cθ), not ‖U_p‖ unclamped."""
+    ctl = ndo_controller(config.vehicle, config.gains)
+    ctl.reset(HOVER)
+    out = ctl.step(HOVER, Hover((10.0, 0.0, 1.0)).sample(0.0), 1 / 250)
+    assert out.tilt_clamped
+    fx, fy, fz = out.force_cmd_n
+    assert math.atan2(math.hypot(fx, fy), fz) == pytest.approx(config.gains.tilt_max_rad, abs=1e-12)
+    assert fz == pytest.approx(config.vehicle.mass_kg * config.vehicle.gravity_m_s2, rel=1e-12)
+    assert out.thrust_cmd_n == pytest.approx(fz / math.cos(config.gains.tilt_max_rad), rel=1e-12)
