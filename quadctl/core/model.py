@@ -36,14 +36,21 @@ class RigidBodyModel:
         )
         self.rotor_inertia_kg_m2 = vehicle.rotor_inertia_kg_m2
         self.thrust_factor_n_s2 = vehicle.thrust_factor_n_s2
-        self.spins = tuple(float(m.spin) for m in vehicle.motors)
+        s0, s1, s2, s3 = (float(m.spin) for m in vehicle.motors)
+        self.spins = (s0, s1, s2, s3)
 
-    def rotor_momentum(self, motor_thrust_n: tuple[float, ...]) -> float:
+    def rotor_momentum(self, motor_thrust_n: tuple[float, float, float, float]) -> float:
         """h_r = J_r Σ σ_i ω_i, with ω_i = √(f_i / b) from f = b ω² (eq. 3), kg m²/s."""
-        b = self.thrust_factor_n_s2
-        total = 0.0
-        for spin, f in zip(self.spins, motor_thrust_n, strict=True):
-            total += spin * math.sqrt(max(f, 0.0) / b)
+        inv_b = 1.0 / self.thrust_factor_n_s2
+        s0, s1, s2, s3 = self.spins
+        f0, f1, f2, f3 = motor_thrust_n
+        sqrt = math.sqrt
+        total = (
+            s0 * sqrt(max(f0, 0.0) * inv_b)
+            + s1 * sqrt(max(f1, 0.0) * inv_b)
+            + s2 * sqrt(max(f2, 0.0) * inv_b)
+            + s3 * sqrt(max(f3, 0.0) * inv_b)
+        )
         return self.rotor_inertia_kg_m2 * total
 
     def body_torque_bias(self, rate_body_rad_s: Vec3, rotor_momentum: float) -> Vec3:

@@ -15,6 +15,7 @@ thrust lifts it.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from quadctl.core.allocation import Mixer, Motors
@@ -98,7 +99,7 @@ class Plant:
         self._cmd = self.mixer.thrusts_from_pwm(pwm_us)
 
     def _derivative(
-        self, t_s: float, x: _State, thrust_n: float, torque: Vec3, h_r: float
+        self, t_s: float, x: Sequence[float], thrust_n: float, torque: Vec3, h_r: float
     ) -> _State:
         _, _, _, vx, vy, vz, qw, qx, qy, qz, p, q, r = x
         r_wb = rotation_from_quat((qw, qx, qy, qz))
@@ -138,26 +139,13 @@ class Plant:
         h_r = self.model.rotor_momentum(self._motor)
         f = self._derivative
         k1 = f(t, x, thrust, torque, h_r)
-        k2 = f(
-            t + dt / 2,
-            tuple(a + 0.5 * dt * b for a, b in zip(x, k1, strict=True)),
-            thrust,
-            torque,
-            h_r,
-        )
-        k3 = f(
-            t + dt / 2,
-            tuple(a + 0.5 * dt * b for a, b in zip(x, k2, strict=True)),
-            thrust,
-            torque,
-            h_r,
-        )
-        k4 = f(t + dt, tuple(a + dt * b for a, b in zip(x, k3, strict=True)), thrust, torque, h_r)
+        half = 0.5 * dt
+        # zip without strict: all have 13 entries, and this loop is the simulator's hot path.
+        k2 = f(t + half, [a + half * b for a, b in zip(x, k1)], thrust, torque, h_r)  # noqa: B905
+        k3 = f(t + half, [a + half * b for a, b in zip(x, k2)], thrust, torque, h_r)  # noqa: B905
+        k4 = f(t + dt, [a + dt * b for a, b in zip(x, k3)], thrust, torque, h_r)  # noqa: B905
         h6 = dt / 6.0
-        y = [
-            a + h6 * (b + 2.0 * (c + d) + e)
-            for a, b, c, d, e in zip(x, k1, k2, k3, k4, strict=True)
-        ]
+        y = [a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]  # noqa: B905
         n = math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
         y[6] /= n
         y[7] /= n
