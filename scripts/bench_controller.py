@@ -15,21 +15,18 @@ from __future__ import annotations
 import argparse
 import platform
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from quadctl.config import load_config  # noqa: E402
-from quadctl.core.control.controller import ndo_controller  # noqa: E402
-from quadctl.core.trajectory import paper_circle  # noqa: E402
-from quadctl.core.types import VehicleState  # noqa: E402
-from quadctl.sim.disturbance import PaperGust  # noqa: E402
-from quadctl.sim.plant import Plant  # noqa: E402
-from quadctl.sim.scenario import paper_scenario  # noqa: E402
+from quadctl.config import load_config
+from quadctl.core.control.controller import ndo_controller
+from quadctl.core.trajectory import paper_circle
+from quadctl.core.types import VehicleState
+from quadctl.sim.disturbance import PaperGust
+from quadctl.sim.plant import Plant
+from quadctl.sim.scenario import paper_scenario
 
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "s500.yaml"
 
