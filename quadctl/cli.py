@@ -82,6 +82,63 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _vec3_arg(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, z = (float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres, got {text!r}") from exc
+    return (x, y, z)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    import asyncio
+    import contextlib
+    import logging
+    import signal
+
+    from quadctl.mavlink.signing import SigningKeyError, load_key
+    from quadctl.sim.peer import PeerOptions, run_peer
+
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr
+    )
+    config = load_config(_config_path(args.config))
+    try:
+        key = load_key(args.signing_key) if args.signing_key else None
+    except SigningKeyError as exc:
+        print(f"quadctl sim: {exc}", file=sys.stderr)
+        return 2
+    options = PeerOptions(
+        endpoints=args.listen or ["udpin:127.0.0.1:14550"],
+        system_id=args.sysid,
+        ekf_settle_s=args.ekf_settle,
+        refuse_disarmed_motors=args.refuse_disarmed_motors,
+        wind_speed_m_s=args.wind_speed,
+        wind_dir_deg=args.wind_dir,
+        turbulence_m_s=args.turbulence,
+        noise_pos_m=args.noise_pos,
+        noise_att_rad=args.noise_att,
+        noise_rate_rad_s=args.noise_rate,
+        latency_s=args.latency,
+        seed=args.seed,
+        signing_key=key,
+        truth_mcap=Path(args.truth_mcap) if args.truth_mcap else None,
+        start_pos_m=args.start,
+        battery_start_fraction=args.battery,
+    )
+
+    async def main() -> None:
+        task = asyncio.create_task(run_peer(config, options, args.duration))
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, task.cancel)
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+    asyncio.run(main())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="quadctl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -96,6 +153,33 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", default="out", help="directory for the figures (default ./out)")
     sim.add_argument("--no-plot", action="store_true", help="print the table only")
     sim.set_defaults(func=cmd_simulate)
+
+    peer = sub.add_parser("sim", help="run the simulated ArduPilot peer (real MAVLink, real time)")
+    peer.add_argument("--config", help="vehicle config the simulated airframe uses")
+    peer.add_argument(
+        "--listen", action="append", help="endpoint, repeatable (default udpin:127.0.0.1:14550)"
+    )
+    peer.add_argument("--sysid", type=int, default=1, help="autopilot system id (default 1)")
+    peer.add_argument("--ekf-settle", type=float, default=1.0, help="s before pre-arm passes")
+    peer.add_argument(
+        "--refuse-disarmed-motors",
+        action="store_true",
+        help="hold passthrough motors at minimum while disarmed (real ArduPilot does not)",
+    )
+    peer.add_argument("--wind-speed", type=float, default=0.0, help="m/s (SIM_WIND_SPD)")
+    peer.add_argument("--wind-dir", type=float, default=0.0, help="deg, from (SIM_WIND_DIR)")
+    peer.add_argument("--turbulence", type=float, default=0.0, help="m/s std (SIM_WIND_TURB)")
+    peer.add_argument("--noise-pos", type=float, default=0.0, help="position noise std, m")
+    peer.add_argument("--noise-att", type=float, default=0.0, help="attitude noise std, rad")
+    peer.add_argument("--noise-rate", type=float, default=0.0, help="body-rate noise std, rad/s")
+    peer.add_argument("--latency", type=float, default=0.0, help="fixed telemetry latency, s")
+    peer.add_argument("--seed", type=int, default=0)
+    peer.add_argument("--signing-key", help="MAVLink 2 signing key file (mode 600)")
+    peer.add_argument("--truth-mcap", help="write ground truth at 100 Hz to this MCAP file")
+    peer.add_argument("--start", type=_vec3_arg, default=(0.0, 0.0, 0.0), help="X,Y,Z start (z up)")
+    peer.add_argument("--battery", type=float, default=1.0, help="start charge fraction 0..1")
+    peer.add_argument("--duration", type=float, default=None, help="exit after this many s")
+    peer.set_defaults(func=cmd_sim)
 
     chk = sub.add_parser("check-config", help="validate a config file without flying")
     chk.add_argument("file")

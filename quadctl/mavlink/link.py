@@ -1,0 +1,362 @@
+"""The MAVLink link: one transport, pymavlink's MAVLink 2 parser, and link housekeeping.
+
+Housekeeping runs in background tasks and never blocks the caller: a 1 Hz heartbeat
+(as MAV_TYPE_ONBOARD_CONTROLLER / MAV_AUTOPILOT_INVALID by default), stream requests by
+MAV_CMD_SET_MESSAGE_INTERVAL repeated while a stream runs below 80 % of its rate,
+TIMESYNC answers and round-trip measurement, per-stream rate and age tracking, and
+counters for every kind of packet we drop.
+
+Received messages are parsed as they arrive (in the datagram/reader callback) and handed
+to subscribers; the newest ATTITUDE and LOCAL_POSITION_NED are kept decoded in the
+core's frame, so the control loop reads them without parsing anything.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from quadctl.mavlink.codec import (
+    Attitude,
+    Position,
+    TelemetryError,
+    decode_attitude,
+    decode_position,
+)
+from quadctl.mavlink.signing import advance_timestamp, enable_signing
+from quadctl.mavlink.transport import Endpoint, Transport, make_transport, parse_endpoint
+
+log = logging.getLogger(__name__)
+
+MAV = mavlink2
+Message = Any  # pymavlink's generated message classes are untyped
+
+RATE_WINDOW_S = 1.0  # stream rate = messages in the last second
+REREQUEST_FRACTION = 0.8  # re-request a stream delivered below this share of its rate
+TIMESYNC_PERIOD_S = 1.0
+
+
+@dataclass
+class StreamStats:
+    wanted_hz: float
+    arrivals: deque[float] = field(default_factory=deque)
+    last_s: float | None = None
+    count: int = 0
+    requests_sent: int = 0
+
+    def note(self, now: float) -> None:
+        self.arrivals.append(now)
+        self.last_s = now
+        self.count += 1
+        self._trim(now)
+
+    def _trim(self, now: float) -> None:
+        while self.arrivals and self.arrivals[0] < now - RATE_WINDOW_S:
+            self.arrivals.popleft()
+
+    def rate_hz(self, now: float) -> float:
+        self._trim(now)
+        return len(self.arrivals) / RATE_WINDOW_S
+
+    def age_s(self, now: float) -> float:
+        return float("inf") if self.last_s is None else now - self.last_s
+
+
+@dataclass
+class LinkCounters:
+    received: int = 0
+    sent: int = 0
+    bad_crc: int = 0
+    bad_data: int = 0  # bad prefix, bad length, undecodable payload
+    unknown: int = 0  # message ids not in the dialect
+    unsigned_rejected: int = 0  # unsigned packet while signing is required
+    bad_signature: int = 0  # signed with another key, or a replayed (stale) timestamp
+    wrong_target: int = 0  # addressed to another system/component
+    invalid_telemetry: int = 0  # NaN/Inf or impossible values in ATTITUDE/LOCAL_POSITION_NED
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class Stamped:
+    """A decoded value and the monotonic time (s) it arrived."""
+
+    value: Any
+    received_s: float
+
+
+class MavlinkLink:
+    """One MAVLink connection for the companion computer.
+
+    ``streams`` maps message names (``"ATTITUDE"``) to the wanted rate in Hz.
+    ``target_system`` is learned from the first autopilot heartbeat unless given.
+    """
+
+    def __init__(
+        self,
+        url: str | Endpoint,
+        *,
+        system_id: int,
+        component_id: int = MAV.MAV_COMP_ID_ONBOARD_COMPUTER,
+        mav_type: int = MAV.MAV_TYPE_ONBOARD_CONTROLLER,
+        streams: dict[str, float] | None = None,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
+        target_system: int | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.endpoint = url if isinstance(url, Endpoint) else parse_endpoint(url)
+        self.transport: Transport = make_transport(self.endpoint)
+        self.mav = MAV.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        self.signing = signing_key is not None
+        if signing_key is not None:
+            enable_signing(self.mav, signing_key, signing_link_id)
+        self.system_id = system_id
+        self.component_id = component_id
+        self.mav_type = mav_type
+        self.clock = clock
+        self.counters = LinkCounters()
+        self.streams = {name: StreamStats(rate) for name, rate in (streams or {}).items()}
+        self.target_system = target_system
+        self.target_component = 1
+        self.autopilot_heartbeat: Stamped | None = None
+        self.attitude: Stamped | None = None  # Attitude
+        self.position: Stamped | None = None  # Position
+        self.rtt_s: float | None = None
+        self._timesync_sent: dict[int, float] = {}
+        self._subscribers: list[Callable[[Message], None]] = []
+        self._acks: dict[int, asyncio.Future[Message]] = {}
+        self._tasks: list[asyncio.Task[None]] = []
+
+    # ---- lifecycle -------------------------------------------------------------------
+
+    async def start(self) -> None:
+        await self.transport.open(self._on_bytes)
+        self._tasks = [
+            asyncio.create_task(self._heartbeat_loop(), name="mavlink heartbeat"),
+            asyncio.create_task(self._supervise_loop(), name="mavlink streams+timesync"),
+        ]
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        self._tasks = []
+        self.transport.close()
+
+    async def __aenter__(self) -> MavlinkLink:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # ---- sending ---------------------------------------------------------------------
+
+    def send(self, msg: Message) -> None:
+        if self.signing:
+            advance_timestamp(self.mav)
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.transport.write(buf)
+        self.counters.sent += 1
+
+    def subscribe(self, callback: Callable[[Message], None]) -> None:
+        self._subscribers.append(callback)
+
+    async def command(
+        self, command: int, *params: float, timeout_s: float = 1.0, retries: int = 3
+    ) -> int:
+        """Send COMMAND_LONG and wait for its COMMAND_ACK; returns MAV_RESULT.
+
+        Retries with the confirmation counter, as the command protocol prescribes.
+        Raises TimeoutError when no ACK comes back.
+        """
+        p = list(params) + [0.0] * (7 - len(params))
+        loop = asyncio.get_running_loop()
+        for attempt in range(retries):
+            fut: asyncio.Future[Message] = loop.create_future()
+            self._acks[command] = fut
+            self.send(
+                MAV.MAVLink_command_long_message(
+                    self.target_system or 1, self.target_component, command, attempt, *p
+                )
+            )
+            try:
+                ack = await asyncio.wait_for(fut, timeout_s)
+                return int(ack.result)
+            except TimeoutError:
+                continue
+            finally:
+                self._acks.pop(command, None)
+        raise TimeoutError(f"no COMMAND_ACK for command {command} after {retries} tries")
+
+    def request_stream(self, name: str, rate_hz: float) -> None:
+        msg_id = getattr(MAV, f"MAVLINK_MSG_ID_{name}")
+        interval_us = 1e6 / rate_hz if rate_hz > 0 else -1
+        self.send(
+            MAV.MAVLink_command_long_message(
+                self.target_system or 1,
+                self.target_component,
+                MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
+                0,
+                msg_id,
+                interval_us,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+        if name in self.streams:
+            self.streams[name].requests_sent += 1
+
+    # ---- receiving -------------------------------------------------------------------
+
+    def _on_bytes(self, data: bytes) -> None:
+        try:
+            msgs = self.mav.parse_buffer(data)
+        except Exception:  # pymavlink can raise on pathological input even when robust
+            self.counters.bad_data += 1
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+            return
+        if not msgs:
+            return
+        now = self.clock()
+        for msg in msgs:
+            self._dispatch(msg, now)
+
+    def _classify_bad(self, msg: Message) -> None:
+        reason = str(getattr(msg, "reason", ""))
+        if "CRC" in reason:
+            self.counters.bad_crc += 1
+        elif "signature" in reason:
+            raw = bytes(msg.data)
+            signed = len(raw) > 2 and raw[0] == 0xFD and raw[2] & MAV.MAVLINK_IFLAG_SIGNED
+            if signed:
+                self.counters.bad_signature += 1
+            else:
+                self.counters.unsigned_rejected += 1
+        else:
+            self.counters.bad_data += 1
+
+    def _dispatch(self, msg: Message, now: float) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self._classify_bad(msg)
+            return
+        if mtype.startswith("UNKNOWN_"):
+            self.counters.unknown += 1
+            return
+        self.counters.received += 1
+        target = getattr(msg, "target_system", None)
+        if target not in (None, 0, self.system_id):
+            self.counters.wrong_target += 1
+            return
+        target_comp = getattr(msg, "target_component", None)
+        if target is not None and target_comp not in (None, 0, self.component_id):
+            self.counters.wrong_target += 1
+            return
+        src = msg.get_srcSystem()
+        if mtype == "HEARTBEAT":
+            if msg.autopilot != MAV.MAV_AUTOPILOT_INVALID and (
+                self.target_system is None or src == self.target_system
+            ):
+                self.target_system = src
+                self.target_component = msg.get_srcComponent()
+                self.autopilot_heartbeat = Stamped(msg, now)
+        elif mtype == "TIMESYNC":
+            self._on_timesync(msg, now)
+        elif mtype == "COMMAND_ACK":
+            fut = self._acks.get(int(msg.command))
+            if fut is not None and not fut.done():
+                fut.set_result(msg)
+        elif mtype in ("ATTITUDE", "LOCAL_POSITION_NED"):
+            if self.target_system is not None and src != self.target_system:
+                return  # telemetry of another vehicle on a shared link
+            try:
+                if mtype == "ATTITUDE":
+                    self.attitude = Stamped(decode_attitude(msg), now)
+                else:
+                    self.position = Stamped(decode_position(msg), now)
+            except TelemetryError as exc:
+                self.counters.invalid_telemetry += 1
+                log.debug("dropped %s: %s", mtype, exc)
+                return
+        stream = self.streams.get(mtype)
+        if stream is not None:
+            stream.note(now)
+        for cb in self._subscribers:
+            cb(msg)
+
+    def _on_timesync(self, msg: Message, now: float) -> None:
+        if msg.tc1 == 0:
+            # A request: echo ts1, put our clock in tc1 (ns).
+            self.send(MAV.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
+            return
+        sent = self._timesync_sent.pop(int(msg.ts1), None)
+        if sent is not None:
+            self.rtt_s = now - sent
+
+    # ---- background ------------------------------------------------------------------
+
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            self.send(
+                MAV.MAVLink_heartbeat_message(
+                    self.mav_type, MAV.MAV_AUTOPILOT_INVALID, 0, 0, MAV.MAV_STATE_ACTIVE, 3
+                )
+            )
+            await asyncio.sleep(1.0)
+
+    async def _supervise_loop(self) -> None:
+        while True:
+            now = self.clock()
+            if self.target_system is not None:
+                for name, stats in self.streams.items():
+                    if stats.rate_hz(now) < REREQUEST_FRACTION * stats.wanted_hz:
+                        self.request_stream(name, stats.wanted_hz)
+            ts1 = time.monotonic_ns()
+            self._timesync_sent = {k: v for k, v in self._timesync_sent.items() if now - v < 5.0}
+            self._timesync_sent[ts1] = now
+            self.send(MAV.MAVLink_timesync_message(0, ts1))
+            await asyncio.sleep(TIMESYNC_PERIOD_S)
+
+    # ---- health ----------------------------------------------------------------------
+
+    def heartbeat_age_s(self) -> float:
+        hb = self.autopilot_heartbeat
+        return float("inf") if hb is None else self.clock() - hb.received_s
+
+    def health(self) -> dict[str, Any]:
+        now = self.clock()
+        return {
+            "endpoint": str(self.endpoint),
+            "heartbeat_age_s": self.heartbeat_age_s(),
+            "rtt_s": self.rtt_s,
+            "streams": {
+                n: {"wanted_hz": s.wanted_hz, "rate_hz": s.rate_hz(now), "age_s": s.age_s(now)}
+                for n, s in self.streams.items()
+            },
+            "counters": self.counters.as_dict(),
+        }
+
+    def latest_attitude(self) -> Attitude | None:
+        return None if self.attitude is None else self.attitude.value
+
+    def latest_position(self) -> Position | None:
+        return None if self.position is None else self.position.value

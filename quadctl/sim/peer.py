@@ -1,0 +1,566 @@
+"""``quadctl sim``: a simulated ArduPilot Copter on the far end of real MAVLink links.
+
+It flies ``sim.plant.Plant`` in real time and behaves, as far as quadctl can tell, like
+an ArduPilot Copter whose motor outputs are RC passthrough (SERVOn_FUNCTION = RCINn):
+
+* HEARTBEAT as MAV_TYPE_QUADROTOR / MAV_AUTOPILOT_ARDUPILOTMEGA with the armed flag and
+  the custom mode; modes STABILIZE 0, ALT_HOLD 2, GUIDED 4, LAND 9, GUIDED_NOGPS 20 by
+  MAV_CMD_DO_SET_MODE or SET_MODE, each answered by COMMAND_ACK (SET_MODE's ACK carries
+  command = 11, the message id, as ArduPilot does).
+* Arming by MAV_CMD_COMPONENT_ARM_DISARM with pre-arm checks (EKF settle time, battery,
+  armable mode) that refuse with a STATUSTEXT reason; 21196 in param2 forces. Disarming
+  in the air is refused unless forced, like Copter's MAVLink disarm.
+* Streams by MAV_CMD_SET_MESSAGE_INTERVAL per link (ATTITUDE, LOCAL_POSITION_NED,
+  SYS_STATUS, SERVO_OUTPUT_RAW; faster than 250 Hz is denied), TIMESYNC answers, and
+  the parameter protocol for a handful of parameters (SYSID_MYGCS, RC_OVERRIDE_TIME,
+  SERVOn_FUNCTION, SIM_WIND_*), settable live.
+* RC_CHANNELS_OVERRIDE with ArduPilot's rules: only from SYSID_MYGCS; UINT16_MAX leaves
+  a channel alone; 0 releases it (to a receiver this vehicle does not have, so the
+  output falls to the minimum); each channel's override expires after RC_OVERRIDE_TIME
+  (0 disables overrides, −1 never expires), and the expiry is logged.
+* **Passthrough ignores arming**, as on real ArduPilot: the motors follow the overrides
+  whether armed or not, unless ``refuse_disarmed_motors`` is set.
+
+Several endpoints can be open at once (the daemon and a ground station), each with its
+own stream rates, like an autopilot's serial ports.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import functools
+import heapq
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from quadctl.core.allocation import Mixer
+from quadctl.core.frames import euler_from_quat
+from quadctl.core.params import Config
+from quadctl.core.vec import Vec3
+from quadctl.mavlink.codec import attitude_fields, ned_to_up, position_fields
+from quadctl.mavlink.signing import advance_timestamp, enable_signing
+from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
+from quadctl.sim.disturbance import Turbulence, Wind
+from quadctl.sim.plant import Plant
+
+log = logging.getLogger("quadctl.sim")
+MAV = mavlink2
+UINT16_MAX = 65535
+
+MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "GUIDED": 4, "LAND": 9, "GUIDED_NOGPS": 20}
+NOT_ARMABLE_MODES = {MODES["LAND"]}
+FORCE_MAGIC = 21196
+MAX_STREAM_HZ = 250.0  # ArduPilot's practical ceiling at its default 400 Hz loop
+DEFAULT_STREAMS_HZ = {
+    "ATTITUDE": 4.0,
+    "LOCAL_POSITION_NED": 4.0,
+    "SYS_STATUS": 1.0,
+    "SERVO_OUTPUT_RAW": 2.0,
+}
+STREAMABLE = set(DEFAULT_STREAMS_HZ)
+
+
+@dataclass
+class PeerOptions:
+    endpoints: list[str]
+    system_id: int = 1
+    component_id: int = 1
+    ekf_settle_s: float = 1.0  # pre-arm refuses until this long after start
+    refuse_disarmed_motors: bool = False
+    wind_speed_m_s: float = 0.0
+    wind_dir_deg: float = 0.0  # direction the wind comes from, like SIM_WIND_DIR
+    turbulence_m_s: float = 0.0
+    noise_pos_m: float = 0.0
+    noise_att_rad: float = 0.0
+    noise_rate_rad_s: float = 0.0
+    latency_s: float = 0.0
+    seed: int = 0
+    signing_key: bytes | None = None
+    truth_mcap: Path | None = None
+    start_pos_m: Vec3 = (0.0, 0.0, 0.0)
+    battery_capacity_mah: float = 2200.0
+    battery_start_fraction: float = 1.0
+
+
+@dataclass
+class _Link:
+    """One endpoint: its transport, parser and stream schedule."""
+
+    transport: Transport
+    mav: Any
+    intervals_s: dict[str, float] = field(default_factory=dict)
+    next_due_s: dict[str, float] = field(default_factory=dict)
+    bad_packets: int = 0
+
+
+class _TruthLog:
+    """Optional ground truth at 100 Hz in an MCAP file (JSON channel)."""
+
+    def __init__(self, path: Path) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self._file = path.open("wb")
+        self._writer = Writer(self._file, chunk_size=64 * 1024, compression=CompressionType.NONE)
+        self._writer.start(profile="", library="quadctl-sim")
+        schema = self._writer.register_schema(
+            name="quadctl.SimTruth",
+            encoding="jsonschema",
+            data=json.dumps({"type": "object", "title": "quadctl.SimTruth"}).encode(),
+        )
+        self._channel = self._writer.register_channel(
+            topic="/sim/truth", message_encoding="json", schema_id=schema
+        )
+
+    def write(self, t_ns: int, record: dict[str, Any]) -> None:
+        self._writer.add_message(
+            self._channel, log_time=t_ns, data=json.dumps(record).encode(), publish_time=t_ns
+        )
+
+    def close(self) -> None:
+        self._writer.finish()  # type: ignore[no-untyped-call]
+        self._file.close()
+
+
+class SimulatedAutopilot:
+    def __init__(self, config: Config, options: PeerOptions) -> None:
+        self.config = config
+        self.options = options
+        self.mixer = Mixer(config.vehicle)
+        self.rng = np.random.default_rng(options.seed)
+        self.params: dict[str, float] = {
+            "SYSID_THISMAV": float(options.system_id),
+            "SYSID_MYGCS": 255.0,
+            "RC_OVERRIDE_TIME": 3.0,
+            **{
+                f"SERVO{i}_FUNCTION": float(50 + m.output_channel)
+                for i, m in enumerate(config.vehicle.motors, 1)
+            },
+            "SERVO_MIN_PWM": config.vehicle.pwm_min_us,
+            "BATT_ARM_VOLT": 10.5,
+            "SIM_WIND_SPD": options.wind_speed_m_s,
+            "SIM_WIND_DIR": options.wind_dir_deg,
+            "SIM_WIND_TURB": options.turbulence_m_s,
+        }
+        self.wind = Wind((0.0, 0.0, 0.0), config.sim.drag_n_per_m_s, config.vehicle.mass_kg)
+        self._apply_wind()
+        self.plant = Plant(config.vehicle, config.sim, self.wind, self.mixer)
+        self.plant.reset(pos_m=options.start_pos_m)
+        self.links: list[_Link] = []
+        self.armed = False
+        self.mode = MODES["STABILIZE"]
+        self.overrides: dict[int, tuple[int, float]] = {}  # channel → (µs, time set)
+        self.servo_out_us: list[int] = [int(config.vehicle.pwm_min_us)] * 4
+        self.battery_used_mah = (
+            1.0 - options.battery_start_fraction
+        ) * options.battery_capacity_mah
+        self.current_a = 0.0
+        self.boot_s = time.monotonic()
+        self._delayed: list[tuple[float, int, int, bytes]] = []
+        self._seq = 0
+        self._override_timed_out = False
+        self._truth = _TruthLog(options.truth_mcap) if options.truth_mcap else None
+        self._next_truth_s = 0.0
+        self.events: list[str] = []  # what the log also says, for tests in process
+
+    # ---- parameters and wind ---------------------------------------------------------
+
+    def _apply_wind(self) -> None:
+        spd, direction = self.params["SIM_WIND_SPD"], math.radians(self.params["SIM_WIND_DIR"])
+        # Wind "from" direction (0 = from north) blows toward direction + 180°.
+        ned = (-spd * math.cos(direction), -spd * math.sin(direction), 0.0)
+        self.wind.mean_m_s = ned_to_up(ned)
+        sigma = self.params["SIM_WIND_TURB"]
+        if sigma > 0:
+            if self.wind.turbulence is None or self.wind.turbulence.sigma_m_s[0] != sigma:
+                self.wind.turbulence = Turbulence(
+                    (sigma, sigma, 0.5 * sigma), airspeed_m_s=max(spd, 1.0), seed=self.options.seed
+                )
+        else:
+            self.wind.turbulence = None
+
+    def _event(
+        self, text: str, severity: int = MAV.MAV_SEVERITY_INFO, statustext: bool = True
+    ) -> None:
+        log.info("%s", text)
+        self.events.append(text)
+        if statustext:
+            self._broadcast(MAV.MAVLink_statustext_message(severity, text[:50].encode()))
+
+    # ---- lifecycle -------------------------------------------------------------------
+
+    async def start(self) -> None:
+        for url in self.options.endpoints:
+            transport = make_transport(parse_endpoint(url))
+            mav = MAV.MAVLink(
+                None, srcSystem=self.options.system_id, srcComponent=self.options.component_id
+            )
+            mav.robust_parsing = True
+            if self.options.signing_key is not None:
+                enable_signing(mav, self.options.signing_key)
+            link = _Link(transport, mav, dict.fromkeys(DEFAULT_STREAMS_HZ, 0.0))
+            for name, hz in DEFAULT_STREAMS_HZ.items():
+                link.intervals_s[name] = 1.0 / hz
+            link.intervals_s["HEARTBEAT"] = 1.0
+            await transport.open(functools.partial(self._on_bytes, link))
+            self.links.append(link)
+        self.boot_s = time.monotonic()
+        self._event(
+            f"sim: ArduCopter passthrough peer up on {', '.join(self.options.endpoints)}",
+            statustext=False,
+        )
+
+    def close(self) -> None:
+        for link in self.links:
+            link.transport.close()
+        if self._truth is not None:
+            self._truth.close()
+            self._truth = None
+
+    async def run(self, duration_s: float | None = None) -> None:
+        """Fly in real time until cancelled or ``duration_s`` passes."""
+        step = 1.0 / self.config.sim.rate_hz
+        start = time.monotonic()
+        next_t = start
+        while duration_s is None or time.monotonic() - start < duration_s:
+            now = time.monotonic()
+            steps = 0
+            while next_t <= now and steps < 100:
+                self._physics_step(step)
+                next_t += step
+                steps += 1
+            if steps == 100:  # more than 0.1 s behind: drop the backlog instead of spiralling
+                next_t = now + step
+            self._service(now)
+            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+
+    # ---- physics ---------------------------------------------------------------------
+
+    def _servo_output(self, servo: int, now: float) -> int:
+        func = int(self.params.get(f"SERVO{servo}_FUNCTION", 0))
+        pwm_min = int(self.params["SERVO_MIN_PWM"])
+        if not 51 <= func <= 66:
+            return pwm_min
+        if self.options.refuse_disarmed_motors and not self.armed:
+            return pwm_min
+        override = self.overrides.get(func - 50)
+        # No RC receiver on this vehicle: an output without an override sits at the minimum.
+        return override[0] if override is not None else pwm_min
+
+    def _expire_overrides(self, now: float) -> None:
+        timeout = self.params["RC_OVERRIDE_TIME"]
+        if timeout < 0 or not self.overrides:
+            return
+        expired = [ch for ch, (_, t) in self.overrides.items() if now - t > timeout]
+        for ch in expired:
+            del self.overrides[ch]
+        if expired and not self.overrides and not self._override_timed_out:
+            self._override_timed_out = True
+            self._event(
+                f"RC override timeout ({timeout:g} s): passthrough outputs at minimum",
+                MAV.MAV_SEVERITY_WARNING,
+            )
+
+    def _physics_step(self, dt: float) -> None:
+        now = time.monotonic()
+        self._expire_overrides(now)
+        self.servo_out_us = [self._servo_output(i, now) for i in range(1, 5)]
+        self.plant.command_pwm(tuple(float(p) for p in self.servo_out_us))  # type: ignore[arg-type]
+        self.plant.advance(dt)
+        thrust = sum(self.plant.truth().motor_thrust_n)
+        # Battery: ~1.2 A per newton of thrust plus 0.5 A of avionics (a 3S S500 hovers near 16 A).
+        self.current_a = 0.5 + 1.2 * thrust
+        self.battery_used_mah += self.current_a * dt / 3.6
+        if self._truth is not None and now >= self._next_truth_s:
+            self._next_truth_s = now + 0.01
+            t = self.plant.truth()
+            self._truth.write(
+                time.time_ns(),
+                {
+                    "t_s": t.t_s,
+                    "pos_m": t.pos_m,
+                    "vel_m_s": t.vel_m_s,
+                    "quat_wxyz": t.quat,
+                    "rate_body_rad_s": t.rate_body_rad_s,
+                    "motor_thrust_n": t.motor_thrust_n,
+                    "servo_us": self.servo_out_us,
+                    "armed": self.armed,
+                    "on_ground": t.on_ground,
+                },
+            )
+
+    def battery_voltage_v(self) -> float:
+        remaining = max(0.0, 1.0 - self.battery_used_mah / self.options.battery_capacity_mah)
+        return 3 * (3.3 + 0.9 * remaining) - 0.01 * self.current_a  # 3S: 12.6 V full, 9.9 V empty
+
+    # ---- telemetry -------------------------------------------------------------------
+
+    def _time_boot_ms(self) -> int:
+        return int((time.monotonic() - self.boot_s) * 1000) & 0xFFFFFFFF
+
+    def _telemetry(self, name: str) -> Any:
+        t = self.plant.truth()
+        o = self.options
+        if name == "ATTITUDE":
+            euler = euler_from_quat(t.quat)
+            rates = t.rate_body_rad_s
+            if o.noise_att_rad > 0 or o.noise_rate_rad_s > 0:
+                euler = tuple(e + o.noise_att_rad * self.rng.standard_normal() for e in euler)  # type: ignore[assignment]
+                rates = tuple(r + o.noise_rate_rad_s * self.rng.standard_normal() for r in rates)  # type: ignore[assignment]
+            f = attitude_fields(euler, rates)
+            return MAV.MAVLink_attitude_message(
+                self._time_boot_ms(),
+                f["roll"],
+                f["pitch"],
+                f["yaw"],
+                f["rollspeed"],
+                f["pitchspeed"],
+                f["yawspeed"],
+            )
+        if name == "LOCAL_POSITION_NED":
+            pos, vel = t.pos_m, t.vel_m_s
+            if o.noise_pos_m > 0:
+                pos = tuple(p + o.noise_pos_m * self.rng.standard_normal() for p in pos)  # type: ignore[assignment]
+                vel = tuple(v + 2 * o.noise_pos_m * self.rng.standard_normal() for v in vel)  # type: ignore[assignment]
+            f = position_fields(pos, vel)
+            return MAV.MAVLink_local_position_ned_message(
+                self._time_boot_ms(), f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"]
+            )
+        if name == "SYS_STATUS":
+            remaining = max(0.0, 1.0 - self.battery_used_mah / self.options.battery_capacity_mah)
+            sensors = 0x3F
+            return MAV.MAVLink_sys_status_message(
+                sensors, sensors, sensors, 100, int(self.battery_voltage_v() * 1000),
+                int(self.current_a * 100), int(remaining * 100), 0, 0, 0, 0, 0, 0,
+            )  # fmt: skip
+        if name == "SERVO_OUTPUT_RAW":
+            out = self.servo_out_us + [0] * 12
+            return MAV.MAVLink_servo_output_raw_message(
+                int((time.monotonic() - self.boot_s) * 1e6) & 0xFFFFFFFF, 0, *out
+            )
+        if name == "HEARTBEAT":
+            base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
+            if self.armed:
+                base |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
+            if self.mode in (MODES["GUIDED"], MODES["GUIDED_NOGPS"]):
+                base |= MAV.MAV_MODE_FLAG_GUIDED_ENABLED
+            status = MAV.MAV_STATE_ACTIVE if self.armed else MAV.MAV_STATE_STANDBY
+            return MAV.MAVLink_heartbeat_message(
+                MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, status, 3
+            )
+        raise KeyError(name)
+
+    def _send(self, link: _Link, msg: Any) -> None:
+        if self.options.signing_key is not None:
+            advance_timestamp(link.mav)
+        buf = msg.pack(link.mav)
+        link.mav.seq = (link.mav.seq + 1) % 256
+        if self.options.latency_s > 0:
+            self._seq += 1
+            heapq.heappush(
+                self._delayed,
+                (time.monotonic() + self.options.latency_s, self._seq, self.links.index(link), buf),
+            )
+        else:
+            link.transport.write(buf)
+
+    def _broadcast(self, msg: Any) -> None:
+        for link in self.links:
+            self._send(link, msg)
+
+    def _service(self, now: float) -> None:
+        for link in self.links:
+            if not link.transport.connected:
+                continue
+            for name, interval in link.intervals_s.items():
+                if interval <= 0:
+                    continue
+                due = link.next_due_s.get(name, 0.0)
+                if now >= due:
+                    self._send(link, self._telemetry(name))
+                    # Keep the schedule on its grid; restart it after a stall.
+                    link.next_due_s[name] = (
+                        due + interval if now - due < interval else now + interval
+                    )
+        while self._delayed and self._delayed[0][0] <= now:
+            _, _, index, buf = heapq.heappop(self._delayed)
+            self.links[index].transport.write(buf)
+
+    # ---- intake ----------------------------------------------------------------------
+
+    def _on_bytes(self, link: _Link, data: bytes) -> None:
+        try:
+            msgs = link.mav.parse_buffer(data) or []
+        except Exception:
+            link.bad_packets += 1
+            link.mav.buf = bytearray()
+            link.mav.buf_index = 0
+            return
+        for msg in msgs:
+            mtype = msg.get_type()
+            if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN_"):
+                link.bad_packets += 1
+                continue
+            target = getattr(msg, "target_system", None)
+            if target not in (None, 0, self.options.system_id):
+                continue  # routed to another system
+            handler = getattr(self, f"_on_{mtype.lower()}", None)
+            if handler is not None:
+                handler(link, msg)
+
+    def _ack(self, link: _Link, command: int, result: int, request: Any) -> None:
+        self._send(
+            link,
+            MAV.MAVLink_command_ack_message(
+                command, result, 0, 0, request.get_srcSystem(), request.get_srcComponent()
+            ),
+        )
+
+    def _on_command_long(self, link: _Link, msg: Any) -> None:
+        cmd = int(msg.command)
+        if cmd == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
+            result = self._arm_disarm(msg.param1 == 1.0, int(msg.param2) == FORCE_MAGIC)
+            self._ack(link, cmd, result, msg)
+        elif cmd == MAV.MAV_CMD_DO_SET_MODE:
+            self._ack(link, cmd, self._set_mode(int(msg.param2)), msg)
+        elif cmd == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._ack(link, cmd, self._set_interval(link, int(msg.param1), float(msg.param2)), msg)
+        else:
+            self._ack(link, cmd, MAV.MAV_RESULT_UNSUPPORTED, msg)
+
+    def _on_set_mode(self, link: _Link, msg: Any) -> None:
+        self._ack(link, MAV.MAVLINK_MSG_ID_SET_MODE, self._set_mode(int(msg.custom_mode)), msg)
+
+    def _set_mode(self, mode: int) -> int:
+        if mode not in MODES.values():
+            self._event(f"Mode change to {mode} failed: unknown mode", MAV.MAV_SEVERITY_WARNING)
+            return int(MAV.MAV_RESULT_FAILED)
+        if mode != self.mode:
+            self.mode = mode
+            name = next(k for k, v in MODES.items() if v == mode)
+            self._event(f"mode {name}", statustext=False)
+        return int(MAV.MAV_RESULT_ACCEPTED)
+
+    def prearm_failure(self) -> str | None:
+        if time.monotonic() - self.boot_s < self.options.ekf_settle_s:
+            return "PreArm: EKF attitude is bad"
+        if self.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
+            return "PreArm: Battery below minimum arming voltage"
+        if self.mode in NOT_ARMABLE_MODES:
+            return "Arm: Mode not armable"
+        return None
+
+    def _arm_disarm(self, arm: bool, force: bool) -> int:
+        if arm:
+            if self.armed:
+                return int(MAV.MAV_RESULT_ACCEPTED)
+            reason = None if force else self.prearm_failure()
+            if reason is not None:
+                self._event(reason, MAV.MAV_SEVERITY_CRITICAL)
+                return int(MAV.MAV_RESULT_FAILED)
+            self.armed = True
+            self._event("Arming motors" + (" (forced)" if force else ""))
+            return int(MAV.MAV_RESULT_ACCEPTED)
+        if not self.armed:
+            return int(MAV.MAV_RESULT_ACCEPTED)
+        if not force and not self.plant.on_ground:
+            self._event("Disarm: not landed (force with 21196)", MAV.MAV_SEVERITY_WARNING)
+            return int(MAV.MAV_RESULT_FAILED)
+        self.armed = False
+        self._event("Disarming motors" + (" (forced)" if force else ""))
+        return int(MAV.MAV_RESULT_ACCEPTED)
+
+    def disarm_now(self) -> None:
+        """Fault injection: the autopilot disarms on its own (e.g. a failsafe of its own)."""
+        self.armed = False
+        self._event("Disarming motors (autopilot)")
+
+    def _set_interval(self, link: _Link, msg_id: int, interval_us: float) -> int:
+        name = {getattr(MAV, f"MAVLINK_MSG_ID_{n}"): n for n in [*STREAMABLE, "HEARTBEAT"]}.get(
+            msg_id
+        )
+        if name is None:
+            return int(MAV.MAV_RESULT_UNSUPPORTED)
+        if interval_us == 0:
+            link.intervals_s[name] = 1.0 / DEFAULT_STREAMS_HZ.get(name, 1.0)
+        elif interval_us < 0:
+            link.intervals_s[name] = 0.0
+        elif 1e6 / interval_us > MAX_STREAM_HZ * 1.001:
+            return int(MAV.MAV_RESULT_DENIED)
+        else:
+            link.intervals_s[name] = interval_us / 1e6
+        link.next_due_s[name] = time.monotonic()
+        return int(MAV.MAV_RESULT_ACCEPTED)
+
+    def _on_rc_channels_override(self, link: _Link, msg: Any) -> None:
+        if msg.get_srcSystem() != int(self.params["SYSID_MYGCS"]):
+            return  # ArduPilot ignores overrides from anyone but its GCS, silently
+        if self.params["RC_OVERRIDE_TIME"] == 0:
+            return  # overrides disabled
+        now = time.monotonic()
+        for ch in range(1, 19):
+            value = int(getattr(msg, f"chan{ch}_raw"))
+            if value == UINT16_MAX or (ch > 8 and value == 0):
+                continue  # leave this channel alone
+            if (ch <= 8 and value == 0) or (ch > 8 and value == UINT16_MAX - 1):
+                self.overrides.pop(ch, None)  # release to the (absent) receiver
+                continue
+            self.overrides[ch] = (value, now)
+        self._override_timed_out = False
+
+    def _on_timesync(self, link: _Link, msg: Any) -> None:
+        if msg.tc1 == 0:
+            self._send(link, MAV.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
+
+    def _param_value(self, link: _Link, name: str) -> None:
+        names = list(self.params)
+        self._send(
+            link,
+            MAV.MAVLink_param_value_message(
+                name.encode(),
+                float(self.params[name]),
+                MAV.MAV_PARAM_TYPE_REAL32,
+                len(names),
+                names.index(name),
+            ),
+        )
+
+    def _on_param_request_list(self, link: _Link, msg: Any) -> None:
+        for name in self.params:
+            self._param_value(link, name)
+
+    def _on_param_request_read(self, link: _Link, msg: Any) -> None:
+        names = list(self.params)
+        pid = msg.param_id.decode() if isinstance(msg.param_id, bytes) else str(msg.param_id)
+        if msg.param_index >= 0 and msg.param_index < len(names):
+            pid = names[msg.param_index]
+        if pid in self.params:
+            self._param_value(link, pid)
+
+    def _on_param_set(self, link: _Link, msg: Any) -> None:
+        pid = msg.param_id.decode() if isinstance(msg.param_id, bytes) else str(msg.param_id)
+        if pid not in self.params or not math.isfinite(msg.param_value):
+            return  # ArduPilot answers nothing for an unknown parameter
+        self.params[pid] = float(msg.param_value)
+        if pid.startswith("SIM_WIND"):
+            self._apply_wind()
+        self._event(f"param {pid} = {msg.param_value:g}", statustext=False)
+        self._param_value(link, pid)
+
+
+async def run_peer(config: Config, options: PeerOptions, duration_s: float | None = None) -> None:
+    peer = SimulatedAutopilot(config, options)
+    await peer.start()
+    try:
+        await peer.run(duration_s)
+    finally:
+        with contextlib.suppress(Exception):
+            peer.close()

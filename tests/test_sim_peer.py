@@ -1,0 +1,256 @@
+"""The simulated ArduPilot peer, driven by pymavlink's own mavutil client over real UDP.
+
+None of quadctl's link code is used here: these tests pin the peer's behaviour to what a
+standard MAVLink client sees from ArduPilot.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+from tests.simproc import sim_process
+
+MAV = mavutil.mavlink
+
+
+def connect(port: int, sysid: int = 255) -> Any:
+    m = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=190
+    )
+    m.mav.heartbeat_send(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    assert m.wait_heartbeat(timeout=5) is not None
+    return m
+
+
+def wait_for(m: Any, mtype: str, cond=lambda msg: True, timeout: float = 3.0) -> Any:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        msg = m.recv_match(type=mtype, blocking=True, timeout=0.2)
+        if msg is not None and cond(msg):
+            return msg
+    return None
+
+
+def command(m: Any, cmd: int, *params: float) -> Any:
+    p = list(params) + [0.0] * (7 - len(params))
+    m.mav.command_long_send(1, 1, cmd, 0, *p)
+    return wait_for(m, "COMMAND_ACK", lambda a: a.command == cmd)
+
+
+def servo_outputs(m: Any) -> list[int]:
+    msg = wait_for(m, "SERVO_OUTPUT_RAW")
+    assert msg is not None
+    return [msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw]
+
+
+def override(m: Any, values: list[int]) -> None:
+    chans = values + [65535] * (18 - len(values))
+    m.mav.rc_channels_override_send(1, 1, *chans)
+
+
+@pytest.fixture(scope="module")
+def sim() -> Iterator[int]:
+    with sim_process("--ekf-settle", "0") as ports:
+        yield ports[0]
+
+
+def test_heartbeat_is_an_ardupilot_quadrotor(sim: int) -> None:
+    m = connect(sim)
+    hb = wait_for(m, "HEARTBEAT")
+    assert hb.type == MAV.MAV_TYPE_QUADROTOR
+    assert hb.autopilot == MAV.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert hb.base_mode & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert hb.get_srcSystem() == 1
+
+
+def test_arm_mode_and_disarm_are_acked(sim: int) -> None:
+    m = connect(sim)
+    ack = command(m, MAV.MAV_CMD_DO_SET_MODE, 1, 4)  # GUIDED
+    assert ack.result == MAV.MAV_RESULT_ACCEPTED and ack.target_system == 255
+    assert wait_for(m, "HEARTBEAT", lambda h: h.custom_mode == 4) is not None
+    assert (
+        command(m, MAV.MAV_CMD_DO_SET_MODE, 1, 77).result == MAV.MAV_RESULT_FAILED
+    )  # no such mode
+    m.mav.set_mode_send(1, MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0)  # STABILIZE by SET_MODE
+    ack = wait_for(m, "COMMAND_ACK", lambda a: a.command == MAV.MAVLINK_MSG_ID_SET_MODE)
+    assert ack is not None and ack.result == MAV.MAV_RESULT_ACCEPTED
+    assert command(m, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == MAV.MAV_RESULT_ACCEPTED
+    assert (
+        wait_for(m, "HEARTBEAT", lambda h: h.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+    )
+    assert command(m, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == MAV.MAV_RESULT_ACCEPTED
+    assert (
+        wait_for(m, "HEARTBEAT", lambda h: not h.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+        is not None
+    )
+    assert command(m, 31999).result == MAV.MAV_RESULT_UNSUPPORTED
+
+
+def test_requested_250hz_attitude_stream_arrives_within_10_percent(sim: int) -> None:
+    m = connect(sim)
+    assert (
+        command(m, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ATTITUDE, 4000).result == 0
+    )
+    wait_for(m, "ATTITUDE")
+    t0 = time.monotonic()
+    n = 0
+    while time.monotonic() - t0 < 3.0:
+        if m.recv_match(type="ATTITUDE", blocking=True, timeout=0.5) is not None:
+            n += 1
+    rate = n / (time.monotonic() - t0)
+    assert 225 <= rate <= 275, rate
+    # faster than the autopilot's loop allows is refused, like ArduPilot
+    assert command(
+        m, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ATTITUDE, 1000
+    ).result == (MAV.MAV_RESULT_DENIED)
+    command(m, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ATTITUDE, 0)
+
+
+def test_overrides_from_a_wrong_system_id_are_ignored(sim: int) -> None:
+    stranger = connect(sim, sysid=200)
+    override(stranger, [1300, 1300, 1300, 1300])
+    time.sleep(0.3)
+    assert servo_outputs(stranger) == [1000, 1000, 1000, 1000]
+    gcs = connect(sim)
+    override(gcs, [1100, 1110, 1120, 1130])
+    time.sleep(0.3)
+    assert servo_outputs(gcs) == [1100, 1110, 1120, 1130]
+    override(gcs, [65535, 1200, 65535, 65535])  # UINT16_MAX leaves a channel alone
+    time.sleep(0.3)
+    assert servo_outputs(gcs) == [1100, 1200, 1120, 1130]
+    override(gcs, [1000, 1000, 1000, 1000])
+
+
+def test_passthrough_follows_overrides_while_disarmed(sim: int) -> None:
+    """As on real ArduPilot: RCINn outputs ignore the arming state (autopilot-facts.md)."""
+    gcs = connect(sim)
+    assert not wait_for(gcs, "HEARTBEAT").base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
+    override(gcs, [1150, 1150, 1150, 1150])
+    time.sleep(0.3)
+    assert servo_outputs(gcs) == [1150] * 4
+    override(gcs, [1000, 1000, 1000, 1000])
+
+
+def test_parameters_are_listed_and_set(sim: int) -> None:
+    m = connect(sim)
+    m.mav.param_request_list_send(1, 1)
+    seen: dict[str, float] = {}
+    count = None
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline and (count is None or len(seen) < count):
+        msg = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+        if msg is not None:
+            seen[msg.param_id] = msg.param_value
+            count = msg.param_count
+    assert count is not None and len(seen) == count
+    assert seen["SYSID_MYGCS"] == 255 and seen["RC_OVERRIDE_TIME"] == 3
+    assert [seen[f"SERVO{i}_FUNCTION"] for i in range(1, 5)] == [51, 52, 53, 54]
+    m.mav.param_set_send(1, 1, b"SIM_WIND_SPD", 2.5, MAV.MAV_PARAM_TYPE_REAL32)
+    echo = wait_for(m, "PARAM_VALUE", lambda p: p.param_id == "SIM_WIND_SPD")
+    assert echo is not None and echo.param_value == 2.5
+    m.mav.param_request_read_send(1, 1, b"SIM_WIND_SPD", -1)
+    assert wait_for(m, "PARAM_VALUE", lambda p: p.param_id == "SIM_WIND_SPD").param_value == 2.5
+    m.mav.param_set_send(1, 1, b"SIM_WIND_SPD", 0.0, MAV.MAV_PARAM_TYPE_REAL32)
+
+
+def test_changed_gcs_sysid_takes_effect_at_once(sim: int) -> None:
+    gcs = connect(sim)
+    gcs.mav.param_set_send(1, 1, b"SYSID_MYGCS", 200, MAV.MAV_PARAM_TYPE_REAL32)
+    assert wait_for(gcs, "PARAM_VALUE", lambda p: p.param_id == "SYSID_MYGCS").param_value == 200
+    try:
+        override(gcs, [1250] * 4)  # from 255: now ignored
+        time.sleep(0.3)
+        assert servo_outputs(gcs) != [1250] * 4
+        other = connect(sim, sysid=200)
+        override(other, [1260] * 4)
+        time.sleep(0.3)
+        assert servo_outputs(other) == [1260] * 4
+        override(other, [1000] * 4)
+    finally:
+        gcs.mav.param_set_send(1, 1, b"SYSID_MYGCS", 255, MAV.MAV_PARAM_TYPE_REAL32)
+        wait_for(gcs, "PARAM_VALUE", lambda p: p.param_id == "SYSID_MYGCS" and p.param_value == 255)
+
+
+def test_timesync_is_answered(sim: int) -> None:
+    m = connect(sim)
+    m.mav.timesync_send(0, 123456789)
+    reply = wait_for(m, "TIMESYNC", lambda t: t.ts1 == 123456789)
+    assert reply is not None and reply.tc1 != 0
+
+
+def test_override_timeout_sends_motors_to_minimum_and_says_so(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    log = tmp_path / "sim.log"
+    with sim_process("--ekf-settle", "0", log=log) as (port,):
+        m = connect(port)
+        m.mav.param_set_send(1, 1, b"RC_OVERRIDE_TIME", 0.5, MAV.MAV_PARAM_TYPE_REAL32)
+        assert wait_for(m, "PARAM_VALUE", lambda p: p.param_id == "RC_OVERRIDE_TIME") is not None
+        override(m, [1400] * 4)
+        time.sleep(0.2)
+        assert servo_outputs(m) == [1400] * 4
+        text = wait_for(m, "STATUSTEXT", lambda s: "override timeout" in s.text, timeout=2.0)
+        assert text is not None
+        time.sleep(0.2)
+        assert servo_outputs(m) == [1000] * 4
+    assert "RC override timeout (0.5 s): passthrough outputs at minimum" in log.read_text()
+
+
+def test_prearm_failure_is_refused_with_reason_and_force_arms() -> None:
+    with sim_process("--ekf-settle", "600") as (port,):
+        m = connect(port)
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        text = wait_for(m, "STATUSTEXT", lambda s: s.text.startswith("PreArm"))
+        assert text is not None and text.text == "PreArm: EKF attitude is bad"
+        ack = wait_for(m, "COMMAND_ACK", lambda a: a.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM)
+        assert ack.result == MAV.MAV_RESULT_FAILED
+        assert (
+            command(m, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196).result == MAV.MAV_RESULT_ACCEPTED
+        )
+
+
+def test_low_battery_refuses_arming() -> None:
+    with sim_process("--ekf-settle", "0", "--battery", "0.05") as (port,):
+        m = connect(port)
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert wait_for(m, "STATUSTEXT", lambda s: "Battery below minimum" in s.text) is not None
+
+
+def test_refuse_disarmed_motors_setting_holds_minimum() -> None:
+    with sim_process("--ekf-settle", "0", "--refuse-disarmed-motors") as (port,):
+        m = connect(port)
+        override(m, [1300] * 4)
+        time.sleep(0.3)
+        assert servo_outputs(m) == [1000] * 4
+        assert command(m, MAV.MAV_CMD_DO_SET_MODE, 1, 9).result == MAV.MAV_RESULT_ACCEPTED  # LAND
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert wait_for(m, "STATUSTEXT", lambda s: s.text == "Arm: Mode not armable") is not None
+        command(m, MAV.MAV_CMD_DO_SET_MODE, 1, 0)
+        assert command(m, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == MAV.MAV_RESULT_ACCEPTED
+        override(m, [1300] * 4)
+        time.sleep(0.3)
+        assert servo_outputs(m) == [1300] * 4
+        override(m, [1000] * 4)
+
+
+def test_two_endpoints_have_their_own_stream_rates() -> None:
+    with sim_process("--ekf-settle", "0", ports=2) as (a, b):
+        ma, mb = connect(a), connect(b)
+        assert (
+            command(ma, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ATTITUDE, 10000).result
+            == 0
+        )
+        for m in (ma, mb):
+            wait_for(m, "ATTITUDE")
+        counts = []
+        for m in (ma, mb):
+            t0, n = time.monotonic(), 0
+            while time.monotonic() - t0 < 1.0:
+                if m.recv_match(type="ATTITUDE", blocking=True, timeout=0.3) is not None:
+                    n += 1
+            counts.append(n)
+        assert counts[0] >= 80  # 100 Hz asked on endpoint A
+        assert counts[1] <= 10  # endpoint B keeps its default 4 Hz (queued ones included)
