@@ -1,0 +1,169 @@
+"""quadctl's own MAVLink link against the simulated peer (real UDP), and against raw bytes."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from quadctl.mavlink.link import MavlinkLink
+from quadctl.mavlink.signing import SigningKeyError, load_key
+from quadctl.mavlink.transport import EndpointError, parse_endpoint
+from tests.simproc import free_udp_port, sim_process
+
+MAV = mavlink2
+
+
+def _key_file(tmp_path: Path, name: str, key: bytes, mode: int = 0o600) -> Path:
+    p = tmp_path / name
+    p.write_bytes(key.hex().encode() + b"\n")
+    p.chmod(mode)
+    return p
+
+
+async def _run_for(link: MavlinkLink, seconds: float) -> None:
+    async with link:
+        await asyncio.sleep(seconds)
+
+
+def test_endpoint_strings() -> None:
+    assert str(parse_endpoint("udpin:0.0.0.0:14550")) == "udpin:0.0.0.0:14550"
+    assert parse_endpoint("udp:127.0.0.1:14550").kind == "udpin"  # pymavlink spelling
+    assert parse_endpoint("tcp:10.0.0.2:5760").port == 5760
+    s = parse_endpoint("/dev/ttyACM0,921600")
+    assert (s.kind, s.device, s.baud) == ("serial", "/dev/ttyACM0", 921600)
+    assert parse_endpoint("serial:/dev/ttyS1:57600").device == "/dev/ttyS1"
+    for bad in (
+        "udpin:14550",
+        "http://x:1",
+        "udpout:h:notaport",
+        "/dev/ttyS0:12345",
+        "tcp:h:70000",
+    ):
+        with pytest.raises(EndpointError):
+            parse_endpoint(bad)
+
+
+def test_streams_are_requested_tracked_and_timesync_measured() -> None:
+    with sim_process("--ekf-settle", "0") as (port,):
+        link = MavlinkLink(
+            f"udpout:127.0.0.1:{port}",
+            system_id=255,
+            streams={"ATTITUDE": 200.0, "LOCAL_POSITION_NED": 100.0},
+        )
+        asyncio.run(_run_for(link, 3.5))
+    health = link.health()
+    att, pos = health["streams"]["ATTITUDE"], health["streams"]["LOCAL_POSITION_NED"]
+    # ±15 %: the rate is counted over the last second on a shared 2-core machine.
+    assert 170 <= att["rate_hz"] <= 230, att
+    assert 85 <= pos["rate_hz"] <= 115, pos
+    assert link.streams["ATTITUDE"].requests_sent >= 1
+    assert link.target_system == 1
+    assert link.rtt_s is not None and 0 < link.rtt_s < 0.05
+    assert link.latest_attitude() is not None and link.latest_position() is not None
+    assert health["counters"]["bad_crc"] == 0
+
+
+def test_signing_with_shared_key_works_and_wrong_key_is_rejected(tmp_path: Path) -> None:
+    key = os.urandom(32)
+    sim_key = _key_file(tmp_path, "sim.key", key)
+    with sim_process("--ekf-settle", "0", "--signing-key", str(sim_key)) as (port,):
+        good = MavlinkLink(
+            f"udpout:127.0.0.1:{port}", system_id=255, streams={"ATTITUDE": 50.0}, signing_key=key
+        )
+        asyncio.run(_run_for(good, 2.5))
+        wrong = MavlinkLink(
+            f"udpout:127.0.0.1:{port}",
+            system_id=255,
+            streams={"ATTITUDE": 50.0},
+            signing_key=os.urandom(32),
+        )
+        asyncio.run(_run_for(wrong, 2.0))
+    assert good.autopilot_heartbeat is not None
+    # Our signed SET_MESSAGE_INTERVAL was accepted: far more than the default 4 Hz arrived.
+    assert good.streams["ATTITUDE"].count >= 40
+    assert good.counters.bad_signature == 0
+    # With the wrong key nothing gets through, and each rejected packet is counted.
+    assert wrong.autopilot_heartbeat is None and wrong.attitude is None
+    assert wrong.counters.bad_signature >= 2
+
+
+def test_unsigned_packets_are_rejected_when_signing_is_required() -> None:
+    with sim_process("--ekf-settle", "0") as (port,):
+        link = MavlinkLink(f"udpout:127.0.0.1:{port}", system_id=255, signing_key=os.urandom(32))
+        asyncio.run(_run_for(link, 1.5))
+    assert link.autopilot_heartbeat is None
+    assert link.counters.unsigned_rejected >= 1
+
+
+def test_key_file_readable_by_others_is_refused(tmp_path: Path) -> None:
+    p = _key_file(tmp_path, "open.key", os.urandom(32), mode=0o644)
+    with pytest.raises(SigningKeyError, match=r"accessible by group or others \(mode 0644\)"):
+        load_key(p)
+    short = _key_file(tmp_path, "short.key", os.urandom(16))
+    with pytest.raises(SigningKeyError, match="32 raw bytes or 64 hex digits"):
+        load_key(short)
+    assert load_key(_key_file(tmp_path, "ok.key", b"\x01" * 32)) == b"\x01" * 32
+
+
+def test_bad_crc_unknown_and_wrong_target_packets_are_counted() -> None:
+    port = free_udp_port()
+
+    async def scenario() -> MavlinkLink:
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", system_id=255, target_system=1)
+        async with link:
+            peer = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            good = MAV.MAVLink_attitude_message(1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(peer)
+            bad = bytearray(good)
+            bad[-1] ^= 0xFF  # break the CRC
+            nan = MAV.MAVLink_attitude_message(2, float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0).pack(peer)
+            other = MAV.MAVLink_command_long_message(42, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(peer)
+            unknown = bytearray(MAV.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3).pack(peer))
+            unknown[7:10] = (60000).to_bytes(3, "little")  # a message id no dialect knows
+            for data in (bytes(bad), nan, other, bytes(unknown), b"\x00garbage", good):
+                sock.sendto(data, ("127.0.0.1", port))
+            await asyncio.sleep(0.3)
+            sock.close()
+        return link
+
+    link = asyncio.run(scenario())
+    c = link.counters
+    assert c.bad_crc == 1
+    assert c.invalid_telemetry == 1
+    assert c.wrong_target == 1
+    assert (
+        c.unknown + c.bad_crc + c.bad_data >= 2
+    )  # the renumbered frame fails its CRC or is unknown
+    assert c.bad_data >= 1  # the garbage prefix
+    assert link.latest_attitude() is not None  # the one good message got through
+
+
+def test_serial_transport_over_a_pty() -> None:
+    master, slave = os.openpty()
+    name = os.ttyname(slave)
+
+    async def scenario() -> MavlinkLink:
+        link = MavlinkLink(f"serial:{name}:115200", system_id=255)
+        async with link:
+            peer = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+            os.write(master, MAV.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3).pack(peer))
+            await asyncio.sleep(0.2)
+            out = os.read(master, 4096)  # our heartbeat (sent at start) arrives at the far end
+        parsed = MAV.MAVLink(None).parse_buffer(out) or []
+        assert any(
+            m.get_type() == "HEARTBEAT" and m.type == MAV.MAV_TYPE_ONBOARD_CONTROLLER
+            for m in parsed
+        )
+        return link
+
+    try:
+        link = asyncio.run(scenario())
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert link.target_system == 1 and link.autopilot_heartbeat is not None
