@@ -42,3 +42,36 @@ sim:
   rate_hz: 1000                     # RK4 plant rate
   motor_time_constant_s: 0.0        # first-order motor lag; 0 = ideal motors
   drag_n_per_m_s: 0.3               # linear drag against the air-relative velocity (wind models)
+
+daemon:                             # `quadctl run`
+  link:
+    url: udpout:127.0.0.1:14550     # Pixhawk on a UART: serial:/dev/ttySAC0:921600
+    profile: ardupilot-passthrough  # per-motor PWM by RC_CHANNELS_OVERRIDE; "none" sends nothing
+    system_id: 255                  # must equal the autopilot's SYSID_MYGCS (MAV_GCS_SYSID in 4.7)
+    component_id: 191               # MAV_COMP_ID_ONBOARD_COMPUTER
+    telemetry_rate_hz: 250          # ATTITUDE and LOCAL_POSITION_NED (ArduPilot caps near 250 Hz)
+    signing_key_file: null          # path to a 32-byte key (mode 600) to require MAVLink 2 signing
+  failsafe:
+    telemetry_timeout_s: 0.1        # newest attitude or position older than this
+    telemetry_min_rate_hz: 50       # a stream slower than this over the last second
+    heartbeat_timeout_s: 1.5        # autopilot heartbeat gap (it beats at 1 Hz)
+    tilt_max_deg: 60                # beyond this the vehicle is lost: cut
+    land_timeout_s: 20              # a landing not on the ground by then cuts the motors
+    on_telemetry_loss: land         # hold | land | cut  (blind: land descends on fixed thrust)
+    on_heartbeat_loss: land
+    on_geofence: land
+    on_tilt: cut
+    on_autopilot_mode_change: land
+    on_stop_request: land           # SIGTERM/SIGINT while flying
+  flight:
+    idle_pwm_us: 1100               # armed on the ground; must not lift (checked)
+    takeoff_alt_m: 1.0
+    climb_speed_m_s: 0.5
+    descent_speed_m_s: 0.4
+    max_speed_m_s: 2.0
+    fence_min_m: [-3.0, -3.0, -0.5] # local z-up box (x east, y north, z up)
+    fence_max_m: [3.0, 3.0, 2.5]
+  socket_path: /run/quadctl/control.sock
+  socket_group: quadctl             # members may command the daemon; null = service user only
+  log_dir: /var/log/quadctl
+  log_required: true                # refuse to arm without a writable log

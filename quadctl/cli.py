@@ -125,6 +125,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         truth_mcap=Path(args.truth_mcap) if args.truth_mcap else None,
         start_pos_m=args.start,
         battery_start_fraction=args.battery,
+        paper_gust=args.gust == "paper",
     )
 
     async def main() -> None:
@@ -137,6 +138,45 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     asyncio.run(main())
     return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import asyncio
+    import logging
+
+    from quadctl.control_socket import SocketSetupError
+    from quadctl.daemon import FlightDaemon
+    from quadctl.mavlink.signing import SigningKeyError
+
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr
+    )
+    config = load_config(_config_path(args.config))
+    try:
+        group = {None: "", "none": None}.get(args.socket_group, args.socket_group)
+        daemon = FlightDaemon(
+            config,
+            link_url=args.link,
+            socket_path=args.socket,
+            log_dir=args.log_dir,
+            socket_group=group,
+            dry_run=args.dry_run,
+        )
+    except SigningKeyError as exc:
+        print(f"quadctl run: {exc}", file=sys.stderr)
+        return 2
+    try:
+        asyncio.run(daemon.run())
+    except SocketSetupError as exc:
+        print(f"quadctl run: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from quadctl.demo import run_demo
+
+    return run_demo(_config_path(args.config), Path(args.out), args.duration)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -178,8 +218,32 @@ def build_parser() -> argparse.ArgumentParser:
     peer.add_argument("--truth-mcap", help="write ground truth at 100 Hz to this MCAP file")
     peer.add_argument("--start", type=_vec3_arg, default=(0.0, 0.0, 0.0), help="X,Y,Z start (z up)")
     peer.add_argument("--battery", type=float, default=1.0, help="start charge fraction 0..1")
+    peer.add_argument(
+        "--gust", choices=("none", "paper"), default="none", help="add the Sec. VII gust"
+    )
     peer.add_argument("--duration", type=float, default=None, help="exit after this many s")
     peer.set_defaults(func=cmd_sim)
+
+    run = sub.add_parser("run", help="the flight daemon (systemd runs this)")
+    run.add_argument("--config", help="config file (default: the bundled s500.yaml)")
+    run.add_argument("--link", help="override daemon.link.url, e.g. udpout:127.0.0.1:14550")
+    run.add_argument("--socket", help="override daemon.socket_path")
+    run.add_argument("--log-dir", help="override daemon.log_dir")
+    run.add_argument(
+        "--socket-group", help="override daemon.socket_group ('none': service user only)"
+    )
+    run.add_argument(
+        "--dry-run", action="store_true", help="run everything, send no motor commands"
+    )
+    run.set_defaults(func=cmd_run)
+
+    demo = sub.add_parser("demo", help="sim + daemon on loopback: the paper's circle end to end")
+    demo.add_argument("--config", help="config file (default: the bundled s500.yaml)")
+    demo.add_argument("--out", default="out", help="directory for logs and figures (default ./out)")
+    demo.add_argument(
+        "--duration", type=float, default=40.0, help="seconds on the circle (default 40)"
+    )
+    demo.set_defaults(func=cmd_demo)
 
     chk = sub.add_parser("check-config", help="validate a config file without flying")
     chk.add_argument("file")

@@ -16,8 +16,13 @@ import yaml
 
 from quadctl.core.allocation import Mixer, PwmMap
 from quadctl.core.params import (
+    FAILSAFE_ACTIONS,
     Config,
+    DaemonParams,
+    FailsafeParams,
+    FlightParams,
     Gains,
+    LinkParams,
     LoopParams,
     MotorSpec,
     PwmPolynomial,
@@ -308,6 +313,104 @@ def _gains(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Gains:
     return gains
 
 
+def _optional_str(sec: Section, key: str) -> str | None:
+    value = sec.raw(key)
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value:
+        raise sec.error(f"expected a non-empty string or null, got {value!r}", key)
+    return value
+
+
+def _string(sec: Section, key: str) -> str:
+    value = sec.raw(key)
+    if not isinstance(value, str) or not value:
+        raise sec.error(f"expected a non-empty string, got {value!r}", key)
+    return value
+
+
+def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
+    from quadctl.mavlink.transport import EndpointError, parse_endpoint
+
+    link_sec = sec.section("link")
+    url = _string(link_sec, "url")
+    try:
+        parse_endpoint(url)
+    except EndpointError as exc:
+        raise link_sec.error(str(exc), "url") from exc
+    link = LinkParams(
+        url=url,
+        profile=link_sec.choice("profile", ("ardupilot-passthrough", "none")),
+        system_id=link_sec.integer("system_id", ge=1, le=255),
+        component_id=link_sec.integer("component_id", ge=1, le=255),
+        telemetry_rate_hz=link_sec.number("telemetry_rate_hz", ge=10.0, le=500.0),
+        signing_key_file=_optional_str(link_sec, "signing_key_file"),
+    )
+    link_sec.finish()
+
+    fs = sec.section("failsafe")
+    failsafe = FailsafeParams(
+        telemetry_timeout_s=fs.number("telemetry_timeout_s", gt=0.0, le=5.0),
+        telemetry_min_rate_hz=fs.number("telemetry_min_rate_hz", ge=0.0, le=500.0),
+        heartbeat_timeout_s=fs.number("heartbeat_timeout_s", gt=0.0, le=30.0),
+        tilt_max_rad=math.radians(fs.number("tilt_max_deg", gt=0.0, le=90.0)),
+        land_timeout_s=fs.number("land_timeout_s", gt=0.0, le=600.0),
+        on_telemetry_loss=fs.choice("on_telemetry_loss", FAILSAFE_ACTIONS),
+        on_heartbeat_loss=fs.choice("on_heartbeat_loss", FAILSAFE_ACTIONS),
+        on_geofence=fs.choice("on_geofence", FAILSAFE_ACTIONS),
+        on_tilt=fs.choice("on_tilt", FAILSAFE_ACTIONS),
+        on_autopilot_mode_change=fs.choice("on_autopilot_mode_change", FAILSAFE_ACTIONS),
+        on_stop_request=fs.choice("on_stop_request", FAILSAFE_ACTIONS),
+    )
+    fs.finish()
+
+    fl = sec.section("flight")
+    idle = fl.number("idle_pwm_us", ge=vehicle.pwm_min_us, le=vehicle.pwm_max_us)
+    from quadctl.core.allocation import PwmMap
+
+    idle_thrust = PwmMap(vehicle.pwm).pwm_to_thrust_n(idle)
+    if 4 * idle_thrust >= 0.5 * vehicle.weight_n:
+        raise fl.error(
+            f"{idle:g} µs gives {4 * idle_thrust:.1f} N in all, half the weight or more: "
+            "idle must not lift",
+            "idle_pwm_us",
+        )
+    fence_min = fl.vec3("fence_min_m")
+    fence_max = fl.vec3("fence_max_m")
+    if not all(a < b for a, b in zip(fence_min, fence_max, strict=True)):
+        raise fl.error(
+            f"fence_min_m {fence_min} must be below fence_max_m {fence_max}", "fence_max_m"
+        )
+    flight = FlightParams(
+        idle_pwm_us=idle,
+        takeoff_alt_m=fl.number("takeoff_alt_m", gt=0.0, le=100.0),
+        climb_speed_m_s=fl.number("climb_speed_m_s", gt=0.0, le=5.0),
+        descent_speed_m_s=fl.number("descent_speed_m_s", gt=0.0, le=3.0),
+        max_speed_m_s=fl.number("max_speed_m_s", gt=0.0, le=20.0),
+        fence_min_m=fence_min,
+        fence_max_m=fence_max,
+    )
+    fl.finish()
+    daemon = DaemonParams(
+        link=link,
+        failsafe=failsafe,
+        flight=flight,
+        socket_path=_string(sec, "socket_path"),
+        socket_group=_optional_str(sec, "socket_group"),
+        log_dir=_string(sec, "log_dir"),
+        log_required=_boolean(sec, "log_required"),
+    )
+    sec.finish()
+    return daemon
+
+
+def _boolean(sec: Section, key: str) -> bool:
+    value = sec.raw(key)
+    if not isinstance(value, bool):
+        raise sec.error(f"expected true or false, got {value!r}", key)
+    return value
+
+
 def parse_config(data: object, source: str) -> Config:
     top = Section(data, "", source)
     vehicle = _vehicle(top.section("vehicle"))
@@ -324,8 +427,9 @@ def parse_config(data: object, source: str) -> Config:
         drag_n_per_m_s=sim_sec.number("drag_n_per_m_s", ge=0.0, le=100.0),
     )
     sim_sec.finish()
+    daemon = _daemon(top.section("daemon"), vehicle)
     top.finish()
-    return Config(vehicle=vehicle, gains=gains, loop=loop, sim=sim, source=source)
+    return Config(vehicle=vehicle, gains=gains, loop=loop, sim=sim, daemon=daemon, source=source)
 
 
 def load_config(path: str | Path) -> Config:

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from quadctl.recorder import FlightLog
 from quadctl.sim.scenario import FlightRecord
 
 
@@ -96,6 +97,43 @@ def pwm_figure(records: dict[str, FlightRecord], out_path: Path) -> Path:
         ax.legend(loc="upper right", fontsize=8, ncol=4)
     axes[-1, 0].set_xlabel("t (s)")
     fig.tight_layout()
+    fig.savefig(out_path, dpi=90)
+    plt.close(fig)
+    return out_path
+
+
+def flight_figure(log: FlightLog, out_path: Path) -> Path:
+    """A flight from its MCAP: position vs reference, tracking error, observer, PWM sent."""
+    plt = _pyplot()
+    timing = log.topic("/timing")
+    n = min(
+        len(timing),
+        len(log.topic("/state")),
+        len(log.topic("/reference")),
+        len(log.topic("/motors")),
+    )
+    t = np.array([r["t_s"] for r in timing[:n]])
+    pos = np.array([r["pos_m"] for r in log.topic("/state")[:n]], dtype=float)
+    ref = np.array([r["pos_m"] for r in log.topic("/reference")[:n]], dtype=float)
+    dist = np.array([r["dist_pos_m_s2"] for r in log.topic("/observer")[:n]], dtype=float)
+    pwm = np.array([r["pwm_sent_us"] for r in log.topic("/motors")[:n]], dtype=float)
+    fig, axes = plt.subplots(4, 1, figsize=(12, 13), sharex=True)
+    for i, axis in enumerate("xyz"):
+        line = axes[0].plot(t, pos[:, i], lw=1, label=f"{axis}")[0]
+        axes[0].plot(t, ref[:, i], lw=1, ls="--", color=line.get_color())
+        axes[1].plot(t, 100 * (ref[:, i] - pos[:, i]), lw=1, label=f"e_{axis}")
+        axes[2].plot(t, dist[:, i], lw=1, label=f"d̂_{axis}")
+    for m in range(pwm.shape[1]):
+        axes[3].plot(t, pwm[:, m], lw=0.8, label=f"motor {m + 1}")
+    titles = ["position (solid) and reference (dashed), m", "tracking error, cm",
+              "observer estimate d̂_p, m/s²", "pulse width sent, µs"]  # fmt: skip
+    for ax, title in zip(axes, titles, strict=True):
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8, ncol=4)
+    axes[-1].set_xlabel("t since daemon start (s)")
+    fig.tight_layout()
+    out_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_path, dpi=90)
     plt.close(fig)
     return out_path

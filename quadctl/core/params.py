@@ -88,6 +88,56 @@ class SimParams:
     drag_n_per_m_s: float  # linear aerodynamic drag against the air-relative velocity
 
 
+FAILSAFE_ACTIONS = ("hold", "land", "cut")
+
+
+@dataclass(frozen=True)
+class LinkParams:
+    url: str  # MAVLink connection string (udpin:/udpout:/tcp:/serial:)
+    profile: str  # output profile: "ardupilot-passthrough" or "none"
+    system_id: int  # ours; ArduPilot takes overrides only from SYSID_MYGCS (default 255)
+    component_id: int  # MAV_COMP_ID_ONBOARD_COMPUTER = 191
+    telemetry_rate_hz: float  # ATTITUDE and LOCAL_POSITION_NED request rate
+    signing_key_file: str | None  # 32-byte key, mode 600; None = no signing
+
+
+@dataclass(frozen=True)
+class FailsafeParams:
+    telemetry_timeout_s: float  # newest ATTITUDE or LOCAL_POSITION_NED older than this
+    telemetry_min_rate_hz: float  # either stream slower than this (over the last second)
+    heartbeat_timeout_s: float  # autopilot heartbeat older than this
+    tilt_max_rad: float  # measured tilt beyond this
+    land_timeout_s: float  # a landing that has not touched down by then cuts the motors
+    on_telemetry_loss: str  # each: hold | land | cut
+    on_heartbeat_loss: str
+    on_geofence: str
+    on_tilt: str
+    on_autopilot_mode_change: str
+    on_stop_request: str
+
+
+@dataclass(frozen=True)
+class FlightParams:
+    idle_pwm_us: float  # armed, on the ground, not flying: props turn slowly as a warning
+    takeoff_alt_m: float  # default take-off height above the start point
+    climb_speed_m_s: float
+    descent_speed_m_s: float
+    max_speed_m_s: float  # uploads faster than this are refused
+    fence_min_m: Vec3  # geofence box, local z-up frame
+    fence_max_m: Vec3
+
+
+@dataclass(frozen=True)
+class DaemonParams:
+    link: LinkParams
+    failsafe: FailsafeParams
+    flight: FlightParams
+    socket_path: str  # control socket (Unix domain)
+    socket_group: str | None  # group allowed on the socket besides the service user
+    log_dir: str  # one MCAP per flight
+    log_required: bool  # refuse to arm when the log cannot be written
+
+
 @dataclass(frozen=True)
 class Config:
     """Everything one YAML file holds."""
@@ -96,4 +146,5 @@ class Config:
     gains: Gains
     loop: LoopParams
     sim: SimParams
+    daemon: DaemonParams
     source: str  # the file it came from, for messages and logs

@@ -173,6 +173,10 @@ class MavlinkLink:
         self.transport.write(buf)
         self.counters.sent += 1
 
+    def poll(self) -> None:
+        """Parse what the transport already holds, so a tick sees the freshest telemetry."""
+        self.transport.poll()
+
     def subscribe(self, callback: Callable[[Message], None]) -> None:
         self._subscribers.append(callback)
 
@@ -276,9 +280,13 @@ class MavlinkLink:
             if msg.autopilot != MAV.MAV_AUTOPILOT_INVALID and (
                 self.target_system is None or src == self.target_system
             ):
+                first = self.autopilot_heartbeat is None
                 self.target_system = src
                 self.target_component = msg.get_srcComponent()
                 self.autopilot_heartbeat = Stamped(msg, now)
+                if first:  # ask for our streams now, not at the next supervision round
+                    for name, stats in self.streams.items():
+                        self.request_stream(name, stats.wanted_hz)
         elif mtype == "TIMESYNC":
             self._on_timesync(msg, now)
         elif mtype == "COMMAND_ACK":

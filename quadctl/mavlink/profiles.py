@@ -23,8 +23,13 @@ RC_OVERRIDE_CHANNELS = 18  # MAVLink 2 RC_CHANNELS_OVERRIDE carries 18 channels
 
 
 class OutputProfile(Protocol):
-    name: str
-    system_id: int  # the system id the link must send as for this autopilot to listen
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def system_id(self) -> int:
+        """The system id the link must send as, for this autopilot to listen."""
+        ...
 
     def motor_messages(
         self, pwm_us: tuple[float, ...], target_system: int, target_component: int

@@ -18,6 +18,7 @@ import asyncio
 import contextlib
 import errno
 import os
+import socket
 import termios
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,6 +27,8 @@ OnBytes = Callable[[bytes], None]
 
 # A TCP peer that stops reading must not make us buffer without bound (bytes).
 TCP_WRITE_BUFFER_LIMIT = 64 * 1024
+# One poll takes at most this many datagrams, so a flood cannot stall a tick.
+POLL_MAX_DATAGRAMS = 64
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,9 @@ class Transport:
     def write(self, data: bytes) -> None:
         raise NotImplementedError
 
+    def poll(self) -> None:
+        """Take in whatever has already arrived, without waiting (called before a tick)."""
+
     @property
     def connected(self) -> bool:
         raise NotImplementedError
@@ -117,6 +123,7 @@ class UdpTransport(Transport):
             (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None
         )
         self._transport: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
         self._on_bytes: OnBytes | None = None
         self.errors = 0
 
@@ -124,18 +131,34 @@ class UdpTransport(Transport):
         self._on_bytes = on_bytes
         loop = asyncio.get_running_loop()
         if self.endpoint.kind == "udpin":
-            local: tuple[str, int] | None = (self.endpoint.host, self.endpoint.port)
+            local = (self.endpoint.host, self.endpoint.port)
         else:
             local = ("127.0.0.1", 0) if self.endpoint.host.startswith("127.") else ("0.0.0.0", 0)
-        transport, _ = await loop.create_datagram_endpoint(
-            lambda: _Datagram(self), local_addr=local
-        )
+        # Our own socket object, so that ``poll`` can drain it between event-loop turns.
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setblocking(False)
+        sock.bind(local)
+        self._sock = sock
+        transport, _ = await loop.create_datagram_endpoint(lambda: _Datagram(self), sock=sock)
         self._transport = transport
 
     @property
     def local_port(self) -> int:
-        assert self._transport is not None
-        return int(self._transport.get_extra_info("sockname")[1])
+        assert self._sock is not None
+        return int(self._sock.getsockname()[1])
+
+    def poll(self) -> None:
+        if self._sock is None:
+            return
+        for _ in range(POLL_MAX_DATAGRAMS):
+            try:
+                data, addr = self._sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.errors += 1
+                return
+            self._received(data, addr)
 
     def _received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.endpoint.kind == "udpin":
@@ -259,6 +282,9 @@ class SerialTransport(Transport):
             pass  # a pty or pipe in tests: raw mode is best effort
         self._fd = fd
         asyncio.get_running_loop().add_reader(fd, self._readable)
+
+    def poll(self) -> None:
+        self._readable()
 
     def _readable(self) -> None:
         assert self._fd is not None

@@ -49,7 +49,7 @@ from quadctl.core.vec import Vec3
 from quadctl.mavlink.codec import attitude_fields, ned_to_up, position_fields
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
-from quadctl.sim.disturbance import Turbulence, Wind
+from quadctl.sim.disturbance import Combined, Disturbance, PaperGust, Turbulence, Wind
 from quadctl.sim.plant import Plant
 
 log = logging.getLogger("quadctl.sim")
@@ -89,6 +89,7 @@ class PeerOptions:
     start_pos_m: Vec3 = (0.0, 0.0, 0.0)
     battery_capacity_mah: float = 2200.0
     battery_start_fraction: float = 1.0
+    paper_gust: bool = False  # add the paper's Sec. VII gust to the wind
 
 
 @dataclass
@@ -149,10 +150,18 @@ class SimulatedAutopilot:
             "SIM_WIND_SPD": options.wind_speed_m_s,
             "SIM_WIND_DIR": options.wind_dir_deg,
             "SIM_WIND_TURB": options.turbulence_m_s,
+            # Fault injection (set by PARAM_SET from any endpoint), like SITL's SIM_ params:
+            "SIM_TELEM_OFF": 0.0,  # 1: stop ATTITUDE and LOCAL_POSITION_NED
+            "SIM_NAN_ATT": 0.0,  # 1: send NaN roll in every ATTITUDE
+            "SIM_HB_OFF": 0.0,  # 1: stop heartbeats
+            "SIM_DISARM": 0.0,  # write 1: the autopilot disarms on its own at once
         }
         self.wind = Wind((0.0, 0.0, 0.0), config.sim.drag_n_per_m_s, config.vehicle.mass_kg)
         self._apply_wind()
-        self.plant = Plant(config.vehicle, config.sim, self.wind, self.mixer)
+        disturbance: Disturbance = self.wind
+        if options.paper_gust:
+            disturbance = Combined([self.wind, PaperGust()])
+        self.plant = Plant(config.vehicle, config.sim, disturbance, self.mixer)
         self.plant.reset(pos_m=options.start_pos_m)
         self.links: list[_Link] = []
         self.armed = False
@@ -316,6 +325,8 @@ class SimulatedAutopilot:
                 euler = tuple(e + o.noise_att_rad * self.rng.standard_normal() for e in euler)  # type: ignore[assignment]
                 rates = tuple(r + o.noise_rate_rad_s * self.rng.standard_normal() for r in rates)  # type: ignore[assignment]
             f = attitude_fields(euler, rates)
+            if self.params["SIM_NAN_ATT"] != 0:
+                f["roll"] = math.nan
             return MAV.MAVLink_attitude_message(
                 self._time_boot_ms(),
                 f["roll"],
@@ -358,6 +369,11 @@ class SimulatedAutopilot:
             )
         raise KeyError(name)
 
+    def _suppressed(self, name: str) -> bool:
+        if name == "HEARTBEAT":
+            return self.params["SIM_HB_OFF"] != 0
+        return name in ("ATTITUDE", "LOCAL_POSITION_NED") and self.params["SIM_TELEM_OFF"] != 0
+
     def _send(self, link: _Link, msg: Any) -> None:
         if self.options.signing_key is not None:
             advance_timestamp(link.mav)
@@ -381,7 +397,7 @@ class SimulatedAutopilot:
             if not link.transport.connected:
                 continue
             for name, interval in link.intervals_s.items():
-                if interval <= 0:
+                if interval <= 0 or self._suppressed(name):
                     continue
                 due = link.next_due_s.get(name, 0.0)
                 if now >= due:
@@ -552,6 +568,9 @@ class SimulatedAutopilot:
         self.params[pid] = float(msg.param_value)
         if pid.startswith("SIM_WIND"):
             self._apply_wind()
+        if pid == "SIM_DISARM" and msg.param_value != 0:
+            self.params[pid] = 0.0
+            self.disarm_now()
         self._event(f"param {pid} = {msg.param_value:g}", statustext=False)
         self._param_value(link, pid)
 

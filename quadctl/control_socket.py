@@ -1,0 +1,195 @@
+"""The daemon's control socket: a Unix domain socket speaking JSON lines.
+
+Protocol: one JSON object per line each way. A request is ``{"cmd": NAME, ...args}``;
+every reply has ``"ok": true|false`` and, when false, ``"error"`` with the reason.
+
+    status                      → {"ok": true, "state": …, "link": {…}, …}
+    arm | disarm | start | hold | land | kill
+    takeoff {"alt_m": 1.0}      (optional; default from the config)
+    upload {"trajectory": YAML text or mapping, "source": name}
+
+Access: the socket file is mode 0660, group = the configured group; and each connection's
+peer credentials (SO_PEERCRED) are checked too, so a copied or re-permissioned socket
+does not let anyone else in. Lines are bounded (``MAX_LINE``); a client that stalls is
+dropped after ``IDLE_TIMEOUT_S`` of silence, and many clients at once cost one small
+task each.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import grp
+import json
+import os
+import pwd
+import socket
+import struct
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+from typing import Any
+
+MAX_LINE = 256 * 1024  # an uploaded trajectory fits; a runaway client does not
+IDLE_TIMEOUT_S = 60.0
+MAX_CLIENTS = 32
+
+Handler = Callable[[dict[str, Any]], Awaitable[dict[str, Any]]]
+
+
+class SocketSetupError(RuntimeError):
+    pass
+
+
+def peer_credentials(sock: socket.socket) -> tuple[int, int, int]:
+    """(pid, uid, gid) of the process at the other end of a Unix socket."""
+    raw = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+    pid, uid, gid = struct.unpack("3i", raw)
+    return pid, uid, gid
+
+
+def peer_allowed(uid: int, gid: int, group_gid: int | None) -> bool:
+    """Root, the service's own user, or a member of the configured group."""
+    if uid in (0, os.getuid()):
+        return True
+    if group_gid is None:
+        return False
+    if gid == group_gid:
+        return True
+    try:
+        name = pwd.getpwuid(uid).pw_name
+        return group_gid in os.getgrouplist(name, gid)
+    except KeyError:
+        return False
+
+
+class ControlServer:
+    def __init__(self, path: str | Path, group: str | None, handler: Handler) -> None:
+        self.path = Path(path)
+        self.group = group
+        self.handler = handler
+        self.group_gid: int | None = None
+        self._server: asyncio.AbstractServer | None = None
+        self.clients = 0
+        self.refused = 0
+
+    async def start(self) -> None:
+        if self.group is not None:
+            try:
+                self.group_gid = grp.getgrnam(self.group).gr_gid
+            except KeyError as exc:
+                raise SocketSetupError(
+                    f"control socket group {self.group!r} does not exist"
+                ) from exc
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SocketSetupError(f"{self.path.parent}: cannot create: {exc.strerror}") from exc
+        with contextlib.suppress(FileNotFoundError):
+            if self.path.is_socket():
+                self.path.unlink()  # a stale socket from a previous run
+        old_umask = os.umask(0o117)  # created as 0660: no window where others could connect
+        try:
+            self._server = await asyncio.start_unix_server(
+                self._client, path=str(self.path), limit=MAX_LINE
+            )
+        except OSError as exc:
+            raise SocketSetupError(f"{self.path}: cannot listen: {exc.strerror}") from exc
+        finally:
+            os.umask(old_umask)
+        os.chmod(self.path, 0o660)
+        if self.group_gid is not None:
+            with contextlib.suppress(PermissionError):
+                os.chown(self.path, -1, self.group_gid)
+
+    async def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+            with contextlib.suppress(Exception):
+                await self._server.wait_closed()
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
+
+    async def _reply(self, writer: asyncio.StreamWriter, reply: dict[str, Any]) -> None:
+        writer.write(json.dumps(reply).encode() + b"\n")
+        await writer.drain()
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        sock = writer.get_extra_info("socket")
+        try:
+            _, uid, gid = peer_credentials(sock)
+            if not peer_allowed(uid, gid, self.group_gid):
+                self.refused += 1
+                await self._reply(
+                    writer,
+                    {
+                        "ok": False,
+                        "error": f"permission denied: uid {uid} is not allowed on this socket",
+                    },
+                )
+                return
+            if self.clients >= MAX_CLIENTS:
+                await self._reply(writer, {"ok": False, "error": "too many clients"})
+                return
+            self.clients += 1
+            try:
+                await self._serve(reader, writer)
+            finally:
+                self.clients -= 1
+        except (ConnectionError, OSError):
+            pass
+        finally:
+            writer.close()
+            with contextlib.suppress(Exception):
+                await writer.wait_closed()
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        while True:
+            try:
+                line = await asyncio.wait_for(reader.readline(), IDLE_TIMEOUT_S)
+            except TimeoutError:
+                return
+            except ValueError:  # longer than MAX_LINE: the stream cannot be resynchronised
+                await self._reply(
+                    writer, {"ok": False, "error": f"request longer than {MAX_LINE} bytes"}
+                )
+                return
+            if not line:
+                return
+            try:
+                request = json.loads(line)
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                await self._reply(writer, {"ok": False, "error": f"malformed JSON: {exc}"})
+                continue
+            if not isinstance(request, dict) or not isinstance(request.get("cmd"), str):
+                await self._reply(
+                    writer, {"ok": False, "error": 'a request is an object with a "cmd" string'}
+                )
+                continue
+            await self._reply(writer, await self.handler(request))
+
+
+async def request(
+    path: str | Path, payload: dict[str, Any], timeout_s: float = 10.0
+) -> dict[str, Any]:
+    """One request/reply on the control socket (for the CLI and tests)."""
+    reader, writer = await asyncio.wait_for(
+        asyncio.open_unix_connection(str(path), limit=MAX_LINE), timeout_s
+    )
+    try:
+        writer.write(json.dumps(payload).encode() + b"\n")
+        await writer.drain()
+        line = await asyncio.wait_for(reader.readline(), timeout_s)
+        if not line:
+            raise ConnectionError("the daemon closed the connection without a reply")
+        reply: dict[str, Any] = json.loads(line)
+        return reply
+    finally:
+        writer.close()
+        with contextlib.suppress(Exception):
+            await writer.wait_closed()
+
+
+def request_sync(
+    path: str | Path, payload: dict[str, Any], timeout_s: float = 10.0
+) -> dict[str, Any]:
+    return asyncio.run(request(path, payload, timeout_s))

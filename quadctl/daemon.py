@@ -1,0 +1,934 @@
+"""The flight daemon: a fixed-rate control loop, the flight state machine and its failsafes.
+
+One asyncio process. The control loop is scheduled by absolute deadlines: it sleeps on
+the event loop until shortly before the deadline (so telemetry, the heartbeat and the
+control socket are served meanwhile), then waits the last stretch with ``time.sleep``,
+which is precise to ~0.1 ms where the event loop's timer is rounded up to whole
+milliseconds. Before each tick it drains the link, so the tick uses the freshest
+telemetry. Log writing happens in another process (``recorder``); nothing in a tick waits
+for I/O.
+
+States (every transition is logged with its reason)::
+
+    DISCONNECTED → CONNECTED (heartbeat) → READY (fresh telemetry, checks pass)
+    → ARMED (idle) → TAKEOFF → HOLD ⇄ TRACKING → LANDING → DISARMED → READY …
+    plus FAILSAFE (hold, land or cut, with its reason) from any armed state.
+
+Motor safety, enforced in one place (``_gate``): nothing above the minimum unless the
+autopilot reports armed and we are in an armed state; nothing above idle unless a
+controller is flying; ``kill`` and every stop send the minimum on every motor and keep
+sending it until the autopilot is disarmed (never a release to the RC receiver).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import gc
+import json
+import logging
+import math
+import os
+import signal
+import time
+from dataclasses import asdict
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+import quadctl
+from quadctl.control_socket import ControlServer
+from quadctl.core.allocation import Mixer
+from quadctl.core.control.controller import ndo_controller
+from quadctl.core.params import Config
+from quadctl.core.trajectory import Hover, Segment, Trajectory, TrajectorySequence, takeoff
+from quadctl.core.types import ControlOutput, VehicleState
+from quadctl.mavlink.codec import vehicle_state
+from quadctl.mavlink.link import MavlinkLink
+from quadctl.mavlink.profiles import ArduPilotPassthrough, NoOutput, OutputProfile
+from quadctl.mavlink.signing import load_key
+from quadctl.recorder import KIND_LINK, LogWriter
+from quadctl.sdnotify import Notifier
+from quadctl.trajectory_file import Limits, TrajectoryError, trajectory_from_any, validate_async
+
+log = logging.getLogger("quadctl.daemon")
+MAV = mavlink2
+
+FINE_WAIT_S = 0.0015  # the last stretch before a deadline is waited with time.sleep
+BLIND_DESCENT_FRACTION = 0.9  # thrust/weight while descending without telemetry
+BLIND_LIMIT_S = 5.0  # blind flight longer than this cuts the motors
+TOUCHDOWN_HEIGHT_M = 0.05
+TOUCHDOWN_SPEED_M_S = 0.15
+TOUCHDOWN_HOLD_S = 0.3
+LAND_BELOW_GROUND_M = 0.2  # the landing reference ends this far below the ground: a firm touchdown
+STATUSTEXT_KEEP = 10
+
+
+class State(StrEnum):
+    DISCONNECTED = "disconnected"
+    CONNECTED = "connected"
+    READY = "ready"
+    ARMED = "armed"
+    TAKEOFF = "takeoff"
+    TRACKING = "tracking"
+    HOLD = "hold"
+    LANDING = "landing"
+    FAILSAFE = "failsafe"
+    DISARMED = "disarmed"
+
+
+STATE_INDEX = {s: i for i, s in enumerate(State)}
+ARMED_STATES = {
+    State.ARMED,
+    State.TAKEOFF,
+    State.TRACKING,
+    State.HOLD,
+    State.LANDING,
+    State.FAILSAFE,
+}
+FLYING_STATES = {State.TAKEOFF, State.TRACKING, State.HOLD, State.LANDING}
+ACTION_RANK = {"hold": 1, "land": 2, "cut": 3}
+
+
+class FlightDaemon:
+    def __init__(
+        self,
+        config: Config,
+        *,
+        link_url: str | None = None,
+        socket_path: str | None = None,
+        log_dir: str | None = None,
+        socket_group: str | None = "",
+        dry_run: bool = False,
+    ) -> None:
+        """Keyword arguments override the config's daemon section (``socket_group=None``:
+        service user only; the default ``""`` keeps the configured group)."""
+        self.config = config
+        d = config.daemon
+        v = config.vehicle
+        self.period_s = 1.0 / config.loop.rate_hz
+        self.mixer = Mixer(v)
+        self.controller = ndo_controller(v, config.gains, self.mixer)
+        self.dry_run = dry_run
+        self.profile: OutputProfile = (
+            NoOutput(system_id=d.link.system_id)
+            if dry_run or d.link.profile == "none"
+            else ArduPilotPassthrough(
+                tuple(m.output_channel for m in v.motors),
+                v.pwm_min_us,
+                v.pwm_max_us,
+                d.link.system_id,
+            )
+        )
+        key = load_key(d.link.signing_key_file) if d.link.signing_key_file else None
+        rate = d.link.telemetry_rate_hz
+        self.link = MavlinkLink(
+            link_url or d.link.url,
+            system_id=d.link.system_id,
+            component_id=d.link.component_id,
+            streams={"ATTITUDE": rate, "LOCAL_POSITION_NED": rate},
+            signing_key=key,
+        )
+        self.link.subscribe(self._on_message)
+        group = d.socket_group if socket_group == "" else socket_group
+        self.server = ControlServer(socket_path or d.socket_path, group, self.handle_request)
+        self.log_dir = Path(log_dir or d.log_dir)
+        self.notifier = Notifier()
+        self.limits = Limits(
+            d.flight.fence_min_m,
+            d.flight.fence_max_m,
+            d.flight.max_speed_m_s,
+            config.gains.tilt_max_rad,
+            4 * self.mixer.thrust_max_n,
+            v.mass_kg,
+            v.gravity_m_s2,
+        )
+        self.pwm_min: tuple[float, ...] = (v.pwm_min_us,) * 4
+        self.pwm_idle: tuple[float, ...] = (d.flight.idle_pwm_us,) * 4
+        # flight state
+        self.state = State.DISCONNECTED
+        self.state_reason = "starting"
+        self.failsafe_action: str | None = None
+        self.failsafe_reason: str | None = None
+        self.last_failsafe: dict[str, Any] | None = None
+        self.not_ready_reason = "no autopilot heartbeat yet"
+        self.uploaded: Trajectory | None = None
+        self.uploaded_source = ""
+        self.active: Trajectory | None = None
+        self.active_t0 = 0.0
+        self.hold_point = (0.0, 0.0, 0.0)
+        self.hold_yaw = 0.0
+        self.ground_z = 0.0
+        self.touchdown_since: float | None = None
+        self.landed = False
+        self.blind_since: float | None = None
+        self.kill_requested = False
+        self.armed_confirmed = False
+        self.armed_mode: int | None = None
+        self.disarm_pending = False
+        self.arming = False
+        self.stop_requested = False
+        self.exit_event = asyncio.Event()
+        self.last_state: VehicleState | None = None
+        self.statustexts: list[tuple[float, str]] = []
+        self.battery: dict[str, float] = {}
+        # timing
+        self.t0 = time.monotonic()
+        self.ticks = 0
+        self.overruns = 0
+        self.last_lateness_s = 0.0
+        self.last_compute_s = 0.0
+        self.max_lateness_s = 0.0
+        self.last_out: ControlOutput | None = None
+        self.last_pwm_sent: tuple[float, ...] = self.pwm_min
+        # log
+        self.logger: LogWriter | None = None
+        self.log_path: Path | None = None
+        self.events: list[dict[str, Any]] = []
+        self._last_link_log = 0.0
+        self._last_watchdog = 0.0
+        self._tasks: list[asyncio.Task[Any]] = []
+
+    # ---- events and transitions ------------------------------------------------------
+
+    def _t(self) -> float:
+        return time.monotonic() - self.t0
+
+    def event(self, kind: str, **fields: Any) -> None:
+        record = {"kind": kind, "t_s": round(self._t(), 4), **fields}
+        self.events.append(record)
+        del self.events[:-200]
+        log.info("%s", json.dumps(record))
+        if self.logger is not None:
+            self.logger.event(record)
+
+    def transition(self, new: State, reason: str) -> None:
+        if new == self.state:
+            return
+        old = self.state
+        self.state = new
+        self.state_reason = reason
+        self.event("transition", **{"from": old.value, "to": new.value, "reason": reason})
+        self.notifier.status(f"{new.value}: {reason}")
+
+    # ---- telemetry side-channels -----------------------------------------------------
+
+    def _on_message(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            self.statustexts.append((time.monotonic(), text))
+            del self.statustexts[:-STATUSTEXT_KEEP]
+            self.event("autopilot", text=text)
+        elif mtype == "SYS_STATUS":
+            self.battery = {
+                "voltage_v": msg.voltage_battery / 1000.0,
+                "current_a": msg.current_battery / 100.0,
+                "remaining_pct": float(msg.battery_remaining),
+            }
+
+    # ---- the loop --------------------------------------------------------------------
+
+    async def _control_loop(self) -> None:
+        period = self.period_s
+        deadline = time.monotonic() + period
+        while not self.exit_event.is_set():
+            remaining = deadline - time.monotonic()
+            if remaining > FINE_WAIT_S:
+                await asyncio.sleep(remaining - FINE_WAIT_S)
+            remaining = deadline - time.monotonic()
+            if remaining > 0:
+                time.sleep(remaining)
+            start = time.monotonic()
+            self.link.poll()
+            self._tick(start, start - deadline)
+            end = time.monotonic()
+            self.last_compute_s = end - start
+            deadline += period
+            if end > deadline:  # overran into the next period: skip, never burst
+                self.overruns += 1
+                deadline += math.ceil((end - deadline) / period) * period
+            if (
+                self.notifier.watchdog_s
+                and end - self._last_watchdog > self.notifier.watchdog_s / 2
+            ):
+                self.notifier.watchdog()  # from the loop itself: a stalled loop stops the pings
+                self._last_watchdog = end
+            if self.logger is not None and end - self._last_link_log > 1.0:
+                self._last_link_log = end
+                self.logger.json(KIND_LINK, self.link.health())
+                for line in self.logger.read_status():
+                    self.event("log", message=line)
+
+    def _telemetry(self, now: float) -> tuple[VehicleState | None, bool, str]:
+        att, pos = self.link.attitude, self.link.position
+        if att is None or pos is None:
+            return None, False, "no telemetry yet"
+        state = vehicle_state(att.value, pos.value)
+        fs = self.config.daemon.failsafe
+        att_age, pos_age = now - att.received_s, now - pos.received_s
+        if att_age > fs.telemetry_timeout_s or pos_age > fs.telemetry_timeout_s:
+            invalid = self.link.counters.invalid_telemetry
+            extra = f", {invalid} invalid messages dropped" if invalid else ""
+            return (
+                state,
+                False,
+                f"telemetry stale (attitude {att_age:.2f} s, position {pos_age:.2f} s old{extra})",
+            )
+        if True:  # a stream's rate is counted over the last second
+            for name in ("ATTITUDE", "LOCAL_POSITION_NED"):
+                rate = self.link.streams[name].rate_hz(now)
+                if rate < fs.telemetry_min_rate_hz:
+                    return (
+                        state,
+                        False,
+                        f"{name} at {rate:.0f} Hz, below {fs.telemetry_min_rate_hz:g} Hz",
+                    )
+        if not state.is_finite():
+            return state, False, "non-finite state"
+        return state, True, ""
+
+    def _tick(self, now: float, lateness_s: float) -> None:
+        self.ticks += 1
+        self.last_lateness_s = lateness_s
+        self.max_lateness_s = max(self.max_lateness_s, lateness_s)
+        state, fresh, why = self._telemetry(now)
+        if fresh:
+            self.last_state = state
+        hb = self.link.autopilot_heartbeat
+        hb_age = self.link.heartbeat_age_s()
+        ap_armed = hb is not None and bool(hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+        ap_mode = int(hb.value.custom_mode) if hb is not None else None
+        self._supervise(now, state, fresh, why, hb_age, ap_armed, ap_mode)
+        pwm_cmd, out = self._command(now, state, fresh)
+        pwm = self._gate(pwm_cmd, ap_armed)
+        self._send(pwm)
+        self.last_out = out
+        self.last_pwm_sent = pwm
+        if self.logger is not None:
+            self._record(now, lateness_s, state, out, pwm_cmd, pwm)
+
+    # ---- supervision: connection states and failsafes --------------------------------
+
+    def _supervise(
+        self,
+        now: float,
+        state: VehicleState | None,
+        fresh: bool,
+        why: str,
+        hb_age: float,
+        ap_armed: bool,
+        ap_mode: int | None,
+    ) -> None:
+        fs = self.config.daemon.failsafe
+        hb_ok = hb_age <= fs.heartbeat_timeout_s
+        if self.state not in ARMED_STATES:
+            if self.state == State.DISARMED and self.logger is not None:
+                self._close_log()
+            if self.arming:
+                return  # the arm handler owns the state until the autopilot answers
+            if not hb_ok:
+                self.not_ready_reason = "no autopilot heartbeat" + (
+                    f" for {hb_age:.1f} s" if math.isfinite(hb_age) else " yet"
+                )
+                self.transition(State.DISCONNECTED, self.not_ready_reason)
+            elif not fresh:
+                self.not_ready_reason = why
+                self.transition(State.CONNECTED, why)
+            elif ap_armed:
+                self.not_ready_reason = "autopilot is armed by someone else: disarm it first"
+                self.transition(State.CONNECTED, self.not_ready_reason)
+            else:
+                self.not_ready_reason = ""
+                self.transition(State.READY, "heartbeat and fresh telemetry")
+            return
+
+        if self.armed_confirmed and not ap_armed:
+            if self.disarm_pending or self.landed or self.state == State.ARMED:
+                self.transition(State.DISARMED, "autopilot disarmed")
+            else:
+                self.failsafe("cut", "autopilot disarmed under us")
+                self.transition(State.DISARMED, "autopilot disarmed")
+            self._reset_flight()
+            return
+        if not hb_ok:
+            self.failsafe(fs.on_heartbeat_loss, f"autopilot heartbeat lost ({hb_age:.1f} s)")
+        if self.armed_mode is not None and ap_mode is not None and ap_mode != self.armed_mode:
+            self.failsafe(
+                fs.on_autopilot_mode_change, f"autopilot mode changed {self.armed_mode} → {ap_mode}"
+            )
+            self.armed_mode = ap_mode  # report a further change again, not this one every tick
+        if not fresh:
+            self.failsafe(fs.on_telemetry_loss, why)
+        elif state is not None:
+            tilt = math.acos(
+                max(-1.0, min(1.0, math.cos(state.euler_rad[0]) * math.cos(state.euler_rad[1])))
+            )
+            if tilt > fs.tilt_max_rad:
+                self.failsafe(
+                    fs.on_tilt,
+                    f"tilt {math.degrees(tilt):.0f}° beyond {math.degrees(fs.tilt_max_rad):.0f}°",
+                )
+            lo, hi = self.limits.fence_min_m, self.limits.fence_max_m
+            for i, axis in enumerate("xyz"):
+                if not lo[i] <= state.pos_m[i] <= hi[i]:
+                    self.failsafe(
+                        self.config.daemon.failsafe.on_geofence,
+                        f"geofence: {axis} = {state.pos_m[i]:.2f} m outside [{lo[i]:g}, {hi[i]:g}]",
+                    )
+                    break
+        if (
+            self.state in (State.LANDING, State.FAILSAFE)
+            and self.active_t0
+            and self._landing_overdue(now)
+        ):
+            self.failsafe("cut", f"landing not complete after {fs.land_timeout_s:g} s")
+
+    def _landing_overdue(self, now: float) -> bool:
+        landing = self.state == State.LANDING or self.failsafe_action == "land"
+        return landing and now - self.active_t0 > self.config.daemon.failsafe.land_timeout_s
+
+    def failsafe(self, action: str, reason: str) -> None:
+        if self.state == State.ARMED or self.landed:
+            action = "cut"  # on the ground the only safe reaction is to stop
+        current = (
+            ACTION_RANK.get(self.failsafe_action or "", 0) if self.state == State.FAILSAFE else 0
+        )
+        if ACTION_RANK[action] <= current:
+            return
+        self.failsafe_action = action
+        self.failsafe_reason = reason
+        self.last_failsafe = {"reason": reason, "action": action, "t_s": round(self._t(), 3)}
+        self.event("failsafe", reason=reason, action=action)
+        self.transition(State.FAILSAFE, f"{reason}: {action}")
+        now = time.monotonic()
+        if action == "hold":
+            self._begin_hold(now)
+        elif action == "land":
+            self._begin_landing(now)
+        else:
+            self._request_disarm(force=True)
+
+    # ---- references ------------------------------------------------------------------
+
+    def _here(self) -> tuple[tuple[float, float, float], float]:
+        s = self.last_state
+        if s is None:
+            return (0.0, 0.0, 0.0), 0.0
+        return s.pos_m, s.euler_rad[2]
+
+    def _begin_hold(self, now: float) -> None:
+        self.hold_point, self.hold_yaw = self._here()
+        self.active = Hover(self.hold_point, self.hold_yaw)
+        self.active_t0 = now
+
+    def _begin_landing(self, now: float) -> None:
+        pos, yaw = self._here()
+        bottom = self.ground_z - LAND_BELOW_GROUND_M
+        drop = max(pos[2] - bottom, 0.01)
+        # Minimum-jerk peak speed is 1.875 × the mean: choose the duration for the descent speed.
+        duration = 1.875 * drop / self.config.daemon.flight.descent_speed_m_s
+        self.active = TrajectorySequence(
+            [
+                Segment(pos, (pos[0], pos[1], bottom), duration, yaw, yaw),
+                Hover((pos[0], pos[1], bottom), yaw),
+            ]
+        )
+        self.active_t0 = now
+        self.touchdown_since = None
+
+    def _reference_time(self, now: float) -> float:
+        return now - self.active_t0
+
+    # ---- commands to the motors ------------------------------------------------------
+
+    def _command(
+        self, now: float, state: VehicleState | None, fresh: bool
+    ) -> tuple[tuple[float, ...], ControlOutput | None]:
+        s = self.state
+        controlled = s in FLYING_STATES or (
+            s == State.FAILSAFE and self.failsafe_action in ("hold", "land")
+        )
+        if s == State.ARMED:
+            return self.pwm_idle, None
+        if not controlled or self.landed or self.kill_requested:
+            return self.pwm_min, None
+        if not fresh or state is None:
+            return self._blind(now), None
+        self.blind_since = None
+        assert self.active is not None
+        t = self._reference_time(now)
+        ref = self.active.sample(t)
+        out = self.controller.step(state, ref, self.period_s)
+        self._progress(now, t, state)
+        return out.pwm_us, out
+
+    def _blind(self, now: float) -> tuple[float, ...]:
+        """No usable telemetry: level thrust, no torque. Hold hovers, land sinks, then cut."""
+        if self.blind_since is None:
+            self.blind_since = now
+        if now - self.blind_since > BLIND_LIMIT_S or self.failsafe_action == "cut":
+            if self.failsafe_action != "cut":
+                self.failsafe("cut", f"no usable telemetry for {BLIND_LIMIT_S:g} s")
+            return self.pwm_min
+        fraction = BLIND_DESCENT_FRACTION if self.failsafe_action == "land" else 1.0
+        f = fraction * self.config.vehicle.weight_n / 4
+        return (self.mixer.pwm.thrust_to_pwm_us(f),) * 4
+
+    def _progress(self, now: float, t: float, state: VehicleState) -> None:
+        """Finish take-off, trajectory and landing when their time has come."""
+        assert self.active is not None
+        if self.state == State.TAKEOFF and t >= self.active.duration_s:
+            self.transition(State.HOLD, "take-off complete")
+            self._begin_hold(now)
+        elif self.state == State.TRACKING and t >= self.active.duration_s:
+            self.transition(State.HOLD, "trajectory complete")
+            self._begin_hold(now)
+        elif self.state == State.LANDING or self.failsafe_action == "land":
+            near = state.pos_m[2] - self.ground_z < TOUCHDOWN_HEIGHT_M
+            slow = abs(state.vel_m_s[2]) < TOUCHDOWN_SPEED_M_S
+            if near and slow:
+                if self.touchdown_since is None:
+                    self.touchdown_since = now
+                elif now - self.touchdown_since > TOUCHDOWN_HOLD_S:
+                    self.landed = True
+                    self.event("landed", z_m=round(state.pos_m[2], 3))
+                    self._request_disarm(force=False)
+            else:
+                self.touchdown_since = None
+
+    def _gate(self, pwm: tuple[float, ...], ap_armed: bool) -> tuple[float, ...]:
+        """The one place that decides what may reach the motors."""
+        if (
+            self.kill_requested
+            or not ap_armed
+            or not self.armed_confirmed
+            or self.state not in ARMED_STATES
+        ):
+            return self.pwm_min
+        lo, hi = self.config.vehicle.pwm_min_us, self.config.vehicle.pwm_max_us
+        if self.state == State.ARMED:
+            hi = self.config.daemon.flight.idle_pwm_us
+        return tuple(min(max(p, lo), hi) for p in pwm)
+
+    def _send(self, pwm: tuple[float, ...]) -> None:
+        if self.link.target_system is None:
+            return
+        for msg in self.profile.motor_messages(
+            pwm, self.link.target_system, self.link.target_component
+        ):
+            self.link.send(msg)
+
+    def _request_disarm(self, force: bool) -> None:
+        self.disarm_pending = True
+
+        async def go() -> None:
+            for _ in range(5):
+                try:
+                    result = await self.link.command(
+                        MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, timeout_s=0.5
+                    )
+                except TimeoutError:
+                    continue
+                if result == MAV.MAV_RESULT_ACCEPTED:
+                    return
+                force_now = True  # refused (e.g. "not landed"): the motors are stopped, insist
+                await self.link.command(
+                    MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force_now else 0
+                )
+                return
+
+        self._tasks.append(asyncio.ensure_future(go()))
+
+    def _reset_flight(self) -> None:
+        self.armed_confirmed = False
+        self.armed_mode = None
+        self.disarm_pending = False
+        self.landed = False
+        self.kill_requested = False
+        self.failsafe_action = None
+        self.failsafe_reason = None
+        self.active = None
+        self.blind_since = None
+        self.touchdown_since = None
+
+    # ---- the log ---------------------------------------------------------------------
+
+    def _open_log(self) -> str | None:
+        """Start this flight's MCAP; returns the reason when it cannot."""
+        try:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            probe = self.log_dir / ".quadctl-write-test"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as exc:
+            return f"log directory {self.log_dir} is not writable: {exc.strerror or exc}"
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        path = self.log_dir / f"flight-{stamp}-{os.getpid()}.mcap"
+        self.logger = LogWriter(path)
+        self.log_path = path
+        c = self.config
+        self.logger.metadata(
+            "quadctl",
+            {
+                "version": quadctl.__version__,
+                "config_source": c.source,
+                "rate_hz": str(c.loop.rate_hz),
+                "profile": self.profile.name,
+                "dry_run": str(self.dry_run),
+            },
+        )
+        self.logger.metadata("vehicle", {k: json.dumps(v) for k, v in asdict(c.vehicle).items()})
+        self.logger.metadata("gains", {k: json.dumps(v) for k, v in asdict(c.gains).items()})
+        with contextlib.suppress(OSError):
+            self.logger.attachment("config.yaml", "application/yaml", Path(c.source).read_text())
+        for record in self.events:  # what happened before the flight: connection, readiness
+            self.logger.event(record)
+        return None
+
+    def _close_log(self) -> None:
+        if self.logger is None:
+            return
+        logger, self.logger = self.logger, None
+        logger.event({"kind": "log", "t_s": round(self._t(), 4), "message": "log closed",
+                      "frames": logger.stats.frames, "dropped": logger.stats.dropped})  # fmt: skip
+        logger.close()
+        self.event(
+            "log",
+            message=f"closed {logger.path}",
+            frames=logger.stats.frames,
+            dropped=logger.stats.dropped,
+        )
+
+    def _record(
+        self,
+        now: float,
+        lateness_s: float,
+        state: VehicleState | None,
+        out: ControlOutput | None,
+        pwm_cmd: tuple[float, ...],
+        pwm_sent: tuple[float, ...],
+    ) -> None:
+        assert self.logger is not None
+        att, pos = self.link.attitude, self.link.position
+        nan3 = (math.nan,) * 3
+        s = state or VehicleState(nan3, nan3, nan3, nan3)
+        ref = self.active.sample(self._reference_time(now)) if self.active is not None else None
+        o = out
+        values: list[float] = [
+            now - self.t0, float(self.ticks), lateness_s, self.last_compute_s, float(self.overruns),
+            now - att.received_s if att else math.nan, now - pos.received_s if pos else math.nan,
+            float(STATE_INDEX[self.state]),
+            *s.pos_m, *s.vel_m_s, *s.euler_rad, *s.euler_rate_rad_s,
+            *(ref.pos_m if ref else nan3), *(ref.vel_m_s if ref else nan3),
+            *(ref.acc_m_s2 if ref else nan3),
+            ref.yaw_rad if ref else math.nan,
+            *(o.att_ref_rad if o else nan3), *(o.att_rate_ref_rad_s if o else nan3),
+            *(o.pos_err_m if o else nan3), *(o.vel_err_m_s if o else nan3),
+            *(o.att_err_rad if o else nan3), *(o.sliding_rad_s if o else nan3),
+            *(o.dist_pos_m_s2 if o else nan3), *(o.dist_att_rad_s2 if o else nan3),
+            o.thrust_cmd_n if o else math.nan, *(o.torque_cmd_n_m if o else nan3),
+            o.thrust_n if o else math.nan, *(o.torque_n_m if o else nan3),
+            *(o.motor_thrust_n if o else (math.nan,) * 4), *pwm_cmd, *pwm_sent,
+            1.0 if o else 0.0, 1.0 if o and o.saturation.any else 0.0,
+            float(o.saturation.motors_at_limit) if o else 0.0, 1.0 if o and o.tilt_clamped else 0.0,
+        ]  # fmt: skip
+        self.logger.tick(values, time.time_ns())
+
+    # ---- control socket --------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        s = self.last_state
+        return {
+            "ok": True,
+            "state": self.state.value,
+            "reason": self.state_reason,
+            "not_ready": self.not_ready_reason or None,
+            "failsafe": self.last_failsafe,
+            "position_m": list(s.pos_m) if s else None,
+            "euler_deg": [math.degrees(a) for a in s.euler_rad] if s else None,
+            "trajectory": {"source": self.uploaded_source, "duration_s": self.uploaded.duration_s}
+            if self.uploaded
+            else None,
+            "battery": self.battery or None,
+            "link": self.link.health(),
+            "loop": {
+                "rate_hz": 1 / self.period_s,
+                "ticks": self.ticks,
+                "overruns": self.overruns,
+                "last_lateness_ms": self.last_lateness_s * 1e3,
+                "max_lateness_ms": self.max_lateness_s * 1e3,
+                "last_compute_ms": self.last_compute_s * 1e3,
+            },
+            "pwm_us": list(self.last_pwm_sent),
+            "log": str(self.log_path) if self.log_path else None,
+            "dry_run": self.dry_run,
+        }
+
+    async def handle_request(self, req: dict[str, Any]) -> dict[str, Any]:
+        cmd = req["cmd"]
+        handler = getattr(self, f"_cmd_{cmd}", None)
+        if handler is None:
+            return {"ok": False, "error": f"unknown command {cmd!r}"}
+        try:
+            reply: dict[str, Any] = await handler(req)
+        except Exception as exc:  # a bug in a handler must not take the daemon down
+            log.exception("command %s failed", cmd)
+            reply = {"ok": False, "error": f"internal error: {exc}"}
+        if cmd != "status":
+            self.event("command", cmd=cmd, ok=reply.get("ok", False), error=reply.get("error"))
+        return reply
+
+    def _current(self) -> State:
+        """The state now (after an await, when a handler's earlier check may be stale)."""
+        return self.state
+
+    @staticmethod
+    def _refuse(text: str) -> dict[str, Any]:
+        return {"ok": False, "error": text}
+
+    async def _cmd_status(self, req: dict[str, Any]) -> dict[str, Any]:
+        return self.status()
+
+    async def _cmd_arm(self, req: dict[str, Any]) -> dict[str, Any]:
+        if self.state != State.READY:
+            why = f": {self.not_ready_reason}" if self.not_ready_reason else ""
+            return self._refuse(f"cannot arm in state {self.state.value}{why}")
+        if self.stop_requested:
+            return self._refuse("daemon is stopping")
+        problem = self._open_log()
+        if problem is not None:
+            if self.config.daemon.log_required:
+                return self._refuse(f"{problem} (log_required is true)")
+            self.event("log", message=f"flying without a log: {problem}")
+        t_ask = time.monotonic()
+        self.arming = True
+        try:
+            return await self._arm(t_ask)
+        finally:
+            self.arming = False
+
+    async def _arm(self, t_ask: float) -> dict[str, Any]:
+        try:
+            result = await self.link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        except TimeoutError:
+            self._close_log()
+            return self._refuse("autopilot did not answer the arm command")
+        if result != MAV.MAV_RESULT_ACCEPTED:
+            self._close_log()
+            texts = [t for ts, t in self.statustexts if ts >= t_ask - 0.1]
+            detail = f": {texts[-1]}" if texts else ""
+            return self._refuse(f"autopilot refused to arm (MAV_RESULT {result}){detail}")
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            hb = self.link.autopilot_heartbeat
+            if (
+                hb is not None
+                and hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
+                and hb.received_s > t_ask
+            ):
+                break
+            await asyncio.sleep(0.02)
+        else:
+            self._close_log()
+            return self._refuse(
+                "autopilot acknowledged arming but its heartbeat does not show armed"
+            )
+        _, fresh, why = self._telemetry(time.monotonic())
+        if not fresh:  # readiness lapsed while the autopilot was arming: undo it
+            self._close_log()
+            self._request_disarm(force=False)
+            return self._refuse(f"not ready any more ({why}); disarming")
+        hb = self.link.autopilot_heartbeat
+        assert hb is not None
+        self.armed_mode = int(hb.value.custom_mode)
+        self.armed_confirmed = True
+        self.transition(State.ARMED, "armed by request")
+        return {"ok": True, "state": self.state.value, "log": str(self.log_path)}
+
+    async def _cmd_disarm(self, req: dict[str, Any]) -> dict[str, Any]:
+        if self.state not in ARMED_STATES:
+            return {"ok": True, "state": self.state.value}
+        if self.state != State.ARMED and not self.landed and self.failsafe_action != "cut":
+            return self._refuse(
+                f"vehicle is flying ({self.state.value}): use land, or kill in an emergency"
+            )
+        self.kill_requested = True  # motors to minimum before the autopilot disarms
+        self._request_disarm(force=False)
+        return {"ok": True, "state": self.state.value}
+
+    async def _cmd_takeoff(self, req: dict[str, Any]) -> dict[str, Any]:
+        if self.state != State.ARMED:
+            return self._refuse(f"take-off needs state armed, not {self.state.value}")
+        alt = req.get("alt_m", self.config.daemon.flight.takeoff_alt_m)
+        if (
+            isinstance(alt, bool)
+            or not isinstance(alt, int | float)
+            or not math.isfinite(alt)
+            or alt <= 0
+        ):
+            return self._refuse(f"alt_m must be a positive number, got {alt!r}")
+        state = self.last_state
+        if state is None:
+            return self._refuse("no telemetry")
+        top_z = state.pos_m[2] + float(alt)
+        if not self.limits.fence_min_m[2] <= top_z <= self.limits.fence_max_m[2]:
+            return self._refuse(f"take-off to z = {top_z:.2f} m would leave the geofence")
+        self.ground_z = state.pos_m[2]
+        duration = max(1.0, 1.875 * float(alt) / self.config.daemon.flight.climb_speed_m_s)
+        now = time.monotonic()
+        self.active = takeoff(state.pos_m, float(alt), duration, state.euler_rad[2])
+        self.active_t0 = now
+        # The vehicle rests on the ground: the observer starts as if the motors carried the weight
+        # (ground reaction and thrust together do), so d̂ starts at zero.
+        self.controller.reset(state, thrust_n=self.config.vehicle.weight_n)
+        self.transition(State.TAKEOFF, f"take-off to {float(alt):g} m")
+        return {"ok": True, "state": self.state.value, "duration_s": duration}
+
+    async def _cmd_upload(self, req: dict[str, Any]) -> dict[str, Any]:
+        source = str(req.get("source", "upload"))
+        if "trajectory" not in req:
+            return self._refuse('upload needs a "trajectory" (YAML text or mapping)')
+        if self.state == State.TRACKING:
+            return self._refuse("cannot replace the trajectory being flown: hold first")
+        try:
+            traj = trajectory_from_any(req["trajectory"], source)
+            await validate_async(traj, self.limits, source)
+        except TrajectoryError as exc:
+            return self._refuse(str(exc))
+        if self._current() == State.TRACKING:  # started while we were checking
+            return self._refuse("cannot replace the trajectory being flown: hold first")
+        self.uploaded = traj
+        self.uploaded_source = source
+        return {"ok": True, "duration_s": traj.duration_s}
+
+    async def _cmd_start(self, req: dict[str, Any]) -> dict[str, Any]:
+        if self.state != State.HOLD:
+            return self._refuse(f"start needs state hold (after take-off), not {self.state.value}")
+        if self.uploaded is None:
+            return self._refuse("no trajectory uploaded")
+        here, yaw = self._here()
+        first = self.uploaded.sample(0.0)
+        dist = math.dist(here, first.pos_m)
+        # A gentle transfer: peak speed a quarter of the limit (min-jerk peaks at 1.875× the mean).
+        duration = max(2.0, 1.875 * dist / (0.25 * self.config.daemon.flight.max_speed_m_s))
+        transfer = Segment(here, first.pos_m, duration, yaw, first.yaw_rad)
+        try:  # the uploaded part was checked at upload; the transfer is new
+            await validate_async(transfer, self.limits, "transfer to the trajectory's start")
+        except TrajectoryError as exc:
+            return self._refuse(str(exc))
+        if self._current() != State.HOLD:
+            return self._refuse(f"state changed to {self.state.value} during the check")
+        plan = TrajectorySequence([transfer, self.uploaded])
+        self.active = plan
+        self.active_t0 = time.monotonic()
+        self.transition(State.TRACKING, f"start {self.uploaded_source} ({duration:.1f} s transfer)")
+        return {
+            "ok": True,
+            "state": self.state.value,
+            "transfer_s": duration,
+            "duration_s": plan.duration_s,
+        }
+
+    async def _cmd_hold(self, req: dict[str, Any]) -> dict[str, Any]:
+        if self.state not in (State.TAKEOFF, State.TRACKING, State.LANDING, State.HOLD):
+            return self._refuse(f"hold needs a flying state, not {self.state.value}")
+        self._begin_hold(time.monotonic())
+        self.transition(State.HOLD, "hold by request")
+        return {"ok": True, "state": self.state.value}
+
+    async def _cmd_land(self, req: dict[str, Any]) -> dict[str, Any]:
+        allowed = self.state in FLYING_STATES or (
+            self.state == State.FAILSAFE and self.failsafe_action == "hold"
+        )
+        if self.state == State.LANDING or (
+            self.state == State.FAILSAFE and self.failsafe_action == "land"
+        ):
+            return {"ok": True, "state": self.state.value}
+        if not allowed:
+            return self._refuse(f"land needs a flying state, not {self.state.value}")
+        self._begin_landing(time.monotonic())
+        if self.state == State.FAILSAFE:
+            self.failsafe_action = "land"
+            self.event("failsafe", reason="land by request", action="land")
+        else:
+            self.transition(State.LANDING, "land by request")
+        return {"ok": True, "state": self.state.value}
+
+    async def _cmd_kill(self, req: dict[str, Any]) -> dict[str, Any]:
+        self.kill_requested = True  # the very next tick sends the minimum
+        if self.state in ARMED_STATES:
+            self.failsafe("cut", "kill requested")
+        return {"ok": True, "state": self.state.value}
+
+    # ---- lifecycle -------------------------------------------------------------------
+
+    def request_stop(self, signame: str) -> None:
+        """SIGTERM/SIGINT: land (or the configured action) if flying, then exit."""
+        if self.stop_requested:
+            return
+        self.stop_requested = True
+        self.event("stop", signal=signame)
+        self.notifier.stopping()
+        if self.state in FLYING_STATES or self.state == State.FAILSAFE:
+            self.failsafe(
+                self.config.daemon.failsafe.on_stop_request, f"stop requested ({signame})"
+            )
+        elif self.state == State.ARMED:
+            self.failsafe("cut", f"stop requested ({signame})")
+
+    async def _stopper(self) -> None:
+        """Exit once a stop was asked and the motors are safe (disarmed) or time ran out."""
+        fs = self.config.daemon.failsafe
+        while True:
+            await asyncio.sleep(0.05)
+            if not self.stop_requested:
+                continue
+            started = time.monotonic()
+            while (
+                self.state in ARMED_STATES and time.monotonic() - started < fs.land_timeout_s + 5.0
+            ):
+                await asyncio.sleep(0.05)
+            # a few more ticks of minimum PWM, so the last thing the autopilot heard is a stop
+            await asyncio.sleep(5 * self.period_s)
+            self.exit_event.set()
+            return
+
+    async def run(self) -> None:
+        await self.server.start()
+        await self.link.start()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self.request_stop, sig.name)
+        self.event(
+            "started",
+            version=quadctl.__version__,
+            link=str(self.link.endpoint),
+            socket=str(self.server.path),
+            profile=self.profile.name,
+            dry_run=self.dry_run,
+        )
+        self.notifier.ready(f"{self.state.value}: {self.state_reason}")
+        # Everything allocated so far lives as long as the daemon: keep the collector from
+        # rescanning it (a full collection of it would cost milliseconds in some tick).
+        gc.collect()
+        gc.freeze()
+        control = asyncio.create_task(self._control_loop(), name="control loop")
+        stopper = asyncio.create_task(self._stopper(), name="stopper")
+        try:
+            await self.exit_event.wait()
+        finally:
+            control.cancel()
+            stopper.cancel()
+            for t in (control, stopper, *self._tasks):
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await t
+            # the last word to the motors is the minimum
+            for _ in range(3):
+                self._send(self.pwm_min)
+            self._close_log()
+            await self.link.close()
+            await self.server.close()
+            self.event("exited")

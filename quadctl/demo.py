@@ -1,0 +1,149 @@
+"""`quadctl demo`: the simulated peer and the daemon as separate processes on loopback UDP,
+driven through the control socket like an operator would: upload the paper's circle,
+arm, take off, fly it under the paper's gust, land, disarm; then the summary from the MCAP."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from quadctl.control_socket import request_sync
+from quadctl.recorder import read_log
+from quadctl.summary import format_summary, summarize
+
+TRAJECTORY = (
+    Path(__file__).resolve().parent.parent / "config" / "trajectories" / "paper_circle.yaml"
+)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class DemoError(RuntimeError):
+    pass
+
+
+def _call(sock: Path, payload: dict[str, Any]) -> dict[str, Any]:
+    reply = request_sync(sock, payload, timeout_s=10.0)
+    if not reply.get("ok"):
+        raise DemoError(f"{payload['cmd']}: {reply.get('error')}")
+    return reply
+
+
+def _wait_state(sock: Path, states: set[str], timeout_s: float) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    last: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError, ConnectionError, TimeoutError):
+            last = request_sync(sock, {"cmd": "status"}, timeout_s=2.0)
+            if last.get("state") in states:
+                return last
+        time.sleep(0.1)
+    raise DemoError(
+        f"timed out waiting for {sorted(states)}; "
+        f"last status: {last.get('state')} ({last.get('reason')})"
+    )
+
+
+def _arm(sock: Path, patience_s: float = 15.0) -> str:
+    """Arm, retrying while the autopilot's pre-arm checks still fail (its EKF settling)."""
+    deadline = time.monotonic() + patience_s
+    while True:
+        reply = request_sync(sock, {"cmd": "arm"}, timeout_s=10.0)
+        if reply.get("ok"):
+            return str(reply["log"])
+        error = str(reply.get("error"))
+        if "PreArm" not in error or time.monotonic() > deadline:
+            raise DemoError(f"arm: {error}")
+        print(f"waiting for the autopilot: {error}")
+        time.sleep(1.0)
+        _wait_state(sock, {"ready"}, 10.0)
+
+
+def _stop(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def run_demo(config: Path, out: Path, duration_s: float = 40.0) -> int:
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    port = _free_port()
+    tmp = Path(tempfile.mkdtemp(prefix="quadctl-demo-"))
+    sock = tmp / "control.sock"
+    py = [sys.executable, "-m", "quadctl.cli"]
+    sim_err = (out / "sim.log").open("wb")
+    daemon_err = (out / "daemon.log").open("wb")
+    sim = subprocess.Popen(
+        [*py, "sim", "--config", str(config), "--listen", f"udpin:127.0.0.1:{port}",
+         "--gust", "paper"],
+        stderr=sim_err, stdout=subprocess.DEVNULL,
+    )  # fmt: skip
+    daemon = subprocess.Popen(
+        [*py, "run", "--config", str(config), "--link", f"udpout:127.0.0.1:{port}",
+         "--socket", str(sock), "--socket-group", "none", "--log-dir", str(logs)],
+        stderr=daemon_err, stdout=subprocess.DEVNULL,
+    )  # fmt: skip
+    log_path: str | None = None
+    try:
+        print(f"sim on udp {port}, daemon socket {sock}; logs in {out}")
+        _wait_state(sock, {"ready"}, 20.0)
+        doc = yaml.safe_load(TRAJECTORY.read_text())
+        doc["trajectory"]["duration_s"] = duration_s
+        _call(sock, {"cmd": "upload", "trajectory": doc, "source": TRAJECTORY.name})
+        log_path = _arm(sock)
+        print("armed; taking off to 1 m")
+        _call(sock, {"cmd": "takeoff", "alt_m": 1.0})
+        _wait_state(sock, {"hold"}, 15.0)
+        start = _call(sock, {"cmd": "start"})
+        print(
+            f"tracking the paper's circle for {start['duration_s']:.0f} s "
+            f"(incl. {start['transfer_s']:.1f} s transfer) under the gust"
+        )
+        _wait_state(sock, {"hold"}, start["duration_s"] + 10.0)
+        print("landing")
+        _call(sock, {"cmd": "land"})
+        _wait_state(sock, {"disarmed", "ready", "connected"}, 30.0)
+        print("landed and disarmed")
+    except KeyboardInterrupt:
+        print("interrupted: stopping the daemon (it lands or stops the motors first)")
+    except DemoError as exc:
+        print(f"demo failed: {exc}", file=sys.stderr)
+        with contextlib.suppress(Exception):
+            request_sync(sock, {"cmd": "kill"})
+        _stop(daemon, 30.0)
+        _stop(sim, 5.0)
+        return 1
+    finally:
+        _stop(daemon, 40.0)
+        _stop(sim, 5.0)
+        sim_err.close()
+        daemon_err.close()
+    if log_path is None:
+        return 1
+    flight = read_log(log_path)
+    summary = summarize(flight)
+    print(f"log: {log_path} ({'complete' if flight.complete else 'cut short'})")
+    print(format_summary(summary))
+    with contextlib.suppress(RuntimeError):
+        from quadctl.plotting import flight_figure
+
+        print(f"figure: {flight_figure(flight, out / 'demo_flight.png')}")
+    return 0

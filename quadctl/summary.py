@@ -1,0 +1,124 @@
+"""Flight summaries computed from a FlightLog alone (what the demo and replay print)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from quadctl.recorder import FlightLog
+
+STATE_NAMES = [
+    "disconnected",
+    "connected",
+    "ready",
+    "armed",
+    "takeoff",
+    "tracking",
+    "hold",
+    "landing",
+    "failsafe",
+    "disarmed",
+]  # fmt: skip  (the order of daemon.State)
+TRACKING = STATE_NAMES.index("tracking")
+
+
+@dataclass(frozen=True)
+class Summary:
+    duration_s: float
+    ticks: int
+    rate_hz: float
+    lateness_median_ms: float
+    lateness_p99_ms: float
+    overruns: int
+    telemetry_age_p99_ms: float
+    tracking_s: float
+    rms_err_m: float
+    max_err_m: float
+    rms_err_axis_m: tuple[float, float, float]
+    pwm_min_us: float
+    pwm_max_us: float
+    saturated_fraction: float
+    transitions: list[dict[str, Any]]
+    failsafes: list[dict[str, Any]]
+
+
+def _arr(rows: list[dict[str, Any]], key: str) -> np.ndarray:
+    return np.array([r[key] for r in rows], dtype=float)
+
+
+def summarize(log: FlightLog, skip_tracking_s: float = 10.0) -> Summary:
+    timing = log.topic("/timing")
+    state = log.topic("/state")
+    ref = log.topic("/reference")
+    motors = log.topic("/motors")
+    events = log.topic("/events")
+    n = min(len(timing), len(state), len(ref), len(motors))
+    if n == 0:
+        raise ValueError(f"{log.path}: no ticks in the log")
+    t = _arr(timing[:n], "t_s")
+    lateness = _arr(timing[:n], "lateness_s") * 1e3
+    age = np.maximum(_arr(timing[:n], "att_age_s"), _arr(timing[:n], "pos_age_s")) * 1e3
+    st = _arr(timing[:n], "state").astype(int)
+    tracking = np.flatnonzero(st == TRACKING)
+    sel = np.zeros(n, dtype=bool)
+    tracking_s = 0.0
+    if tracking.size:
+        t_start = t[tracking[0]]
+        tracking_s = float(t[tracking[-1]] - t_start)
+        sel[tracking] = t[tracking] >= t_start + skip_tracking_s
+    pos = np.array([r["pos_m"] for r in state[:n]], dtype=float)
+    pos_ref = np.array([r["pos_m"] for r in ref[:n]], dtype=float)
+    err = pos_ref[sel] - pos[sel]
+    dist = np.linalg.norm(err, axis=1) if err.size else np.array([math.nan])
+    pwm = np.array([r["pwm_sent_us"] for r in motors[:n]], dtype=float)
+    controlled = _arr(motors[:n], "controlled") > 0
+    saturated = _arr(motors[:n], "saturated") > 0
+    duration = float(t[-1] - t[0]) if n > 1 else 0.0
+    finite_age = age[np.isfinite(age)]
+    return Summary(
+        duration_s=duration,
+        ticks=n,
+        rate_hz=(n - 1) / duration if duration > 0 else math.nan,
+        lateness_median_ms=float(np.median(lateness)),
+        lateness_p99_ms=float(np.percentile(lateness, 99)),
+        overruns=int(_arr(timing[:n], "overruns")[-1]),
+        telemetry_age_p99_ms=float(np.percentile(finite_age, 99)) if finite_age.size else math.nan,
+        tracking_s=tracking_s,
+        rms_err_m=float(np.sqrt(np.mean(dist**2))),
+        max_err_m=float(np.max(dist)),
+        rms_err_axis_m=tuple(float(v) for v in np.sqrt(np.mean(err**2, axis=0)))
+        if err.size
+        else (math.nan,) * 3,  # type: ignore[arg-type]
+        pwm_min_us=float(pwm.min()),
+        pwm_max_us=float(pwm.max()),
+        saturated_fraction=float(saturated[controlled].mean()) if controlled.any() else 0.0,
+        transitions=[e for e in events if e.get("kind") == "transition"],
+        failsafes=[e for e in events if e.get("kind") == "failsafe"],
+    )
+
+
+def format_summary(s: Summary) -> str:
+    lines = [
+        f"flight: {s.duration_s:.1f} s, {s.ticks} ticks ({s.rate_hz:.1f} Hz achieved), "
+        f"{s.overruns} overruns",
+        f"tick start lateness: median {s.lateness_median_ms:.3f} ms, "
+        f"p99 {s.lateness_p99_ms:.3f} ms; "
+        f"telemetry age p99 {s.telemetry_age_p99_ms:.1f} ms",
+        f"tracking ({s.tracking_s:.1f} s, first 10 s skipped): RMS {100 * s.rms_err_m:.2f} cm, "
+        f"max {100 * s.max_err_m:.2f} cm; per axis "
+        + " / ".join(f"{100 * v:.2f}" for v in s.rms_err_axis_m)
+        + " cm",
+        f"PWM sent {s.pwm_min_us:.0f} .. {s.pwm_max_us:.0f} us; mixer saturated on "
+        f"{100 * s.saturated_fraction:.1f} % of controlled ticks",
+        "transitions: " + ", ".join(f"{e['from']}→{e['to']}" for e in s.transitions),
+        "failsafes: "
+        + (
+            "none"
+            if not s.failsafes
+            else "; ".join(f"{e['reason']} ({e['action']})" for e in s.failsafes)
+        ),
+    ]
+    return "\n".join(lines)
