@@ -226,6 +226,11 @@ def writer_main(path: str) -> int:
 
     status = sys.stdout
     stdin = sys.stdin.buffer
+    # Under systemd the daemon runs SCHED_FIFO and we inherit it; a FIFO writer busy
+    # compressing would keep the control loop off the CPU. Drop back to normal scheduling.
+    with contextlib.suppress(AttributeError, OSError):
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     try:
         out = open(path, "wb")  # noqa: SIM115 - closed below, after finish()
         writer = Writer(out, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)

@@ -52,7 +52,7 @@ def test_mavproxy_sees_heartbeat_and_lists_parameters(tmp_path: Path) -> None:
             proc.wait()
     out = "\n".join(lines)
     assert "Detected vehicle 1:1" in out, out
-    assert "Received 12 parameters" in out, out
+    assert "Received 17 parameters" in out, out
     params = dict(
         ln.split()[:2] for ln in (tmp_path / "mav.parm").read_text().splitlines() if ln.strip()
     )

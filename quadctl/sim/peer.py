@@ -155,6 +155,7 @@ class SimulatedAutopilot:
             "SIM_NAN_ATT": 0.0,  # 1: send NaN roll in every ATTITUDE
             "SIM_HB_OFF": 0.0,  # 1: stop heartbeats
             "SIM_DISARM": 0.0,  # write 1: the autopilot disarms on its own at once
+            "SIM_POS_OFS_X": 0.0,  # m added to the reported x (an EKF position jump)
         }
         self.wind = Wind((0.0, 0.0, 0.0), config.sim.drag_n_per_m_s, config.vehicle.mass_kg)
         self._apply_wind()
@@ -341,6 +342,8 @@ class SimulatedAutopilot:
             if o.noise_pos_m > 0:
                 pos = tuple(p + o.noise_pos_m * self.rng.standard_normal() for p in pos)  # type: ignore[assignment]
                 vel = tuple(v + 2 * o.noise_pos_m * self.rng.standard_normal() for v in vel)  # type: ignore[assignment]
+            if self.params["SIM_POS_OFS_X"] != 0:
+                pos = (pos[0] + self.params["SIM_POS_OFS_X"], pos[1], pos[2])
             f = position_fields(pos, vel)
             return MAV.MAVLink_local_position_ned_message(
                 self._time_boot_ms(), f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"]

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Install quadctl as a systemd service on the companion computer (Debian/Ubuntu, armhf/aarch64).
+#   sudo scripts/install-companion.sh            # from a checkout of this repository
+# Creates the quadctl system user, a virtual environment in /opt/quadctl/venv, the config in
+# /etc/quadctl/quadctl.yaml (kept if it exists), and the unit; enables it without starting.
+set -euo pipefail
+[ "$(id -u)" -eq 0 ] || { echo "run as root (sudo)" >&2; exit 1; }
+src="$(cd "$(dirname "$0")/.." && pwd)"
+prefix=/opt/quadctl
+
+apt-get install -y python3-venv python3-dev >/dev/null
+getent group quadctl >/dev/null || groupadd --system quadctl
+id quadctl >/dev/null 2>&1 || useradd --system --gid quadctl --groups dialout \
+    --home-dir /nonexistent --shell /usr/sbin/nologin quadctl
+
+install -d -m 0755 "$prefix"
+python3 -m venv "$prefix/venv"
+"$prefix/venv/bin/pip" install --quiet --upgrade pip
+"$prefix/venv/bin/pip" install --quiet "$src"
+install -m 0644 "$src/README.md" "$prefix/README.md"
+
+install -d -m 0750 -g quadctl /etc/quadctl
+if [ ! -e /etc/quadctl/quadctl.yaml ]; then
+    install -m 0640 -g quadctl "$src/config/s500.yaml" /etc/quadctl/quadctl.yaml
+    echo "installed /etc/quadctl/quadctl.yaml: edit daemon.link.url (e.g. serial:/dev/ttySAC0:921600)"
+fi
+"$prefix/venv/bin/quadctl" check-config /etc/quadctl/quadctl.yaml
+
+install -m 0644 "$src/systemd/quadctl.service" /etc/systemd/system/quadctl.service
+systemd-analyze verify /etc/systemd/system/quadctl.service
+systemctl daemon-reload
+systemctl enable quadctl.service
+echo "enabled quadctl.service; start it with: systemctl start quadctl"
+echo "operators need the quadctl group for the control socket: usermod -aG quadctl USER"

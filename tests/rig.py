@@ -1,0 +1,153 @@
+"""A flight rig for end-to-end tests: the simulated peer and the daemon as real processes.
+
+The sim listens on two UDP ports: one for the daemon, one for a "ground station"
+(pymavlink's mavutil) that injects faults through the sim's SIM_* parameters.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pymavlink import mavutil
+
+from quadctl.control_socket import request_sync
+from tests.conftest import DEFAULT_CONFIG
+from tests.simproc import free_udp_port
+
+MAV = mavutil.mavlink
+
+
+@dataclass
+class Rig:
+    sim: subprocess.Popen[bytes]
+    daemon: subprocess.Popen[bytes]
+    socket: Path
+    log_dir: Path
+    gcs_port: int
+    tmp: Path
+    _gcs: Any = None
+
+    def call(self, cmd: str, **args: Any) -> dict[str, Any]:
+        return request_sync(self.socket, {"cmd": cmd, **args}, timeout_s=10.0)
+
+    def ok(self, cmd: str, **args: Any) -> dict[str, Any]:
+        reply = self.call(cmd, **args)
+        assert reply.get("ok"), f"{cmd}: {reply}"
+        return reply
+
+    def wait_state(self, states: set[str], timeout_s: float) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        last: dict[str, Any] = {}
+        while time.monotonic() < deadline:
+            with contextlib.suppress(OSError, ConnectionError, TimeoutError):
+                last = self.call("status")
+                if last.get("state") in states:
+                    return last
+            time.sleep(0.05)
+        raise AssertionError(f"state not in {states} after {timeout_s} s; last: {last}")
+
+    @property
+    def gcs(self) -> Any:
+        if self._gcs is None:
+            m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.gcs_port}", source_system=250)
+            m.mav.heartbeat_send(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            assert m.wait_heartbeat(timeout=5) is not None
+            self._gcs = m
+        return self._gcs
+
+    def set_sim_param(self, name: str, value: float) -> float:
+        """Set a sim parameter; returns the wall time (time.time) when the sim confirmed it."""
+        m = self.gcs
+        m.mav.param_set_send(1, 1, name.encode(), value, MAV.MAV_PARAM_TYPE_REAL32)
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline:
+            msg = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+            if msg is not None and msg.param_id == name:
+                return time.time()
+        raise AssertionError(f"sim did not confirm {name}")
+
+    def fly_to_hold(self, alt_m: float = 1.0) -> str:
+        """Arm (retrying while the sim's EKF settles), take off, wait for hold; returns the log."""
+        self.wait_state({"ready"}, 20.0)
+        deadline = time.monotonic() + 10
+        while True:
+            reply = self.call("arm")
+            if reply.get("ok"):
+                break
+            assert "PreArm" in str(reply.get("error")) and time.monotonic() < deadline, reply
+            time.sleep(0.5)
+            self.wait_state({"ready"}, 10.0)
+        self.ok("takeoff", alt_m=alt_m)
+        self.wait_state({"hold"}, 15.0)
+        return str(reply["log"])
+
+    def upload(self, path_or_doc: Path | dict[str, Any], source: str = "test") -> dict[str, Any]:
+        doc = (
+            yaml.safe_load(path_or_doc.read_text())
+            if isinstance(path_or_doc, Path)
+            else path_or_doc
+        )
+        return self.call("upload", trajectory=doc, source=source)
+
+
+def write_config(tmp: Path, **daemon_overrides: Any) -> Path:
+    """The default config with some daemon keys replaced (``failsafe__on_tilt="land"``)."""
+    data = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    for key, value in daemon_overrides.items():
+        node = data["daemon"]
+        parts = key.split("__")
+        for p in parts[:-1]:
+            node = node[p]
+        node[parts[-1]] = value
+    path = tmp / "config.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@contextlib.contextmanager
+def rig(
+    tmp: Path, *sim_args: str, config: Path | None = None, daemon_args: tuple[str, ...] = ()
+) -> Iterator[Rig]:
+    port, gcs_port = free_udp_port(), free_udp_port()
+    sock = tmp / "run" / "control.sock"
+    log_dir = tmp / "logs"
+    cfg = config or DEFAULT_CONFIG
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    py = [sys.executable, "-m", "quadctl.cli"]
+    sim = subprocess.Popen(
+        [*py, "sim", "--config", str(cfg), "--listen", f"udpin:127.0.0.1:{port}",
+         "--listen", f"udpin:127.0.0.1:{gcs_port}", "--ekf-settle", "0.5", *sim_args],
+        stdout=subprocess.DEVNULL, stderr=(tmp / "sim.log").open("wb"), env=env,
+    )  # fmt: skip
+    daemon = subprocess.Popen(
+        [*py, "run", "--config", str(cfg), "--link", f"udpout:127.0.0.1:{port}",
+         "--socket", str(sock), "--socket-group", "none", "--log-dir", str(log_dir), *daemon_args],
+        stdout=subprocess.DEVNULL, stderr=(tmp / "daemon.log").open("wb"), env=env,
+    )  # fmt: skip
+    r = Rig(sim, daemon, sock, log_dir, gcs_port, tmp)
+    try:
+        deadline = time.monotonic() + 15
+        while not sock.exists() and time.monotonic() < deadline:
+            assert daemon.poll() is None, (tmp / "daemon.log").read_text()
+            time.sleep(0.05)
+        yield r
+    finally:
+        for proc in (daemon, sim):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in (daemon, sim):
+            try:
+                proc.wait(40)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()

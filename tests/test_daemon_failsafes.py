@@ -1,0 +1,168 @@
+"""Failsafes, each from a real fault injected at the simulated peer or the socket."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadctl.recorder import read_log
+from tests.rig import rig, write_config
+
+MIN_PWM = 1000.0
+
+
+def _events(log: Any, kind: str) -> list[tuple[int, dict[str, Any]]]:
+    return [(t, e) for t, e in log.messages.get("/events", []) if e.get("kind") == kind]
+
+
+def _ticks(log: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(log_time_ns, pwm_sent) per tick."""
+    motors = log.messages["/motors"]
+    return np.array([t for t, _ in motors]), np.array([m["pwm_sent_us"] for _, m in motors])
+
+
+def test_telemetry_loss_lands_within_the_limit(tmp_path: Path) -> None:
+    with rig(tmp_path) as r:
+        log_path = r.fly_to_hold()
+        t_fault = r.set_sim_param("SIM_TELEM_OFF", 1)
+        time.sleep(1.0)
+        status = r.call("status")
+        assert status["state"] == "failsafe" and status["failsafe"]["action"] == "land"
+        r.set_sim_param("SIM_TELEM_OFF", 0)  # telemetry back: the landing goes on under control
+        r.wait_state({"disarmed", "ready"}, 30)
+    log = read_log(log_path)
+    (t_ns, fs), *_ = _events(log, "failsafe")
+    assert fs["reason"].startswith("telemetry stale") and fs["action"] == "land"
+    # Detected within the 100 ms limit plus the loop's and the link's own latency (~20 ms).
+    assert 0.0 < t_ns / 1e9 - t_fault < 0.1 + 0.05, t_ns / 1e9 - t_fault
+    assert _events(log, "landed"), "the landing finished under control once telemetry returned"
+
+
+def test_peer_disarming_mid_flight_cuts_the_motors(tmp_path: Path) -> None:
+    with rig(tmp_path) as r:
+        log_path = r.fly_to_hold()
+        r.set_sim_param("SIM_DISARM", 1)
+        r.wait_state({"disarmed", "ready"}, 5)
+    log = read_log(log_path)
+    (t_ns, fs), *_ = _events(log, "failsafe")
+    assert fs == {**fs, "reason": "autopilot disarmed under us", "action": "cut"}
+    times, pwm = _ticks(log)
+    assert np.all(pwm[times >= t_ns] == MIN_PWM)
+
+
+def test_nan_in_telemetry_is_dropped_and_triggers_the_failsafe(tmp_path: Path) -> None:
+    with rig(tmp_path) as r:
+        log_path = r.fly_to_hold()
+        r.set_sim_param("SIM_NAN_ATT", 1)
+        time.sleep(0.6)
+        status = r.call("status")
+        assert status["link"]["counters"]["invalid_telemetry"] > 50
+        assert status["state"] == "failsafe"
+        r.set_sim_param("SIM_NAN_ATT", 0)
+        r.wait_state({"disarmed", "ready"}, 30)
+    log = read_log(log_path)
+    (_, fs), *_ = _events(log, "failsafe")
+    assert "invalid messages dropped" in fs["reason"] and fs["action"] == "land"
+    state = np.array([s["euler_rad"] for s in log.topic("/state")], dtype=float)
+    assert np.all(np.isfinite(state[~np.isnan(state).all(axis=1)]))  # no NaN ever reached the state
+
+
+def test_geofence_breach_lands(tmp_path: Path) -> None:
+    with rig(tmp_path) as r:
+        log_path = r.fly_to_hold()
+        r.set_sim_param("SIM_POS_OFS_X", 5.0)  # an EKF jump: the vehicle now reports x = 5 m
+        r.wait_state({"disarmed", "ready"}, 30)
+    log = read_log(log_path)
+    (_, fs), *_ = _events(log, "failsafe")
+    assert fs["reason"].startswith("geofence: x = 5.0") and fs["action"] == "land"
+    assert _events(log, "landed")
+
+
+def test_kill_sends_motor_minimum_at_the_next_tick(tmp_path: Path) -> None:
+    with rig(tmp_path) as r:
+        log_path = r.fly_to_hold()
+        t_kill = time.time_ns()
+        r.ok("kill")
+        r.wait_state({"disarmed", "ready"}, 5)
+    log = read_log(log_path)
+    times, pwm = _ticks(log)
+    after = pwm[times > t_kill]
+    flying = (times > t_kill - 500_000_000) & (times < t_kill - 50_000_000)
+    assert flying.sum() > 50 and np.all(pwm[flying] > MIN_PWM)  # hovering just before
+    # The reply came after the kill was handled; at 250 Hz the next tick is ≤ 4 ms later and
+    # every tick from the one after the request carries the minimum on all motors.
+    (t_fs, fs), *_ = _events(log, "failsafe")
+    assert fs["reason"] == "kill requested"
+    assert np.all(pwm[times > t_fs] == MIN_PWM)
+    assert len(after) > 0
+
+
+def test_sigterm_in_flight_lands_and_leaves_a_readable_log(tmp_path: Path) -> None:
+    with rig(tmp_path) as r:
+        log_path = r.fly_to_hold()
+        r.daemon.send_signal(signal.SIGTERM)
+        assert r.daemon.wait(40) == 0
+    log = read_log(log_path)
+    assert log.complete
+    (_, fs), *_ = _events(log, "failsafe")
+    assert fs["reason"] == "stop requested (SIGTERM)" and fs["action"] == "land"
+    assert _events(log, "landed")
+    _, pwm = _ticks(log)
+    assert np.all(pwm[-5:] == MIN_PWM)
+
+
+def test_tilt_failsafe_action_is_configurable(tmp_path: Path) -> None:
+    """A tilt limit below what a gust needs: with on_tilt = hold the daemon holds, says why."""
+    cfg = write_config(tmp_path, failsafe__tilt_max_deg=3.0, failsafe__on_tilt="hold")
+    with rig(tmp_path, "--gust", "paper", config=cfg) as r:
+        r.wait_state({"ready"}, 20)
+        deadline = time.monotonic() + 10
+        while not r.call("arm").get("ok"):
+            assert time.monotonic() < deadline
+            time.sleep(0.5)
+        r.ok("takeoff", alt_m=1.0)
+        status = r.wait_state({"failsafe"}, 10)
+        assert status["failsafe"]["action"] == "hold"
+        assert status["failsafe"]["reason"].startswith("tilt ")
+        r.ok("land")
+        r.wait_state({"disarmed", "ready"}, 30)
+
+
+def test_sigkill_mid_flight_leaves_a_log_with_ticks_to_the_end(tmp_path: Path) -> None:
+    with rig(tmp_path) as r:
+        log_path = r.fly_to_hold()
+        time.sleep(1.0)
+        t_kill = time.time_ns()
+        os.kill(r.daemon.pid, signal.SIGKILL)
+        r.daemon.wait()
+        time.sleep(1.0)  # the writer process sees end-of-file and finishes the file
+    log = read_log(log_path)
+    assert log.complete  # opened by the seeking reader: summary and footer are there
+    times, _ = _ticks(log)
+    assert (t_kill - times[-1]) / 1e9 < 1.0
+
+
+def test_sigkill_of_daemon_and_writer_is_read_by_streaming(tmp_path: Path) -> None:
+    with rig(tmp_path) as r:
+        log_path = r.fly_to_hold()
+        time.sleep(2.0)
+        t_kill = time.time_ns()
+        # Like systemd's final SIGKILL to the whole control group: the writer dies too.
+        import subprocess
+
+        children = subprocess.run(
+            ["pgrep", "-P", str(r.daemon.pid)], capture_output=True, text=True
+        ).stdout.split()
+        for pid in [r.daemon.pid, *map(int, children)]:
+            os.kill(pid, signal.SIGKILL)
+        r.daemon.wait()
+    log = read_log(log_path)
+    assert not log.complete
+    times, _ = _ticks(log)
+    assert len(times) > 250  # seconds of flight recovered
+    assert (t_kill - times[-1]) / 1e9 < 1.0, (t_kill - times[-1]) / 1e9

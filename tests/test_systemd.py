@@ -1,0 +1,83 @@
+"""The systemd unit passes `systemd-analyze verify`, and the daemon speaks sd_notify."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tests.conftest import DEFAULT_CONFIG, REPO
+
+UNIT = REPO / "systemd" / "quadctl.service"
+
+
+def _verify(unit_text: str, tmp: Path) -> subprocess.CompletedProcess[str]:
+    """Verify the unit inside a root tree that holds it, its ExecStart and systemd's own units."""
+    analyze = shutil.which("systemd-analyze")
+    assert analyze is not None, "systemd-analyze missing: scripts/test installs the systemd package"
+    root = tmp / "root"
+    (root / "etc/systemd/system").mkdir(parents=True)
+    (root / "usr/lib/systemd").mkdir(parents=True)
+    shutil.copytree("/usr/lib/systemd/system", root / "usr/lib/systemd/system", symlinks=True)
+    exe = root / "opt/quadctl/venv/bin/quadctl"
+    exe.parent.mkdir(parents=True)
+    exe.write_text("#!/bin/sh\n")
+    exe.chmod(0o755)
+    (root / "etc/systemd/system/quadctl.service").write_text(unit_text)
+    return subprocess.run(
+        [analyze, "verify", f"--root={root}", "quadctl.service"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def test_unit_verifies_without_warnings(tmp_path: Path) -> None:
+    res = _verify(UNIT.read_text(), tmp_path)
+    assert res.returncode == 0 and res.stderr.strip() == "", res.stderr
+
+
+def test_a_broken_unit_is_caught(tmp_path: Path) -> None:
+    res = _verify(UNIT.read_text().replace("Type=notify", "Type=notifyy"), tmp_path)
+    assert "Failed to parse service type" in res.stderr
+
+
+def test_unit_declares_notify_watchdog_hardening_and_realtime() -> None:
+    text = UNIT.read_text()
+    for line in [
+        "Type=notify", "WatchdogSec=", "User=quadctl", "RuntimeDirectory=quadctl",
+        "LogsDirectory=quadctl", "NoNewPrivileges=yes", "ProtectSystem=strict", "PrivateTmp=yes",
+        "RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6", "CPUSchedulingPolicy=fifo",
+        "KillSignal=SIGTERM",
+    ]:  # fmt: skip
+        assert line in text, line
+
+
+def test_daemon_sends_ready_status_and_watchdog(tmp_path: Path) -> None:
+    notify = tmp_path / "notify.sock"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+        s.bind(str(notify))
+        s.settimeout(0.2)
+        env = {**os.environ, "NOTIFY_SOCKET": str(notify), "WATCHDOG_USEC": "500000"}
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "quadctl.cli", "run", "--config", str(DEFAULT_CONFIG),
+             "--link", "udpout:127.0.0.1:9", "--socket", str(tmp_path / "c.sock"),
+             "--socket-group", "none", "--log-dir", str(tmp_path / "logs")],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+        )  # fmt: skip
+        messages: list[str] = []
+        deadline = time.monotonic() + 8
+        try:
+            while time.monotonic() < deadline and sum("WATCHDOG=1" in m for m in messages) < 3:
+                with contextlib.suppress(TimeoutError):
+                    messages.append(s.recv(4096).decode())
+        finally:
+            proc.terminate()
+            assert proc.wait(20) == 0
+    assert any(m.startswith("READY=1") and "STATUS=" in m for m in messages), messages
+    assert sum("WATCHDOG=1" in m for m in messages) >= 3
