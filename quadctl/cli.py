@@ -179,6 +179,26 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(_config_path(args.config), Path(args.out), args.duration)
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from quadctl.recorder import read_log, rewrite_complete
+    from quadctl.summary import format_summary, summarize
+
+    try:
+        log = read_log(args.log)
+    except OSError as exc:
+        print(f"quadctl replay: {args.log}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    print(f"{args.log}: {'complete' if log.complete else 'cut short (read by streaming)'}")
+    try:
+        print(format_summary(summarize(log)))
+    except ValueError as exc:
+        print(f"quadctl replay: {exc}", file=sys.stderr)
+        return 2
+    if args.repair:
+        print(f"rewrote as a complete, indexed file: {rewrite_complete(log, args.repair)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="quadctl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -244,6 +264,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--duration", type=float, default=40.0, help="seconds on the circle (default 40)"
     )
     demo.set_defaults(func=cmd_demo)
+
+    rep = sub.add_parser("replay", help="summarize a flight's MCAP log (also one cut short)")
+    rep.add_argument("log")
+    rep.add_argument("--repair", metavar="OUT", help="rewrite the log as a complete, indexed MCAP")
+    rep.set_defaults(func=cmd_replay)
 
     chk = sub.add_parser("check-config", help="validate a config file without flying")
     chk.add_argument("file")

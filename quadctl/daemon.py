@@ -57,6 +57,7 @@ log = logging.getLogger("quadctl.daemon")
 MAV = mavlink2
 
 FINE_WAIT_S = 0.0015  # the last stretch before a deadline is waited with time.sleep
+GC_SLACK_S = 0.002  # collect garbage only when the next tick is at least this far off
 BLIND_DESCENT_FRACTION = 0.9  # thrust/weight while descending without telemetry
 BLIND_LIMIT_S = 5.0  # blind flight longer than this cuts the motors
 TOUCHDOWN_HEIGHT_M = 0.05
@@ -188,6 +189,8 @@ class FlightDaemon:
         self.log_path: Path | None = None
         self.events: list[dict[str, Any]] = []
         self._last_link_log = 0.0
+        self._last_gc = self._last_full_gc = time.monotonic()
+        self.gc_max_s = 0.0
         self._last_watchdog = 0.0
         self._tasks: list[asyncio.Task[Any]] = []
 
@@ -250,6 +253,7 @@ class FlightDaemon:
             if end > deadline:  # overran into the next period: skip, never burst
                 self.overruns += 1
                 deadline += math.ceil((end - deadline) / period) * period
+            self._collect_garbage(end, deadline)
             if (
                 self.notifier.watchdog_s
                 and end - self._last_watchdog > self.notifier.watchdog_s / 2
@@ -261,6 +265,22 @@ class FlightDaemon:
                 self.logger.json(KIND_LINK, self.link.health())
                 for line in self.logger.read_status():
                     self.event("log", message=line)
+
+    def _collect_garbage(self, now: float, next_deadline: float) -> None:
+        """Young generations every second, all of them every minute, only with ≥ 2 ms of slack."""
+        if next_deadline - now < GC_SLACK_S:
+            return
+        if now - self._last_full_gc > 60.0:
+            generation = 2
+            self._last_full_gc = now
+        elif now - self._last_gc > 1.0:
+            generation = 1
+        else:
+            return
+        self._last_gc = now
+        t0 = time.monotonic()
+        gc.collect(generation)
+        self.gc_max_s = max(self.gc_max_s, time.monotonic() - t0)
 
     def _telemetry(self, now: float) -> tuple[VehicleState | None, bool, str]:
         att, pos = self.link.attitude, self.link.position
@@ -661,6 +681,7 @@ class FlightDaemon:
                 "last_lateness_ms": self.last_lateness_s * 1e3,
                 "max_lateness_ms": self.max_lateness_s * 1e3,
                 "last_compute_ms": self.last_compute_s * 1e3,
+                "gc_max_ms": self.gc_max_s * 1e3,
             },
             "pwm_us": list(self.last_pwm_sent),
             "log": str(self.log_path) if self.log_path else None,
@@ -911,10 +932,14 @@ class FlightDaemon:
             dry_run=self.dry_run,
         )
         self.notifier.ready(f"{self.state.value}: {self.state_reason}")
-        # Everything allocated so far lives as long as the daemon: keep the collector from
-        # rescanning it (a full collection of it would cost milliseconds in some tick).
+        # The cyclic garbage collector would otherwise run whenever allocations cross its
+        # threshold — inside a tick, for 1–10 ms (measured). Everything allocated so far lives
+        # as long as the daemon (freeze it out of every scan), and the loop collects itself
+        # where it has slack (``_collect_garbage``). Per-tick values have no cycles and are
+        # freed by reference counting as before.
         gc.collect()
         gc.freeze()
+        gc.disable()
         control = asyncio.create_task(self._control_loop(), name="control loop")
         stopper = asyncio.create_task(self._stopper(), name="stopper")
         try:

@@ -94,12 +94,14 @@ def run_demo(config: Path, out: Path, duration_s: float = 40.0) -> int:
     sim = subprocess.Popen(
         [*py, "sim", "--config", str(config), "--listen", f"udpin:127.0.0.1:{port}",
          "--gust", "paper"],
-        stderr=sim_err, stdout=subprocess.DEVNULL,
+        stderr=sim_err, stdout=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
+    # Own sessions: a Ctrl-C reaches only this process, which then stops the daemon first
+    # (it lands) and the simulator last, instead of both at once.
     daemon = subprocess.Popen(
         [*py, "run", "--config", str(config), "--link", f"udpout:127.0.0.1:{port}",
          "--socket", str(sock), "--socket-group", "none", "--log-dir", str(logs)],
-        stderr=daemon_err, stdout=subprocess.DEVNULL,
+        stderr=daemon_err, stdout=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     log_path: str | None = None
     try:

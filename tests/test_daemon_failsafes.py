@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -153,8 +155,6 @@ def test_sigkill_of_daemon_and_writer_is_read_by_streaming(tmp_path: Path) -> No
         time.sleep(2.0)
         t_kill = time.time_ns()
         # Like systemd's final SIGKILL to the whole control group: the writer dies too.
-        import subprocess
-
         children = subprocess.run(
             ["pgrep", "-P", str(r.daemon.pid)], capture_output=True, text=True
         ).stdout.split()
@@ -166,3 +166,35 @@ def test_sigkill_of_daemon_and_writer_is_read_by_streaming(tmp_path: Path) -> No
     times, _ = _ticks(log)
     assert len(times) > 250  # seconds of flight recovered
     assert (t_kill - times[-1]) / 1e9 < 1.0, (t_kill - times[-1]) / 1e9
+    # `quadctl replay --repair` rewrites it as a complete file the seeking reader opens.
+    repaired = tmp_path / "repaired.mcap"
+    res = subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", "replay", log_path, "--repair", str(repaired)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert "cut short (read by streaming)" in res.stdout
+    fixed = read_log(repaired)
+    assert fixed.complete and len(fixed.messages["/motors"]) == len(times)
+
+
+def test_dry_run_computes_but_sends_no_motor_commands(tmp_path: Path) -> None:
+    with rig(tmp_path, daemon_args=("--dry-run",)) as r:
+        r.wait_state({"ready"}, 20)
+        deadline = time.monotonic() + 10
+        while not (reply := r.call("arm")).get("ok"):
+            assert time.monotonic() < deadline, reply
+            time.sleep(0.5)
+        r.ok("takeoff", alt_m=1.0)
+        time.sleep(1.5)
+        servo = r.gcs.recv_match(type="SERVO_OUTPUT_RAW", blocking=True, timeout=2)
+        assert [servo.servo1_raw, servo.servo2_raw, servo.servo3_raw, servo.servo4_raw] == [
+            1000
+        ] * 4
+        assert r.call("status")["dry_run"] is True
+        r.ok("kill")
+        r.wait_state({"disarmed", "ready"}, 5)
+    log = read_log(reply["log"])
+    assert log.metadata["quadctl"]["profile"] == "none"
+    pwm_cmd = np.array([m["pwm_cmd_us"] for m in log.topic("/motors")])
+    assert pwm_cmd.max() > 1500  # the controller ran and asked for climb thrust
