@@ -254,3 +254,24 @@ def test_two_endpoints_have_their_own_stream_rates() -> None:
             counts.append(n)
         assert counts[0] >= 80  # 100 Hz asked on endpoint A
         assert counts[1] <= 10  # endpoint B keeps its default 4 Hz (queued ones included)
+
+
+def test_ground_truth_mcap_and_fixed_latency(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """--truth-mcap writes the true state at 100 Hz; --latency delays every reply."""
+    from quadctl.recorder import read_log
+
+    truth = tmp_path / "truth.mcap"
+    with sim_process("--ekf-settle", "0", "--latency", "0.05", "--truth-mcap", str(truth)) as (
+        port,
+    ):
+        m = connect(port)
+        t0 = time.monotonic()
+        m.mav.timesync_send(0, 42)
+        assert wait_for(m, "TIMESYNC", lambda t: t.ts1 == 42) is not None
+        rtt = time.monotonic() - t0
+        time.sleep(1.0)
+    assert 0.05 <= rtt < 0.2, rtt
+    log = read_log(truth)  # the sim finished the file on SIGTERM
+    rows = log.topic("/sim/truth")
+    assert len(rows) >= 100
+    assert rows[-1]["on_ground"] is True and rows[-1]["pos_m"] == [0.0, 0.0, 0.0]
