@@ -6,7 +6,7 @@ import argparse
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from quadctl.config import ConfigError, load_config
 
@@ -180,22 +180,156 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from quadctl.client import EXIT_INVALID_FILE, ClientError
     from quadctl.recorder import read_log, rewrite_complete
+    from quadctl.replay import detail_table, export_csv, rerun, stderr_progress
     from quadctl.summary import format_summary, summarize
 
     try:
         log = read_log(args.log)
-    except OSError as exc:
-        print(f"quadctl replay: {args.log}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+        summary = summarize(log)
+    except (OSError, ValueError) as exc:
+        raise ClientError(
+            EXIT_INVALID_FILE, f"{args.log}: {getattr(exc, 'strerror', None) or exc}"
+        ) from exc
     print(f"{args.log}: {'complete' if log.complete else 'cut short (read by streaming)'}")
-    try:
-        print(format_summary(summarize(log)))
-    except ValueError as exc:
-        print(f"quadctl replay: {exc}", file=sys.stderr)
-        return 2
+    print(format_summary(summary))
+    print(detail_table(log))
+    if args.rerun:
+        import tempfile
+
+        if args.config:
+            config = load_config(args.config)
+        else:  # the flight's own config, as attached to the log
+            if "config.yaml" not in log.attachments:
+                raise ClientError(
+                    EXIT_INVALID_FILE, f"{args.log}: no config attached; pass --config"
+                )
+            with tempfile.NamedTemporaryFile("wb", suffix=".yaml") as f:
+                f.write(log.attachments["config.yaml"])
+                f.flush()
+                config = load_config(f.name)
+        result = rerun(log, config, stderr_progress("rerun"))
+        which = args.config or "the flight's own config"
+        print(
+            f"rerun with {which}: {result.ticks} controlled ticks, {result.identical} identical, "
+            f"max |ΔPWM| {result.max_abs_diff_us:.6g} us"
+            + (" — bit for bit" if result.exact else "")
+        )
+        if args.config and result.ticks:
+            import numpy as np
+
+            d = result.rerun_pwm_us - result.logged_pwm_us
+            print(
+                f"  other gains vs flown: ΔPWM RMS {np.sqrt(np.mean(d**2)):.1f} us; "
+                f"PWM range flown "
+                f"{result.logged_pwm_us.min():.0f}..{result.logged_pwm_us.max():.0f}, "
+                f"rerun {result.rerun_pwm_us.min():.0f}..{result.rerun_pwm_us.max():.0f} us"
+            )
+        if not args.config and not result.exact:
+            return 1
+    if args.csv:
+        files = export_csv(log, args.csv, stderr_progress("csv"))
+        print(f"csv: {len(files)} files in {args.csv}")
+    if args.plot:
+        from quadctl.plotting import flight_figure
+
+        print(f"figure: {flight_figure(log, Path(args.plot))}")
     if args.repair:
         print(f"rewrote as a complete, indexed file: {rewrite_complete(log, args.repair)}")
+    return 0
+
+
+def _socket_path(args: argparse.Namespace) -> str:
+    import os
+
+    if args.socket:
+        return str(args.socket)
+    if os.environ.get("QUADCTL_SOCKET"):
+        return os.environ["QUADCTL_SOCKET"]
+    return load_config(_config_path(args.config)).daemon.socket_path
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    import json
+    import time
+
+    from quadctl.client import call, format_status
+
+    sock = _socket_path(args)
+    while True:
+        st = call(sock, {"cmd": "status"})
+        if args.json:
+            print(json.dumps(st), flush=True)
+        else:
+            if args.watch:
+                print("\x1b[H\x1b[2J", end="")  # home + clear: refresh in place
+            print(format_status(st), flush=True)
+        if not args.watch:
+            return 0
+        time.sleep(args.interval)
+
+
+def cmd_simple(args: argparse.Namespace) -> int:
+    from quadctl.client import call
+
+    payload: dict[str, Any] = {"cmd": args.command}
+    if args.command == "takeoff" and args.alt is not None:
+        payload["alt_m"] = args.alt
+    reply = call(_socket_path(args), payload)
+    print(f"{args.command}: ok ({reply.get('state', '')})")
+    return 0
+
+
+def cmd_upload(args: argparse.Namespace) -> int:
+    import yaml
+
+    from quadctl.client import EXIT_INVALID_FILE, ClientError, call
+    from quadctl.daemon import trajectory_limits
+    from quadctl.trajectory_file import TrajectoryError, load_trajectory_file, validate
+
+    config = load_config(_config_path(args.config))
+    try:  # the daemon's own checks, before anything is sent
+        traj = load_trajectory_file(args.file)
+        validate(traj, trajectory_limits(config), args.file)
+    except TrajectoryError as exc:
+        raise ClientError(EXIT_INVALID_FILE, f"invalid trajectory: {exc}") from exc
+    doc = yaml.safe_load(Path(args.file).read_text())
+    reply = call(
+        _socket_path(args), {"cmd": "upload", "trajectory": doc, "source": Path(args.file).name}
+    )
+    print(f"upload: ok ({args.file}, {reply['duration_s']:.1f} s)")
+    return 0
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from quadctl.client import EXIT_INVALID_FILE, ClientError
+    from quadctl.identify import IdentifyError, fit, load_bench_csv, plot_fit
+
+    try:
+        pwm, thrust, torque = load_bench_csv(args.csv)
+        result = fit(pwm, thrust, torque, args.csv)
+    except IdentifyError as exc:
+        raise ClientError(EXIT_INVALID_FILE, str(exc)) from exc
+    print(
+        f"eq. 82: PW = {result.a2:.4f} f^2 + {result.a1:.4f} f + {result.a0:.2f} us "
+        f"(R^2 {result.pwm_r2:.5f}, RMS residual {result.pwm_rms_us:.2f} us)"
+    )
+    print(
+        f"eq. 83: f = {result.slope:.3f} tau + {result.offset:.4f} N "
+        f"(R^2 {result.torque_r2:.5f}, RMS residual {result.torque_rms_n:.4f} N)"
+    )
+    print(
+        f"range: thrust {result.thrust_range_n[0]:.2f}..{result.thrust_range_n[1]:.2f} N, "
+        f"PW {result.pwm_range_us[0]:.0f}..{result.pwm_range_us[1]:.0f} us, {result.points} points"
+    )
+    if args.out:
+        Path(args.out).write_text(result.yaml_fragment())
+        print(f"config fragment: {args.out}")
+    else:
+        print(result.yaml_fragment(), end="")
+    if args.plot:
+        print(f"figure: {plot_fit(pwm, thrust, torque, result, Path(args.plot))}")
     return 0
 
 
@@ -265,10 +399,51 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.set_defaults(func=cmd_demo)
 
+    def operator(name: str, help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text)
+        p.add_argument("--socket", help="control socket (default: $QUADCTL_SOCKET or the config's)")
+        p.add_argument("--config", help="config file (for the socket path and upload limits)")
+        return p
+
+    st = operator("status", "state, link health, battery, trajectory, last failsafe")
+    st.add_argument("--watch", action="store_true", help="refresh in place")
+    st.add_argument("--interval", type=float, default=0.5, help="--watch period, s")
+    st.add_argument("--json", action="store_true", help="one JSON object per line, for scripts")
+    st.set_defaults(func=cmd_status)
+    for name, text in [
+        ("arm", "arm the autopilot (from ready); opens the flight log"),
+        ("disarm", "disarm (on the ground only)"),
+        ("start", "fly the uploaded trajectory (from hold)"),
+        ("hold", "hover where the vehicle is"),
+        ("land", "land where the vehicle is, then disarm"),
+        ("kill", "EMERGENCY STOP: all motors to minimum now, disarm; asks nothing"),
+    ]:
+        operator(name, text).set_defaults(func=cmd_simple)
+    to = operator("takeoff", "take off from armed and hold")
+    to.add_argument("--alt", type=float, default=None, help="height above the start point, m")
+    to.set_defaults(func=cmd_simple)
+    up = operator("upload", "validate a trajectory file locally, then upload it")
+    up.add_argument("file")
+    up.set_defaults(func=cmd_upload)
+
     rep = sub.add_parser("replay", help="summarize a flight's MCAP log (also one cut short)")
     rep.add_argument("log")
     rep.add_argument("--repair", metavar="OUT", help="rewrite the log as a complete, indexed MCAP")
+    rep.add_argument("--plot", metavar="OUT.png", help="position, errors, observer, PWM figure")
+    rep.add_argument("--csv", metavar="DIR", help="export one CSV per channel")
+    rep.add_argument(
+        "--rerun", action="store_true", help="re-run the controller on the logged telemetry"
+    )
+    rep.add_argument("--config", help="with --rerun: other gains/params (default: the flight's)")
     rep.set_defaults(func=cmd_replay)
+
+    ident = sub.add_parser("identify", help="fit eq. 82/83 from motor test-stand CSV data")
+    ident.add_argument(
+        "csv", help="RCbenchmark 1580 export, or columns pwm_us, thrust_n, torque_n_m"
+    )
+    ident.add_argument("--out", help="write the vehicle config fragment (YAML) here")
+    ident.add_argument("--plot", metavar="OUT.png", help="data and fits")
+    ident.set_defaults(func=cmd_identify)
 
     chk = sub.add_parser("check-config", help="validate a config file without flying")
     chk.add_argument("file")
@@ -277,12 +452,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from quadctl.client import ClientError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
     except ConfigError as exc:
         print(f"quadctl: invalid config: {exc}", file=sys.stderr)
         return 2
+    except ClientError as exc:
+        print(f"quadctl {args.command}: {exc.message}", file=sys.stderr)
+        return exc.code
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

@@ -44,7 +44,7 @@ from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller
 from quadctl.core.params import Config
 from quadctl.core.trajectory import Hover, Segment, Trajectory, TrajectorySequence, takeoff
-from quadctl.core.types import ControlOutput, VehicleState
+from quadctl.core.types import ControlOutput, Reference, VehicleState
 from quadctl.mavlink.codec import vehicle_state
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.profiles import ArduPilotPassthrough, NoOutput, OutputProfile
@@ -93,6 +93,21 @@ FLYING_STATES = {State.TAKEOFF, State.TRACKING, State.HOLD, State.LANDING}
 ACTION_RANK = {"hold": 1, "land": 2, "cut": 3}
 
 
+def trajectory_limits(config: Config) -> Limits:
+    """What an upload must respect: the geofence, the speed limit, tilt and thrust margins."""
+    f = config.daemon.flight
+    v = config.vehicle
+    return Limits(
+        f.fence_min_m,
+        f.fence_max_m,
+        f.max_speed_m_s,
+        config.gains.tilt_max_rad,
+        4 * Mixer(v).thrust_max_n,
+        v.mass_kg,
+        v.gravity_m_s2,
+    )
+
+
 class FlightDaemon:
     def __init__(
         self,
@@ -137,15 +152,7 @@ class FlightDaemon:
         self.server = ControlServer(socket_path or d.socket_path, group, self.handle_request)
         self.log_dir = Path(log_dir or d.log_dir)
         self.notifier = Notifier()
-        self.limits = Limits(
-            d.flight.fence_min_m,
-            d.flight.fence_max_m,
-            d.flight.max_speed_m_s,
-            config.gains.tilt_max_rad,
-            4 * self.mixer.thrust_max_n,
-            v.mass_kg,
-            v.gravity_m_s2,
-        )
+        self.limits = trajectory_limits(config)
         self.pwm_min: tuple[float, ...] = (v.pwm_min_us,) * 4
         self.pwm_idle: tuple[float, ...] = (d.flight.idle_pwm_us,) * 4
         # flight state
@@ -322,13 +329,13 @@ class FlightDaemon:
         ap_armed = hb is not None and bool(hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
         ap_mode = int(hb.value.custom_mode) if hb is not None else None
         self._supervise(now, state, fresh, why, hb_age, ap_armed, ap_mode)
-        pwm_cmd, out = self._command(now, state, fresh)
+        pwm_cmd, out, ref = self._command(now, state, fresh)
         pwm = self._gate(pwm_cmd, ap_armed)
         self._send(pwm)
         self.last_out = out
         self.last_pwm_sent = pwm
         if self.logger is not None:
-            self._record(now, lateness_s, state, out, pwm_cmd, pwm)
+            self._record(now, lateness_s, state, ref, out, pwm_cmd, pwm)
 
     # ---- supervision: connection states and failsafes --------------------------------
 
@@ -466,24 +473,25 @@ class FlightDaemon:
 
     def _command(
         self, now: float, state: VehicleState | None, fresh: bool
-    ) -> tuple[tuple[float, ...], ControlOutput | None]:
+    ) -> tuple[tuple[float, ...], ControlOutput | None, Reference | None]:
+        """What the motors should get, the controller's output and the reference it used."""
         s = self.state
         controlled = s in FLYING_STATES or (
             s == State.FAILSAFE and self.failsafe_action in ("hold", "land")
         )
         if s == State.ARMED:
-            return self.pwm_idle, None
+            return self.pwm_idle, None, None
         if not controlled or self.landed or self.kill_requested:
-            return self.pwm_min, None
+            return self.pwm_min, None, None
         if not fresh or state is None:
-            return self._blind(now), None
+            return self._blind(now), None, None
         self.blind_since = None
         assert self.active is not None
         t = self._reference_time(now)
         ref = self.active.sample(t)
         out = self.controller.step(state, ref, self.period_s)
         self._progress(now, t, state)
-        return out.pwm_us, out
+        return out.pwm_us, out, ref
 
     def _blind(self, now: float) -> tuple[float, ...]:
         """No usable telemetry: level thrust, no torque. Hold hovers, land sinks, then cut."""
@@ -627,6 +635,7 @@ class FlightDaemon:
         now: float,
         lateness_s: float,
         state: VehicleState | None,
+        ref: Reference | None,
         out: ControlOutput | None,
         pwm_cmd: tuple[float, ...],
         pwm_sent: tuple[float, ...],
@@ -635,7 +644,6 @@ class FlightDaemon:
         att, pos = self.link.attitude, self.link.position
         nan3 = (math.nan,) * 3
         s = state or VehicleState(nan3, nan3, nan3, nan3)
-        ref = self.active.sample(self._reference_time(now)) if self.active is not None else None
         o = out
         values: list[float] = [
             now - self.t0, float(self.ticks), lateness_s, self.last_compute_s, float(self.overruns),
@@ -644,7 +652,8 @@ class FlightDaemon:
             *s.pos_m, *s.vel_m_s, *s.euler_rad, *s.euler_rate_rad_s,
             *(ref.pos_m if ref else nan3), *(ref.vel_m_s if ref else nan3),
             *(ref.acc_m_s2 if ref else nan3),
-            ref.yaw_rad if ref else math.nan,
+            ref.yaw_rad if ref else math.nan, ref.yaw_rate_rad_s if ref else math.nan,
+            ref.yaw_acc_rad_s2 if ref else math.nan,
             *(o.att_ref_rad if o else nan3), *(o.att_rate_ref_rad_s if o else nan3),
             *(o.pos_err_m if o else nan3), *(o.vel_err_m_s if o else nan3),
             *(o.att_err_rad if o else nan3), *(o.sliding_rad_s if o else nan3),
@@ -805,6 +814,8 @@ class FlightDaemon:
         # The vehicle rests on the ground: the observer starts as if the motors carried the weight
         # (ground reaction and thrust together do), so d̂ starts at zero.
         self.controller.reset(state, thrust_n=self.config.vehicle.weight_n)
+        # Exactly what the controller was reset with, so replay can re-run it bit for bit.
+        self.event("controller_reset", state=asdict(state), thrust_n=self.config.vehicle.weight_n)
         self.transition(State.TAKEOFF, f"take-off to {float(alt):g} m")
         return {"ok": True, "state": self.state.value, "duration_s": duration}
 

@@ -41,6 +41,7 @@ TICK_LAYOUT: list[tuple[str, list[tuple[str, int]]]] = [
                  ("att_age_s", 1), ("pos_age_s", 1), ("state", 1)]),
     ("/state", [("pos_m", 3), ("vel_m_s", 3), ("euler_rad", 3), ("euler_rate_rad_s", 3)]),
     ("/reference", [("pos_m", 3), ("vel_m_s", 3), ("acc_m_s2", 3), ("yaw_rad", 1),
+                    ("yaw_rate_rad_s", 1), ("yaw_acc_rad_s2", 1),
                     ("att_ref_rad", 3), ("att_rate_ref_rad_s", 3)]),
     ("/errors", [("pos_err_m", 3), ("vel_err_m_s", 3), ("att_err_rad", 3), ("sliding_rad_s", 3)]),
     ("/observer", [("dist_pos_m_s2", 3), ("dist_att_rad_s2", 3)]),

@@ -1,0 +1,149 @@
+"""The operator CLI as a subprocess against a running daemon and simulated peer:
+every command, and every error path with its exit code and message."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import REPO
+from tests.rig import rig
+
+CIRCLE = REPO / "config" / "trajectories" / "paper_circle.yaml"
+
+
+def q(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_daemon_not_running_exits_3(tmp_path: Path) -> None:
+    res = q("status", "--socket", str(tmp_path / "none.sock"))
+    assert res.returncode == 3
+    assert (
+        res.stderr.strip()
+        == f"quadctl status: daemon not running: no socket at {tmp_path / 'none.sock'}"
+    )
+    stale = tmp_path / "stale.sock"
+    s = socket.socket(socket.AF_UNIX)
+    s.bind(str(stale))
+    s.close()  # a socket file nobody listens on
+    res = q("arm", "--socket", str(stale))
+    assert res.returncode == 3 and "nothing listens on" in res.stderr
+
+
+def test_permission_denied_by_the_daemon_exits_4(tmp_path: Path) -> None:
+    """A real socket whose server refuses us, as the daemon does for a user outside its group."""
+    path = tmp_path / "deny.sock"
+    srv = socket.socket(socket.AF_UNIX)
+    srv.bind(str(path))
+    srv.listen()
+
+    def serve() -> None:
+        conn, _ = srv.accept()
+        conn.sendall(
+            json.dumps(
+                {"ok": False, "error": "permission denied: uid 1000 is not allowed on this socket"}
+            ).encode()
+            + b"\n"
+        )
+        conn.close()
+
+    threading.Thread(target=serve, daemon=True).start()
+    res = q("status", "--socket", str(path))
+    srv.close()
+    assert res.returncode == 4
+    assert "refused by the daemon: permission denied: uid 1000" in res.stderr
+
+
+def test_invalid_files_exit_6_and_nothing_is_sent(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(
+        "trajectory:\n  type: circle\n  center_m: [0, 0, 1]\n  radius_m: 0.5\n  period_s: 1\n  duration_s: 10\n"
+    )
+    res = q("upload", str(bad), "--socket", str(tmp_path / "unused.sock"))
+    assert res.returncode == 6  # refused locally: the socket is never touched
+    assert (
+        res.stderr.strip()
+        == f"quadctl upload: invalid trajectory: {bad}: too fast at t = 0.00 s: 3.14 m/s > limit 2 m/s"
+    )
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("trajectory:\n  type: circle\n  centre_m: [0, 0, 1]\n")
+    res = q("upload", str(typo), "--socket", str(tmp_path / "unused.sock"))
+    assert (
+        res.returncode == 6 and f"{typo}: trajectory.center_m: missing required key" in res.stderr
+    )
+    res = q("check-config", str(tmp_path / "missing.yaml"))
+    assert res.returncode == 2 and "missing.yaml: cannot read" in res.stderr
+
+
+def test_every_command_against_a_running_daemon(tmp_path: Path) -> None:
+    with rig(tmp_path) as r:
+        sock = ["--socket", str(r.socket)]
+        r.wait_state({"ready"}, 20)
+        # refused by the daemon, with its reason: exit 5
+        res = q("start", *sock)
+        assert res.returncode == 5
+        assert (
+            res.stderr.strip()
+            == "quadctl start: refused by the daemon: start needs state hold (after take-off), not ready"
+        )
+        res = q("takeoff", *sock)
+        assert res.returncode == 5 and "take-off needs state armed, not ready" in res.stderr
+        res = q("upload", str(CIRCLE), *sock)
+        assert (
+            res.returncode == 0 and res.stdout.strip() == "upload: ok (" + str(CIRCLE) + ", 40.0 s)"
+        )
+        deadline = time.monotonic() + 10
+        while (res := q("arm", *sock)).returncode != 0:
+            assert res.returncode == 5 and "PreArm" in res.stderr and time.monotonic() < deadline, (
+                res.stderr
+            )
+            time.sleep(0.5)
+        assert res.stdout.strip() == "arm: ok (armed)"
+        assert q("takeoff", "--alt", "1.0", *sock).returncode == 0
+        r.wait_state({"hold"}, 15)
+        st = json.loads(q("status", "--json", *sock).stdout)
+        assert st["state"] == "hold" and st["trajectory"]["source"] == "paper_circle.yaml"
+        assert abs(st["position_m"][2] - 1.0) < 0.05
+        text = q("status", *sock).stdout
+        assert text.startswith("state      hold (take-off complete)")
+        assert "ATTITUDE" in text and "trajectory paper_circle.yaml (40.0 s)" in text
+        res = q("disarm", *sock)
+        assert (
+            res.returncode == 5
+            and "vehicle is flying (hold): use land, or kill in an emergency" in res.stderr
+        )
+        assert q("start", *sock).returncode == 0
+        time.sleep(1.0)
+        assert q("hold", *sock).stdout.strip() == "hold: ok (hold)"
+        assert q("land", *sock).returncode == 0
+        r.wait_state({"disarmed", "ready"}, 30)
+        assert q("disarm", *sock).returncode == 0  # already disarmed: nothing to do
+        assert q("kill", *sock).stdout.strip().startswith("kill: ok")
+        # --watch refreshes in place until interrupted
+        watch = subprocess.Popen([sys.executable, "-m", "quadctl.cli", "status", "--watch", "--interval", "0.2", *sock],
+                                 stdout=subprocess.PIPE, text=True)  # fmt: skip
+        time.sleep(1.5)
+        watch.terminate()
+        out, _ = watch.communicate(5)
+        assert out.count("\x1b[H\x1b[2J") >= 3 and out.count("state      ") >= 3
+
+
+@pytest.mark.parametrize(
+    "cmd", ["arm", "disarm", "takeoff", "start", "hold", "land", "kill", "status"]
+)
+def test_every_operator_command_has_help(cmd: str) -> None:
+    res = q(cmd, "--help")
+    assert res.returncode == 0 and "--socket" in res.stdout
