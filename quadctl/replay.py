@@ -172,7 +172,7 @@ def detail_table(log: FlightLog) -> str:
         + "   max |.| " + " / ".join(f"{v:.3f}" for v in np.abs(d_pos).max(axis=0)),
         "observer d̂_Θ (rad/s²) mean " + " / ".join(f"{v:+.3f}" for v in d_att.mean(axis=0))
         + "   max |.| " + " / ".join(f"{v:.3f}" for v in np.abs(d_att).max(axis=0)),
-        "position error max (cm) x / y / z "
+        "position error max (cm, every controlled tick: take-off and touchdown too) x / y / z "
         + " / ".join(f"{100 * v:.2f}" for v in np.abs(err).max(axis=0)),
         f"PWM commanded {lo:.0f} .. {hi:.0f} us",
     ]  # fmt: skip
