@@ -198,3 +198,15 @@ def test_dry_run_computes_but_sends_no_motor_commands(tmp_path: Path) -> None:
     assert log.metadata["quadctl"]["profile"] == "none"
     pwm_cmd = np.array([m["pwm_cmd_us"] for m in log.topic("/motors")])
     assert pwm_cmd.max() > 1500  # the controller ran and asked for climb thrust
+
+
+def test_unwritable_log_directory_refuses_to_arm(tmp_path: Path) -> None:
+    not_a_dir = tmp_path / "file"
+    not_a_dir.write_text("")
+    with rig(tmp_path, daemon_args=("--log-dir", str(not_a_dir / "logs"))) as r:
+        r.wait_state({"ready"}, 20)
+        reply = r.call("arm")
+        assert reply["ok"] is False
+        assert reply["error"].startswith(f"log directory {not_a_dir / 'logs'} is not writable")
+        assert reply["error"].endswith("(log_required is true)")
+        assert r.call("status")["state"] == "ready"

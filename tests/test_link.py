@@ -167,3 +167,32 @@ def test_serial_transport_over_a_pty() -> None:
         os.close(master)
         os.close(slave)
     assert link.target_system == 1 and link.autopilot_heartbeat is not None
+
+
+def test_tcp_client_transport_reconnects_to_a_tcp_peer() -> None:
+    async def scenario() -> MavlinkLink:
+        peer = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+        received = bytearray()
+        connections = 0
+
+        async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+            nonlocal connections
+            connections += 1
+            writer.write(MAV.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3).pack(peer))
+            await writer.drain()
+            received.extend(await reader.read(4096))
+            writer.close()  # hang up: the link must reconnect
+
+        server = await asyncio.start_server(serve, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        link = MavlinkLink(f"tcp:127.0.0.1:{port}", system_id=255)
+        async with link:
+            await asyncio.sleep(1.5)
+        server.close()
+        assert connections >= 2
+        parsed = MAV.MAVLink(None).parse_buffer(bytes(received)) or []
+        assert any(m.get_type() == "HEARTBEAT" for m in parsed)
+        return link
+
+    link = asyncio.run(scenario())
+    assert link.target_system == 1
