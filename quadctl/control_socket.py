@@ -71,6 +71,7 @@ class ControlServer:
         self._server: asyncio.AbstractServer | None = None
         self.clients = 0
         self.refused = 0
+        self._handlers: set[asyncio.Task[Any]] = set()
 
     async def start(self) -> None:
         if self.group is not None:
@@ -102,6 +103,10 @@ class ControlServer:
                 os.chown(self.path, -1, self.group_gid)
 
     async def close(self) -> None:
+        handlers = list(self._handlers)
+        for task in handlers:  # clients still connected: hang up on them
+            task.cancel()
+        await asyncio.gather(*handlers, return_exceptions=True)
         if self._server is not None:
             self._server.close()
             with contextlib.suppress(Exception):
@@ -115,6 +120,10 @@ class ControlServer:
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         sock = writer.get_extra_info("socket")
+        task = asyncio.current_task()
+        if task is not None:
+            self._handlers.add(task)
+            task.add_done_callback(self._handlers.discard)
         try:
             _, uid, gid = peer_credentials(sock)
             if not peer_allowed(uid, gid, self.group_gid):
@@ -135,7 +144,7 @@ class ControlServer:
                 await self._serve(reader, writer)
             finally:
                 self.clients -= 1
-        except (ConnectionError, OSError):
+        except (ConnectionError, OSError, asyncio.CancelledError):
             pass
         finally:
             writer.close()
@@ -176,8 +185,11 @@ async def request(
         asyncio.open_unix_connection(str(path), limit=MAX_LINE), timeout_s
     )
     try:
-        writer.write(json.dumps(payload).encode() + b"\n")
-        await writer.drain()
+        try:
+            writer.write(json.dumps(payload).encode() + b"\n")
+            await writer.drain()
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # a refusing daemon replies and hangs up at once: its reply may still be there
         line = await asyncio.wait_for(reader.readline(), timeout_s)
         if not line:
             raise ConnectionError("the daemon closed the connection without a reply")

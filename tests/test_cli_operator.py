@@ -58,6 +58,8 @@ def test_permission_denied_by_the_daemon_exits_4(tmp_path: Path) -> None:
             ).encode()
             + b"\n"
         )
+        conn.settimeout(2)
+        conn.recv(4096)  # like the daemon: take the request before hanging up
         conn.close()
 
     threading.Thread(target=serve, daemon=True).start()
