@@ -43,7 +43,15 @@ from quadctl.control_socket import ControlServer
 from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller
 from quadctl.core.params import Config
-from quadctl.core.trajectory import Hover, Segment, Trajectory, TrajectorySequence, takeoff
+from quadctl.core.trajectory import (
+    Hover,
+    Quintic,
+    Segment,
+    Trajectory,
+    TrajectorySequence,
+    brake,
+    takeoff,
+)
 from quadctl.core.types import ControlOutput, Reference, VehicleState
 from quadctl.mavlink.codec import vehicle_state
 from quadctl.mavlink.link import MavlinkLink
@@ -414,8 +422,7 @@ class FlightDaemon:
             self.failsafe("cut", f"landing not complete after {fs.land_timeout_s:g} s")
 
     def _landing_overdue(self, now: float) -> bool:
-        landing = self.state == State.LANDING or self.failsafe_action == "land"
-        return landing and now - self.active_t0 > self.config.daemon.failsafe.land_timeout_s
+        return self._landing() and now - self.active_t0 > self.config.daemon.failsafe.land_timeout_s
 
     def failsafe(self, action: str, reason: str) -> None:
         if self.state == State.ARMED or self.landed:
@@ -488,9 +495,14 @@ class FlightDaemon:
         self.blind_since = None
         assert self.active is not None
         t = self._reference_time(now)
+        if self._landing() and self._touchdown(now, state):
+            # On the ground: spool down to idle at once. Flying on, the controller would
+            # fight the ground's reaction (the observers take it for a disturbance) and
+            # thrash the motors until touchdown is confirmed.
+            return self.pwm_idle, None, None
         ref = self.active.sample(t)
         out = self.controller.step(state, ref, self.period_s)
-        self._progress(now, t, state)
+        self._progress(now, t)
         return out.pwm_us, out, ref
 
     def _blind(self, now: float) -> tuple[float, ...]:
@@ -505,27 +517,40 @@ class FlightDaemon:
         f = fraction * self.config.vehicle.weight_n / 4
         return (self.mixer.pwm.thrust_to_pwm_us(f),) * 4
 
-    def _progress(self, now: float, t: float, state: VehicleState) -> None:
-        """Finish take-off, trajectory and landing when their time has come."""
+    def _progress(self, now: float, t: float) -> None:
+        """Finish take-off and trajectory when their time has come."""
         assert self.active is not None
         if self.state == State.TAKEOFF and t >= self.active.duration_s:
             self.transition(State.HOLD, "take-off complete")
-            self._begin_hold(now)
+            top = self.active.sample(self.active.duration_s)  # where the climb ended, at rest
+            self.hold_point, self.hold_yaw = top.pos_m, top.yaw_rad
+            self.active = Hover(top.pos_m, top.yaw_rad)
+            self.active_t0 = now
         elif self.state == State.TRACKING and t >= self.active.duration_s:
             self.transition(State.HOLD, "trajectory complete")
-            self._begin_hold(now)
-        elif self.state == State.LANDING or self.failsafe_action == "land":
-            near = state.pos_m[2] - self.ground_z < TOUCHDOWN_HEIGHT_M
-            slow = abs(state.vel_m_s[2]) < TOUCHDOWN_SPEED_M_S
-            if near and slow:
-                if self.touchdown_since is None:
-                    self.touchdown_since = now
-                elif now - self.touchdown_since > TOUCHDOWN_HOLD_S:
-                    self.landed = True
-                    self.event("landed", z_m=round(state.pos_m[2], 3))
-                    self._request_disarm(force=False)
-            else:
-                self.touchdown_since = None
+            # Come to rest from the trajectory's last state, then hold where that ends.
+            stop = brake(self.active.sample(t))
+            end = stop.sample(stop.duration_s)
+            self.active = TrajectorySequence([stop, Hover(end.pos_m, end.yaw_rad)])
+            self.active_t0 = now
+
+    def _landing(self) -> bool:
+        return self.state == State.LANDING or self.failsafe_action == "land"
+
+    def _touchdown(self, now: float, state: VehicleState) -> bool:
+        """True from the first tick near the ground and slow; landed (and disarm) after a hold."""
+        near = state.pos_m[2] - self.ground_z < TOUCHDOWN_HEIGHT_M
+        slow = abs(state.vel_m_s[2]) < TOUCHDOWN_SPEED_M_S
+        if not (near and slow):
+            self.touchdown_since = None
+            return False
+        if self.touchdown_since is None:
+            self.touchdown_since = now
+        elif now - self.touchdown_since > TOUCHDOWN_HOLD_S and not self.landed:
+            self.landed = True
+            self.event("landed", z_m=round(state.pos_m[2], 3))
+            self._request_disarm(force=False)
+        return True
 
     def _gate(self, pwm: tuple[float, ...], ap_armed: bool) -> tuple[float, ...]:
         """The one place that decides what may reach the motors."""
@@ -846,7 +871,10 @@ class FlightDaemon:
         dist = math.dist(here, first.pos_m)
         # A gentle transfer: peak speed a quarter of the limit (min-jerk peaks at 1.875× the mean).
         duration = max(2.0, 1.875 * dist / (0.25 * self.config.daemon.flight.max_speed_m_s))
-        transfer = Segment(here, first.pos_m, duration, yaw, first.yaw_rad)
+        # Arrive with the trajectory's own velocity and acceleration: no step at the join.
+        transfer = Quintic(
+            here, first.pos_m, first.vel_m_s, first.acc_m_s2, duration, yaw, first.yaw_rad
+        )
         try:  # the uploaded part was checked at upload; the transfer is new
             await validate_async(transfer, self.limits, "transfer to the trajectory's start")
         except TrajectoryError as exc:

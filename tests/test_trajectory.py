@@ -12,7 +12,9 @@ from quadctl.core.trajectory import (
     Hover,
     Lemniscate,
     Segment,
+    Quintic,
     TrajectorySequence,
+    brake,
     landing,
     paper_circle,
     takeoff,
@@ -24,6 +26,10 @@ SHAPES = {
     "circle": Circle((1.0, -1.0, 2.0), 1.5, 12.0, phase_rad=0.3),
     "lemniscate": Lemniscate((0.0, 0.0, 1.5), 1.0, 20.0),
     "segment": Segment((0.0, 0.0, 0.0), (2.0, -1.0, 3.0), 4.0, 0.0, 1.0),
+    "quintic join": Quintic(
+        (0.0, 0.0, 1.0), (0.0, 0.5, 1.0), (0.3, -0.1, 0.0), (0.0, -0.2, 0.1), 4.0, 0.0, 0.5
+    ),
+    "brake": brake(Circle((0.0, 0.0, 1.0), 1.0, 10.0).sample(1.0), decel_m_s2=0.15),
 }
 
 
@@ -79,3 +85,25 @@ def test_sequence_joins_parts_in_time() -> None:
 def test_sequence_rejects_endless_middle_part() -> None:
     with pytest.raises(ValueError, match="only the last part"):
         TrajectorySequence([paper_circle(), Hover((0.0, 0.0, 1.0))])
+
+
+def test_quintic_join_meets_the_trajectory_without_a_step() -> None:
+    circle = paper_circle()
+    start = circle.sample(0.0)
+    join = Quintic((0.0, 0.0, 1.0), start.pos_m, start.vel_m_s, start.acc_m_s2, 3.0)
+    end = join.sample(3.0)
+    assert end.pos_m == pytest.approx(start.pos_m, abs=1e-12)
+    assert end.vel_m_s == pytest.approx(start.vel_m_s, abs=1e-12)
+    assert end.acc_m_s2 == pytest.approx(start.acc_m_s2, abs=1e-12)
+    assert join.sample(0.0).vel_m_s == pytest.approx((0, 0, 0), abs=1e-15)
+
+
+def test_brake_starts_at_the_moving_state_and_ends_at_rest() -> None:
+    moving = paper_circle().sample(12.0)
+    b = brake(moving)
+    first, last = b.sample(0.0), b.sample(b.duration_s)
+    assert first.pos_m == pytest.approx(moving.pos_m, abs=1e-12)
+    assert first.vel_m_s == pytest.approx(moving.vel_m_s, abs=1e-12)
+    assert first.acc_m_s2 == pytest.approx(moving.acc_m_s2, abs=1e-12)
+    assert last.vel_m_s == pytest.approx((0, 0, 0), abs=1e-12)
+    assert last.acc_m_s2 == pytest.approx((0, 0, 0), abs=1e-12)

@@ -138,6 +138,91 @@ class Segment:
         )
 
 
+@dataclass(frozen=True)
+class Quintic:
+    """A quintic from rest at ``start_m`` to ``end_m`` arriving with ``end_vel_m_s`` and
+    ``end_acc_m_s2`` after ``duration_s``: it joins a trajectory that does not start at
+    rest without a step in velocity or acceleration. Yaw follows ``Segment``'s profile.
+
+    Per axis, x(τT) = x0 + Σ c_k τ^k (k = 3, 4, 5) with x(T) = x1, ẋ(T) = v1, ẍ(T) = a1.
+    """
+
+    start_m: Vec3
+    end_m: Vec3
+    end_vel_m_s: Vec3
+    end_acc_m_s2: Vec3
+    duration_s: float
+    yaw_start_rad: float = 0.0
+    yaw_end_rad: float = 0.0
+
+    def _coefficients(self, i: int) -> tuple[float, float, float]:
+        big_t = self.duration_s
+        d = self.end_m[i] - self.start_m[i]
+        v = self.end_vel_m_s[i] * big_t
+        a = self.end_acc_m_s2[i] * big_t * big_t
+        # Solve c3 + c4 + c5 = d, 3c3 + 4c4 + 5c5 = v, 6c3 + 12c4 + 20c5 = a (τ units).
+        c3 = 10 * d - 4 * v + 0.5 * a
+        c4 = -15 * d + 7 * v - a
+        c5 = 6 * d - 3 * v + 0.5 * a
+        return c3, c4, c5
+
+    def sample(self, t_s: float) -> Reference:
+        big_t = self.duration_s
+        tau = min(max(t_s / big_t, 0.0), 1.0)
+        pos, vel, acc = [], [], []
+        for i in range(3):
+            c3, c4, c5 = self._coefficients(i)
+            pos.append(self.start_m[i] + tau**3 * (c3 + tau * (c4 + tau * c5)))
+            vel.append(tau**2 * (3 * c3 + tau * (4 * c4 + 5 * tau * c5)) / big_t)
+            acc.append(tau * (6 * c3 + tau * (12 * c4 + 20 * tau * c5)) / (big_t * big_t))
+        s, ds, dds = _min_jerk(tau)
+        dyaw = self.yaw_end_rad - self.yaw_start_rad
+        return Reference(
+            (pos[0], pos[1], pos[2]),
+            (vel[0], vel[1], vel[2]),
+            (acc[0], acc[1], acc[2]),
+            self.yaw_start_rad + s * dyaw,
+            ds * dyaw / big_t,
+            dds * dyaw / (big_t * big_t),
+        )
+
+
+def brake(ref: Reference, decel_m_s2: float = 0.5) -> Trajectory:
+    """From a moving reference to rest, smoothly: the mirror image of a ``Quintic`` join.
+
+    Stops in T = max(1 s, 2|v|/decel) about |v|T/2 further on, with no step in velocity
+    or acceleration at its start.
+    """
+    speed = math.sqrt(sum(v * v for v in ref.vel_m_s))
+    big_t = max(1.0, 2.0 * speed / decel_m_s2)
+    (px, py, pz), (vx, vy, vz) = ref.pos_m, ref.vel_m_s
+    end = (px + vx * big_t / 2, py + vy * big_t / 2, pz + vz * big_t / 2)
+    # Time-reversed quintic: it starts at ``end`` at rest and arrives at the reference's state
+    # with the velocity reversed; sampling it backwards gives the brake.
+    rev = Quintic(end, ref.pos_m, (-vx, -vy, -vz), ref.acc_m_s2, big_t, ref.yaw_rad, ref.yaw_rad)
+    return _Reversed(rev)
+
+
+@dataclass(frozen=True)
+class _Reversed:
+    inner: Quintic
+
+    @property
+    def duration_s(self) -> float:
+        return self.inner.duration_s
+
+    def sample(self, t_s: float) -> Reference:
+        r = self.inner.sample(self.inner.duration_s - min(max(t_s, 0.0), self.inner.duration_s))
+        return Reference(
+            r.pos_m,
+            (-r.vel_m_s[0], -r.vel_m_s[1], -r.vel_m_s[2]),
+            r.acc_m_s2,
+            r.yaw_rad,
+            -r.yaw_rate_rad_s,
+            r.yaw_acc_rad_s2,
+        )
+
+
 def takeoff(ground_m: Vec3, altitude_m: float, duration_s: float, yaw_rad: float = 0.0) -> Segment:
     top = (ground_m[0], ground_m[1], ground_m[2] + altitude_m)
     return Segment(ground_m, top, duration_s, yaw_rad, yaw_rad)
