@@ -145,7 +145,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     import logging
 
     from quadctl.control_socket import SocketSetupError
-    from quadctl.daemon import FlightDaemon
+    from quadctl.daemon import FlightDaemon, LinkSetupError
     from quadctl.mavlink.signing import SigningKeyError
 
     logging.basicConfig(
@@ -167,7 +167,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 2
     try:
         asyncio.run(daemon.run())
-    except SocketSetupError as exc:
+    except (SocketSetupError, LinkSetupError) as exc:
         print(f"quadctl run: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -101,6 +101,10 @@ FLYING_STATES = {State.TAKEOFF, State.TRACKING, State.HOLD, State.LANDING}
 ACTION_RANK = {"hold": 1, "land": 2, "cut": 3}
 
 
+class LinkSetupError(RuntimeError):
+    """The MAVLink endpoint cannot be opened (no such serial device, port in use, …)."""
+
+
 def trajectory_limits(config: Config) -> Limits:
     """What an upload must respect: the geofence, the speed limit, tilt and thrust margins."""
     f = config.daemon.flight
@@ -958,7 +962,13 @@ class FlightDaemon:
 
     async def run(self) -> None:
         await self.server.start()
-        await self.link.start()
+        try:
+            await self.link.start()
+        except OSError as exc:
+            await self.server.close()
+            raise LinkSetupError(
+                f"cannot open the MAVLink link {self.link.endpoint}: {exc.strerror or exc}"
+            ) from exc
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self.request_stop, sig.name)

@@ -91,6 +91,15 @@ class Rig:
         self.wait_state({"hold"}, 15.0)
         return str(reply["log"])
 
+    def kill_daemon_and_writer(self) -> None:
+        """SIGKILL the daemon and its log writer at once, like systemd's final kill of the cgroup."""
+        children = subprocess.run(
+            ["pgrep", "-P", str(self.daemon.pid)], capture_output=True, text=True
+        ).stdout
+        for pid in [self.daemon.pid, *map(int, children.split())]:
+            os.kill(pid, signal.SIGKILL)
+        self.daemon.wait()
+
     def upload(self, path_or_doc: Path | dict[str, Any], source: str = "test") -> dict[str, Any]:
         doc = (
             yaml.safe_load(path_or_doc.read_text())

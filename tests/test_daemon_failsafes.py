@@ -154,13 +154,7 @@ def test_sigkill_of_daemon_and_writer_is_read_by_streaming(tmp_path: Path) -> No
         log_path = r.fly_to_hold()
         time.sleep(2.0)
         t_kill = time.time_ns()
-        # Like systemd's final SIGKILL to the whole control group: the writer dies too.
-        children = subprocess.run(
-            ["pgrep", "-P", str(r.daemon.pid)], capture_output=True, text=True
-        ).stdout.split()
-        for pid in [r.daemon.pid, *map(int, children)]:
-            os.kill(pid, signal.SIGKILL)
-        r.daemon.wait()
+        r.kill_daemon_and_writer()
     log = read_log(log_path)
     assert not log.complete
     times, _ = _ticks(log)

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import signal
 import subprocess
 import sys
 import time
@@ -41,12 +39,7 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path
         r.wait_state({"ready"}, 30)
         cut = Path(r.fly_to_hold())
         time.sleep(1.0)
-        kids = subprocess.run(
-            ["pgrep", "-P", str(r.daemon.pid)], capture_output=True, text=True
-        ).stdout.split()
-        for pid in [r.daemon.pid, *map(int, kids)]:
-            os.kill(pid, signal.SIGKILL)
-        r.daemon.wait()
+        r.kill_daemon_and_writer()
     yield {"complete": complete, "cut": cut, "tmp": tmp}
 
 

@@ -81,3 +81,18 @@ def test_daemon_sends_ready_status_and_watchdog(tmp_path: Path) -> None:
             assert proc.wait(20) == 0
     assert any(m.startswith("READY=1") and "STATUS=" in m for m in messages), messages
     assert sum("WATCHDOG=1" in m for m in messages) >= 3
+
+
+def test_missing_serial_device_is_a_clear_error(tmp_path: Path) -> None:
+    res = subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", "run", "--config", str(DEFAULT_CONFIG),
+         "--link", "serial:/dev/ttyNOPE0:921600", "--socket", str(tmp_path / "c.sock"),
+         "--socket-group", "none", "--log-dir", str(tmp_path / "logs")],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert res.returncode == 2
+    assert (
+        "cannot open the MAVLink link serial:/dev/ttyNOPE0:921600: No such file or directory"
+        in res.stderr
+    )
+    assert not (tmp_path / "c.sock").exists()  # nothing left behind
