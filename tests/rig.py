@@ -35,7 +35,21 @@ class Rig:
     log_dir: Path
     gcs_port: int
     tmp: Path
+    proxy: Any = None
+    sim_port: int = 0
+    sim_cmd: list[str] | None = None
     _gcs: Any = None
+
+    def restart_sim(self) -> None:
+        """Kill the simulated autopilot and start it again on the same ports (a reboot)."""
+        assert self.sim_cmd is not None
+        self.sim.kill()
+        self.sim.wait()
+        self._gcs = None
+        self.sim = subprocess.Popen(
+            self.sim_cmd, stdout=subprocess.DEVNULL, stderr=(self.tmp / "sim.log").open("ab"),
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
 
     def call(self, cmd: str, **args: Any) -> dict[str, Any]:
         return request_sync(self.socket, {"cmd": cmd, **args}, timeout_s=10.0)
@@ -125,25 +139,38 @@ def write_config(tmp: Path, **daemon_overrides: Any) -> Path:
 
 @contextlib.contextmanager
 def rig(
-    tmp: Path, *sim_args: str, config: Path | None = None, daemon_args: tuple[str, ...] = ()
+    tmp: Path,
+    *sim_args: str,
+    config: Path | None = None,
+    daemon_args: tuple[str, ...] = (),
+    faults: Any = None,
 ) -> Iterator[Rig]:
+    """Sim and daemon as processes; ``faults`` (tests.faultproxy.Faults) puts a
+    fault-injecting proxy on the daemon's link."""
     port, gcs_port = free_udp_port(), free_udp_port()
+    proxy = None
+    link_port = port
+    if faults is not None:
+        from tests.faultproxy import FaultProxy
+
+        proxy = FaultProxy(port, faults, seed=1)
+        link_port = proxy.port
     sock = tmp / "run" / "control.sock"
     log_dir = tmp / "logs"
     cfg = config or DEFAULT_CONFIG
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     py = [sys.executable, "-m", "quadctl.cli"]
+    sim_cmd = [*py, "sim", "--config", str(cfg), "--listen", f"udpin:127.0.0.1:{port}",
+               "--listen", f"udpin:127.0.0.1:{gcs_port}", "--ekf-settle", "0.5", *sim_args]  # fmt: skip
     sim = subprocess.Popen(
-        [*py, "sim", "--config", str(cfg), "--listen", f"udpin:127.0.0.1:{port}",
-         "--listen", f"udpin:127.0.0.1:{gcs_port}", "--ekf-settle", "0.5", *sim_args],
-        stdout=subprocess.DEVNULL, stderr=(tmp / "sim.log").open("wb"), env=env,
-    )  # fmt: skip
+        sim_cmd, stdout=subprocess.DEVNULL, stderr=(tmp / "sim.log").open("ab"), env=env
+    )
     daemon = subprocess.Popen(
-        [*py, "run", "--config", str(cfg), "--link", f"udpout:127.0.0.1:{port}",
+        [*py, "run", "--config", str(cfg), "--link", f"udpout:127.0.0.1:{link_port}",
          "--socket", str(sock), "--socket-group", "none", "--log-dir", str(log_dir), *daemon_args],
         stdout=subprocess.DEVNULL, stderr=(tmp / "daemon.log").open("wb"), env=env,
     )  # fmt: skip
-    r = Rig(sim, daemon, sock, log_dir, gcs_port, tmp)
+    r = Rig(sim, daemon, sock, log_dir, gcs_port, tmp, proxy=proxy, sim_port=port, sim_cmd=sim_cmd)
     try:
         deadline = time.monotonic() + 15
         while not sock.exists() and time.monotonic() < deadline:
@@ -151,12 +178,14 @@ def rig(
             time.sleep(0.05)
         yield r
     finally:
-        for proc in (daemon, sim):
+        for proc in (daemon, r.sim):
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
-        for proc in (daemon, sim):
+        for proc in (daemon, r.sim):
             try:
                 proc.wait(40)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+        if proxy is not None:
+            proxy.close()

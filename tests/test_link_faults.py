@@ -1,0 +1,68 @@
+"""Faults on the link, from a seedable proxy between daemon and simulated peer.
+
+Thresholds (config/s500.yaml, daemon.failsafe): telemetry older than 100 ms or a stream
+below 50 Hz is a loss. 100 ms is 25 ticks at 250 Hz: gaps shorter than that ride through
+on the last state; a tenth of a second of blind flight at hover moves the vehicle by a
+few millimetres, longer gaps do not, and so the daemon lands.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from quadctl.recorder import read_log
+from tests.faultproxy import Faults
+from tests.rig import rig
+
+
+def _failsafes(log_path: str) -> list[dict[str, Any]]:
+    return [e for e in read_log(log_path).topic("/events") if e.get("kind") == "failsafe"]
+
+
+def test_loss_jitter_duplication_and_reordering_ride_through(tmp_path: Path) -> None:
+    """10 % loss, 0–3 ms jitter, 5 % duplicated, 5 % reordered, both ways: no failsafe."""
+    faults = Faults(loss=0.10, jitter_s=0.003, duplicate=0.05, reorder=0.05)
+    with rig(tmp_path, faults=faults) as r:
+        log_path = r.fly_to_hold()
+        time.sleep(5.0)
+        st = r.call("status")
+        assert st["state"] == "hold" and st["failsafe"] is None
+        assert abs(st["position_m"][2] - 1.0) < 0.05
+        assert r.proxy.dropped > 100 and r.proxy.duplicated > 20
+        r.ok("land")
+        r.wait_state({"ready", "disarmed"}, 30)
+    assert _failsafes(log_path) == []
+
+
+def test_short_outage_rides_through_and_long_outage_lands(tmp_path: Path) -> None:
+    with rig(tmp_path, faults=Faults()) as r:
+        log_path = r.fly_to_hold()
+        r.proxy.outage(0.05)  # 50 ms: under the 100 ms limit
+        time.sleep(1.0)
+        assert r.call("status")["failsafe"] is None
+        r.proxy.outage(1.0)  # 1 s: the daemon lands (blind), then under control once back
+        time.sleep(1.5)
+        assert r.call("status")["failsafe"]["action"] == "land"
+        r.wait_state({"ready", "disarmed"}, 30)
+    fs = _failsafes(log_path)
+    assert (
+        len(fs) == 1 and fs[0]["reason"].startswith("telemetry stale") and fs[0]["action"] == "land"
+    )
+
+
+def test_peer_restarted_mid_flight_ends_safe(tmp_path: Path) -> None:
+    """The autopilot reboots in flight: telemetry stops (land), then it comes back disarmed
+    on the ground (its flight is gone), so the daemon cuts and stays disarmed."""
+    with rig(tmp_path) as r:
+        log_path = r.fly_to_hold()
+        r.restart_sim()
+        r.wait_state({"ready", "disarmed", "connected"}, 30)
+        st = r.call("status")
+        assert st["pwm_us"] == [1000.0] * 4
+    reasons = [f["reason"] for f in _failsafes(log_path)]
+    assert reasons[0].startswith("telemetry stale") or reasons[0].startswith(
+        "autopilot heartbeat lost"
+    )
+    assert "autopilot disarmed under us" in reasons
