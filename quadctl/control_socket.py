@@ -11,8 +11,9 @@ every reply has ``"ok": true|false`` and, when false, ``"error"`` with the reaso
 Access: the socket file is mode 0660, group = the configured group; and each connection's
 peer credentials (SO_PEERCRED) are checked too, so a copied or re-permissioned socket
 does not let anyone else in. Lines are bounded (``MAX_LINE``); a client that stalls is
-dropped after ``IDLE_TIMEOUT_S`` of silence, and many clients at once cost one small
-task each.
+dropped after ``IDLE_TIMEOUT_S`` of silence; many clients at once cost one small task
+each, and at ``MAX_CLIENTS`` the longest-idle one is dropped for a newcomer, so silent
+clients can never lock an operator's ``kill`` out.
 """
 
 from __future__ import annotations
@@ -25,13 +26,14 @@ import os
 import pwd
 import socket
 import struct
+import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
 MAX_LINE = 256 * 1024  # an uploaded trajectory fits; a runaway client does not
 IDLE_TIMEOUT_S = 60.0
-MAX_CLIENTS = 32
+MAX_CLIENTS = 32  # beyond this the longest-idle client is dropped for the new one
 
 Handler = Callable[[dict[str, Any]], Awaitable[dict[str, Any]]]
 
@@ -69,8 +71,9 @@ class ControlServer:
         self.handler = handler
         self.group_gid: int | None = None
         self._server: asyncio.AbstractServer | None = None
-        self.clients = 0
         self.refused = 0
+        self.evicted = 0
+        self._idle_since: dict[asyncio.Task[Any], float] = {}  # connected clients, by last activity
         self._handlers: set[asyncio.Task[Any]] = set()
 
     async def start(self) -> None:
@@ -128,22 +131,17 @@ class ControlServer:
             _, uid, gid = peer_credentials(sock)
             if not peer_allowed(uid, gid, self.group_gid):
                 self.refused += 1
-                await self._reply(
-                    writer,
-                    {
-                        "ok": False,
-                        "error": f"permission denied: uid {uid} is not allowed on this socket",
-                    },
-                )
+                error = f"permission denied: uid {uid} is not allowed on this socket"
+                await self._refuse_and_hang_up(reader, writer, error)
                 return
-            if self.clients >= MAX_CLIENTS:
-                await self._reply(writer, {"ok": False, "error": "too many clients"})
-                return
-            self.clients += 1
+            if len(self._idle_since) >= MAX_CLIENTS:
+                self._evict_idlest()
+            assert task is not None
+            self._idle_since[task] = time.monotonic()
             try:
-                await self._serve(reader, writer)
+                await self._serve(reader, writer, task)
             finally:
-                self.clients -= 1
+                self._idle_since.pop(task, None)
         except (ConnectionError, OSError, asyncio.CancelledError):
             pass
         finally:
@@ -151,7 +149,26 @@ class ControlServer:
             with contextlib.suppress(Exception):
                 await writer.wait_closed()
 
-    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    def _evict_idlest(self) -> None:
+        """At the client limit, hang up on the client idle longest: an operator's ``kill``
+        must always get in, however many clients sit connected and silent."""
+        idlest = min(self._idle_since, key=self._idle_since.__getitem__)
+        self._idle_since.pop(idlest)
+        self.evicted += 1
+        idlest.cancel()
+
+    async def _refuse_and_hang_up(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, error: str
+    ) -> None:
+        await self._reply(writer, {"ok": False, "error": error})
+        # Read the request we will not serve before closing: closing a Unix socket with
+        # unread data resets the peer, which could then lose the reply it was sent.
+        with contextlib.suppress(TimeoutError, ValueError, OSError):
+            await asyncio.wait_for(reader.readline(), 1.0)
+
+    async def _serve(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, task: asyncio.Task[Any]
+    ) -> None:
         while True:
             try:
                 line = await asyncio.wait_for(reader.readline(), IDLE_TIMEOUT_S)
@@ -169,12 +186,14 @@ class ControlServer:
             except (json.JSONDecodeError, UnicodeDecodeError) as exc:
                 await self._reply(writer, {"ok": False, "error": f"malformed JSON: {exc}"})
                 continue
+            self._idle_since.pop(task, None)  # busy: not a candidate for eviction
             if not isinstance(request, dict) or not isinstance(request.get("cmd"), str):
                 await self._reply(
                     writer, {"ok": False, "error": 'a request is an object with a "cmd" string'}
                 )
                 continue
             await self._reply(writer, await self.handler(request))
+            self._idle_since[task] = time.monotonic()
 
 
 async def request(

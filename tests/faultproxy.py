@@ -42,9 +42,15 @@ class FaultProxy:
         self._queue: list[tuple[float, int, int, bytes]] = []  # (due, seq, direction, data)
         self._seq = 0
         self._stop = False
-        self.dropped = self.forwarded = self.duplicated = 0
+        self.dropped = self.forwarded = self.duplicated = self.flooded = 0
+        self._flood: tuple[list[bytes], float, float] | None = None
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
+
+    def flood(self, datagrams: list[bytes], rate_hz: float, seconds: float) -> None:
+        """Send these datagrams, round robin, to the daemon at ``rate_hz`` for ``seconds``,
+        from the sim's side of the proxy (so they pass the daemon's peer-address filter)."""
+        self._flood = (datagrams, rate_hz, time.monotonic() + seconds)
 
     def outage(self, seconds: float) -> None:
         self._outage_until = time.monotonic() + seconds
@@ -68,8 +74,20 @@ class FaultProxy:
         sel = selectors.DefaultSelector()
         sel.register(self.front, selectors.EVENT_READ, 0)
         sel.register(self.back, selectors.EVENT_READ, 1)
+        next_flood = 0.0
         while not self._stop:
             timeout = 0.05
+            if self._flood is not None:
+                datagrams, rate, until = self._flood
+                now = time.monotonic()
+                if now > until:
+                    self._flood = None
+                elif self.client is not None:
+                    while next_flood <= now:
+                        self.front.sendto(datagrams[self.flooded % len(datagrams)], self.client)
+                        self.flooded += 1
+                        next_flood = max(next_flood + 1.0 / rate, now - 0.01)
+                    timeout = min(timeout, max(0.0, next_flood - now))
             if self._queue:
                 timeout = max(0.0, min(timeout, self._queue[0][0] - time.monotonic()))
             for key, _ in sel.select(timeout):

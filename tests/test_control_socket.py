@@ -190,3 +190,30 @@ def test_oversized_line_is_refused_and_the_server_lives_on(sock_dir: Path) -> No
         ]
     finally:
         srv.stop()
+
+
+def test_many_stalled_clients_cannot_lock_out_the_operator(sock_dir: Path) -> None:
+    from quadctl.control_socket import MAX_CLIENTS
+
+    srv = ServerThread(sock_dir / "c.sock", None)
+    stalled = []
+    try:
+        for _ in range(MAX_CLIENTS + 8):  # connect and say nothing
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            s.connect(str(sock_dir / "c.sock"))
+            stalled.append(s)
+        import time
+
+        time.sleep(0.3)
+        # The operator still gets in (e.g. to kill): the longest-idle clients make room.
+        assert _exchange(sock_dir / "c.sock", [b'{"cmd": "kill"}\n']) == [
+            {"ok": True, "echo": "kill"}
+        ]
+        assert srv.server.evicted >= 9
+        # A stalled client that was dropped sees its connection closed, not a hang.
+        stalled[0].settimeout(2)
+        assert stalled[0].recv(10) == b""
+    finally:
+        for s in stalled:
+            s.close()
+        srv.stop()
