@@ -54,7 +54,7 @@ daemon:                             # `quadctl run`
   failsafe:
     telemetry_timeout_s: 0.1        # newest attitude or position older than this
     telemetry_min_rate_hz: 50       # a stream slower than this over the last second
-    heartbeat_timeout_s: 1.5        # autopilot heartbeat gap (it beats at 1 Hz)
+    heartbeat_timeout_s: 5.0        # autopilot heartbeat gap: it beats at 1 Hz; rides through 4 lost beats
     tilt_max_deg: 60                # beyond this the vehicle is lost: cut
     land_timeout_s: 20              # a landing not on the ground by then cuts the motors
     on_telemetry_loss: land         # hold | land | cut  (blind: land descends on fixed thrust)

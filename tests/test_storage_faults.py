@@ -47,3 +47,51 @@ def test_full_disk_mid_flight_degrades_logging_not_the_loop(tmp_path: Path, tiny
     log = read_log(log_path)  # what was written before the disk filled still reads
     assert not log.complete
     assert len(log.messages["/motors"]) > 100
+
+
+def test_without_log_required_it_arms_and_says_it_flies_without_a_log(tmp_path: Path) -> None:
+    from tests.rig import write_config
+
+    cfg = write_config(tmp_path, log_required=False)
+    not_a_dir = tmp_path / "file"
+    not_a_dir.write_text("")
+    with rig(tmp_path, config=cfg, daemon_args=("--log-dir", str(not_a_dir / "logs"))) as r:
+        r.wait_state({"ready"}, 20)
+        deadline = time.monotonic() + 10
+        while not (reply := r.call("arm")).get("ok"):
+            assert "PreArm" in str(reply.get("error")) and time.monotonic() < deadline, reply
+            time.sleep(0.5)
+        r.ok("disarm")
+        r.wait_state({"ready", "disarmed"}, 10)
+    assert "flying without a log: log directory" in (tmp_path / "daemon.log").read_text()
+
+
+def test_sigkill_at_random_moments_always_leaves_a_readable_log(tmp_path: Path) -> None:
+    """Three flights, each killed at a random (seeded) moment of take-off or hold, the daemon
+    alone or with its writer: every MCAP opens and holds ticks to about a second before."""
+    import random
+    import signal
+
+    rng = random.Random(6)
+    for i in range(3):
+        run = tmp_path / f"run{i}"
+        run.mkdir()
+        with rig(run) as r:
+            r.wait_state({"ready"}, 20)
+            deadline = time.monotonic() + 10
+            while not (reply := r.call("arm")).get("ok"):
+                assert time.monotonic() < deadline, reply
+                time.sleep(0.5)
+            r.ok("takeoff", alt_m=1.0)
+            time.sleep(rng.uniform(0.5, 5.0))
+            t_kill = time.time_ns()
+            if i % 2:
+                r.kill_daemon_and_writer()
+            else:
+                os.kill(r.daemon.pid, signal.SIGKILL)
+                r.daemon.wait()
+                time.sleep(1.0)  # the writer finishes the file
+        log = read_log(reply["log"])
+        assert log.complete == (i % 2 == 0)
+        times = [t for t, _ in log.messages["/motors"]]
+        assert len(times) > 50 and (t_kill - times[-1]) / 1e9 < 1.0, (i, (t_kill - times[-1]) / 1e9)
