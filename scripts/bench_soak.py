@@ -24,9 +24,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
 
 from quadctl.control_socket import request_sync
-from mcap.reader import make_reader
 
 REPO = Path(__file__).resolve().parent.parent
 
