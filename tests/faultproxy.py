@@ -83,7 +83,9 @@ class FaultProxy:
                 if now > until:
                     self._flood = None
                 elif self.client is not None:
-                    while next_flood <= now:
+                    for _ in range(50):  # a burst at most, then real traffic gets its turn
+                        if next_flood > now:
+                            break
                         self.front.sendto(datagrams[self.flooded % len(datagrams)], self.client)
                         self.flooded += 1
                         next_flood = max(next_flood + 1.0 / rate, now - 0.01)

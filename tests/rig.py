@@ -98,7 +98,11 @@ class Rig:
             reply = self.call("arm")
             if reply.get("ok"):
                 break
-            assert "PreArm" in str(reply.get("error")) and time.monotonic() < deadline, reply
+            # PreArm: the sim's EKF settling; "did not answer": commands lost on a lossy link.
+            retry = "PreArm" in str(reply.get("error")) or "did not answer" in str(
+                reply.get("error")
+            )
+            assert retry and time.monotonic() < deadline, reply
             time.sleep(0.5)
             self.wait_state({"ready"}, 10.0)
         self.ok("takeoff", alt_m=alt_m)

@@ -121,3 +121,16 @@ def test_replayed_signed_packet_is_rejected_and_counted() -> None:
     unsigned = _attitude(_peer(), {"roll": 0.4})
     link._on_bytes(unsigned)
     assert link.attitude is None and link.counters.unsigned_rejected == 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(min_size=0, max_size=30))
+def test_a_datagram_ending_in_a_partial_frame_cannot_swallow_the_next(junk: bytes) -> None:
+    """Found by the flood test: garbage ending in a frame start (0xFD, a length) made the
+    parser wait for more bytes and eat the next datagram's ATTITUDE. Frames never span UDP
+    datagrams, so leftovers are dropped (and counted)."""
+    link = _link()
+    link._on_bytes(junk + b"\xfd\xf0\x00")  # a v2 start claiming a 240-byte payload
+    link._on_bytes(_attitude(_peer(), {"roll": 0.25}))
+    assert link.attitude is not None
+    assert link.counters.bad_data >= 1

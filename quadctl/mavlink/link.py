@@ -44,6 +44,14 @@ REREQUEST_FRACTION = 0.8  # re-request a stream delivered below this share of it
 TIMESYNC_PERIOD_S = 1.0
 
 
+def reset_parser(mav: Any) -> None:
+    """Drop pymavlink's partial-frame state (its attributes, as its own constructor sets them)."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = MAV.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
 @dataclass
 class StreamStats:
     wanted_hz: float
@@ -235,9 +243,13 @@ class MavlinkLink:
             msgs = self.mav.parse_buffer(data)
         except Exception:  # pymavlink can raise on pathological input even when robust
             self.counters.bad_data += 1
-            self.mav.buf = bytearray()
-            self.mav.buf_index = 0
+            reset_parser(self.mav)
             return
+        if self.transport.datagrams and self.mav.buf_len() > 0:
+            # MAVLink frames never span UDP datagrams: bytes left over are a truncated frame.
+            # Kept, they would swallow the start of the next (good) datagram.
+            self.counters.bad_data += 1
+            reset_parser(self.mav)
         if not msgs:
             return
         now = self.clock()

@@ -86,6 +86,7 @@ class Transport:
 
     endpoint: Endpoint
     bytes_dropped = 0
+    datagrams = False  # True where each read is one whole message boundary (UDP)
 
     async def open(self, on_bytes: OnBytes) -> None:
         raise NotImplementedError
@@ -117,6 +118,8 @@ class _Datagram(asyncio.DatagramProtocol):
 
 
 class UdpTransport(Transport):
+    datagrams = True
+
     def __init__(self, endpoint: Endpoint) -> None:
         self.endpoint = endpoint
         self.peer: tuple[str, int] | None = (

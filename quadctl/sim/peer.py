@@ -47,6 +47,7 @@ from quadctl.core.frames import euler_from_quat
 from quadctl.core.params import Config
 from quadctl.core.vec import Vec3
 from quadctl.mavlink.codec import attitude_fields, ned_to_up, position_fields
+from quadctl.mavlink.link import reset_parser
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
 from quadctl.sim.disturbance import Combined, Disturbance, PaperGust, Turbulence, Wind
@@ -418,11 +419,13 @@ class SimulatedAutopilot:
     def _on_bytes(self, link: _Link, data: bytes) -> None:
         try:
             msgs = link.mav.parse_buffer(data) or []
-        except Exception:
+            # A truncated frame left over from a datagram would swallow the next one.
+            broken = link.transport.datagrams and link.mav.buf_len() > 0
+        except Exception:  # pymavlink can raise on pathological input even when robust
+            msgs, broken = [], True
+        if broken:
             link.bad_packets += 1
-            link.mav.buf = bytearray()
-            link.mav.buf_index = 0
-            return
+            reset_parser(link.mav)
         for msg in msgs:
             mtype = msg.get_type()
             if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN_"):
