@@ -780,7 +780,8 @@ class FlightDaemon:
             texts = [t for ts, t in self.statustexts if ts >= t_ask - 0.1]
             detail = f": {texts[-1]}" if texts else ""
             return self._refuse(f"autopilot refused to arm (MAV_RESULT {result}){detail}")
-        deadline = time.monotonic() + 2.0
+        # Heartbeats come at 1 Hz: allow for a few lost on a bad link (as heartbeat_timeout_s).
+        deadline = time.monotonic() + self.config.daemon.failsafe.heartbeat_timeout_s
         while time.monotonic() < deadline:
             hb = self.link.autopilot_heartbeat
             if (
@@ -792,6 +793,7 @@ class FlightDaemon:
             await asyncio.sleep(0.02)
         else:
             self._close_log()
+            self._request_disarm(force=False)  # it may be armed after all: undo, never leave it so
             return self._refuse(
                 "autopilot acknowledged arming but its heartbeat does not show armed"
             )

@@ -98,9 +98,11 @@ class Rig:
             reply = self.call("arm")
             if reply.get("ok"):
                 break
-            # PreArm: the sim's EKF settling; "did not answer": commands lost on a lossy link.
-            retry = "PreArm" in str(reply.get("error")) or "did not answer" in str(
-                reply.get("error")
+            # The sim's EKF still settling ("refused to arm": its PreArm text may be lost on a
+            # lossy link), or the command or its answer lost on the way.
+            error = str(reply.get("error"))
+            retry = any(
+                s in error for s in ("refused to arm", "did not answer", "does not show armed")
             )
             assert retry and time.monotonic() < deadline, reply
             time.sleep(0.5)
