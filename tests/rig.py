@@ -90,14 +90,14 @@ class Rig:
                 return time.time()
         raise AssertionError(f"sim did not confirm {name}")
 
-    def fly_to_hold(self, alt_m: float = 1.0) -> str:
-        """Arm (retrying while the sim's EKF settles), take off, wait for hold; returns the log."""
+    def arm(self) -> dict[str, Any]:
+        """Wait for ready and arm, retrying while the sim's EKF settles; returns the reply."""
         self.wait_state({"ready"}, 20.0)
         deadline = time.monotonic() + 10
         while True:
             reply = self.call("arm")
             if reply.get("ok"):
-                break
+                return reply
             # The sim's EKF still settling ("refused to arm": its PreArm text may be lost on a
             # lossy link), or the command or its answer lost on the way.
             error = str(reply.get("error"))
@@ -107,6 +107,10 @@ class Rig:
             assert retry and time.monotonic() < deadline, reply
             time.sleep(0.5)
             self.wait_state({"ready"}, 10.0)
+
+    def fly_to_hold(self, alt_m: float = 1.0) -> str:
+        """Arm, take off, wait for hold; returns the flight's log path."""
+        reply = self.arm()
         self.ok("takeoff", alt_m=alt_m)
         self.wait_state({"hold"}, 15.0)
         return str(reply["log"])

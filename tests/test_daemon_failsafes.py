@@ -122,11 +122,7 @@ def test_tilt_failsafe_action_is_configurable(tmp_path: Path) -> None:
     """A tilt limit below what a gust needs: with on_tilt = hold the daemon holds, says why."""
     cfg = write_config(tmp_path, failsafe__tilt_max_deg=3.0, failsafe__on_tilt="hold")
     with rig(tmp_path, "--gust", "paper", config=cfg) as r:
-        r.wait_state({"ready"}, 20)
-        deadline = time.monotonic() + 10
-        while not r.call("arm").get("ok"):
-            assert time.monotonic() < deadline
-            time.sleep(0.5)
+        r.arm()
         r.ok("takeoff", alt_m=1.0)
         status = r.wait_state({"failsafe"}, 10)
         assert status["failsafe"]["action"] == "hold"
@@ -174,11 +170,7 @@ def test_sigkill_of_daemon_and_writer_is_read_by_streaming(tmp_path: Path) -> No
 
 def test_dry_run_computes_but_sends_no_motor_commands(tmp_path: Path) -> None:
     with rig(tmp_path, daemon_args=("--dry-run",)) as r:
-        r.wait_state({"ready"}, 20)
-        deadline = time.monotonic() + 10
-        while not (reply := r.call("arm")).get("ok"):
-            assert time.monotonic() < deadline, reply
-            time.sleep(0.5)
+        reply = r.arm()
         r.ok("takeoff", alt_m=1.0)
         time.sleep(1.5)
         servo = r.gcs.recv_match(type="SERVO_OUTPUT_RAW", blocking=True, timeout=2)

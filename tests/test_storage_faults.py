@@ -56,11 +56,7 @@ def test_without_log_required_it_arms_and_says_it_flies_without_a_log(tmp_path: 
     not_a_dir = tmp_path / "file"
     not_a_dir.write_text("")
     with rig(tmp_path, config=cfg, daemon_args=("--log-dir", str(not_a_dir / "logs"))) as r:
-        r.wait_state({"ready"}, 20)
-        deadline = time.monotonic() + 10
-        while not (reply := r.call("arm")).get("ok"):
-            assert "PreArm" in str(reply.get("error")) and time.monotonic() < deadline, reply
-            time.sleep(0.5)
+        r.arm()
         r.ok("disarm")
         r.wait_state({"ready", "disarmed"}, 10)
     assert "flying without a log: log directory" in (tmp_path / "daemon.log").read_text()
@@ -77,11 +73,7 @@ def test_sigkill_at_random_moments_always_leaves_a_readable_log(tmp_path: Path) 
         run = tmp_path / f"run{i}"
         run.mkdir()
         with rig(run) as r:
-            r.wait_state({"ready"}, 20)
-            deadline = time.monotonic() + 10
-            while not (reply := r.call("arm")).get("ok"):
-                assert time.monotonic() < deadline, reply
-                time.sleep(0.5)
+            reply = r.arm()
             r.ok("takeoff", alt_m=1.0)
             time.sleep(rng.uniform(0.5, 5.0))
             t_kill = time.time_ns()
