@@ -29,6 +29,7 @@ import json
 import logging
 import math
 import os
+import select
 import signal
 import time
 from dataclasses import asdict
@@ -52,7 +53,7 @@ from quadctl.core.trajectory import (
     brake,
     takeoff,
 )
-from quadctl.core.types import ControlOutput, Reference, VehicleState
+from quadctl.core.types import ControlOutput, Reference, SampleTimes, VehicleState
 from quadctl.mavlink.codec import vehicle_state
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.profiles import ArduPilotPassthrough, NoOutput, OutputProfile
@@ -64,7 +65,11 @@ from quadctl.trajectory_file import Limits, TrajectoryError, trajectory_from_any
 log = logging.getLogger("quadctl.daemon")
 MAV = mavlink2
 
-FINE_WAIT_S = 0.0015  # the last stretch before a deadline is waited with time.sleep
+FINE_WAIT_S = 0.0015  # the last stretch before a deadline is waited outside the event loop
+FINE_WAIT_DATAGRAMS = 4  # read per wake-up in that stretch (~20 µs each)
+# The last 0.2 ms only sleeps: a datagram read then would make the tick late, and the
+# poll at the tick takes it in, 0.2 ms at most after it came.
+FINE_WAIT_GUARD_S = 0.0002
 GC_SLACK_S = 0.002  # collect garbage only when the next tick is at least this far off
 BLIND_DESCENT_FRACTION = 0.9  # thrust/weight while descending without telemetry
 BLIND_LIMIT_S = 5.0  # blind flight longer than this cuts the motors
@@ -260,9 +265,7 @@ class FlightDaemon:
             remaining = deadline - time.monotonic()
             if remaining > FINE_WAIT_S:
                 await asyncio.sleep(remaining - FINE_WAIT_S)
-            remaining = deadline - time.monotonic()
-            if remaining > 0:
-                time.sleep(remaining)
+            self._fine_wait(deadline)
             start = time.monotonic()
             self.link.poll()
             self._tick(start, start - deadline)
@@ -284,6 +287,22 @@ class FlightDaemon:
                 self.logger.json(KIND_LINK, self.link.health())
                 for line in self.logger.read_status():
                     self.event("log", message=line)
+
+    def _fine_wait(self, deadline: float) -> None:
+        """Wait out the last stretch before a deadline precisely, reading the link meanwhile.
+
+        The event loop does not run here, so telemetry arriving now is taken in as it
+        comes (select on the link's descriptor) rather than at the tick: its arrival
+        time is what places a sample on our clock (``StampClock``).
+        """
+        fd = self.link.transport.fileno()
+        while (remaining := deadline - time.monotonic()) > 0:
+            if fd is None or remaining < FINE_WAIT_GUARD_S:
+                time.sleep(remaining)
+                return
+            readable, _, _ = select.select([fd], [], [], remaining)
+            if readable:  # a few at a time: a flood must not carry us past the deadline
+                self.link.poll(FINE_WAIT_DATAGRAMS)
 
     def _collect_garbage(self, now: float, next_deadline: float) -> None:
         """Young generations every second, all of them every minute, only with ≥ 2 ms of slack."""
@@ -505,9 +524,16 @@ class FlightDaemon:
             # thrash the motors until touchdown is confirmed.
             return self.pwm_idle, None, None
         ref = self.active.sample(t)
-        out = self.controller.step(state, ref, self.period_s)
+        out = self.controller.step(state, ref, self.period_s, self._sample_times(now))
         self._progress(now, t)
         return out.pwm_us, out, ref
+
+    def _sample_times(self, now: float) -> SampleTimes | None:
+        """This tick and the measurement times of the telemetry in use, on the flight clock."""
+        att, pos = self.link.attitude, self.link.position
+        if att is None or pos is None:
+            return None
+        return SampleTimes(now - self.t0, pos.measured_s - self.t0, att.measured_s - self.t0)
 
     def _blind(self, now: float) -> tuple[float, ...]:
         """No usable telemetry: level thrust, no torque. Hold hovers, land sinks, then cut."""
@@ -679,6 +705,8 @@ class FlightDaemon:
             now - att.received_s if att else math.nan, now - pos.received_s if pos else math.nan,
             float(STATE_INDEX[self.state]),
             *s.pos_m, *s.vel_m_s, *s.euler_rad, *s.euler_rate_rad_s,
+            pos.measured_s - self.t0 if pos else math.nan,
+            att.measured_s - self.t0 if att else math.nan,
             *(ref.pos_m if ref else nan3), *(ref.vel_m_s if ref else nan3),
             *(ref.acc_m_s2 if ref else nan3),
             ref.yaw_rad if ref else math.nan, ref.yaw_rate_rad_s if ref else math.nan,

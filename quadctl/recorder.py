@@ -39,7 +39,9 @@ F_SETPIPE_SZ = 1031  # Linux fcntl: grow the pipe so the writer can fall ~8 s be
 TICK_LAYOUT: list[tuple[str, list[tuple[str, int]]]] = [
     ("/timing", [("t_s", 1), ("tick", 1), ("lateness_s", 1), ("compute_s", 1), ("overruns", 1),
                  ("att_age_s", 1), ("pos_age_s", 1), ("state", 1)]),
-    ("/state", [("pos_m", 3), ("vel_m_s", 3), ("euler_rad", 3), ("euler_rate_rad_s", 3)]),
+    ("/state", [("pos_m", 3), ("vel_m_s", 3), ("euler_rad", 3), ("euler_rate_rad_s", 3),
+                # when the autopilot measured them, on the clock of /timing t_s
+                ("pos_time_s", 1), ("att_time_s", 1)]),
     ("/reference", [("pos_m", 3), ("vel_m_s", 3), ("acc_m_s2", 3), ("yaw_rad", 1),
                     ("yaw_rate_rad_s", 1), ("yaw_acc_rad_s2", 1),
                     ("att_ref_rad", 3), ("att_rate_ref_rad_s", 3)]),

@@ -4,7 +4,8 @@
 controller, reset exactly as the flight's was (the ``controller_reset`` event). With the
 flight's own config it must reproduce the logged motor commands bit for bit: the
 controller has no clock and no randomness, the log stores every input as a JSON float
-(which round-trips exactly), and dt is the configured period. With other gains it shows
+(which round-trips exactly, the tick's and the samples' times included), and dt is
+the configured period. With other gains it shows
 what they would have commanded on the same telemetry.
 """
 
@@ -22,7 +23,7 @@ import numpy as np
 
 from quadctl.core.control.controller import ndo_controller
 from quadctl.core.params import Config
-from quadctl.core.types import Reference, VehicleState
+from quadctl.core.types import Reference, SampleTimes, VehicleState
 from quadctl.core.vec import vec3
 from quadctl.recorder import TICK_LAYOUT, FlightLog
 
@@ -67,6 +68,16 @@ def _state(d: dict[str, Any]) -> VehicleState:
     )
 
 
+def _times(tick: dict[str, dict[str, Any]]) -> SampleTimes | None:
+    """The tick's and its samples' times, as the daemon gave them (None in older logs)."""
+    st = tick["/state"]
+    if "pos_time_s" not in st:
+        return None
+    return SampleTimes(
+        float(tick["/timing"]["t_s"]), float(st["pos_time_s"]), float(st["att_time_s"])
+    )
+
+
 def _ticks(log: FlightLog) -> list[tuple[int, dict[str, dict[str, Any]]]]:
     """Tick messages grouped per tick: [(log_time, {topic: message})], in log order."""
     topics = [t for t, _ in TICK_LAYOUT]
@@ -97,7 +108,7 @@ def rerun(log: FlightLog, config: Config, progress: Progress | None = None) -> R
             ref["yaw_rad"], ref["yaw_rate_rad_s"], ref["yaw_acc_rad_s2"],
         )  # fmt: skip
         state = _state(tick["/state"])
-        out = ctl.step(state, reference, dt)
+        out = ctl.step(state, reference, dt, _times(tick))
         logged.append(tick["/motors"]["pwm_cmd_us"])
         fresh.append(out.pwm_us)
         times.append(tick["/timing"]["t_s"])

@@ -23,6 +23,39 @@ STATE_NAMES = [
     "disarmed",
 ]  # fmt: skip  (the order of daemon.State)
 TRACKING = STATE_NAMES.index("tracking")
+# A single-tick PWM excursion: a step of more than this that the next tick reverses.
+SPIKE_US = 100.0
+
+
+@dataclass(frozen=True)
+class PwmSteps:
+    """How smooth a run of motor commands is, tick to tick."""
+
+    step_p99_us: float  # over all motors' |ΔPWM|
+    step_max_us: float
+    spikes_per_s: float  # ticks with some motor out of line with both neighbours
+
+
+def pwm_steps(pwm_us: np.ndarray, tick_s: float, valid: np.ndarray | None = None) -> PwmSteps:
+    """Tick-to-tick steps of (N, motors) commands; only between consecutive ``valid`` ticks.
+
+    A spike (one tick's command stepping > SPIKE_US away from both neighbours, in
+    opposite directions) is the signature of a measurement glitch, not of flying.
+    """
+    ok = np.ones(len(pwm_us), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    step = np.diff(pwm_us, axis=0)
+    pair = ok[1:] & ok[:-1]
+    big = np.abs(step) > SPIKE_US
+    spikes = big[:-1] & big[1:] & (np.sign(step[:-1]) != np.sign(step[1:]))
+    spikes &= (pair[:-1] & pair[1:])[:, None]
+    steps = np.abs(step[pair])
+    if steps.size == 0:
+        return PwmSteps(math.nan, math.nan, math.nan)
+    return PwmSteps(
+        step_p99_us=float(np.percentile(steps, 99)),
+        step_max_us=float(steps.max()),
+        spikes_per_s=float(spikes.any(axis=1).sum() / (ok.sum() * tick_s)),
+    )
 
 
 @dataclass(frozen=True)
@@ -40,6 +73,7 @@ class Summary:
     rms_err_axis_m: tuple[float, float, float]
     pwm_min_us: float
     pwm_max_us: float
+    pwm_steps: PwmSteps  # over controlled ticks
     saturated_fraction: float
     transitions: list[dict[str, Any]]
     failsafes: list[dict[str, Any]]
@@ -94,6 +128,11 @@ def summarize(log: FlightLog, skip_tracking_s: float = 10.0) -> Summary:
         else (math.nan,) * 3,  # type: ignore[arg-type]
         pwm_min_us=float(pwm.min()),
         pwm_max_us=float(pwm.max()),
+        pwm_steps=pwm_steps(
+            np.array([r["pwm_cmd_us"] for r in motors[:n]], dtype=float),
+            duration / max(n - 1, 1),
+            controlled,
+        ),
         saturated_fraction=float(saturated[controlled].mean()) if controlled.any() else 0.0,
         transitions=[e for e in events if e.get("kind") == "transition"],
         failsafes=[e for e in events if e.get("kind") == "failsafe"],
@@ -113,6 +152,9 @@ def format_summary(s: Summary) -> str:
         + " cm",
         f"PWM sent {s.pwm_min_us:.0f} .. {s.pwm_max_us:.0f} us; mixer saturated on "
         f"{100 * s.saturated_fraction:.1f} % of controlled ticks",
+        f"PWM steps (controlled ticks): p99 {s.pwm_steps.step_p99_us:.1f} us, "
+        f"max {s.pwm_steps.step_max_us:.0f} us; "
+        f"{s.pwm_steps.spikes_per_s:.2f} single-tick spikes/s",
         "transitions: " + ", ".join(f"{e['from']}→{e['to']}" for e in s.transitions),
         "failsafes: "
         + (

@@ -196,3 +196,46 @@ def test_tcp_client_transport_reconnects_to_a_tcp_peer() -> None:
 
     link = asyncio.run(scenario())
     assert link.target_system == 1
+
+
+def test_samples_get_measurement_times_and_reordered_or_repeated_ones_no_new_time() -> None:
+    """Real datagrams: each ATTITUDE gets a measurement time on our clock from its
+    time_boot_ms (spaced as the stamps are); a duplicate keeps the first one's time (no
+    new observer interval), an older stamp (reordered) is dropped and counted, and a
+    stamp far older (the autopilot rebooted) is taken as the new latest."""
+    port = free_udp_port()
+
+    async def scenario() -> tuple[MavlinkLink, list[float], list[int]]:
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", system_id=255, target_system=1)
+        times, stamps = [], []
+        async with link:
+            peer = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+            def att(ms: int, roll: float = 0.0) -> bytes:
+                return bytes(MAV.MAVLink_attitude_message(ms, roll, 0, 0, 0, 0, 0).pack(peer))
+
+            for ms, roll in [
+                (60_000, 0.0),
+                (60_004, 0.1),
+                (60_004, 0.1),
+                (60_002, 0.2),
+                (60_008, 0.3),
+                (5, 0.4),
+            ]:
+                sock.sendto(att(ms, roll), ("127.0.0.1", port))
+                await asyncio.sleep(0.004)
+                assert link.attitude is not None
+                times.append(link.attitude.measured_s)
+                stamps.append(link.attitude.value.time_boot_ms)
+            sock.close()
+        return link, times, stamps
+
+    link, times, stamps = asyncio.run(scenario())
+    assert stamps == [60_000, 60_004, 60_004, 60_004, 60_008, 5]
+    assert times[2] == times[1] and times[3] == times[1]  # the duplicate, then the dropped one
+    # spaced by their stamps (4 ms) to within the stamps' 1 ms (the reads were ~4 ms apart)
+    assert times[1] - times[0] == pytest.approx(0.004, abs=0.0012)
+    assert times[4] - times[1] == pytest.approx(0.004, abs=0.0012)
+    assert link.counters.reordered_telemetry == 1
+    assert link.stamp_clocks["ATTITUDE"].restarts == 1  # the reboot

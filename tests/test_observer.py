@@ -17,7 +17,7 @@ def _run(gain: float, disturbance, known_accel: tuple[float, float, float], seco
     obs = DisturbanceObserver((gain, gain, gain))
     a = np.array(known_accel)
     v = np.array([0.2, -0.1, 0.0])
-    obs.reset(tuple(v), known_accel)
+    obs.reset(tuple(v))
     times, errors = [], []
     sub = 40  # fine integration of ẋ between observer ticks
     t = 0.0
@@ -28,7 +28,6 @@ def _run(gain: float, disturbance, known_accel: tuple[float, float, float], seco
             v = v + h * (a + np.array(disturbance(t + h / 2)))
             t += h
         est = obs.update(tuple(v), known_accel, DT)
-        obs.begin_interval(known_accel)
         times.append(t)
         errors.append(np.array(est) - np.array(disturbance(t)))
     return np.array(times), np.array(errors)
@@ -58,3 +57,79 @@ def test_sinusoidal_gust_error_is_bounded_by_ddot_over_l(gain: float) -> None:
     assert steady.max() <= 1.01 * bound
     # The estimate is the predicted first-order lag, not better (that would mean it saw d).
     assert steady.max() == pytest.approx(first_order, rel=0.03)
+
+
+def _irregular_run(gain: float, d: np.ndarray, a: np.ndarray, intervals_ms: list[int]):  # type: ignore[no-untyped-def]
+    """Measurements at uneven times, ticks between them holding (dt = 0), as a link gives.
+
+    ẍ = a + d is constant, so ẋ is exact at every measurement. Returns the measurement
+    times, d̂ there, and whether every holding tick returned the previous d̂ unchanged.
+    """
+    obs = DisturbanceObserver((gain, gain, gain))
+    v = np.array([0.2, -0.1, 0.0])
+    obs.reset(tuple(v))
+    t, times, est, holds_kept = 0.0, [], [], True
+    for k in range(500):
+        dt = intervals_ms[k % len(intervals_ms)] / 1000
+        if dt == 0:  # a tick with no new sample
+            before = obs.estimate
+            holds_kept &= obs.update(tuple(v), tuple(a), 0.0) == before
+            continue
+        t += dt
+        v = v + dt * (a + d)
+        est.append(obs.update(tuple(v), tuple(a), dt))
+        times.append(t)
+    return np.array(times), np.array(est), holds_kept
+
+
+def test_uneven_measurement_times_follow_the_same_exponential() -> None:
+    """With the true interval between samples (ms jitter, a missed tick then a double
+    interval), d̂ still follows d(1 − e^(−Lt)); a tick without a sample holds d̂ exactly.
+
+    Tolerance as for the even case, with the longest interval (12 ms): 0.5 % of |d| plus
+    1.2 × the forcing hold's O((L dt)²/12)·|ẍ| bias per axis.
+    """
+    d, a, gain = np.array([1.0, -2.0, 0.5]), np.array([0.3, -0.4, -9.81]), 20.0
+    times, est, holds_kept = _irregular_run(gain, d, a, [4, 3, 5, 0, 8, 4, 4, 0, 0, 12, 4])
+    assert holds_kept
+    predicted = np.outer(1 - np.exp(-gain * times), d)
+    bias = (gain * 0.012) ** 2 / 12 * np.abs(a + d)
+    assert np.all(np.abs(est - predicted) <= 0.005 * np.linalg.norm(d) + 1.2 * bias)
+
+
+def test_uneven_times_taken_as_loop_periods_bias_the_estimate() -> None:
+    """The control for the test above: the same samples, each taken as 4 ms after the last
+    (what the daemon did before it used the samples' times), leave d̂ off by far more."""
+    d, a, gain = np.array([1.0, -2.0, 0.5]), np.array([0.3, -0.4, -9.81]), 20.0
+    obs = DisturbanceObserver((gain, gain, gain))
+    v = np.array([0.2, -0.1, 0.0])
+    obs.reset(tuple(v))
+    errs = []
+    for k in range(500):
+        dt = [4, 3, 5, 8, 4, 4, 12, 4][k % 8] / 1000  # the true intervals
+        v = v + dt * (a + d)
+        est = obs.update(tuple(v), tuple(a), DT)  # told 4 ms every time
+        if k > 250:
+            errs.append(np.abs(np.array(est) - d))
+    assert np.max(errs) > 0.1 * np.linalg.norm(d)
+
+
+def test_resume_after_an_outage_keeps_the_estimate_and_converges() -> None:
+    """After a gap, integrating across it would step d̂ by about L·Δẋ/2; resume keeps d̂
+    (never more than 1 % of |d| further off than before the gap) and the estimate is
+    within 1 % of d again 5/L later."""
+    d, a, gain = np.array([1.0, -2.0, 0.5]), np.array([0.0, 0.0, 0.0]), 20.0
+    obs = DisturbanceObserver((gain, gain, gain))
+    v = np.zeros(3)
+    obs.reset(tuple(v))
+    for _ in range(250):  # converge first: d̂ ≈ d
+        v = v + DT * (a + d)
+        obs.update(tuple(v), tuple(a), DT)
+    before = np.array(obs.estimate)
+    v = v + np.array([3.0, -1.0, 2.0])  # a second without telemetry: ẋ is anywhere now
+    assert np.array(obs.resume(tuple(v))) == pytest.approx(before)
+    for _ in range(round(5 / gain / DT)):
+        v = v + DT * (a + d)
+        est_now = np.array(obs.update(tuple(v), tuple(a), DT))
+        assert np.all(np.abs(est_now - d) <= np.abs(before - d) + 0.01 * np.linalg.norm(d))
+    assert np.max(np.abs(est_now - d)) < 0.01 * np.linalg.norm(d)

@@ -27,6 +27,19 @@ class VehicleState:
 
 
 @dataclass(frozen=True)
+class SampleTimes:
+    """When a tick runs and when the position and attitude it uses were measured (s).
+
+    All three on one clock (the daemon's); from these the observers know how long each
+    interval between samples was and which inputs were applied during it.
+    """
+
+    tick_s: float
+    pos_s: float
+    att_s: float
+
+
+@dataclass(frozen=True)
 class Reference:
     """A trajectory sample: position with two derivatives, yaw with two derivatives."""
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -24,6 +25,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.mavlink.clock import StampClock
 from quadctl.mavlink.codec import (
     Attitude,
     Position,
@@ -32,7 +34,13 @@ from quadctl.mavlink.codec import (
     decode_position,
 )
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
-from quadctl.mavlink.transport import Endpoint, Transport, make_transport, parse_endpoint
+from quadctl.mavlink.transport import (
+    POLL_MAX_DATAGRAMS,
+    Endpoint,
+    Transport,
+    make_transport,
+    parse_endpoint,
+)
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +50,9 @@ Message = Any  # pymavlink's generated message classes are untyped
 RATE_WINDOW_S = 1.0  # stream rate = messages in the last second
 REREQUEST_FRACTION = 0.8  # re-request a stream delivered below this share of its rate
 TIMESYNC_PERIOD_S = 1.0
+# A sample stamped older than the latest by less than this is a reordered datagram; by
+# more, the autopilot rebooted (its time_boot_ms started again) and the sample counts.
+REORDER_WINDOW_S = 0.5
 
 
 def reset_parser(mav: Any) -> None:
@@ -89,6 +100,7 @@ class LinkCounters:
     bad_signature: int = 0  # signed with another key, or a replayed (stale) timestamp
     wrong_target: int = 0  # addressed to another system/component
     invalid_telemetry: int = 0  # NaN/Inf or impossible values in ATTITUDE/LOCAL_POSITION_NED
+    reordered_telemetry: int = 0  # older than the latest sample: dropped
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -96,10 +108,15 @@ class LinkCounters:
 
 @dataclass(frozen=True)
 class Stamped:
-    """A decoded value and the monotonic time (s) it arrived."""
+    """A decoded value and the monotonic time (s) it arrived.
+
+    ``measured_s``: for telemetry, when the autopilot measured it, on the same clock
+    (its time_boot_ms placed by a ``StampClock``).
+    """
 
     value: Any
     received_s: float
+    measured_s: float = math.nan
 
 
 class MavlinkLink:
@@ -140,6 +157,7 @@ class MavlinkLink:
         self.autopilot_heartbeat: Stamped | None = None
         self.attitude: Stamped | None = None  # Attitude
         self.position: Stamped | None = None  # Position
+        self.stamp_clocks = {"ATTITUDE": StampClock(), "LOCAL_POSITION_NED": StampClock()}
         self.rtt_s: float | None = None
         self._timesync_sent: dict[int, float] = {}
         self._subscribers: list[Callable[[Message], None]] = []
@@ -181,9 +199,9 @@ class MavlinkLink:
         self.transport.write(buf)
         self.counters.sent += 1
 
-    def poll(self) -> None:
+    def poll(self, max_datagrams: int = POLL_MAX_DATAGRAMS) -> None:
         """Parse what the transport already holds, so a tick sees the freshest telemetry."""
-        self.transport.poll()
+        self.transport.poll(max_datagrams)
 
     def subscribe(self, callback: Callable[[Message], None]) -> None:
         self._subscribers.append(callback)
@@ -309,19 +327,42 @@ class MavlinkLink:
             if self.target_system is not None and src != self.target_system:
                 return  # telemetry of another vehicle on a shared link
             try:
-                if mtype == "ATTITUDE":
-                    self.attitude = Stamped(decode_attitude(msg), now)
-                else:
-                    self.position = Stamped(decode_position(msg), now)
+                value = decode_attitude(msg) if mtype == "ATTITUDE" else decode_position(msg)
             except TelemetryError as exc:
                 self.counters.invalid_telemetry += 1
                 log.debug("dropped %s: %s", mtype, exc)
                 return
+            stamped = self._place(mtype, value, now)
+            if stamped is None:
+                return
+            if mtype == "ATTITUDE":
+                self.attitude = stamped
+            else:
+                self.position = stamped
         stream = self.streams.get(mtype)
         if stream is not None:
             stream.note(now)
         for cb in self._subscribers:
             cb(msg)
+
+    def _place(self, mtype: str, value: Any, now: float) -> Stamped | None:
+        """A telemetry sample with its measurement time on our clock; None to drop it.
+
+        A stamp older than the latest (by less than a reboot's jump) is a reordered
+        datagram: dropped, so an old sample never replaces a newer one. An equal stamp
+        is the same sample again (a duplicate): it keeps the first one's time, so the
+        observers see no new interval.
+        """
+        last = self.attitude if mtype == "ATTITUDE" else self.position
+        stamp_s = value.time_boot_ms / 1000.0
+        if last is not None:
+            last_stamp_s = last.value.time_boot_ms / 1000.0
+            if last_stamp_s - REORDER_WINDOW_S < stamp_s < last_stamp_s:
+                self.counters.reordered_telemetry += 1
+                return None
+            if stamp_s == last_stamp_s:
+                return Stamped(value, now, last.measured_s)
+        return Stamped(value, now, self.stamp_clocks[mtype].to_local(stamp_s, now))
 
     def _on_timesync(self, msg: Message, now: float) -> None:
         if msg.tc1 == 0:

@@ -94,8 +94,12 @@ class Transport:
     def write(self, data: bytes) -> None:
         raise NotImplementedError
 
-    def poll(self) -> None:
+    def poll(self, max_datagrams: int = POLL_MAX_DATAGRAMS) -> None:
         """Take in whatever has already arrived, without waiting (called before a tick)."""
+
+    def fileno(self) -> int | None:
+        """A descriptor to wait on for incoming bytes outside the event loop, if any."""
+        return None
 
     @property
     def connected(self) -> bool:
@@ -150,10 +154,13 @@ class UdpTransport(Transport):
         assert self._sock is not None
         return int(self._sock.getsockname()[1])
 
-    def poll(self) -> None:
+    def fileno(self) -> int | None:
+        return None if self._sock is None else self._sock.fileno()
+
+    def poll(self, max_datagrams: int = POLL_MAX_DATAGRAMS) -> None:
         if self._sock is None:
             return
-        for _ in range(POLL_MAX_DATAGRAMS):
+        for _ in range(max_datagrams):
             try:
                 data, addr = self._sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
@@ -286,8 +293,11 @@ class SerialTransport(Transport):
         self._fd = fd
         asyncio.get_running_loop().add_reader(fd, self._readable)
 
-    def poll(self) -> None:
+    def poll(self, max_datagrams: int = POLL_MAX_DATAGRAMS) -> None:
         self._readable()
+
+    def fileno(self) -> int | None:
+        return self._fd
 
     def _readable(self) -> None:
         assert self._fd is not None

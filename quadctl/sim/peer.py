@@ -175,6 +175,7 @@ class SimulatedAutopilot:
         ) * options.battery_capacity_mah
         self.current_a = 0.0
         self.boot_s = time.monotonic()
+        self._skipped_s = 0.0  # wall time the plant skipped (dropped backlogs)
         self._delayed: list[tuple[float, int, int, bytes]] = []
         self._seq = 0
         self._override_timed_out = False
@@ -249,6 +250,7 @@ class SimulatedAutopilot:
                 next_t += step
                 steps += 1
             if steps == 100:  # more than 0.1 s behind: drop the backlog instead of spiralling
+                self._skipped_s += now + step - next_t
                 next_t = now + step
             self._service(now)
             await asyncio.sleep(max(0.0, next_t - time.monotonic()))
@@ -317,6 +319,15 @@ class SimulatedAutopilot:
     def _time_boot_ms(self) -> int:
         return int((time.monotonic() - self.boot_s) * 1000) & 0xFFFFFFFF
 
+    def _sample_ms(self) -> int:
+        """time_boot_ms of the plant's present state: when it was "measured".
+
+        Like PX4's (the estimate's own timestamp) and unlike the send time: the plant
+        advances in 1 ms steps, catching up in bursts, so the send time would misplace
+        the state by a millisecond or more. Time skipped by a dropped backlog counts.
+        """
+        return round((self.plant.t_s + self._skipped_s) * 1000) & 0xFFFFFFFF
+
     def _telemetry(self, name: str) -> Any:
         t = self.plant.truth()
         o = self.options
@@ -330,7 +341,7 @@ class SimulatedAutopilot:
             if self.params["SIM_NAN_ATT"] != 0:
                 f["roll"] = math.nan
             return MAV.MAVLink_attitude_message(
-                self._time_boot_ms(),
+                self._sample_ms(),
                 f["roll"],
                 f["pitch"],
                 f["yaw"],
@@ -347,7 +358,7 @@ class SimulatedAutopilot:
                 pos = (pos[0] + self.params["SIM_POS_OFS_X"], pos[1], pos[2])
             f = position_fields(pos, vel)
             return MAV.MAVLink_local_position_ned_message(
-                self._time_boot_ms(), f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"]
+                self._sample_ms(), f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"]
             )
         if name == "SYS_STATUS":
             remaining = max(0.0, 1.0 - self.battery_used_mah / self.options.battery_capacity_mah)

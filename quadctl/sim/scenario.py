@@ -2,11 +2,15 @@
 
 The controller ticks at the loop rate; between ticks the plant integrates at its own
 rate with the motor pulse widths held (the same eq. 82 round trip a real ESC sees).
+By default each tick measures the plant exactly; with ``LinkTiming`` the controller sees
+telemetry as a MAVLink link delivers it: sampled on the autopilot's clock, late, and out
+of step with the loop.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -15,6 +19,8 @@ from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import Controller, baseline_controller, ndo_controller
 from quadctl.core.params import Config, VehicleParams
 from quadctl.core.trajectory import Trajectory, paper_circle
+from quadctl.core.types import SampleTimes, VehicleState
+from quadctl.mavlink.clock import StampClock
 from quadctl.sim.disturbance import Disturbance, PaperGust
 from quadctl.sim.plant import Plant
 
@@ -41,6 +47,79 @@ class FlightRecord:
     tilt_clamped: np.ndarray  # (N,) bool
 
 
+@dataclass(frozen=True)
+class LinkTiming:
+    """Telemetry timing of a real link, for in-process flights.
+
+    The autopilot sends ATTITUDE and LOCAL_POSITION_NED at ``rate_hz`` from its own main
+    loop (``autopilot_loop_hz``; ArduCopter's default is 400 Hz), so a message goes out
+    on the first loop tick at or after it is due: at 250 Hz from a 400 Hz loop the
+    intervals are 2.5 and 5 ms, averaging 4. The autopilot's clock also runs
+    ``clock_error`` fast against ours, so the samples' phase drifts through our ticks:
+    some ticks see no new sample and others two. Each sample arrives after a delay drawn
+    from [0, ``max_latency_s``] (in order, as on a serial line) and carries its time in
+    whole milliseconds, as time_boot_ms does.
+
+    The daemon reads a sample up to ``max_read_delay_s`` after it arrives (while a tick
+    runs the socket waits).
+
+    ``times`` is what the controller is told of when the samples were measured:
+    "mapped", the stamps placed on our clock from the read times by a ``StampClock``, as
+    the daemon does; "exact", the true times; "none", nothing, so every tick counts as a
+    new sample (to show what the times are for).
+    """
+
+    rate_hz: float = 250.0
+    autopilot_loop_hz: float = 400.0
+    clock_error: float = 50e-6
+    max_latency_s: float = 0.002
+    max_read_delay_s: float = 0.0005
+    seed: int = 0
+    times: str = "mapped"
+
+
+class _Stream:
+    """One telemetry stream: (arrival s, time_boot s, state) samples on their way."""
+
+    def __init__(self, timing: LinkTiming, phase_s: float, rng: np.random.Generator) -> None:
+        self.timing = timing
+        self.period_s = 1.0 / timing.rate_hz
+        self.loop_s = 1.0 / timing.autopilot_loop_hz
+        self.phase_s = phase_s
+        self.next_due_s = phase_s  # on the autopilot's clock
+        self.sent = 0
+        self.rng = rng
+        self.in_flight: deque[tuple[float, float, float, VehicleState]] = deque()
+        self.last_arrival_s = 0.0
+        self.clock = StampClock()
+        self.latest: tuple[float, VehicleState] | None = None
+
+    def due(self, t_s: float) -> bool:
+        return t_s * (1.0 + self.timing.clock_error) >= self.next_due_s
+
+    def sample(self, t_s: float, state: VehicleState, delay: bool = True) -> None:
+        t_boot_s = t_s * (1.0 + self.timing.clock_error)
+        self.sent += 1
+        # The next one goes out on the first autopilot loop tick at or after it is due.
+        due = self.phase_s + self.sent * self.period_s
+        self.next_due_s = math.ceil(due / self.loop_s - 1e-9) * self.loop_s
+        late_s = self.rng.uniform(0.0, self.timing.max_latency_s) if delay else 0.0
+        arrival = max(self.last_arrival_s, t_s + late_s)
+        self.last_arrival_s = arrival
+        read = arrival + (self.rng.uniform(0.0, self.timing.max_read_delay_s) if delay else 0.0)
+        self.in_flight.append((read, math.floor(t_boot_s * 1000.0) / 1000.0, t_s, state))
+
+    def receive(self, t_s: float) -> tuple[float, VehicleState]:
+        """The latest sample read by ``t_s`` (every one is by the tick after it arrived),
+        and its time as ``times`` says."""
+        while self.in_flight and self.in_flight[0][0] <= t_s:
+            read, stamp, measured_s, state = self.in_flight.popleft()
+            mapped = self.clock.to_local(stamp, read)
+            self.latest = (measured_s if self.timing.times == "exact" else mapped, state)
+        assert self.latest is not None, "a stream's first sample is taken before the first tick"
+        return self.latest
+
+
 def mismatched(vehicle: VehicleParams, mass_factor: float, inertia_factor: float) -> VehicleParams:
     """The same vehicle with mass and inertia scaled (plant/controller mismatch)."""
     return replace(
@@ -57,18 +136,36 @@ def fly(
     duration_s: float,
     rate_hz: float,
     disturbance: Disturbance | None = None,
+    link: LinkTiming | None = None,
 ) -> FlightRecord:
-    """Fly ``trajectory`` for ``duration_s`` with the controller ticking at ``rate_hz``."""
+    """Fly ``trajectory`` for ``duration_s`` with the controller ticking at ``rate_hz``.
+
+    With ``link``, the controller gets the latest telemetry that has arrived and the
+    samples' times; the record holds the plant's true state either way.
+    """
     dt = 1.0 / rate_hz
     n = round(duration_s * rate_hz)
     rows: dict[str, list[object]] = {k: [] for k in FlightRecord.__dataclass_fields__}
     t0 = plant.t_s
     truth_model = disturbance if disturbance is not None else plant.disturbance
+    streams: tuple[_Stream, _Stream] | None = None
+    timed = link is not None and link.times != "none"
+    if link is not None:
+        rng = np.random.default_rng(link.seed)
+        # Position half a period after attitude: the two streams are not in step either.
+        streams = (_Stream(link, 0.5 / link.rate_hz, rng), _Stream(link, 0.0, rng))
+        for stream in streams:  # the flight starts with telemetry in hand
+            stream.sample(0.0, plant.measure(), delay=False)
     for k in range(n):
         t = k * dt
         state = plant.measure()
         ref = trajectory.sample(t)
-        out = controller.step(state, ref, dt)
+        if streams is None:
+            out = controller.step(state, ref, dt)
+        else:
+            (t_pos, pos), (t_att, att) = streams[0].receive(t), streams[1].receive(t)
+            seen = VehicleState(pos.pos_m, pos.vel_m_s, att.euler_rad, att.euler_rate_rad_s)
+            out = controller.step(seen, ref, dt, SampleTimes(t, t_pos, t_att) if timed else None)
         plant.command_pwm(out.pwm_us)
         d_pos, d_att = truth_model.accel(t0 + t, state.vel_m_s)
         rows["t_s"].append(t)
@@ -87,7 +184,15 @@ def fly(
         rows["saturated"].append(out.saturation.any)
         rows["motors_at_limit"].append(out.saturation.motors_at_limit)
         rows["tilt_clamped"].append(out.tilt_clamped)
-        plant.advance(dt)
+        if streams is None:
+            plant.advance(dt)
+            continue
+        for _ in range(max(1, round(dt / plant.step_s))):
+            plant.advance(plant.step_s)
+            t_plant = plant.t_s - t0
+            for stream in streams:
+                if stream.due(t_plant):
+                    stream.sample(t_plant, plant.measure())
     return FlightRecord(**{k: np.asarray(v) for k, v in rows.items()})
 
 
@@ -138,6 +243,7 @@ def paper_scenario(
     rate_hz: float | None = None,
     mass_factor: float = 1.0,
     inertia_factor: float = 1.0,
+    link: LinkTiming | None = None,
 ) -> FlightRecord:
     """Sec. VII: the eq. 84 circle under the paper's gust, from hover at its start point.
 
@@ -157,4 +263,4 @@ def paper_scenario(
     start = traj.sample(0.0)
     plant.reset(pos_m=start.pos_m, hover=True)
     controller.reset(plant.measure())
-    return fly(controller, plant, traj, duration_s, rate_hz or config.loop.rate_hz)
+    return fly(controller, plant, traj, duration_s, rate_hz or config.loop.rate_hz, link=link)

@@ -2,13 +2,22 @@
 
 One tick (``step``), in order:
 
-1. model accelerations at the measured state under the input applied since the last
-   tick; the observers integrate over that interval and give d̂_p, d̂_Θ;
+1. each observer whose subsystem has a new sample integrates over the interval since the
+   previous one, with the model acceleration averaged over it under the inputs applied
+   then, and gives d̂_p, d̂_Θ (a subsystem without a new sample holds its d̂);
 2. position backstepping → U_p, U1 and the raw attitude reference (φ_r, θ_r);
 3. the command filter → Θ_r, Θ̇_r, Θ̈_r (yaw and its derivatives from the trajectory);
 4. attitude BS-SMC → U_Θ → τ = I M(Θ) U_Θ;
 5. the mixer → saturated motor thrusts, PWM, and the **applied** (U1, τ), which is what
-   the observers are told the motors did.
+   the observers are told the motors did from this tick on.
+
+On a real link, samples arrive out of step with the loop (at 250 Hz from a 400 Hz
+autopilot loop, 2.5 and 5 ms apart, 0–4 ms before the tick that uses them): ``times``
+says when each was measured, on the tick's clock. Taking every tick for a new sample
+one period after the last, and the last input for the whole interval, puts an error of
+about L·ẍ·δt into d̂ at every irregular sample: single-tick PWM spikes of 200–400 µs
+under the paper's gust (scripts/bench_smoothness.py). Without ``times`` every tick is a
+sample taken at the tick (in-process flights), and the two ways agree exactly.
 
 The baseline the paper compares against is the same law with d̂ ≡ 0 and A = 0
 (``baseline_controller``).
@@ -16,6 +25,8 @@ The baseline the paper compares against is the same law with d̂ ≡ 0 and A = 0
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from typing import Protocol
 
 from quadctl.core.allocation import Mixer
@@ -26,8 +37,19 @@ from quadctl.core.control.position import PositionBackstepping
 from quadctl.core.frames import thrust_axis
 from quadctl.core.model import RigidBodyModel
 from quadctl.core.params import Gains, VehicleParams
-from quadctl.core.types import ControlOutput, Reference, VehicleState
-from quadctl.core.vec import ZERO3, Vec3, add
+from quadctl.core.types import ControlOutput, Reference, SampleTimes, VehicleState
+from quadctl.core.vec import ZERO3, Vec3, add, scale
+
+# Longer than this between two measurements and the forcing held over the interval means
+# nothing (a link outage): the observer restarts at the new measurement, keeping its d̂.
+# 50 ms is a dozen samples at 250 Hz, well past the 0/2-samples-a-tick jitter of a link.
+MAX_OBSERVER_GAP_S = 0.05
+# Inputs remembered for attributing them to sample intervals: 64 ticks (0.26 s at 250 Hz)
+# covers any interval short of MAX_OBSERVER_GAP_S at rates up to 1 kHz.
+INPUT_HISTORY = 64
+# Samples are carried forward to the tick by at most this (a few periods of a healthy
+# link); older telemetry is the failsafe's business, not the predictor's.
+MAX_PREDICTION_S = 0.02
 
 
 class Controller(Protocol):
@@ -37,8 +59,18 @@ class Controller(Protocol):
         """Forget all memory; ``thrust_n`` is the thrust applied now (default: the weight)."""
         ...
 
-    def step(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
-        """One control tick ``dt_s`` after the previous one."""
+    def step(
+        self,
+        state: VehicleState,
+        ref: Reference,
+        dt_s: float,
+        times: SampleTimes | None = None,
+    ) -> ControlOutput:
+        """One control tick ``dt_s`` after the previous one.
+
+        ``times``: when this tick runs and when the position and attitude in ``state``
+        were measured, or None when every tick measures the vehicle at the tick.
+        """
         ...
 
 
@@ -62,24 +94,133 @@ class NdoBacksteppingController:
         self.obs_pos = DisturbanceObserver(gains.l_pos)
         self.obs_att = DisturbanceObserver(gains.l_att)
         self.cmd_filter = CommandFilter(gains.cmd_filter_bw_rad_s, 2)
-        self._thrust_applied_n = vehicle.weight_n
-        self._torque_applied_n_m: Vec3 = ZERO3
         self._rotor_momentum = 0.0
+        # (start s, thrust N, torque N m) of each input, on the tick clock
+        self._inputs: deque[tuple[float, float, Vec3]] = deque(maxlen=INPUT_HISTORY)
+        self._clock_s = 0.0  # the tick clock when no SampleTimes are given
+        self._pos_last: tuple[float, Vec3] | None = None  # (time, thrust axis) of the sample
+        self._att_last: tuple[float, Vec3, Vec3] | None = None  # (time, Θ, drift)
+        self._timed = False
         self._ready = False
 
     def reset(self, state: VehicleState, thrust_n: float | None = None) -> None:
         thrust = self.vehicle.weight_n if thrust_n is None else thrust_n
-        self._thrust_applied_n = thrust
-        self._torque_applied_n_m = ZERO3
-        self._rotor_momentum = self.model.rotor_momentum((thrust / 4,) * 4)
         m = self.model
+        self._rotor_momentum = m.rotor_momentum((thrust / 4,) * 4)
+        self._inputs.clear()
+        self._inputs.append((-math.inf, thrust, ZERO3))
         euler, rate = state.euler_rad, state.euler_rate_rad_s
-        self.obs_pos.reset(state.vel_m_s, m.translational_accel(thrust_axis(euler), thrust))
-        self.obs_att.reset(rate, m.drift(euler, rate, self._rotor_momentum))
+        self.obs_pos.reset(state.vel_m_s)
+        self.obs_att.reset(rate)
+        # Without SampleTimes, the reset state is the sample at t = 0 of the tick clock;
+        # with them, the first sample after the reset starts the observers' integration.
+        self._clock_s = 0.0
+        self._pos_last = (0.0, thrust_axis(euler))
+        self._att_last = (0.0, euler, m.drift(euler, rate, self._rotor_momentum))
+        self._timed = False  # whether steps have come with SampleTimes since the reset
         self.cmd_filter.reset([euler[0], euler[1]])
         self._ready = True
 
-    def step(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
+    def _mean_input(self, t0_s: float, t1_s: float) -> tuple[float, Vec3]:
+        """Time-weighted mean of the applied (thrust, torque) over [t0, t1]."""
+        entries = self._inputs
+        start, f, tau = entries[-1]
+        if start <= t0_s:  # one input over the whole interval (always, ticking in step)
+            return f, tau
+        total = thrust = 0.0
+        tx = ty = tz = 0.0
+        end = math.inf
+        for start, f, tau in reversed(entries):
+            w = min(t1_s, end) - max(t0_s, start)
+            if w > 0.0:
+                total += w
+                thrust += w * f
+                tx, ty, tz = tx + w * tau[0], ty + w * tau[1], tz + w * tau[2]
+            if start <= t0_s:
+                break
+            end = start
+        if total <= 0.0:
+            _, f, tau = entries[-1]
+            return f, tau
+        return thrust / total, (tx / total, ty / total, tz / total)
+
+    def _observe_position(self, t_s: float, vel: Vec3, axis: Vec3, gap_s: float) -> Vec3:
+        assert self._pos_last is not None
+        t_last, axis_last = self._pos_last
+        dt = t_s - t_last
+        if dt == 0.0:
+            return self.obs_pos.estimate  # the same sample as last tick
+        self._pos_last = (t_s, axis)
+        if not 0.0 < dt <= gap_s:  # an outage, or a clock that went back (reboot)
+            return self.obs_pos.resume(vel)
+        thrust, _ = self._mean_input(t_last, t_s)
+        # a = R e3 U1/m − g e3: the axis averaged over the interval (trapezoid), U1 as applied
+        mean_axis = scale(0.5, add(axis_last, axis))
+        return self.obs_pos.update(vel, self.model.translational_accel(mean_axis, thrust), dt)
+
+    def _observe_attitude(
+        self, t_s: float, euler: Vec3, rate: Vec3, drift: Vec3, gap_s: float
+    ) -> Vec3:
+        assert self._att_last is not None
+        t_last, euler_last, drift_last = self._att_last
+        dt = t_s - t_last
+        if dt == 0.0:
+            return self.obs_att.estimate
+        self._att_last = (t_s, euler, drift)
+        if not 0.0 < dt <= gap_s:
+            return self.obs_att.resume(rate)
+        _, torque = self._mean_input(t_last, t_s)
+        m = self.model
+        # a = Φ + Ψ(Θ)τ: the trapezoid in the state, τ averaged as applied
+        accel = scale(
+            0.5,
+            add(
+                add(drift_last, drift),
+                add(
+                    m.torque_to_euler_accel(euler_last, torque),
+                    m.torque_to_euler_accel(euler, torque),
+                ),
+            ),
+        )
+        return self.obs_att.update(rate, accel, dt)
+
+    def _predict(
+        self,
+        state: VehicleState,
+        times: SampleTimes,
+        d_pos: Vec3,
+        d_att: Vec3,
+        drift: Vec3,
+        axis: Vec3,
+    ) -> VehicleState:
+        """The state carried from its samples' times to the tick, by the model with d̂.
+
+        The laws act on the vehicle as it is now; fed a sample 0–4 ms old (how old
+        depends on the tick), their rate feedback alone moves τ by about K·Θ̈·δt from
+        tick to tick. Second order over the age, capped at MAX_PREDICTION_S.
+        """
+        m = self.model
+        age_pos, age_att = _age(times.tick_s, times.pos_s), _age(times.tick_s, times.att_s)
+        euler, rate = state.euler_rad, state.euler_rate_rad_s
+        thrust, torque = self._mean_input(times.tick_s - age_att, times.tick_s)
+        acc_att = add(add(drift, m.torque_to_euler_accel(euler, torque)), d_att)
+        euler_now = add(add(euler, scale(age_att, rate)), scale(0.5 * age_att**2, acc_att))
+        rate_now = add(rate, scale(age_att, acc_att))
+        if age_pos != age_att:
+            thrust, _ = self._mean_input(times.tick_s - age_pos, times.tick_s)
+        acc_pos = add(m.translational_accel(axis, thrust), d_pos)
+        vel = state.vel_m_s
+        pos_now = add(add(state.pos_m, scale(age_pos, vel)), scale(0.5 * age_pos**2, acc_pos))
+        vel_now = add(vel, scale(age_pos, acc_pos))
+        return VehicleState(pos_now, vel_now, euler_now, rate_now)
+
+    def step(
+        self,
+        state: VehicleState,
+        ref: Reference,
+        dt_s: float,
+        times: SampleTimes | None = None,
+    ) -> ControlOutput:
         if not self._ready:
             self.reset(state)
         m = self.model
@@ -87,13 +228,35 @@ class NdoBacksteppingController:
         axis = thrust_axis(euler)
         drift = m.drift(euler, rate, self._rotor_momentum)
 
+        if times is None:
+            self._clock_s += dt_s
+            times = SampleTimes(self._clock_s, self._clock_s, self._clock_s)
+            gap_s = math.inf
+        else:
+            gap_s = MAX_OBSERVER_GAP_S
+            if not self._timed:  # the first sample on the real clock: start there
+                self._timed = True
+                _, thrust, torque = self._inputs[-1]
+                self._inputs.clear()
+                self._inputs.append((-math.inf, thrust, torque))
+                self._pos_last = (math.inf, axis)  # any interval to it reads as a restart
+                self._att_last = (math.inf, euler, drift)
         if self.use_observer:
-            a_pos = m.translational_accel(axis, self._thrust_applied_n)
-            d_pos = self.obs_pos.update(state.vel_m_s, a_pos, dt_s)
-            a_att = add(drift, m.torque_to_euler_accel(euler, self._torque_applied_n_m))
-            d_att = self.obs_att.update(rate, a_att, dt_s)
+            d_pos = self._observe_position(times.pos_s, state.vel_m_s, axis, gap_s)
+            d_att = self._observe_attitude(times.att_s, euler, rate, drift, gap_s)
         else:
             d_pos = d_att = ZERO3
+        if times.pos_s != times.tick_s or times.att_s != times.tick_s:
+            if self.use_observer:
+                # d̂ moves with the disturbance; held at its sample's value it would
+                # step at each tick without a new sample (the command filter's ω²
+                # then turns that step into a torque spike).
+                d_pos = self.obs_pos.extrapolate(_age(times.tick_s, times.pos_s))
+                d_att = self.obs_att.extrapolate(_age(times.tick_s, times.att_s))
+            state = self._predict(state, times, d_pos, d_att, drift, axis)
+            # Φ(Θ, Θ̇) stays the sample's: its terms are products of rates, which change
+            # by a percent or so over the few ms carried (and it costs a fifth of a tick).
+            euler, rate = state.euler_rad, state.euler_rate_rad_s
 
         pos = self.position.step(state, ref, d_pos)
         (roll_r, pitch_r), (roll_rate_r, pitch_rate_r), (roll_acc_r, pitch_acc_r) = (
@@ -106,14 +269,8 @@ class NdoBacksteppingController:
         torque_cmd = m.euler_accel_to_torque(euler, att.euler_accel_rad_s2)
         alloc = self.mixer.allocate(pos.thrust_n, torque_cmd)
 
-        self._thrust_applied_n = alloc.thrust_n
-        self._torque_applied_n_m = alloc.torque_n_m
+        self._inputs.append((times.tick_s, alloc.thrust_n, alloc.torque_n_m))
         self._rotor_momentum = m.rotor_momentum(alloc.motor_thrust_n)
-        if self.use_observer:
-            self.obs_pos.begin_interval(m.translational_accel(axis, alloc.thrust_n))
-            self.obs_att.begin_interval(
-                add(drift, m.torque_to_euler_accel(euler, alloc.torque_n_m))
-            )
 
         return ControlOutput(
             thrust_cmd_n=pos.thrust_n,
@@ -136,6 +293,11 @@ class NdoBacksteppingController:
             tilt_clamped=pos.tilt_clamped,
             vertical_floor=pos.vertical_floor,
         )
+
+
+def _age(tick_s: float, sample_s: float) -> float:
+    """How far a sample is carried to the tick: its age, within [0, MAX_PREDICTION_S]."""
+    return min(max(tick_s - sample_s, 0.0), MAX_PREDICTION_S)
 
 
 def ndo_controller(

@@ -1,0 +1,103 @@
+"""Shared by the flight benchmarks: a hover of the real daemon against the simulated peer.
+
+The peer and the daemon run as separate processes on loopback UDP, as on a companion
+computer; the daemon arms, takes off to 1 m and holds until the ``with`` block ends,
+then lands. Also: /proc readings of a process.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from quadctl.control_socket import request_sync
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def spin() -> None:
+    """Keep one core busy (run in a separate process)."""
+    while True:
+        pass
+
+
+def wait_state(sock: Path, states: set[str], timeout_s: float) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError, ConnectionError, TimeoutError):
+            st = request_sync(sock, {"cmd": "status"}, 2.0)
+            if st["state"] in states:
+                return st
+        time.sleep(0.1)
+    raise RuntimeError(f"timeout waiting for {states}")
+
+
+@dataclass
+class Flight:
+    daemon_pid: int
+    writer_pid: int
+    sock: Path
+    log_path: Path
+
+
+@contextlib.contextmanager
+def hover_flight(
+    tmp: Path, sim_args: list[str], config: Path | None = None, rt: bool = False
+) -> Iterator[Flight]:
+    """A daemon holding at 1 m for as long as the block runs; landed and stopped after."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sock = tmp / f"c{port}.sock"
+    py = [sys.executable, "-m", "quadctl.cli"]
+    cfg = ["--config", str(config)] if config else []
+    quiet: dict[str, Any] = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    sim = subprocess.Popen(
+        [*py, "sim", *cfg, "--listen", f"udpin:127.0.0.1:{port}", *sim_args], **quiet
+    )
+    # rt: SCHED_FIFO 50, as the systemd unit's CPUSchedulingPolicy gives the daemon.
+    chrt = ["chrt", "-f", "50"] if rt else []
+    daemon = subprocess.Popen(
+        [*chrt, *py, "run", *cfg, "--link", f"udpout:127.0.0.1:{port}", "--socket", str(sock),
+         "--socket-group", "none", "--log-dir", str(tmp / "logs")],
+        **quiet,
+    )  # fmt: skip
+    try:
+        wait_state(sock, {"ready"}, 30)
+        while not (reply := request_sync(sock, {"cmd": "arm"}))["ok"]:
+            time.sleep(0.5)  # the sim may still be settling its EKF-like start-up
+            wait_state(sock, {"ready"}, 10)
+        request_sync(sock, {"cmd": "takeoff", "alt_m": 1.0})
+        wait_state(sock, {"hold"}, 20)
+        writer = subprocess.run(
+            ["pgrep", "-P", str(daemon.pid)], capture_output=True, text=True, check=True
+        )
+        yield Flight(daemon.pid, int(writer.stdout.split()[0]), sock, Path(reply["log"]))
+        request_sync(sock, {"cmd": "land"})
+        wait_state(sock, {"ready", "disarmed"}, 30)
+    finally:
+        for p in (daemon, sim):
+            p.send_signal(signal.SIGTERM)
+            p.wait(60)
