@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import os
 import socket
 from pathlib import Path
@@ -239,3 +240,28 @@ def test_samples_get_measurement_times_and_reordered_or_repeated_ones_no_new_tim
     assert times[4] - times[1] == pytest.approx(0.004, abs=0.0012)
     assert link.counters.reordered_telemetry == 1
     assert link.stamp_clocks["ATTITUDE"].restarts == 1  # the reboot
+
+
+def test_an_autopilot_that_does_not_advance_its_stamps_is_timed_by_arrival() -> None:
+    """time_boot_ms stuck at 0 with the attitude changing: each sample is new (not a
+    duplicate, which would freeze the observers), timed by its arrival, and counted."""
+    port = free_udp_port()
+
+    async def scenario() -> tuple[MavlinkLink, list[float]]:
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", system_id=255, target_system=1)
+        times = []
+        async with link:
+            peer = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            for k in range(5):
+                msg = MAV.MAVLink_attitude_message(0, 0.01 * k, 0, 0, 0, 0, 0).pack(peer)
+                sock.sendto(bytes(msg), ("127.0.0.1", port))
+                await asyncio.sleep(0.01)
+                assert link.attitude is not None
+                times.append(link.attitude.measured_s)
+            sock.close()
+        return link, times
+
+    link, times = asyncio.run(scenario())
+    assert all(b - a > 0.005 for a, b in itertools.pairwise(times))
+    assert link.counters.unstamped_telemetry == 4

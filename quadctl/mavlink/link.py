@@ -101,6 +101,7 @@ class LinkCounters:
     wrong_target: int = 0  # addressed to another system/component
     invalid_telemetry: int = 0  # NaN/Inf or impossible values in ATTITUDE/LOCAL_POSITION_NED
     reordered_telemetry: int = 0  # older than the latest sample: dropped
+    unstamped_telemetry: int = 0  # a new sample under the last one's stamp: timed by arrival
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -350,8 +351,10 @@ class MavlinkLink:
 
         A stamp older than the latest (by less than a reboot's jump) is a reordered
         datagram: dropped, so an old sample never replaces a newer one. An equal stamp
-        is the same sample again (a duplicate): it keeps the first one's time, so the
-        observers see no new interval.
+        with equal values is the same sample again (a duplicate): it keeps the first
+        one's time, so the observers see no new interval. An equal stamp with other
+        values means the autopilot does not advance its stamps (some leave them 0): the
+        sample is timed by its arrival, and counted.
         """
         last = self.attitude if mtype == "ATTITUDE" else self.position
         stamp_s = value.time_boot_ms / 1000.0
@@ -361,7 +364,10 @@ class MavlinkLink:
                 self.counters.reordered_telemetry += 1
                 return None
             if stamp_s == last_stamp_s:
-                return Stamped(value, now, last.measured_s)
+                if value == last.value:
+                    return Stamped(value, now, last.measured_s)
+                self.counters.unstamped_telemetry += 1
+                return Stamped(value, now, now)
         return Stamped(value, now, self.stamp_clocks[mtype].to_local(stamp_s, now))
 
     def _on_timesync(self, msg: Message, now: float) -> None:
