@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import quadctl
 from quadctl.config import ConfigError, load_config
 
 if TYPE_CHECKING:
@@ -225,6 +226,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 f"PWM range flown "
                 f"{result.logged_pwm_us.min():.0f}..{result.logged_pwm_us.max():.0f}, "
                 f"rerun {result.rerun_pwm_us.min():.0f}..{result.rerun_pwm_us.max():.0f} us"
+            )
+        flown_by = log.metadata.get("quadctl", {}).get("version")
+        if not result.exact and flown_by != quadctl.__version__:
+            print(
+                f"  (flown by quadctl {flown_by or 'unknown'}, re-run by {quadctl.__version__}: "
+                "a rerun is exact only with the version that flew)"
             )
         if not args.config and not result.exact:
             return 1
