@@ -29,7 +29,6 @@ import json
 import logging
 import math
 import os
-import select
 import signal
 import time
 from dataclasses import asdict
@@ -65,11 +64,7 @@ from quadctl.trajectory_file import Limits, TrajectoryError, trajectory_from_any
 log = logging.getLogger("quadctl.daemon")
 MAV = mavlink2
 
-FINE_WAIT_S = 0.0015  # the last stretch before a deadline is waited outside the event loop
-FINE_WAIT_DATAGRAMS = 4  # read per wake-up in that stretch (~20 µs each)
-# The last 0.2 ms only sleeps: a datagram read then would make the tick late, and the
-# poll at the tick takes it in, 0.2 ms at most after it came.
-FINE_WAIT_GUARD_S = 0.0002
+FINE_WAIT_S = 0.0015  # the last stretch before a deadline is waited with time.sleep
 GC_SLACK_S = 0.002  # collect garbage only when the next tick is at least this far off
 BLIND_DESCENT_FRACTION = 0.9  # thrust/weight while descending without telemetry
 BLIND_LIMIT_S = 5.0  # blind flight longer than this cuts the motors
@@ -265,7 +260,9 @@ class FlightDaemon:
             remaining = deadline - time.monotonic()
             if remaining > FINE_WAIT_S:
                 await asyncio.sleep(remaining - FINE_WAIT_S)
-            self._fine_wait(deadline)
+            remaining = deadline - time.monotonic()
+            if remaining > 0:
+                time.sleep(remaining)
             start = time.monotonic()
             self.link.poll()
             self._tick(start, start - deadline)
@@ -287,22 +284,6 @@ class FlightDaemon:
                 self.logger.json(KIND_LINK, self.link.health())
                 for line in self.logger.read_status():
                     self.event("log", message=line)
-
-    def _fine_wait(self, deadline: float) -> None:
-        """Wait out the last stretch before a deadline precisely, reading the link meanwhile.
-
-        The event loop does not run here, so telemetry arriving now is taken in as it
-        comes (select on the link's descriptor) rather than at the tick: its arrival
-        time is what places a sample on our clock (``StampClock``).
-        """
-        fd = self.link.transport.fileno()
-        while (remaining := deadline - time.monotonic()) > 0:
-            if fd is None or remaining < FINE_WAIT_GUARD_S:
-                time.sleep(remaining)
-                return
-            readable, _, _ = select.select([fd], [], [], remaining)
-            if readable:  # a few at a time: a flood must not carry us past the deadline
-                self.link.poll(FINE_WAIT_DATAGRAMS)
 
     def _collect_garbage(self, now: float, next_deadline: float) -> None:
         """Young generations every second, all of them every minute, only with ≥ 2 ms of slack."""

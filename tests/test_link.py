@@ -6,6 +6,7 @@ import asyncio
 import itertools
 import os
 import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -265,3 +266,30 @@ def test_an_autopilot_that_does_not_advance_its_stamps_is_timed_by_arrival() -> 
     link, times = asyncio.run(scenario())
     assert all(b - a > 0.005 for a, b in itertools.pairwise(times))
     assert link.counters.unstamped_telemetry == 4
+
+
+def test_a_datagram_read_late_carries_its_kernel_arrival_time() -> None:
+    """The loop reads the socket at the tick, up to 1.5 ms after a datagram came: the
+    kernel's receive timestamp (SO_TIMESTAMPNS) says when it really did. Here it waits
+    30 ms unread (the event loop blocked); its arrival is placed within 5 ms of the send."""
+    from quadctl.mavlink.transport import UdpTransport, parse_endpoint
+
+    port = free_udp_port()
+    seen: list[tuple[float | None, float]] = []
+
+    async def scenario() -> None:
+        transport = UdpTransport(parse_endpoint(f"udpin:127.0.0.1:{port}"))
+        await transport.open(lambda data: seen.append((transport.arrival_s, time.monotonic())))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sent = time.monotonic()
+            sock.sendto(b"x", ("127.0.0.1", port))
+            time.sleep(0.03)  # the event loop cannot read meanwhile
+            transport.poll()
+        transport.close()
+        assert len(seen) == 1
+        arrival, read = seen[0]
+        assert arrival is not None
+        assert sent - 0.001 <= arrival <= sent + 0.005
+        assert read - arrival >= 0.025
+
+    asyncio.run(scenario())

@@ -34,13 +34,7 @@ from quadctl.mavlink.codec import (
     decode_position,
 )
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
-from quadctl.mavlink.transport import (
-    POLL_MAX_DATAGRAMS,
-    Endpoint,
-    Transport,
-    make_transport,
-    parse_endpoint,
-)
+from quadctl.mavlink.transport import Endpoint, Transport, make_transport, parse_endpoint
 
 log = logging.getLogger(__name__)
 
@@ -200,9 +194,9 @@ class MavlinkLink:
         self.transport.write(buf)
         self.counters.sent += 1
 
-    def poll(self, max_datagrams: int = POLL_MAX_DATAGRAMS) -> None:
+    def poll(self) -> None:
         """Parse what the transport already holds, so a tick sees the freshest telemetry."""
-        self.transport.poll(max_datagrams)
+        self.transport.poll()
 
     def subscribe(self, callback: Callable[[Message], None]) -> None:
         self._subscribers.append(callback)
@@ -367,8 +361,13 @@ class MavlinkLink:
                 if value == last.value:
                     return Stamped(value, now, last.measured_s)
                 self.counters.unstamped_telemetry += 1
-                return Stamped(value, now, now)
-        return Stamped(value, now, self.stamp_clocks[mtype].to_local(stamp_s, now))
+                arrival = self.transport.arrival_s
+                return Stamped(value, now, now if arrival is None or arrival > now else arrival)
+        # The kernel's receive time where the transport has one (a datagram read at the
+        # tick may have waited), else now: the event loop reads as soon as bytes come.
+        arrival = self.transport.arrival_s
+        arrival_s = now if arrival is None or arrival > now else arrival
+        return Stamped(value, now, self.stamp_clocks[mtype].to_local(stamp_s, arrival_s))
 
     def _on_timesync(self, msg: Message, now: float) -> None:
         if msg.tc1 == 0:

@@ -19,7 +19,9 @@ import contextlib
 import errno
 import os
 import socket
+import struct
 import termios
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -81,6 +83,22 @@ def parse_endpoint(url: str) -> Endpoint:
     return Endpoint(kinds[scheme], host=host, port=port)
 
 
+# Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS) on x86, arm and aarch64; Python does not name it.
+SO_TIMESTAMPNS = 35
+
+
+def _kernel_arrival_s(ancillary: list[tuple[int, int, bytes]]) -> float | None:
+    """The datagram's kernel receive time (CLOCK_REALTIME timespec) on the monotonic clock."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+            # struct timespec: two longs (8 bytes each on 64-bit, 4 on 32-bit armhf)
+            fmt = "qq" if len(data) >= 16 else "ii"
+            sec, nsec = struct.unpack(fmt, data[: struct.calcsize(fmt)])
+            # Both clocks read now: the offset between them holds for the few ms since.
+            return float(sec + nsec * 1e-9 - (time.time() - time.monotonic()))
+    return None
+
+
 class Transport:
     """Base: ``open`` delivers received bytes to ``on_bytes``; ``write`` never blocks."""
 
@@ -94,12 +112,12 @@ class Transport:
     def write(self, data: bytes) -> None:
         raise NotImplementedError
 
-    def poll(self, max_datagrams: int = POLL_MAX_DATAGRAMS) -> None:
-        """Take in whatever has already arrived, without waiting (called before a tick)."""
+    # When the bytes now being delivered arrived (monotonic s), if the transport knows it
+    # better than "now" (a kernel receive timestamp); None otherwise.
+    arrival_s: float | None = None
 
-    def fileno(self) -> int | None:
-        """A descriptor to wait on for incoming bytes outside the event loop, if any."""
-        return None
+    def poll(self) -> None:
+        """Take in whatever has already arrived, without waiting (called before a tick)."""
 
     @property
     def connected(self) -> bool:
@@ -144,6 +162,8 @@ class UdpTransport(Transport):
         # Our own socket object, so that ``poll`` can drain it between event-loop turns.
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setblocking(False)
+        with contextlib.suppress(OSError):  # no receive timestamps: arrivals are read times
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         sock.bind(local)
         self._sock = sock
         transport, _ = await loop.create_datagram_endpoint(lambda: _Datagram(self), sock=sock)
@@ -154,21 +174,24 @@ class UdpTransport(Transport):
         assert self._sock is not None
         return int(self._sock.getsockname()[1])
 
-    def fileno(self) -> int | None:
-        return None if self._sock is None else self._sock.fileno()
-
-    def poll(self, max_datagrams: int = POLL_MAX_DATAGRAMS) -> None:
+    def poll(self) -> None:
         if self._sock is None:
             return
-        for _ in range(max_datagrams):
+        for _ in range(POLL_MAX_DATAGRAMS):
             try:
-                data, addr = self._sock.recvfrom(65536)
+                data, ancillary, _, addr = self._sock.recvmsg(65536, 64)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
                 self.errors += 1
                 return
-            self._received(data, addr)
+            # Read at the tick, a datagram may have waited up to the loop's fine wait
+            # (1.5 ms): the kernel's receive time says when it really came.
+            self.arrival_s = _kernel_arrival_s(ancillary)
+            try:
+                self._received(data, addr)
+            finally:
+                self.arrival_s = None
 
     def _received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.endpoint.kind == "udpin":
@@ -293,11 +316,8 @@ class SerialTransport(Transport):
         self._fd = fd
         asyncio.get_running_loop().add_reader(fd, self._readable)
 
-    def poll(self, max_datagrams: int = POLL_MAX_DATAGRAMS) -> None:
+    def poll(self) -> None:
         self._readable()
-
-    def fileno(self) -> int | None:
-        return self._fd
 
     def _readable(self) -> None:
         assert self._fd is not None
