@@ -8,6 +8,7 @@ then lands. Also: /proc readings of a process.
 from __future__ import annotations
 
 import contextlib
+import multiprocessing as mp
 import os
 import signal
 import socket
@@ -37,10 +38,22 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def spin() -> None:
-    """Keep one core busy (run in a separate process)."""
+def _spin() -> None:
     while True:
         pass
+
+
+@contextlib.contextmanager
+def busy_core(enabled: bool) -> Iterator[None]:
+    """While the block runs, keep one core busy with a spinning process (if ``enabled``)."""
+    spinner = mp.Process(target=_spin, daemon=True) if enabled else None
+    if spinner:
+        spinner.start()
+    try:
+        yield
+    finally:
+        if spinner:
+            spinner.kill()
 
 
 def wait_state(sock: Path, states: set[str], timeout_s: float) -> dict[str, Any]:

@@ -16,14 +16,13 @@ core busy with a spinning process; --keep DIR keeps the flight logs there.
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import yaml
-from _bench import cpu_s, hover_flight, rss_mb, spin
+from _bench import busy_core, cpu_s, hover_flight, rss_mb
 
 from quadctl.recorder import read_log
 from quadctl.summary import pwm_steps
@@ -75,31 +74,24 @@ def main() -> None:
     ap.add_argument("--rt", action="store_true", help="run the daemon SCHED_FIFO 50 (needs root)")
     ap.add_argument("--keep", type=Path, help="keep the flight logs in this directory")
     args = ap.parse_args()
-    spinner = mp.Process(target=spin, daemon=True) if args.busy else None
-    if spinner:
-        spinner.start()
-    try:
-        with tempfile.TemporaryDirectory() as tmp_s:
-            tmp = args.keep or Path(tmp_s)
-            tmp.mkdir(parents=True, exist_ok=True)
-            for rate in args.rates:
-                r = run(rate, args.seconds, tmp, args.rt)
-                print(
-                    f"{r['rate_hz']:.0f} Hz, {r['ticks']} ticks in hold: "
-                    f"lateness median {r['lateness_median_ms']:.3f} ms, "
-                    f"p99 {r['lateness_p99_ms']:.3f} ms, max {r['lateness_max_ms']:.2f} ms, "
-                    f"overruns {r['overruns']}, "
-                    f"daemon CPU {r['cpu_pct']:.1f} %, writer CPU {r['writer_cpu_pct']:.1f} %, "
-                    f"RSS max {r['rss_max_mb']:.1f} MB, log {r['log_mb_per_min']:.1f} MB/min; "
-                    f"PWM step p99 {r['step_p99_us']:.1f} µs, max {r['step_max_us']:.0f} µs, "
-                    f"spikes {r['spikes_per_s']:.2f}/s"
-                    + (" [one core busy]" if args.busy else "")
-                    + (" [SCHED_FIFO]" if args.rt else ""),
-                    flush=True,
-                )
-    finally:
-        if spinner:
-            spinner.kill()
+    with busy_core(args.busy), tempfile.TemporaryDirectory() as tmp_s:
+        tmp = args.keep or Path(tmp_s)
+        tmp.mkdir(parents=True, exist_ok=True)
+        for rate in args.rates:
+            r = run(rate, args.seconds, tmp, args.rt)
+            print(
+                f"{r['rate_hz']:.0f} Hz, {r['ticks']} ticks in hold: "
+                f"lateness median {r['lateness_median_ms']:.3f} ms, "
+                f"p99 {r['lateness_p99_ms']:.3f} ms, max {r['lateness_max_ms']:.2f} ms, "
+                f"overruns {r['overruns']}, "
+                f"daemon CPU {r['cpu_pct']:.1f} %, writer CPU {r['writer_cpu_pct']:.1f} %, "
+                f"RSS max {r['rss_max_mb']:.1f} MB, log {r['log_mb_per_min']:.1f} MB/min; "
+                f"PWM step p99 {r['step_p99_us']:.1f} µs, max {r['step_max_us']:.0f} µs, "
+                f"spikes {r['spikes_per_s']:.2f}/s"
+                + (" [one core busy]" if args.busy else "")
+                + (" [SCHED_FIFO]" if args.rt else ""),
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

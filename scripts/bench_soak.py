@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from _bench import hover_flight, rss_mb, spin
+from _bench import busy_core, hover_flight, rss_mb
 from mcap.reader import make_reader
 
 from quadctl.control_socket import request_sync
@@ -32,33 +31,26 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--busy", action="store_true")
     args = ap.parse_args()
-    spinner = mp.Process(target=spin, daemon=True) if args.busy else None
-    if spinner:
-        spinner.start()
-    try:
-        with tempfile.TemporaryDirectory() as tmp_s:
-            sim_args = ["--wind-speed", "3", "--turbulence", "1.0", "--seed", "7"]
-            with hover_flight(Path(tmp_s), sim_args) as flight:
-                t0_ns = time.time_ns()
-                rss = [rss_mb(flight.daemon_pid)]
-                end = time.monotonic() + 60 * args.minutes
-                while time.monotonic() < end:
-                    time.sleep(10)
-                    rss.append(rss_mb(flight.daemon_pid))
-                    st = request_sync(flight.sock, {"cmd": "status"})
-                    if st["state"] != "hold":
-                        raise RuntimeError(f"left hold: {st['state']} ({st['reason']})")
-                t1_ns = time.time_ns()
-            # Only /timing is needed: read that channel alone (the whole log is ~350 MB).
-            with flight.log_path.open("rb") as f:
-                all_timing = [
-                    (m.log_time, json.loads(m.data))
-                    for _, _, m in make_reader(f).iter_messages(topics=["/timing"])
-                ]
-            size_mb = flight.log_path.stat().st_size / 1e6
-    finally:
-        if spinner:
-            spinner.kill()
+    with busy_core(args.busy), tempfile.TemporaryDirectory() as tmp_s:
+        sim_args = ["--wind-speed", "3", "--turbulence", "1.0", "--seed", "7"]
+        with hover_flight(Path(tmp_s), sim_args) as flight:
+            t0_ns = time.time_ns()
+            rss = [rss_mb(flight.daemon_pid)]
+            end = time.monotonic() + 60 * args.minutes
+            while time.monotonic() < end:
+                time.sleep(10)
+                rss.append(rss_mb(flight.daemon_pid))
+                st = request_sync(flight.sock, {"cmd": "status"})
+                if st["state"] != "hold":
+                    raise RuntimeError(f"left hold: {st['state']} ({st['reason']})")
+            t1_ns = time.time_ns()
+        # Only /timing is needed: read that channel alone (the whole log is ~350 MB).
+        with flight.log_path.open("rb") as f:
+            all_timing = [
+                (m.log_time, json.loads(m.data))
+                for _, _, m in make_reader(f).iter_messages(topics=["/timing"])
+            ]
+        size_mb = flight.log_path.stat().st_size / 1e6
     timing = [m for t, m in all_timing if t0_ns <= t <= t1_ns]
     lat = np.array([m["lateness_s"] for m in timing]) * 1e3
     flight_min = len(all_timing) / 250 / 60

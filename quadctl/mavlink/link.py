@@ -352,6 +352,10 @@ class MavlinkLink:
         """
         last = self.attitude if mtype == "ATTITUDE" else self.position
         stamp_s = value.time_boot_ms / 1000.0
+        # The kernel's receive time where the transport has one (a datagram read at the
+        # tick may have waited), else now: the event loop reads as soon as bytes come.
+        arrival = self.transport.arrival_s
+        arrival_s = now if arrival is None or arrival > now else arrival
         if last is not None:
             last_stamp_s = last.value.time_boot_ms / 1000.0
             if last_stamp_s - REORDER_WINDOW_S < stamp_s < last_stamp_s:
@@ -361,12 +365,7 @@ class MavlinkLink:
                 if value == last.value:
                     return Stamped(value, now, last.measured_s)
                 self.counters.unstamped_telemetry += 1
-                arrival = self.transport.arrival_s
-                return Stamped(value, now, now if arrival is None or arrival > now else arrival)
-        # The kernel's receive time where the transport has one (a datagram read at the
-        # tick may have waited), else now: the event loop reads as soon as bytes come.
-        arrival = self.transport.arrival_s
-        arrival_s = now if arrival is None or arrival > now else arrival
+                return Stamped(value, now, arrival_s)
         return Stamped(value, now, self.stamp_clocks[mtype].to_local(stamp_s, arrival_s))
 
     def _on_timesync(self, msg: Message, now: float) -> None:

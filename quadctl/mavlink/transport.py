@@ -105,16 +105,15 @@ class Transport:
     endpoint: Endpoint
     bytes_dropped = 0
     datagrams = False  # True where each read is one whole message boundary (UDP)
+    # When the bytes now being delivered arrived (monotonic s), if the transport knows it
+    # better than "now" (a kernel receive timestamp); None otherwise.
+    arrival_s: float | None = None
 
     async def open(self, on_bytes: OnBytes) -> None:
         raise NotImplementedError
 
     def write(self, data: bytes) -> None:
         raise NotImplementedError
-
-    # When the bytes now being delivered arrived (monotonic s), if the transport knows it
-    # better than "now" (a kernel receive timestamp); None otherwise.
-    arrival_s: float | None = None
 
     def poll(self) -> None:
         """Take in whatever has already arrived, without waiting (called before a tick)."""

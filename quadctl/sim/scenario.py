@@ -79,7 +79,7 @@ class LinkTiming:
 
 
 class _Stream:
-    """One telemetry stream: (arrival s, time_boot s, state) samples on their way."""
+    """One telemetry stream: (read s, time_boot s, measured s, state) samples on their way."""
 
     def __init__(self, timing: LinkTiming, phase_s: float, rng: np.random.Generator) -> None:
         self.timing = timing
