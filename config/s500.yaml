@@ -50,11 +50,12 @@ daemon:                             # `quadctl run`
     system_id: 255                  # must equal the autopilot's SYSID_MYGCS (MAV_GCS_SYSID in 4.7)
     component_id: 191               # MAV_COMP_ID_ONBOARD_COMPUTER
     telemetry_rate_hz: 250          # ATTITUDE and LOCAL_POSITION_NED (ArduPilot caps near 250 Hz)
+    heartbeat_rate_hz: 4            # asked of the autopilot (it beats at 1 Hz unless asked; 1 = don't ask)
     signing_key_file: null          # path to a 32-byte key (mode 600) to require MAVLink 2 signing
   failsafe:
     telemetry_timeout_s: 0.1        # newest attitude or position older than this
     telemetry_min_rate_hz: 50       # a stream slower than this over the last second
-    heartbeat_timeout_s: 5.0        # autopilot heartbeat gap: it beats at 1 Hz; rides through 4 lost beats
+    heartbeat_timeout_s: 5.0        # autopilot heartbeat gap: 19 lost beats in a row at 4 Hz, 4 at 1 Hz
     tilt_max_deg: 60                # beyond this the vehicle is lost: cut
     land_timeout_s: 20              # a landing not on the ground by then cuts the motors
     on_telemetry_loss: land         # hold | land | cut  (blind: land descends on fixed thrust)

@@ -344,6 +344,7 @@ def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
         system_id=link_sec.integer("system_id", ge=1, le=255),
         component_id=link_sec.integer("component_id", ge=1, le=255),
         telemetry_rate_hz=link_sec.number("telemetry_rate_hz", ge=10.0, le=500.0),
+        heartbeat_rate_hz=link_sec.number("heartbeat_rate_hz", ge=1.0, le=50.0),
         signing_key_file=_optional_str(link_sec, "signing_key_file"),
     )
     link_sec.finish()

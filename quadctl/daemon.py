@@ -152,11 +152,16 @@ class FlightDaemon:
         )
         key = load_key(d.link.signing_key_file) if d.link.signing_key_file else None
         rate = d.link.telemetry_rate_hz
+        # Heartbeats carry armed state and mode. At the autopilot's default 1 Hz, 30 % loss
+        # loses four in a row (a 5 s gap) about once a minute; faster beats ride it through.
+        streams = {"ATTITUDE": rate, "LOCAL_POSITION_NED": rate}
+        if d.link.heartbeat_rate_hz > 1.0:
+            streams["HEARTBEAT"] = d.link.heartbeat_rate_hz
         self.link = MavlinkLink(
             link_url or d.link.url,
             system_id=d.link.system_id,
             component_id=d.link.component_id,
-            streams={"ATTITUDE": rate, "LOCAL_POSITION_NED": rate},
+            streams=streams,
             signing_key=key,
         )
         self.link.subscribe(self._on_message)
@@ -316,15 +321,14 @@ class FlightDaemon:
                 False,
                 f"telemetry stale (attitude {att_age:.2f} s, position {pos_age:.2f} s old{extra})",
             )
-        if True:  # a stream's rate is counted over the last second
-            for name in ("ATTITUDE", "LOCAL_POSITION_NED"):
-                rate = self.link.streams[name].rate_hz(now)
-                if rate < fs.telemetry_min_rate_hz:
-                    return (
-                        state,
-                        False,
-                        f"{name} at {rate:.0f} Hz, below {fs.telemetry_min_rate_hz:g} Hz",
-                    )
+        for name in ("ATTITUDE", "LOCAL_POSITION_NED"):  # each rate counted over the last second
+            rate = self.link.streams[name].rate_hz(now)
+            if rate < fs.telemetry_min_rate_hz:
+                return (
+                    state,
+                    False,
+                    f"{name} at {rate:.0f} Hz, below {fs.telemetry_min_rate_hz:g} Hz",
+                )
         if not state.is_finite():
             return state, False, "non-finite state"
         return state, True, ""
@@ -780,32 +784,39 @@ class FlightDaemon:
 
     async def _arm(self, t_ask: float) -> dict[str, Any]:
         try:
-            result = await self.link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            result: int | None = await self.link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         except TimeoutError:
-            self._close_log()
-            return self._refuse("autopilot did not answer the arm command")
-        if result != MAV.MAV_RESULT_ACCEPTED:
+            # Every ACK may be lost while the command itself got through: the autopilot can be
+            # armed now. Its heartbeat says which; never leave it armed with nobody flying it.
+            result = None
+        if result is not None and result != MAV.MAV_RESULT_ACCEPTED:
             self._close_log()
             texts = [t for ts, t in self.statustexts if ts >= t_ask - 0.1]
             detail = f": {texts[-1]}" if texts else ""
             return self._refuse(f"autopilot refused to arm (MAV_RESULT {result}){detail}")
-        # Heartbeats come at 1 Hz: allow for a few lost on a bad link (as heartbeat_timeout_s).
+        # Heartbeats may come at 1 Hz: allow for a few lost on a bad link (as heartbeat_timeout_s).
         deadline = time.monotonic() + self.config.daemon.failsafe.heartbeat_timeout_s
         while time.monotonic() < deadline:
             hb = self.link.autopilot_heartbeat
-            if (
-                hb is not None
-                and hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
-                and hb.received_s > t_ask
-            ):
-                break
+            if hb is not None and hb.received_s > t_ask:
+                if hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED:
+                    break
+                if result is None:  # no ACK and a heartbeat after the ask shows it disarmed
+                    self._close_log()
+                    return self._refuse("autopilot did not answer the arm command")
             await asyncio.sleep(0.02)
         else:
             self._close_log()
             self._request_disarm(force=False)  # it may be armed after all: undo, never leave it so
+            if result is None:
+                return self._refuse(
+                    "autopilot did not answer the arm command, nor send a heartbeat; disarming"
+                )
             return self._refuse(
                 "autopilot acknowledged arming but its heartbeat does not show armed"
             )
+        if result is None:
+            self.event("link", message="arm: no COMMAND_ACK, but the heartbeat shows armed")
         _, fresh, why = self._telemetry(time.monotonic())
         if not fresh:  # readiness lapsed while the autopilot was arming: undo it
             self._close_log()

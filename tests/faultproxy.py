@@ -4,7 +4,8 @@ The daemon sends to ``proxy.port`` (its udpout target); the proxy forwards to th
 port and sends the sim's replies back to the daemon. Each datagram, in either direction,
 may be dropped (``loss``), delayed (``delay_s`` + uniform ``jitter_s``), duplicated
 (``duplicate``) or held back behind later ones (``reorder``); ``outage(seconds)`` drops
-everything for a while. Faults can be changed while it runs. It runs in its own thread.
+everything for a while, and ``drop_from_sim`` drops every message of those ids that the sim
+sends (one MAVLink message per datagram, as the sim sends them). Faults can be changed while it runs. It runs in its own thread.
 """
 
 from __future__ import annotations
@@ -25,6 +26,16 @@ class Faults:
     jitter_s: float = 0.0
     duplicate: float = 0.0
     reorder: float = 0.0
+    drop_from_sim: frozenset[int] = frozenset()  # MAVLink message ids
+
+
+def message_id(datagram: bytes) -> int | None:
+    """The id of the MAVLink message a datagram starts with (v2 or v1 framing)."""
+    if len(datagram) >= 10 and datagram[0] == 0xFD:
+        return int.from_bytes(datagram[7:10], "little")
+    if len(datagram) >= 6 and datagram[0] == 0xFE:
+        return datagram[5]
+    return None
 
 
 class FaultProxy:
@@ -58,7 +69,11 @@ class FaultProxy:
     def _schedule(self, direction: int, data: bytes) -> None:
         f = self.faults
         now = time.monotonic()
-        if now < self._outage_until or self.rng.random() < f.loss:
+        if (
+            now < self._outage_until
+            or self.rng.random() < f.loss
+            or (direction == 1 and f.drop_from_sim and message_id(data) in f.drop_from_sim)
+        ):
             self.dropped += 1
             return
         copies = 2 if self.rng.random() < f.duplicate else 1

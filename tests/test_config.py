@@ -95,6 +95,11 @@ BAD = [
     ),
     ("loop rate out of range", _set("loop.rate_hz", 1000), r"loop\.rate_hz: must be <= 500"),
     (
+        "heartbeat rate below the autopilot's own",
+        _set("daemon.link.heartbeat_rate_hz", 0.5),
+        r"daemon\.link\.heartbeat_rate_hz: must be >= 1",
+    ),
+    (
         "PWM polynomial not monotonic over the thrust range",
         _set("vehicle.pwm_poly_us", {"a2": -40.0, "a1": 227.6249, "a0": 1036.3}),
         r"vehicle\.pwm_poly_us: not monotonic over the thrust range: it peaks at 1360\.1 µs",

@@ -13,10 +13,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from pymavlink import mavutil
 
 from quadctl.recorder import read_log
 from tests.faultproxy import Faults
 from tests.rig import rig, write_config
+
+MAV = mavutil.mavlink
 
 
 def _failsafes(log_path: str) -> list[dict[str, Any]]:
@@ -33,7 +36,7 @@ def test_loss_jitter_duplication_and_reordering_ride_through(tmp_path: Path, los
         ticks0, t0 = r.call("status")["loop"]["ticks"], time.monotonic()
         time.sleep(5.0)
         st = r.call("status")
-        assert st["state"] == "hold" and st["failsafe"] is None
+        assert st["state"] == "hold" and st["failsafe"] is None, st["failsafe"]
         assert abs(st["position_m"][2] - 1.0) < 0.05
         assert r.proxy.dropped > 100 and r.proxy.duplicated > 20
         rate = (st["loop"]["ticks"] - ticks0) / (time.monotonic() - t0)
@@ -100,3 +103,29 @@ def test_outage_does_what_the_config_says(tmp_path: Path, action: str) -> None:
             t for t, e in read_log(log_path).messages["/events"] if e.get("kind") == "failsafe"
         )
         assert all(m["pwm_sent_us"] == [1000.0] * 4 for t, m in motors if t > t_fs)
+
+
+def test_arming_with_every_ack_lost_follows_the_heartbeat(tmp_path: Path) -> None:
+    """Every COMMAND_ACK lost, the commands themselves delivered: the autopilot's heartbeat
+    decides. Refused there (battery below BATT_ARM_VOLT) → refused here; armed there →
+    armed here, with an event saying so; never "armed by someone else" and left so."""
+    faults = Faults(drop_from_sim=frozenset({MAV.MAVLINK_MSG_ID_COMMAND_ACK}))
+    with rig(tmp_path, faults=faults) as r:
+        r.wait_state({"ready"}, 20.0)
+        time.sleep(1.2)  # a full one-second rate window after the request
+        st = r.call("status")
+        # daemon.link.heartbeat_rate_hz = 4, asked of the sim: ≥ 3 in a one-second window
+        assert st["link"]["streams"]["HEARTBEAT"]["rate_hz"] >= 3, st["link"]["streams"]
+        r.set_sim_param("BATT_ARM_VOLT", 20.0)
+        reply = r.call("arm")
+        assert not reply["ok"] and "did not answer" in reply["error"], reply
+        assert r.wait_state({"ready"}, 5.0)["pwm_us"] == [1000.0] * 4
+        r.set_sim_param("BATT_ARM_VOLT", 10.5)
+        reply = r.call("arm")
+        assert reply["ok"] and reply["state"] == "armed", reply
+        log_path = reply["log"]
+        r.ok("disarm")  # its ACK is lost too: the heartbeat shows the disarm
+        r.wait_state({"ready", "disarmed"}, 10.0)
+    events = read_log(log_path).topic("/events")
+    assert any("no COMMAND_ACK" in str(e.get("message")) for e in events)
+    assert _failsafes(log_path) == []

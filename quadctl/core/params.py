@@ -98,6 +98,7 @@ class LinkParams:
     system_id: int  # ours; ArduPilot takes overrides only from SYSID_MYGCS (default 255)
     component_id: int  # MAV_COMP_ID_ONBOARD_COMPUTER = 191
     telemetry_rate_hz: float  # ATTITUDE and LOCAL_POSITION_NED request rate
+    heartbeat_rate_hz: float  # autopilot HEARTBEAT request rate (its default is 1 Hz)
     signing_key_file: str | None  # 32-byte key, mode 600; None = no signing
 
 

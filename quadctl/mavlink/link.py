@@ -301,10 +301,13 @@ class MavlinkLink:
             self.counters.wrong_target += 1
             return
         src = msg.get_srcSystem()
+        stream = self.streams.get(mtype)
         if mtype == "HEARTBEAT":
-            if msg.autopilot != MAV.MAV_AUTOPILOT_INVALID and (
-                self.target_system is None or src == self.target_system
+            if msg.autopilot == MAV.MAV_AUTOPILOT_INVALID or (
+                self.target_system is not None and src != self.target_system
             ):
+                stream = None  # a GCS's or another vehicle's: not the autopilot's stream
+            else:
                 first = self.autopilot_heartbeat is None
                 self.target_system = src
                 self.target_component = msg.get_srcComponent()
@@ -334,7 +337,6 @@ class MavlinkLink:
                 self.attitude = stamped
             else:
                 self.position = stamped
-        stream = self.streams.get(mtype)
         if stream is not None:
             stream.note(now)
         for cb in self._subscribers:
