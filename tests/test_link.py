@@ -57,12 +57,26 @@ def test_streams_are_requested_tracked_and_timesync_measured() -> None:
             system_id=255,
             streams={"ATTITUDE": 200.0, "LOCAL_POSITION_NED": 100.0},
         )
-        asyncio.run(_run_for(link, 3.5))
+        counts: dict[str, tuple[int, float]] = {}
+
+        async def run() -> None:
+            async with link:
+                await asyncio.sleep(1.5)  # the requests answered, the streams running
+                counts.update({n: (s.count, time.monotonic()) for n, s in link.streams.items()})
+                await asyncio.sleep(2.5)
+
+        asyncio.run(run())
     health = link.health()
     att, pos = health["streams"]["ATTITUDE"], health["streams"]["LOCAL_POSITION_NED"]
-    # ±15 %: the rate is counted over the last second on a shared 2-core machine.
-    assert 170 <= att["rate_hz"] <= 230, att
-    assert 85 <= pos["rate_hz"] <= 115, pos
+    # The status rate counts the last second only: ±25 % (a stall of this shared 2-core
+    # machine shows in it whole); the delivered rate itself is checked below.
+    assert 150 <= att["rate_hz"] <= 250, att
+    assert 75 <= pos["rate_hz"] <= 125, pos
+    # The delivered rate over the run's last 2.5 s, to ±10 % (scheduling noise averages out).
+    for name, wanted_hz in (("ATTITUDE", 200.0), ("LOCAL_POSITION_NED", 100.0)):
+        count, t = counts[name]
+        rate_hz = (link.streams[name].count - count) / (link.streams[name].last_s - t)
+        assert abs(rate_hz - wanted_hz) < 0.1 * wanted_hz, (name, rate_hz)
     assert link.streams["ATTITUDE"].requests_sent >= 1
     assert link.target_system == 1
     assert link.rtt_s is not None and 0 < link.rtt_s < 0.05

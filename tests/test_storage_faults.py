@@ -30,7 +30,7 @@ def tiny_fs(tmp_path: Path) -> Iterator[Path]:
 def test_full_disk_mid_flight_degrades_logging_not_the_loop(tmp_path: Path, tiny_fs: Path) -> None:
     with rig(tmp_path, daemon_args=("--log-dir", str(tiny_fs))) as r:
         log_path = r.fly_to_hold()
-        ticks_before = r.call("status")["loop"]["ticks"]
+        ticks_before, t_before = r.call("status")["loop"]["ticks"], time.monotonic()
         deadline = time.monotonic() + 30
         daemon_log = tmp_path / "daemon.log"
         while "log write failed" not in daemon_log.read_text() and time.monotonic() < deadline:
@@ -40,8 +40,9 @@ def test_full_disk_mid_flight_degrades_logging_not_the_loop(tmp_path: Path, tiny
         assert "ENOSPC" in daemon_log.read_text()
         assert status["state"] == "hold" and status["failsafe"] is None  # flying on, unharmed
         time.sleep(1.0)
-        after = r.call("status")["loop"]
-        assert after["ticks"] - ticks_before > 250  # the loop kept its rate meanwhile
+        rate_hz = (r.call("status")["loop"]["ticks"] - ticks_before) / (time.monotonic() - t_before)
+        # the loop kept its rate meanwhile (250 Hz; the two status calls blur it by a few ms)
+        assert 240 < rate_hz < 260, rate_hz
         r.ok("land")
         r.wait_state({"ready", "disarmed"}, 30)
     log = read_log(log_path)  # what was written before the disk filled still reads
