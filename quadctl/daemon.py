@@ -153,7 +153,7 @@ class FlightDaemon:
         key = load_key(d.link.signing_key_file) if d.link.signing_key_file else None
         rate = d.link.telemetry_rate_hz
         # Heartbeats carry armed state and mode. At the autopilot's default 1 Hz, 30 % loss
-        # loses four in a row (a 5 s gap) about once a minute; faster beats ride it through.
+        # loses four in a row (a 5 s gap) every three minutes or so; 4 Hz rides through.
         streams = {"ATTITUDE": rate, "LOCAL_POSITION_NED": rate}
         if d.link.heartbeat_rate_hz > 1.0:
             streams["HEARTBEAT"] = d.link.heartbeat_rate_hz
