@@ -1,14 +1,16 @@
 #!/usr/bin/env python3
 """Soak benchmark: a long hover at 250 Hz in turbulence; memory growth, overruns, log size.
 
-Usage: .venv/bin/python scripts/bench_soak.py [--minutes 30] [--busy]
+Usage: .venv/bin/python scripts/bench_soak.py [--minutes 30] [--busy] [--keep DIR]
 
 The simulated peer (3 m/s wind, 1 m/s turbulence) and the daemon run as processes on
 loopback UDP; the daemon arms, takes off and holds for --minutes. Every 10 s the daemon's
 resident memory is sampled and its state checked (leaving hold ends the run with an
 error). Reported: RSS at the start of the hold, at its end and the growth; overruns and
 lateness median/p99 over the hold (from the flight's MCAP); log size per minute.
---busy keeps one core busy with a spinning process throughout.
+--busy keeps one core busy with a spinning process throughout; --keep DIR keeps the
+flight log there. A run that leaves hold reports the reason, the statistics up to then
+and the ticks before telemetry went stale (whose side stalled), and exits with status 1.
 """
 
 from __future__ import annotations
@@ -30,19 +32,24 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--busy", action="store_true")
+    ap.add_argument("--keep", type=Path, help="keep the flight log in this directory")
     args = ap.parse_args()
+    left_hold = ""
     with busy_core(args.busy), tempfile.TemporaryDirectory() as tmp_s:
+        tmp = args.keep or Path(tmp_s)
+        tmp.mkdir(parents=True, exist_ok=True)
         sim_args = ["--wind-speed", "3", "--turbulence", "1.0", "--seed", "7"]
-        with hover_flight(Path(tmp_s), sim_args) as flight:
+        with hover_flight(tmp, sim_args) as flight:
             t0_ns = time.time_ns()
             rss = [rss_mb(flight.daemon_pid)]
             end = time.monotonic() + 60 * args.minutes
-            while time.monotonic() < end:
+            while time.monotonic() < end and not left_hold:
                 time.sleep(10)
                 rss.append(rss_mb(flight.daemon_pid))
                 st = request_sync(flight.sock, {"cmd": "status"})
                 if st["state"] != "hold":
-                    raise RuntimeError(f"left hold: {st['state']} ({st['reason']})")
+                    left_hold = f"left hold after {(time.time_ns() - t0_ns) / 60e9:.1f} min: "
+                    left_hold += f"{st['state']} ({st['reason']})"
             t1_ns = time.time_ns()
         # Only /timing is needed: read that channel alone (the whole log is ~350 MB).
         with flight.log_path.open("rb") as f:
@@ -63,6 +70,27 @@ def main() -> None:
         f"log {size_mb / flight_min:.1f} MB/min",
         flush=True,
     )
+    if left_hold:
+        print(left_hold, f"(log: {flight.log_path})" if args.keep else "", flush=True)
+        _print_stale(all_timing, stale_s=0.1)
+        raise SystemExit(1)
+
+
+def _print_stale(all_timing: list[tuple[int, dict[str, float]]], stale_s: float) -> None:
+    """The ticks before the first with telemetry older than ``stale_s``: lateness says
+    whether the daemon's loop stalled; the ages growing on time, that telemetry stopped."""
+    i = next(
+        (k for k, (_, m) in enumerate(all_timing) if max(m["att_age_s"], m["pos_age_s"]) > stale_s),
+        None,
+    )
+    if i is None:
+        return
+    print("t_s       lateness_ms  att_age_ms  pos_age_ms")
+    for _, m in all_timing[max(0, i - 30) : i + 2]:
+        print(
+            f"{m['t_s']:9.3f} {m['lateness_s'] * 1e3:10.2f} {m['att_age_s'] * 1e3:11.1f} "
+            f"{m['pos_age_s'] * 1e3:11.1f}"
+        )
 
 
 if __name__ == "__main__":
