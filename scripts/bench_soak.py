@@ -25,6 +25,8 @@ import numpy as np
 from _bench import busy_core, hover_flight, rss_mb
 from mcap.reader import make_reader
 
+from quadctl.cli import DEFAULT_CONFIG
+from quadctl.config import load_config
 from quadctl.control_socket import request_sync
 
 
@@ -48,8 +50,7 @@ def main() -> None:
                 rss.append(rss_mb(flight.daemon_pid))
                 st = request_sync(flight.sock, {"cmd": "status"})
                 if st["state"] != "hold":
-                    left_hold = f"left hold after {(time.time_ns() - t0_ns) / 60e9:.1f} min: "
-                    left_hold += f"{st['state']} ({st['reason']})"
+                    left_hold = f"left hold: {st['state']} ({st['reason']})"
             t1_ns = time.time_ns()
         # Only /timing is needed: read that channel alone (the whole log is ~350 MB).
         with flight.log_path.open("rb") as f:
@@ -61,8 +62,9 @@ def main() -> None:
     timing = [m for t, m in all_timing if t0_ns <= t <= t1_ns]
     lat = np.array([m["lateness_s"] for m in timing]) * 1e3
     flight_min = len(all_timing) / 250 / 60
+    held_min = (t1_ns - t0_ns) / 60e9
     print(
-        f"{args.minutes:g} min hold at 250 Hz{' [one core busy]' if args.busy else ''}: "
+        f"{held_min:.1f} min hold at 250 Hz{' [one core busy]' if args.busy else ''}: "
         f"{len(timing)} ticks, overruns {timing[-1]['overruns'] - timing[0]['overruns']:.0f}, "
         f"lateness median {np.median(lat):.3f} ms p99 {np.percentile(lat, 99):.3f} ms "
         f"max {lat.max():.1f} ms; RSS {rss[0]:.1f} -> {rss[-1]:.1f} MB "
@@ -72,7 +74,9 @@ def main() -> None:
     )
     if left_hold:
         print(left_hold, f"(log: {flight.log_path})" if args.keep else "", flush=True)
-        _print_stale(all_timing, stale_s=0.1)
+        # hover_flight flies the default config: its telemetry timeout is the failsafe's
+        timeout_s = load_config(DEFAULT_CONFIG).daemon.failsafe.telemetry_timeout_s
+        _print_stale(all_timing, stale_s=timeout_s)
         raise SystemExit(1)
 
 

@@ -37,11 +37,8 @@ class DisturbanceObserver:
 
     def reset(self, rate: Vec3) -> None:
         """Start with d̂ = 0 at the measured rate ẋ."""
-        lx, ly, lz = self.gain_1_s
-        self._z = (-lx * rate[0], -ly * rate[1], -lz * rate[2])
-        self._rate_start = rate
         self._estimate = ZERO3
-        self._slope = ZERO3
+        self.resume(rate)
 
     def resume(self, rate: Vec3) -> Vec3:
         """Restart the integration at ẋ = ``rate`` keeping the current d̂; return d̂."""
