@@ -101,6 +101,37 @@ FLYING_STATES = {State.TAKEOFF, State.TRACKING, State.HOLD, State.LANDING}
 ACTION_RANK = {"hold": 1, "land": 2, "cut": 3}
 
 
+class PausedTime:
+    """Time the control loop was not running, so that telemetry ages can leave it out.
+
+    A tick that starts more than a period late means the daemon, or the whole machine
+    (with a simulated autopilot on it), was stopped. What we did not hear while not
+    listening is no evidence against the link: a sample's age counts only the time since
+    it came that we were running. Each sample is first looked at by the tick after it
+    came; a pause is left out of its age only if the sample came before that pause.
+    A link that is really gone is still found within the timeout of listening after the
+    pause, and the stream-rate check (over a second of wall time) does not leave pauses out.
+    """
+
+    def __init__(self) -> None:
+        self.total_s = 0.0
+        self._before_tick_s = 0.0
+        self._tick_start_s = -math.inf
+        self._seen: dict[str, tuple[float, float]] = {}  # key → (received_s, total_s then)
+
+    def tick(self, start_s: float, paused_s: float) -> None:
+        self._before_tick_s = self.total_s
+        self.total_s += paused_s
+        self._tick_start_s = start_s
+
+    def age_s(self, key: str, received_s: float, now: float) -> float:
+        seen = self._seen.get(key)
+        if seen is None or seen[0] != received_s:
+            at = self.total_s if received_s >= self._tick_start_s else self._before_tick_s
+            seen = self._seen[key] = (received_s, at)
+        return now - received_s - (self.total_s - seen[1])
+
+
 class LinkSetupError(RuntimeError):
     """The MAVLink endpoint cannot be opened (no such serial device, port in use, …)."""
 
@@ -206,6 +237,7 @@ class FlightDaemon:
         self.last_lateness_s = 0.0
         self.last_compute_s = 0.0
         self.max_lateness_s = 0.0
+        self.paused = PausedTime()
         self.last_out: ControlOutput | None = None
         self.last_pwm_sent: tuple[float, ...] = self.pwm_min
         # log
@@ -312,7 +344,8 @@ class FlightDaemon:
             return None, False, "no telemetry yet"
         state = vehicle_state(att.value, pos.value)
         fs = self.config.daemon.failsafe
-        att_age, pos_age = now - att.received_s, now - pos.received_s
+        att_age = self.paused.age_s("ATTITUDE", att.received_s, now)
+        pos_age = self.paused.age_s("LOCAL_POSITION_NED", pos.received_s, now)
         if att_age > fs.telemetry_timeout_s or pos_age > fs.telemetry_timeout_s:
             invalid = self.link.counters.invalid_telemetry
             extra = f", {invalid} invalid messages dropped" if invalid else ""
@@ -337,6 +370,14 @@ class FlightDaemon:
         self.ticks += 1
         self.last_lateness_s = lateness_s
         self.max_lateness_s = max(self.max_lateness_s, lateness_s)
+        paused_s = max(0.0, lateness_s - self.period_s)
+        self.paused.tick(now, paused_s)
+        if paused_s > self.config.daemon.failsafe.telemetry_timeout_s / 4:
+            self.event(
+                "loop",
+                reason=f"tick {lateness_s * 1e3:.0f} ms late: the daemon was not running; "
+                "telemetry ages leave that time out",
+            )
         state, fresh, why = self._telemetry(now)
         if fresh:
             self.last_state = state
@@ -731,6 +772,7 @@ class FlightDaemon:
                 "overruns": self.overruns,
                 "last_lateness_ms": self.last_lateness_s * 1e3,
                 "max_lateness_ms": self.max_lateness_s * 1e3,
+                "paused_s": self.paused.total_s,  # left out of telemetry ages (PausedTime)
                 "last_compute_ms": self.last_compute_s * 1e3,
                 "gc_max_ms": self.gc_max_s * 1e3,
             },

@@ -113,9 +113,13 @@ def test_sigterm_in_flight_lands_and_leaves_a_readable_log(tmp_path: Path) -> No
     assert log.complete
     (_, fs), *_ = _events(log, "failsafe")
     assert fs["reason"] == "stop requested (SIGTERM)" and fs["action"] == "land"
-    assert _events(log, "landed")
-    _, pwm = _ticks(log)
-    assert np.all(pwm[-5:] == MIN_PWM)
+    ((t_landed, _),) = _events(log, "landed")
+    times, pwm = _ticks(log)
+    after = pwm[times > t_landed]
+    # The tick that decided "landed" still sent touchdown idle (its record follows the
+    # event). Every tick after it sends the minimum until the autopilot's heartbeat shows
+    # it disarmed, which at 4 Hz can be the very next tick, and the flight's log closes.
+    assert len(after) >= 2 and np.all(after[1:] == MIN_PWM), after
 
 
 def test_tilt_failsafe_action_is_configurable(tmp_path: Path) -> None:

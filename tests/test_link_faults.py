@@ -8,6 +8,7 @@ few millimetres, longer gaps do not, and so the daemon lands.
 
 from __future__ import annotations
 
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -129,3 +130,44 @@ def test_arming_with_every_ack_lost_follows_the_heartbeat(tmp_path: Path) -> Non
     events = read_log(log_path).topic("/events")
     assert any("no COMMAND_ACK" in str(e.get("message")) for e in events)
     assert _failsafes(log_path) == []
+
+
+def test_a_pause_of_the_whole_machine_is_not_a_link_loss(tmp_path: Path) -> None:
+    """The machine stops for a quarter second, daemon and simulated autopilot with it (a VM
+    descheduled, as CI's was: a 124 ms stall landed a test flight). The daemon wakes first
+    and hears nothing yet; that time it was not listening is left out of the telemetry
+    ages, so it flies on. A link that really stays silent is still found within the
+    timeout of listening after the pause."""
+    timeout_s = 0.1  # config/s500.yaml daemon.failsafe.telemetry_timeout_s
+    with rig(tmp_path) as r:
+        log_path = r.fly_to_hold()
+        for proc in (r.sim, r.daemon):
+            proc.send_signal(signal.SIGSTOP)
+        time.sleep(0.25)
+        r.daemon.send_signal(signal.SIGCONT)
+        time.sleep(0.03)  # the autopilot comes back a moment later: nothing reaches us meanwhile
+        r.sim.send_signal(signal.SIGCONT)
+        time.sleep(1.0)
+        st = r.call("status")
+        assert st["state"] == "hold" and st["failsafe"] is None, st["failsafe"]
+        assert st["loop"]["paused_s"] > 0.2, st["loop"]  # 0.25 s, less a period, less noise
+
+        # Paused again, and this time the autopilot stays silent after the daemon wakes.
+        for proc in (r.sim, r.daemon):
+            proc.send_signal(signal.SIGSTOP)
+        time.sleep(0.25)
+        t_resumed_ns = time.time_ns()
+        r.daemon.send_signal(signal.SIGCONT)
+        time.sleep(0.5)
+        r.sim.send_signal(signal.SIGCONT)
+        r.wait_state({"ready", "disarmed"}, 30)
+    events = read_log(log_path).messages["/events"]
+    stalls = [e for _, e in events if e.get("kind") == "loop"]
+    assert len(stalls) >= 2 and all("ms late" in e["reason"] for e in stalls), stalls
+    ((t_fs_ns, fs),) = [(t, e) for t, e in events if e.get("kind") == "failsafe"]
+    assert fs["reason"].startswith("telemetry stale") and fs["action"] == "land", fs
+    # Found after a timeout of listening (less the last sample's age when the pause came,
+    # under a tick and a send), not at once on waking; the upper bound leaves this VM's
+    # scheduling noise.
+    found_after_s = (t_fs_ns - t_resumed_ns) / 1e9
+    assert timeout_s - 0.02 < found_after_s < timeout_s + 0.3, found_after_s

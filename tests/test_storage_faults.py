@@ -39,10 +39,12 @@ def test_full_disk_mid_flight_degrades_logging_not_the_loop(tmp_path: Path, tiny
         assert "log write failed" in daemon_log.read_text()  # the first failure is an event
         assert "ENOSPC" in daemon_log.read_text()
         assert status["state"] == "hold" and status["failsafe"] is None  # flying on, unharmed
-        time.sleep(1.0)
+        time.sleep(2.0)
         rate_hz = (r.call("status")["loop"]["ticks"] - ticks_before) / (time.monotonic() - t_before)
-        # the loop kept its rate meanwhile (250 Hz; the two status calls blur it by a few ms)
-        assert 240 < rate_hz < 260, rate_hz
+        # The loop kept its rate meanwhile: 250 Hz over ≥ 2 s; the status calls blur it by a
+        # few ms, and the floor leaves room for one stall of this VM of up to ~0.2 s (CI has
+        # shown 124 ms). A tick that waited on the full disk would lose far more.
+        assert 225 < rate_hz < 260, rate_hz
         r.ok("land")
         r.wait_state({"ready", "disarmed"}, 30)
     log = read_log(log_path)  # what was written before the disk filled still reads
