@@ -31,6 +31,7 @@ import math
 import os
 import signal
 import time
+from collections.abc import Coroutine
 from dataclasses import asdict
 from enum import StrEnum
 from pathlib import Path
@@ -102,33 +103,41 @@ ACTION_RANK = {"hold": 1, "land": 2, "cut": 3}
 
 
 class PausedTime:
-    """Time the control loop was not running, so that telemetry ages can leave it out.
+    """Time the control loop did not run, so that telemetry ages can leave it out.
 
-    A tick that starts more than a period late means the daemon, or the whole machine
-    (with a simulated autopilot on it), was stopped. What we did not hear while not
-    listening is no evidence against the link: a sample's age counts only the time since
-    it came that we were running. Each sample is first looked at by the tick after it
-    came; a pause is left out of its age only if the sample came before that pause.
-    A link that is really gone is still found within the timeout of listening after the
-    pause, and the stream-rate check (over a second of wall time) does not leave pauses out.
+    Ticks start a period apart. A longer gap between two tick starts, whether the tick
+    started late or the one before it never finished in time, means the daemon, or the
+    whole machine (with a simulated autopilot on it), was stopped: we were not listening.
+    What we did not hear then is no evidence against the link, so a sample's age counts
+    only the time since it came that we were running. A sample that came before the
+    pause could have begun (the moment the tick was due) is credited with it; one that
+    came later came after it. A link that is really gone is still found within the timeout
+    of listening after the pause, and the stream-rate check (over a second of wall time)
+    leaves nothing out.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
         self.total_s = 0.0
+        self._last_start_s: float | None = None
         self._before_tick_s = 0.0
-        self._tick_start_s = -math.inf
+        self._credit_before_s = -math.inf
         self._seen: dict[str, tuple[float, float]] = {}  # key → (received_s, total_s then)
 
-    def tick(self, start_s: float, paused_s: float) -> None:
+    def tick(self, start_s: float) -> float:
+        """Account for the tick starting now; returns the pause before it (s)."""
+        last, self._last_start_s = self._last_start_s, start_s
+        paused_s = 0.0 if last is None else max(0.0, start_s - last - self.period_s)
         self._before_tick_s = self.total_s
         self.total_s += paused_s
-        self._tick_start_s = start_s
+        self._credit_before_s = start_s - paused_s
+        return paused_s
 
     def age_s(self, key: str, received_s: float, now: float) -> float:
         seen = self._seen.get(key)
         if seen is None or seen[0] != received_s:
-            at = self.total_s if received_s >= self._tick_start_s else self._before_tick_s
-            seen = self._seen[key] = (received_s, at)
+            before = received_s < self._credit_before_s
+            seen = self._seen[key] = (received_s, self._before_tick_s if before else self.total_s)
         return now - received_s - (self.total_s - seen[1])
 
 
@@ -237,7 +246,8 @@ class FlightDaemon:
         self.last_lateness_s = 0.0
         self.last_compute_s = 0.0
         self.max_lateness_s = 0.0
-        self.paused = PausedTime()
+        self.paused = PausedTime(self.period_s)
+        self.telemetry_verdict = (False, "no telemetry yet")  # (fresh, why not) at the last tick
         self.last_out: ControlOutput | None = None
         self.last_pwm_sent: tuple[float, ...] = self.pwm_min
         # log
@@ -370,15 +380,15 @@ class FlightDaemon:
         self.ticks += 1
         self.last_lateness_s = lateness_s
         self.max_lateness_s = max(self.max_lateness_s, lateness_s)
-        paused_s = max(0.0, lateness_s - self.period_s)
-        self.paused.tick(now, paused_s)
+        paused_s = self.paused.tick(now)
         if paused_s > self.config.daemon.failsafe.telemetry_timeout_s / 4:
             self.event(
                 "loop",
-                reason=f"tick {lateness_s * 1e3:.0f} ms late: the daemon was not running; "
-                "telemetry ages leave that time out",
+                reason=f"no tick for {(paused_s + self.period_s) * 1e3:.0f} ms: the daemon was "
+                "not running; telemetry ages leave that time out",
             )
         state, fresh, why = self._telemetry(now)
+        self.telemetry_verdict = fresh, why
         if fresh:
             self.last_state = state
         hb = self.link.autopilot_heartbeat
@@ -649,7 +659,12 @@ class FlightDaemon:
                 )
                 return
 
-        self._tasks.append(asyncio.ensure_future(go()))
+        self._spawn(go())
+
+    def _spawn(self, coro: Coroutine[Any, Any, None]) -> None:
+        """Run a background job of the daemon's; exit awaits those still running."""
+        self._tasks = [t for t in self._tasks if not t.done()]
+        self._tasks.append(asyncio.ensure_future(coro))
 
     def _reset_flight(self) -> None:
         self.armed_confirmed = False
@@ -669,13 +684,9 @@ class FlightDaemon:
         """Start this flight's MCAP; returns the reason when it cannot."""
         try:
             self.log_dir.mkdir(parents=True, exist_ok=True)
-            probe = self.log_dir / ".quadctl-write-test"
-            probe.write_bytes(b"")
-            probe.unlink()
+            path = self._new_log_path()  # creating it is the check that we may write there
         except OSError as exc:
             return f"log directory {self.log_dir} is not writable: {exc.strerror or exc}"
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        path = self.log_dir / f"flight-{stamp}-{os.getpid()}.mcap"
         self.logger = LogWriter(path)
         self.log_path = path
         c = self.config
@@ -697,19 +708,39 @@ class FlightDaemon:
             self.logger.event(record)
         return None
 
+    def _new_log_path(self) -> Path:
+        """A file name of our own, created here: two arms in one second (a refused one and
+        its retry) must not share a file, nor may a writer still finishing the last one."""
+        base = f"flight-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
+        for n in range(1, 1000):
+            path = self.log_dir / (f"{base}.mcap" if n == 1 else f"{base}-{n}.mcap")
+            try:
+                path.touch(exist_ok=False)
+            except FileExistsError:
+                continue
+            return path
+        raise OSError(f"{self.log_dir}: no free file name for {base}")
+
     def _close_log(self) -> None:
         if self.logger is None:
             return
         logger, self.logger = self.logger, None
         logger.event({"kind": "log", "t_s": round(self._t(), 4), "message": "log closed",
                       "frames": logger.stats.frames, "dropped": logger.stats.dropped})  # fmt: skip
-        logger.close()
-        self.event(
-            "log",
-            message=f"closed {logger.path}",
-            frames=logger.stats.frames,
-            dropped=logger.stats.dropped,
-        )
+
+        async def finish() -> None:
+            # The writer compresses the last chunk and writes the file's summary: ~0.1 s, more
+            # for a writer just started (CI: a refused arm stalled the loop 113 ms). A thread
+            # waits for it, not the control loop.
+            await asyncio.to_thread(logger.close)
+            self.event(
+                "log",
+                message=f"closed {logger.path}",
+                frames=logger.stats.frames,
+                dropped=logger.stats.dropped,
+            )
+
+        self._spawn(finish())
 
     def _record(
         self,
@@ -859,7 +890,7 @@ class FlightDaemon:
             )
         if result is None:
             self.event("link", message="arm: no COMMAND_ACK, but the heartbeat shows armed")
-        _, fresh, why = self._telemetry(time.monotonic())
+        fresh, why = self.telemetry_verdict  # the latest tick's (ticks ran while we waited)
         if not fresh:  # readiness lapsed while the autopilot was arming: undo it
             self._close_log()
             self._request_disarm(force=False)
@@ -1067,6 +1098,9 @@ class FlightDaemon:
             for _ in range(3):
                 self._send(self.pwm_min)
             self._close_log()
+            for t in self._tasks:  # the log's writer finishing its file
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await t
             await self.link.close()
             await self.server.close()
             self.event("exited")

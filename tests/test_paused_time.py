@@ -1,6 +1,6 @@
-"""The listening clock behind the telemetry timeout: pauses of the loop leave ages alone
-only for samples that came before the pause (times in s, exact: no arithmetic noise
-beyond float addition of short decimals, compared to 1e-12)."""
+"""The listening clock behind the telemetry timeout (``PausedTime``): a gap between tick
+starts beyond one period is a pause, left out of the ages of samples that came before it.
+Times in s; the expected values are sums of short decimals, compared to 1e-9."""
 
 from __future__ import annotations
 
@@ -8,33 +8,39 @@ import pytest
 
 from quadctl.daemon import PausedTime
 
-
-def test_a_pause_is_left_out_of_the_age_of_a_sample_that_came_before_it() -> None:
-    p = PausedTime()
-    p.tick(start_s=10.000, paused_s=0.0)
-    assert p.age_s("att", 9.999, 10.000) == pytest.approx(0.001, abs=1e-12)
-    # the next tick starts 0.124 s late (0.120 s beyond a period): nothing was heard
-    p.tick(start_s=10.128, paused_s=0.120)
-    assert p.age_s("att", 9.999, 10.128) == pytest.approx(0.009, abs=1e-12)
-    # listening on, silence counts again, second for second
-    p.tick(start_s=10.228, paused_s=0.0)
-    assert p.age_s("att", 9.999, 10.228) == pytest.approx(0.109, abs=1e-12)
+PERIOD_S = 0.004
 
 
-def test_a_sample_that_came_after_a_pause_gets_no_credit_from_it() -> None:
-    p = PausedTime()
-    p.tick(start_s=10.000, paused_s=0.120)
-    # read in this tick's poll (after its start): the pause was before it
-    assert p.age_s("pos", 10.001, 10.000) == pytest.approx(-0.001, abs=1e-12)
-    p.tick(start_s=10.004, paused_s=0.0)
-    assert p.age_s("pos", 10.001, 10.104) == pytest.approx(0.103, abs=1e-12)
+def test_a_late_tick_leaves_the_pause_out_of_an_older_sample_only() -> None:
+    p = PausedTime(PERIOD_S)
+    assert p.tick(10.000) == 0.0  # the first tick has nothing to compare with
+    assert p.age_s("att", 9.999, 10.000) == pytest.approx(0.001, abs=1e-9)
+    # the next tick, due at 10.004, starts at 10.128: 0.124 s without a tick
+    assert p.tick(10.128) == pytest.approx(0.124, abs=1e-9)
+    assert p.age_s("att", 9.999, 10.128) == pytest.approx(0.005, abs=1e-9)
+    # a sample that came between the last tick and its successor's due time: before the
+    # pause, so credited; listening on, silence counts again, second for second
+    assert p.age_s("pos", 10.003, 10.128) == pytest.approx(0.001, abs=1e-9)
+    p.tick(10.132)
+    assert p.age_s("att", 9.999, 10.232) == pytest.approx(0.109, abs=1e-9)
 
 
-def test_each_stream_keeps_its_own_account() -> None:
-    p = PausedTime()
-    p.tick(start_s=1.0, paused_s=0.0)
-    p.age_s("att", 0.999, 1.0)
-    p.tick(start_s=1.2, paused_s=0.196)
-    # attitude came before the pause; position arrives during this tick, after it
-    assert p.age_s("att", 0.999, 1.2) == pytest.approx(0.005, abs=1e-12)
-    assert p.age_s("pos", 1.2005, 1.2) == pytest.approx(-0.0005, abs=1e-12)
+def test_a_tick_that_never_finished_in_time_counts_as_a_pause_too() -> None:
+    # Stopped inside tick 1 (after its poll): it ends 0.25 s later and the loop, skipping
+    # the missed ticks, starts tick 2 on the grid, on time. The gap is the pause.
+    p = PausedTime(PERIOD_S)
+    p.tick(5.000)
+    assert p.age_s("att", 4.999, 5.000) == pytest.approx(0.001, abs=1e-9)
+    assert p.tick(5.256) == pytest.approx(0.252, abs=1e-9)
+    assert p.age_s("att", 4.999, 5.256) == pytest.approx(0.005, abs=1e-9)
+
+
+def test_a_sample_that_came_after_the_pause_gets_no_credit_from_it() -> None:
+    p = PausedTime(PERIOD_S)
+    p.tick(10.000)
+    p.tick(10.124)  # 0.120 s paused, from 10.004 at the latest
+    # read by the event loop on waking, just before this tick, or in its own poll
+    assert p.age_s("att", 10.1235, 10.124) == pytest.approx(0.0005, abs=1e-9)
+    assert p.age_s("pos", 10.1245, 10.124) == pytest.approx(-0.0005, abs=1e-9)
+    p.tick(10.128)
+    assert p.age_s("att", 10.1235, 10.2235) == pytest.approx(0.1, abs=1e-9)

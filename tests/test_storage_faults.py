@@ -90,3 +90,40 @@ def test_sigkill_at_random_moments_always_leaves_a_readable_log(tmp_path: Path) 
         assert log.complete == (i % 2 == 0)
         times = [t for t, _ in log.messages["/motors"]]
         assert len(times) > 50 and (t_kill - times[-1]) / 1e9 < 1.0, (i, (t_kill - times[-1]) / 1e9)
+
+
+def test_logs_opened_within_one_second_never_share_a_file(tmp_path: Path) -> None:
+    """A refused arm and its retry can open two logs in the same second, while the first
+    one's writer is still finishing: each gets its own file, and both read back whole."""
+    import asyncio
+
+    from quadctl.config import load_config
+    from quadctl.daemon import FlightDaemon
+    from tests.conftest import DEFAULT_CONFIG
+
+    async def three_logs() -> list[Path]:
+        d = FlightDaemon(
+            load_config(DEFAULT_CONFIG),
+            socket_path=str(tmp_path / "unused.sock"),
+            socket_group=None,
+            log_dir=str(tmp_path / "logs"),
+        )
+        paths = []
+        for _ in range(3):  # in well under a second: at least two share their stamp
+            assert d._open_log() is None
+            assert d.log_path is not None
+            paths.append(d.log_path)
+            d.event("test", message=str(d.log_path))
+            d._close_log()  # returns at once; the writer finishes in the background
+        for task in d._tasks:
+            await task
+        return paths
+
+    paths = asyncio.run(three_logs())
+    assert len(set(paths)) == 3
+    stamps = [p.name.split("-")[1] + p.name.split("-")[2] for p in paths]
+    assert len(set(stamps)) < 3, stamps  # the case that collided before
+    for path in paths:
+        log = read_log(path)
+        assert log.complete, path
+        assert [e["message"] for e in log.topic("/events") if e["kind"] == "test"][-1] == str(path)
