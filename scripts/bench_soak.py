@@ -10,7 +10,7 @@ error). Reported: RSS at the start of the hold, at its end and the growth; overr
 lateness median/p99 over the hold (from the flight's MCAP); log size per minute.
 --busy keeps one core busy with a spinning process throughout; --keep DIR keeps the
 flight log there. A run that leaves hold reports the reason, the statistics up to then
-and the ticks before telemetry went stale (whose side stalled), and exits with status 1.
+and the ticks before its failsafe (whose side stalled), and exits with status 1.
 """
 
 from __future__ import annotations
@@ -20,13 +20,12 @@ import json
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from _bench import busy_core, hover_flight, rss_mb
 from mcap.reader import make_reader
 
-from quadctl.cli import DEFAULT_CONFIG
-from quadctl.config import load_config
 from quadctl.control_socket import request_sync
 
 
@@ -37,6 +36,7 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, help="keep the flight log in this directory")
     args = ap.parse_args()
     left_hold = ""
+    failsafe: dict[str, Any] | None = None
     with busy_core(args.busy), tempfile.TemporaryDirectory() as tmp_s:
         tmp = args.keep or Path(tmp_s)
         tmp.mkdir(parents=True, exist_ok=True)
@@ -51,6 +51,7 @@ def main() -> None:
                 st = request_sync(flight.sock, {"cmd": "status"})
                 if st["state"] != "hold":
                     left_hold = f"left hold: {st['state']} ({st['reason']})"
+                    failsafe = st["failsafe"]
             t1_ns = time.time_ns()
         # Only /timing is needed: read that channel alone (the whole log is ~350 MB).
         with flight.log_path.open("rb") as f:
@@ -74,26 +75,22 @@ def main() -> None:
     )
     if left_hold:
         print(left_hold, f"(log: {flight.log_path})" if args.keep else "", flush=True)
-        # hover_flight flies the default config: its telemetry timeout is the failsafe's
-        timeout_s = load_config(DEFAULT_CONFIG).daemon.failsafe.telemetry_timeout_s
-        _print_stale(all_timing, stale_s=timeout_s)
+        if failsafe is not None:
+            _print_before(all_timing, t_s=failsafe["t_s"])
         raise SystemExit(1)
 
 
-def _print_stale(all_timing: list[tuple[int, dict[str, float]]], stale_s: float) -> None:
-    """The ticks before the first with telemetry older than ``stale_s``: lateness says
-    whether the daemon's loop stalled; the ages growing on time, that telemetry stopped."""
-    i = next(
-        (k for k, (_, m) in enumerate(all_timing) if max(m["att_age_s"], m["pos_age_s"]) > stale_s),
-        None,
-    )
-    if i is None:
-        return
-    print("t_s       lateness_ms  att_age_ms  pos_age_ms")
+def _print_before(all_timing: list[tuple[int, dict[str, float]]], t_s: float) -> None:
+    """The ticks up to the daemon's failsafe at ``t_s`` (the flight clock of /timing):
+    lateness and the previous tick's compute time say whether the daemon's loop stalled;
+    the raw telemetry ages growing on time, that telemetry stopped. The daemon's own
+    verdict leaves its pauses out of the ages (``PausedTime``); these columns do not."""
+    i = next((k for k, (_, m) in enumerate(all_timing) if m["t_s"] > t_s), len(all_timing))
+    print("t_s       lateness_ms  compute_ms  att_age_ms  pos_age_ms")
     for _, m in all_timing[max(0, i - 30) : i + 2]:
         print(
-            f"{m['t_s']:9.3f} {m['lateness_s'] * 1e3:10.2f} {m['att_age_s'] * 1e3:11.1f} "
-            f"{m['pos_age_s'] * 1e3:11.1f}"
+            f"{m['t_s']:9.3f} {m['lateness_s'] * 1e3:10.2f} {m['compute_s'] * 1e3:11.2f} "
+            f"{m['att_age_s'] * 1e3:11.1f} {m['pos_age_s'] * 1e3:11.1f}"
         )
 
 
