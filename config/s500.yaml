@@ -20,7 +20,9 @@ vehicle:
   pwm_max_us: 2000                  # usual ESC calibration top; gives f_max = 7.26 N per motor
   gravity_m_s2: 9.81                # paper Sec. VII
   frame: plus                       # plus (paper's eq. 3 numbering), x (ArduPilot Quad-X), or custom
-  output_channels: [1, 2, 3, 4]     # RC/servo channel of motor 1..4
+  output_channels: [9, 10, 11, 12]  # RC override channel of motor 1..4: RC 9..12, which ArduPilot
+                                    # passes to the ESC outputs (config/ardupilot/quadctl-passthrough.parm);
+                                    # RC 1..4 are the pilot's sticks
 
 gains:                              # placeholders (Table 2 lost): tuned on the in-process paper scenario
   k1: [2.0, 2.0, 2.0]               # 1/s
@@ -47,7 +49,7 @@ daemon:                             # `quadctl run`
   link:
     url: udpout:127.0.0.1:14550     # Pixhawk on a UART: serial:/dev/ttySAC0:921600
     profile: ardupilot-passthrough  # per-motor PWM by RC_CHANNELS_OVERRIDE; "none" sends nothing
-    system_id: 255                  # must equal the autopilot's SYSID_MYGCS (MAV_GCS_SYSID in 4.7)
+    system_id: 255                  # must equal the autopilot's MAV_GCS_SYSID (SYSID_MYGCS before 4.7)
     component_id: 191               # MAV_COMP_ID_ONBOARD_COMPUTER
     telemetry_rate_hz: 250          # ATTITUDE and LOCAL_POSITION_NED (ArduPilot caps near 250 Hz)
     heartbeat_rate_hz: 4            # asked of the autopilot (it beats at 1 Hz unless asked; 1 = don't ask)
@@ -64,6 +66,12 @@ daemon:                             # `quadctl run`
     on_tilt: cut
     on_autopilot_mode_change: land
     on_stop_request: land           # SIGTERM/SIGINT while flying
+    # The autopilot disarmed while we fly (passthrough outputs still follow our overrides):
+    on_autopilot_disarm: cut        # no reason given: a pilot's disarm (stick, switch, GCS) must stop
+                                    # the motors; ArduPilot's DISARM_DELAY disarms silently too (the audit
+                                    # refuses to arm with it set)
+    on_autopilot_failsafe_disarm: land  # "Radio/Battery/GCS Failsafe - Disarming", "Crash: Disarming":
+                                    # ArduPilot believed it had landed; land under control (or cut)
   flight:
     idle_pwm_us: 1100               # armed on the ground; must not lift (checked)
     takeoff_alt_m: 1.0
@@ -76,3 +84,5 @@ daemon:                             # `quadctl run`
   socket_group: quadctl             # members may command the daemon; null = service user only
   log_dir: /var/log/quadctl
   log_required: true                # refuse to arm without a writable log
+  audit: refuse                     # the autopilot's parameters against the profile, before every arm:
+                                    # refuse to arm on a mismatch | warn (log it and arm)

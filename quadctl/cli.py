@@ -14,6 +14,10 @@ from quadctl.config import ConfigError, load_config
 if TYPE_CHECKING:
     from quadctl.sim.scenario import Metrics
 
+DESCRIPTION = (
+    "quadctl: MAVLink offboard flight control for a Pixhawk companion computer (NDO + "
+    "backstepping + sliding-mode controller, per-motor PWM by ArduPilot RC passthrough)."
+)
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "s500.yaml"
 
 
@@ -91,6 +95,16 @@ def _vec3_arg(text: str) -> tuple[float, float, float]:
     return (x, y, z)
 
 
+def _outputs_arg(text: str) -> tuple[int, ...]:
+    try:
+        outputs = tuple(int(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected four output numbers, got {text!r}") from exc
+    if len(outputs) != 4 or len(set(outputs)) != 4 or not all(1 <= o <= 16 for o in outputs):
+        raise argparse.ArgumentTypeError(f"expected four distinct outputs in 1..16, got {text!r}")
+    return outputs
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     import asyncio
     import contextlib
@@ -98,6 +112,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     import signal
 
     from quadctl.mavlink.signing import SigningKeyError, load_key
+    from quadctl.parm import ParmError
     from quadctl.sim.peer import PeerOptions, run_peer
 
     logging.basicConfig(
@@ -127,6 +142,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         start_pos_m=args.start,
         battery_start_fraction=args.battery,
         paper_gust=args.gust == "paper",
+        param_file=Path(args.params) if args.params else None,
+        esc_outputs=args.esc_outputs,
     )
 
     async def main() -> None:
@@ -137,7 +154,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
         with contextlib.suppress(asyncio.CancelledError):
             await task
 
-    asyncio.run(main())
+    try:
+        asyncio.run(main())
+    except ParmError as exc:
+        print(f"quadctl sim: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -309,6 +330,54 @@ def cmd_upload(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_preflight(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from quadctl.client import (
+        EXIT_MISMATCH,
+        EXIT_NO_ANSWER,
+        EXIT_NOT_RUNNING,
+        ClientError,
+        call,
+        format_audit,
+    )
+    from quadctl.mavlink.params import NoAnswer
+    from quadctl.mavlink.signing import SigningKeyError
+    from quadctl.preflight import audit_over_link
+
+    config = load_config(_config_path(args.config))
+    if config.daemon.link.profile == "none":
+        print(f"preflight: profile 'none' sends nothing; nothing to check ({config.source})")
+        return 0
+    result = None
+    if not args.link:  # a running daemon owns the link (a serial port has one owner)
+        sock = _socket_path(args)
+        try:
+            reply = call(sock, {"cmd": "preflight"}, timeout_s=30.0)
+            result, via = reply["audit"], f"through the daemon on {sock}"
+        except ClientError as exc:
+            if exc.code != EXIT_NOT_RUNNING or not exc.message.startswith("daemon not running"):
+                if exc.code == EXIT_NOT_RUNNING or "no autopilot" in exc.message:
+                    raise ClientError(EXIT_NO_ANSWER, exc.message) from exc
+                raise
+    if result is None:
+        url = args.link or config.daemon.link.url
+        via = f"over {url}"
+        try:
+            result = asyncio.run(audit_over_link(config, url))
+        except (NoAnswer, SigningKeyError) as exc:
+            raise ClientError(EXIT_NO_ANSWER, f"no answer from the autopilot: {exc}") from exc
+        except OSError as exc:
+            raise ClientError(
+                EXIT_NO_ANSWER, f"cannot open the MAVLink link {url}: {exc.strerror or exc}"
+            ) from exc
+    print(f"preflight: {config.daemon.link.profile} for {config.source}, {via}")
+    if result.get("error"):
+        raise ClientError(EXIT_NO_ANSWER, f"no answer from the autopilot: {result['error']}")
+    print(format_audit(result))
+    return 0 if result["ok"] else EXIT_MISMATCH
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     from quadctl.client import EXIT_INVALID_FILE, ClientError
     from quadctl.identify import IdentifyError, fit, load_bench_csv, plot_fit
@@ -341,7 +410,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="quadctl", description=__doc__)
+    parser = argparse.ArgumentParser(prog="quadctl", description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command", required=True)
 
     sim = sub.add_parser("simulate", help="fly the paper's scenario in process, NDO vs baseline")
@@ -381,6 +450,18 @@ def build_parser() -> argparse.ArgumentParser:
     peer.add_argument("--battery", type=float, default=1.0, help="start charge fraction 0..1")
     peer.add_argument(
         "--gust", choices=("none", "paper"), default="none", help="add the Sec. VII gust"
+    )
+    peer.add_argument(
+        "--params",
+        metavar="FILE.parm",
+        help="load this parameter file over ArduCopter's defaults at start "
+        "(e.g. config/ardupilot/quadctl-passthrough.parm)",
+    )
+    peer.add_argument(
+        "--esc-outputs",
+        type=_outputs_arg,
+        default=(1, 2, 3, 4),
+        help="servo outputs wired to the ESCs of motors 1..4 (default 1,2,3,4)",
     )
     peer.add_argument("--duration", type=float, default=None, help="exit after this many s")
     peer.set_defaults(func=cmd_sim)
@@ -429,6 +510,15 @@ def build_parser() -> argparse.ArgumentParser:
     to = operator("takeoff", "take off from armed and hold")
     to.add_argument("--alt", type=float, default=None, help="height above the start point, m")
     to.set_defaults(func=cmd_simple)
+    pre = operator(
+        "preflight",
+        "check the autopilot's parameters against the config's profile (exit 0 all hold, "
+        "7 mismatches, 8 no answer)",
+    )
+    pre.add_argument(
+        "--link", help="ask the autopilot over this link, not through a running daemon"
+    )
+    pre.set_defaults(func=cmd_preflight)
     up = operator("upload", "validate a trajectory file locally, then upload it")
     up.add_argument("file")
     up.set_defaults(func=cmd_upload)
@@ -472,6 +562,13 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # The reader went away (`quadctl status | grep -q hold`): exit quietly, as a Unix
+        # tool does, and keep Python from complaining again when it flushes stdout at exit.
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, what a shell reports for a tool killed by it
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ EXIT_NOT_RUNNING = 3  # no daemon listening on the socket
 EXIT_PERMISSION = 4  # the socket (or the daemon) refused us
 EXIT_REFUSED = 5  # the daemon said no, with its reason
 EXIT_INVALID_FILE = 6  # a trajectory or CSV file that cannot be used
+EXIT_MISMATCH = 7  # preflight: the autopilot's setup does not hold for the profile
+EXIT_NO_ANSWER = 8  # preflight: the autopilot did not answer (or the link cannot be opened)
 
 
 class ClientError(Exception):
@@ -56,6 +58,42 @@ def call(
         code = EXIT_PERMISSION if error.startswith("permission denied") else EXIT_REFUSED
         raise ClientError(code, f"refused by the daemon: {error}")
     return reply
+
+
+def format_audit(result: dict[str, Any]) -> str:
+    """An audit result as `quadctl preflight` prints it: each finding with its fix."""
+    findings = result.get("findings") or []
+    lines = []
+    for f in findings:
+        found = "absent" if f["found"] is None else f"{f['found']:g}"
+        kind = "" if f["required"] else "  (advice)"
+        lines.append(f"{f['param']}: found {found}, needed {f['needed']}{kind}")
+        lines.append(f"    why: {f['why']}")
+        lines.append(f"    fix: {f['fix']}")
+    required = sum(1 for f in findings if f["required"])
+    advice = len(findings) - required
+    if required:
+        lines.append(f"{required} mismatch{'es' if required > 1 else ''}"
+                     + (f", {advice} advice" if advice else "") + ": not ready to fly")  # fmt: skip
+    else:
+        lines.append("all required settings hold" + (f" ({advice} advice)" if advice else ""))
+    return "\n".join(lines)
+
+
+def _audit_line(audit: dict[str, Any] | None) -> str:
+    if audit is None:
+        return "not run yet"
+    if audit.get("error"):
+        return f"could not read parameters: {audit['error']}"
+    required = [f for f in audit.get("findings", []) if f["required"]]
+    if not required:
+        return f"ok ({len(audit.get('findings', []))} advice)"
+    first = required[0]
+    return (
+        f"{len(required)} mismatches ({audit.get('mode')}); first: {first['param']} "
+        + ("absent" if first["found"] is None else f"{first['found']:g}")
+        + f", needed {first['needed']}"
+    )
 
 
 def _fmt(value: Any, spec: str, unit: str = "") -> str:
@@ -117,6 +155,7 @@ def format_status(st: dict[str, Any]) -> str:
     )
     pwm = ", ".join(f"{p:.0f}" for p in st.get("pwm_us", []))
     lines.append(f"pwm        {pwm} us" + ("  [dry run]" if st.get("dry_run") else ""))
+    lines.append(f"audit      {_audit_line(st.get('audit'))}")
     if st.get("log"):
         lines.append(f"log        {st['log']}")
     return "\n".join(lines)

@@ -16,6 +16,8 @@ import yaml
 
 from quadctl.core.allocation import Mixer, PwmMap
 from quadctl.core.params import (
+    AUDIT_MODES,
+    AUTOPILOT_DISARM_ACTIONS,
     FAILSAFE_ACTIONS,
     Config,
     DaemonParams,
@@ -362,6 +364,10 @@ def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
         on_tilt=fs.choice("on_tilt", FAILSAFE_ACTIONS),
         on_autopilot_mode_change=fs.choice("on_autopilot_mode_change", FAILSAFE_ACTIONS),
         on_stop_request=fs.choice("on_stop_request", FAILSAFE_ACTIONS),
+        on_autopilot_disarm=fs.choice("on_autopilot_disarm", AUTOPILOT_DISARM_ACTIONS),
+        on_autopilot_failsafe_disarm=fs.choice(
+            "on_autopilot_failsafe_disarm", AUTOPILOT_DISARM_ACTIONS
+        ),
     )
     fs.finish()
 
@@ -400,6 +406,7 @@ def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
         socket_group=_optional_str(sec, "socket_group"),
         log_dir=_string(sec, "log_dir"),
         log_required=_boolean(sec, "log_required"),
+        audit=sec.choice("audit", AUDIT_MODES),
     )
     sec.finish()
     return daemon

@@ -40,6 +40,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 import quadctl
+from quadctl.audit import Finding, audit, first_problem
 from quadctl.control_socket import ControlServer
 from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller
@@ -56,8 +57,10 @@ from quadctl.core.trajectory import (
 from quadctl.core.types import ControlOutput, Reference, SampleTimes, VehicleState
 from quadctl.mavlink.codec import vehicle_state
 from quadctl.mavlink.link import MavlinkLink
+from quadctl.mavlink.params import NoAnswer, ParamReader
 from quadctl.mavlink.profiles import ArduPilotPassthrough, NoOutput, OutputProfile
 from quadctl.mavlink.signing import load_key
+from quadctl.preflight import read_audit_params
 from quadctl.recorder import KIND_LINK, LogWriter
 from quadctl.sdnotify import Notifier
 from quadctl.trajectory_file import Limits, TrajectoryError, trajectory_from_any, validate_async
@@ -74,6 +77,11 @@ TOUCHDOWN_SPEED_M_S = 0.15
 TOUCHDOWN_HOLD_S = 0.3
 LAND_BELOW_GROUND_M = 0.2  # the landing reference ends this far below the ground: a firm touchdown
 STATUSTEXT_KEEP = 10
+# ArduPilot's own words when it disarms itself in the air believing it has landed
+# (events.cpp announce_failsafe, crash_check.cpp): an automatic disarm with a reason. A
+# pilot's disarm (stick, switch, a ground station) and DISARM_DELAY's say nothing.
+AUTOPILOT_FAILSAFE_DISARM_TEXTS = ("Failsafe - Disarming", "Crash: Disarming")
+DISARM_TEXT_WINDOW_S = 2.0  # a STATUSTEXT this long before the disarm is seen explains it
 
 
 class State(StrEnum):
@@ -205,6 +213,10 @@ class FlightDaemon:
             signing_key=key,
         )
         self.link.subscribe(self._on_message)
+        self.param_reader = ParamReader(self.link)
+        self.audit_result: dict[str, Any] | None = None
+        self._absent_params: set[str] = set()  # names this autopilot has not (read_audit_params)
+        self._audit_lock = asyncio.Lock()
         group = d.socket_group if socket_group == "" else socket_group
         self.server = ControlServer(socket_path or d.socket_path, group, self.handle_request)
         self.log_dir = Path(log_dir or d.log_dir)
@@ -233,6 +245,7 @@ class FlightDaemon:
         self.armed_confirmed = False
         self.armed_mode: int | None = None
         self.disarm_pending = False
+        self.landing_after_autopilot_disarm = False  # its failsafe disarmed it in the air
         self.arming = False
         self.stop_requested = False
         self.exit_event = asyncio.Event()
@@ -281,6 +294,11 @@ class FlightDaemon:
         self.state_reason = reason
         self.event("transition", **{"from": old.value, "to": new.value, "reason": reason})
         self.notifier.status(f"{new.value}: {reason}")
+        if old == State.DISCONNECTED:  # an autopilot (again, maybe rebooted): check its setup
+            self._absent_params.clear()
+            self._spawn(self._audit_quietly())
+        elif new == State.DISCONNECTED:
+            self.audit_result = None
 
     # ---- telemetry side-channels -----------------------------------------------------
 
@@ -439,12 +457,21 @@ class FlightDaemon:
                 self.transition(State.READY, "heartbeat and fresh telemetry")
             return
 
-        if self.armed_confirmed and not ap_armed:
+        if self.armed_confirmed and not ap_armed and not self.landing_after_autopilot_disarm:
             if self.disarm_pending or self.landed or self.state == State.ARMED:
                 self.transition(State.DISARMED, "autopilot disarmed")
-            else:
-                self.failsafe("cut", "autopilot disarmed under us")
+                self._reset_flight()
+                return
+            action, reason = self._autopilot_disarm_verdict()
+            self.failsafe(action, reason)
+            if action == "cut":
                 self.transition(State.DISARMED, "autopilot disarmed")
+                self._reset_flight()
+                return
+            # Passthrough outputs follow our overrides whether it is armed or not: land.
+            self.landing_after_autopilot_disarm = True
+        if self.landing_after_autopilot_disarm and (self.landed or self.kill_requested):
+            self.transition(State.DISARMED, "autopilot disarmed (its failsafe), landed")
             self._reset_flight()
             return
         if not hb_ok:
@@ -479,6 +506,31 @@ class FlightDaemon:
             and self._landing_overdue(now)
         ):
             self.failsafe("cut", f"landing not complete after {fs.land_timeout_s:g} s")
+
+    def _autopilot_disarm_verdict(self) -> tuple[str, str]:
+        """What to do now that the autopilot disarmed in flight, and why.
+
+        ArduPilot names the disarms it makes itself believing the vehicle landed (its RC,
+        battery or GCS failsafe, its crash check) in a STATUSTEXT; the configured
+        ``on_autopilot_failsafe_disarm`` applies (default land: ArduPilot was wrong about
+        the landing, and the passthrough outputs still obey us). Any other disarm comes
+        without a word: a pilot's stick or switch, another ground station, or DISARM_DELAY
+        (which the audit refuses to arm with). A pilot's disarm must stop the motors, so
+        ``on_autopilot_disarm`` defaults to cut.
+        """
+        fs = self.config.daemon.failsafe
+        since = time.monotonic() - DISARM_TEXT_WINDOW_S
+        texts = [t for ts, t in self.statustexts if ts >= since]
+        named = [t for t in texts if any(k in t for k in AUTOPILOT_FAILSAFE_DISARM_TEXTS)]
+        if named:
+            return (
+                fs.on_autopilot_failsafe_disarm,
+                f"autopilot disarmed itself in flight: {named[-1]}",
+            )
+        return (
+            fs.on_autopilot_disarm,
+            "autopilot disarmed under us, no reason given (a pilot's disarm, or DISARM_DELAY)",
+        )
 
     def _landing_overdue(self, now: float) -> bool:
         return self._landing() and now - self.active_t0 > self.config.daemon.failsafe.land_timeout_s
@@ -622,7 +674,7 @@ class FlightDaemon:
         """The one place that decides what may reach the motors."""
         if (
             self.kill_requested
-            or not ap_armed
+            or not (ap_armed or self.landing_after_autopilot_disarm)
             or not self.armed_confirmed
             or self.state not in ARMED_STATES
         ):
@@ -668,6 +720,7 @@ class FlightDaemon:
 
     def _reset_flight(self) -> None:
         self.armed_confirmed = False
+        self.landing_after_autopilot_disarm = False
         self.armed_mode = None
         self.disarm_pending = False
         self.landed = False
@@ -810,7 +863,52 @@ class FlightDaemon:
             "pwm_us": list(self.last_pwm_sent),
             "log": str(self.log_path) if self.log_path else None,
             "dry_run": self.dry_run,
+            "audit": self.audit_result,
         }
+
+    # ---- the autopilot's setup -------------------------------------------------------
+
+    async def run_audit(self) -> dict[str, Any]:
+        """Read the autopilot's parameters and check them against the profile (``audit``).
+
+        The result (also in ``status`` and, as an ``audit`` event, in the flight log):
+        ``ok`` when nothing required is wrong, ``error`` when the parameters could not be
+        read, and every finding.
+        """
+        async with self._audit_lock:  # an arm waits for the audit already running
+            t = round(self._t(), 3)
+            try:
+                values = await read_audit_params(
+                    self.param_reader, self.config, self._absent_params
+                )
+            except NoAnswer as exc:
+                result: dict[str, Any] = {"ok": False, "t_s": t, "error": str(exc), "findings": []}
+            else:
+                findings = audit(self.config, values)
+                result = {"ok": first_problem(findings) is None, "t_s": t, "error": None,
+                          "findings": [f.as_dict() for f in findings]}  # fmt: skip
+        result["mode"] = self.config.daemon.audit
+        self.audit_result = result
+        self.event("audit", ok=result["ok"], error=result["error"], findings=result["findings"])
+        return result
+
+    async def _audit_quietly(self) -> None:
+        with contextlib.suppress(Exception):  # logged as the audit event; arm audits again
+            await self.run_audit()
+
+    def _audit_refusal(self, result: dict[str, Any]) -> str | None:
+        """Why the audit stops this arm, or None (it passed, or the config says warn)."""
+        if result["error"]:
+            problem = f"cannot read the autopilot's parameters: {result['error']}"
+        else:
+            first = first_problem([Finding(**f) for f in result["findings"]])
+            if first is None:
+                return None
+            problem = f"autopilot setup: {first.text()}"
+        if self.config.daemon.audit == "warn":
+            self.event("audit", message=f"arming anyway (audit: warn): {problem}")
+            return None
+        return f"{problem} (`quadctl preflight` lists every mismatch; audit: warn arms anyway)"
 
     async def handle_request(self, req: dict[str, Any]) -> dict[str, Any]:
         cmd = req["cmd"]
@@ -837,12 +935,22 @@ class FlightDaemon:
     async def _cmd_status(self, req: dict[str, Any]) -> dict[str, Any]:
         return self.status()
 
+    async def _cmd_preflight(self, req: dict[str, Any]) -> dict[str, Any]:
+        if self.state == State.DISCONNECTED:
+            return self._refuse(f"no autopilot: {self.not_ready_reason}")
+        return {"ok": True, "audit": await self.run_audit(), "profile": self.profile.name}
+
     async def _cmd_arm(self, req: dict[str, Any]) -> dict[str, Any]:
         if self.state != State.READY:
             why = f": {self.not_ready_reason}" if self.not_ready_reason else ""
             return self._refuse(f"cannot arm in state {self.state.value}{why}")
         if self.stop_requested:
             return self._refuse("daemon is stopping")
+        refusal = self._audit_refusal(await self.run_audit())
+        if refusal is not None:
+            return self._refuse(refusal)
+        if self._current() != State.READY:  # the audit took a moment
+            return self._refuse(f"state changed to {self.state.value} during the audit")
         problem = self._open_log()
         if problem is not None:
             if self.config.daemon.log_required:
@@ -864,8 +972,9 @@ class FlightDaemon:
             result = None
         if result is not None and result != MAV.MAV_RESULT_ACCEPTED:
             self._close_log()
+            # ArduPilot reports every failing check, one STATUSTEXT each.
             texts = [t for ts, t in self.statustexts if ts >= t_ask - 0.1]
-            detail = f": {texts[-1]}" if texts else ""
+            detail = f": {'; '.join(texts)}" if texts else ""
             return self._refuse(f"autopilot refused to arm (MAV_RESULT {result}){detail}")
         # Heartbeats may come at 1 Hz: allow for a few lost on a bad link (as heartbeat_timeout_s).
         deadline = time.monotonic() + self.config.daemon.failsafe.heartbeat_timeout_s

@@ -16,13 +16,15 @@ from typing import Any
 
 import yaml
 
+from quadctl.client import format_audit
 from quadctl.control_socket import request_sync
 from quadctl.recorder import read_log
 from quadctl.summary import format_summary, summarize
 
-TRAJECTORY = (
-    Path(__file__).resolve().parent.parent / "config" / "trajectories" / "paper_circle.yaml"
-)
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+TRAJECTORY = CONFIG_DIR / "trajectories" / "paper_circle.yaml"
+# The simulated ArduPilot is set up as the README tells a user to set up theirs.
+AUTOPILOT_PARAMS = CONFIG_DIR / "ardupilot" / "quadctl-passthrough.parm"
 
 
 def _free_port() -> int:
@@ -93,7 +95,7 @@ def run_demo(config: Path, out: Path, duration_s: float = 40.0) -> int:
     daemon_err = (out / "daemon.log").open("wb")
     sim = subprocess.Popen(
         [*py, "sim", "--config", str(config), "--listen", f"udpin:127.0.0.1:{port}",
-         "--gust", "paper"],
+         "--gust", "paper", "--params", str(AUTOPILOT_PARAMS)],
         stderr=sim_err, stdout=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     # Own sessions: a Ctrl-C reaches only this process, which then stops the daemon first
@@ -107,6 +109,10 @@ def run_demo(config: Path, out: Path, duration_s: float = 40.0) -> int:
     try:
         print(f"sim on udp {port}, daemon socket {sock}; logs in {out}")
         _wait_state(sock, {"ready"}, 20.0)
+        audit = _call(sock, {"cmd": "preflight"})["audit"]
+        print(
+            f"preflight ({AUTOPILOT_PARAMS.name} loaded): " + format_audit(audit).splitlines()[-1]
+        )
         doc = yaml.safe_load(TRAJECTORY.read_text())
         doc["trajectory"]["duration_s"] = duration_s
         _call(sock, {"cmd": "upload", "trajectory": doc, "source": TRAJECTORY.name})

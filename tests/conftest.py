@@ -10,6 +10,8 @@ from quadctl.core.params import Config
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO / "config" / "s500.yaml"
+# What the README tells a user to load into ArduPilot; the simulated one gets it too.
+AUTOPILOT_PARAMS = REPO / "config" / "ardupilot" / "quadctl-passthrough.parm"
 
 
 @pytest.fixture(scope="session")

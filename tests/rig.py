@@ -21,7 +21,7 @@ import yaml
 from pymavlink import mavutil
 
 from quadctl.control_socket import request_sync
-from tests.conftest import DEFAULT_CONFIG
+from tests.conftest import AUTOPILOT_PARAMS, DEFAULT_CONFIG
 from tests.simproc import free_udp_port
 
 MAV = mavutil.mavlink
@@ -154,9 +154,11 @@ def rig(
     config: Path | None = None,
     daemon_args: tuple[str, ...] = (),
     faults: Any = None,
+    params: Path | None = AUTOPILOT_PARAMS,
 ) -> Iterator[Rig]:
     """Sim and daemon as processes; ``faults`` (tests.faultproxy.Faults) puts a
-    fault-injecting proxy on the daemon's link."""
+    fault-injecting proxy on the daemon's link. The sim starts with ArduCopter's defaults
+    and ``params`` loaded over them (the shipped .parm; None: the defaults alone)."""
     port, gcs_port = free_udp_port(), free_udp_port()
     proxy = None
     link_port = port
@@ -171,7 +173,8 @@ def rig(
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     py = [sys.executable, "-m", "quadctl.cli"]
     sim_cmd = [*py, "sim", "--config", str(cfg), "--listen", f"udpin:127.0.0.1:{port}",
-               "--listen", f"udpin:127.0.0.1:{gcs_port}", "--ekf-settle", "0.5", *sim_args]  # fmt: skip
+               "--listen", f"udpin:127.0.0.1:{gcs_port}", "--ekf-settle", "0.5",
+               *(("--params", str(params)) if params else ()), *sim_args]  # fmt: skip
     sim = subprocess.Popen(
         sim_cmd, stdout=subprocess.DEVNULL, stderr=(tmp / "sim.log").open("ab"), env=env
     )

@@ -32,7 +32,7 @@ def test_core_imports_only_core_numpy_and_stdlib_without_io() -> None:
 def test_nothing_imports_the_cli() -> None:
     for path in PKG.rglob("*.py"):
         if path.name != "cli.py":
-            assert not any(n.startswith("quadctl.cli") for n in _imports(path)), path
+            assert "quadctl.cli" not in _imports(path), path  # (quadctl.client is not the CLI)
 
 
 def test_sim_does_not_import_mavlink_or_daemon_into_core_paths() -> None:

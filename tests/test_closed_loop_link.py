@@ -21,7 +21,7 @@ from quadctl.core.trajectory import Hover, TrajectorySequence, takeoff
 from quadctl.mavlink.codec import vehicle_state
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.profiles import ArduPilotPassthrough
-from tests.conftest import DEFAULT_CONFIG
+from tests.conftest import AUTOPILOT_PARAMS, DEFAULT_CONFIG
 from tests.simproc import sim_process
 
 MAV = mavlink2
@@ -91,7 +91,7 @@ async def hover_over_link(port: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_harness_hovers_the_simulated_vehicle_at_1m_within_5cm() -> None:
-    with sim_process("--ekf-settle", "0") as (port,):
+    with sim_process("--ekf-settle", "0", "--params", str(AUTOPILOT_PARAMS)) as (port,):
         t, err = asyncio.run(hover_over_link(port))
     hold = t >= TAKEOFF_S + 1.0  # a second after the take-off segment ends
     dist = np.linalg.norm(err[hold], axis=1)

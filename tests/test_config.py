@@ -20,7 +20,8 @@ def test_default_config_loads_with_paper_values() -> None:
     assert v.rotor_inertia_kg_m2 == 3.357e-5
     assert v.yaw_torque_per_thrust_m == pytest.approx(1 / 72.17)
     assert (v.pwm.a2_us_per_n2, v.pwm.a1_us_per_n, v.pwm.a0_us) == (-13.0701, 227.6249, 1036.3)
-    assert [m.output_channel for m in v.motors] == [1, 2, 3, 4]
+    # RC 9..12: the channels config/ardupilot/quadctl-passthrough.parm passes to outputs 1..4
+    assert [m.output_channel for m in v.motors] == [9, 10, 11, 12]
     assert cfg.loop.rate_hz == 250
     assert math.isclose(cfg.gains.tilt_max_rad, math.radians(45))
 

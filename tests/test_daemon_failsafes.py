@@ -52,7 +52,9 @@ def test_peer_disarming_mid_flight_cuts_the_motors(tmp_path: Path) -> None:
         r.wait_state({"disarmed", "ready"}, 5)
     log = read_log(log_path)
     (t_ns, fs), *_ = _events(log, "failsafe")
-    assert fs == {**fs, "reason": "autopilot disarmed under us", "action": "cut"}
+    # SIM_DISARM disarms without a word, as a pilot's switch does: the motors stop.
+    assert fs["action"] == "cut"
+    assert fs["reason"].startswith("autopilot disarmed under us, no reason given")
     times, pwm = _ticks(log)
     assert np.all(pwm[times >= t_ns] == MIN_PWM)
 
@@ -178,9 +180,8 @@ def test_dry_run_computes_but_sends_no_motor_commands(tmp_path: Path) -> None:
         r.ok("takeoff", alt_m=1.0)
         time.sleep(1.5)
         servo = r.gcs.recv_match(type="SERVO_OUTPUT_RAW", blocking=True, timeout=2)
-        assert [servo.servo1_raw, servo.servo2_raw, servo.servo3_raw, servo.servo4_raw] == [
-            1000
-        ] * 4
+        # No override sent: outputs 1..4 pass the receiver's RC 9..12, which carry nothing.
+        assert [servo.servo1_raw, servo.servo2_raw, servo.servo3_raw, servo.servo4_raw] == [0] * 4
         assert r.call("status")["dry_run"] is True
         r.ok("kill")
         r.wait_state({"disarmed", "ready"}, 5)

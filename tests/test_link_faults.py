@@ -76,7 +76,7 @@ def test_peer_restarted_mid_flight_ends_safe(tmp_path: Path) -> None:
     assert reasons[0].startswith("telemetry stale") or reasons[0].startswith(
         "autopilot heartbeat lost"
     )
-    assert "autopilot disarmed under us" in reasons
+    assert any(r.startswith("autopilot disarmed under us") for r in reasons), reasons
 
 
 @pytest.mark.parametrize("action", ["hold", "cut"])

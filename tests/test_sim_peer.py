@@ -13,9 +13,11 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
+from tests.conftest import AUTOPILOT_PARAMS
 from tests.simproc import sim_process
 
 MAV = mavutil.mavlink
+SHIPPED = ("--params", str(AUTOPILOT_PARAMS))  # passthrough of RC 9..12 on outputs 1..4
 
 
 def connect(port: int, sysid: int = 255) -> Any:
@@ -48,14 +50,16 @@ def servo_outputs(m: Any) -> list[int]:
     return [msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw]
 
 
-def override(m: Any, values: list[int]) -> None:
-    chans = values + [65535] * (18 - len(values))
+def override(m: Any, values: list[int], first: int = 9) -> None:
+    """Override RC ``first``.. (quadctl's motor channels 9..12 by default)."""
+    chans = [65535] * 18
+    chans[first - 1 : first - 1 + len(values)] = values
     m.mav.rc_channels_override_send(1, 1, *chans)
 
 
 @pytest.fixture(scope="module")
 def sim() -> Iterator[int]:
-    with sim_process("--ekf-settle", "0") as ports:
+    with sim_process("--ekf-settle", "0", *SHIPPED) as ports:
         yield ports[0]
 
 
@@ -113,9 +117,10 @@ def test_requested_250hz_attitude_stream_arrives_within_10_percent(sim: int) -> 
 
 def test_overrides_from_a_wrong_system_id_are_ignored(sim: int) -> None:
     stranger = connect(sim, sysid=200)
+    before = servo_outputs(stranger)
     override(stranger, [1300, 1300, 1300, 1300])
     time.sleep(0.3)
-    assert servo_outputs(stranger) == [1000, 1000, 1000, 1000]
+    assert servo_outputs(stranger) == before != [1300] * 4
     gcs = connect(sim)
     override(gcs, [1100, 1110, 1120, 1130])
     time.sleep(0.3)
@@ -148,8 +153,10 @@ def test_parameters_are_listed_and_set(sim: int) -> None:
             seen[msg.param_id] = msg.param_value
             count = msg.param_count
     assert count is not None and len(seen) == count
-    assert seen["SYSID_MYGCS"] == 255 and seen["RC_OVERRIDE_TIME"] == 3
-    assert [seen[f"SERVO{i}_FUNCTION"] for i in range(1, 5)] == [51, 52, 53, 54]
+    # ArduCopter 4.7's names and defaults, with the shipped .parm loaded over them
+    assert seen["MAV_GCS_SYSID"] == 255 and seen["DISARM_DELAY"] == 0
+    assert seen["RC_OVERRIDE_TIME"] == 1 and seen["FS_THR_ENABLE"] == 1
+    assert [seen[f"SERVO{i}_FUNCTION"] for i in range(1, 9)] == [59, 60, 61, 62, 33, 34, 35, 36]
     m.mav.param_set_send(1, 1, b"SIM_WIND_SPD", 2.5, MAV.MAV_PARAM_TYPE_REAL32)
     echo = wait_for(m, "PARAM_VALUE", lambda p: p.param_id == "SIM_WIND_SPD")
     assert echo is not None and echo.param_value == 2.5
@@ -160,8 +167,8 @@ def test_parameters_are_listed_and_set(sim: int) -> None:
 
 def test_changed_gcs_sysid_takes_effect_at_once(sim: int) -> None:
     gcs = connect(sim)
-    gcs.mav.param_set_send(1, 1, b"SYSID_MYGCS", 200, MAV.MAV_PARAM_TYPE_REAL32)
-    assert wait_for(gcs, "PARAM_VALUE", lambda p: p.param_id == "SYSID_MYGCS").param_value == 200
+    gcs.mav.param_set_send(1, 1, b"MAV_GCS_SYSID", 200, MAV.MAV_PARAM_TYPE_REAL32)
+    assert wait_for(gcs, "PARAM_VALUE", lambda p: p.param_id == "MAV_GCS_SYSID").param_value == 200
     try:
         override(gcs, [1250] * 4)  # from 255: now ignored
         time.sleep(0.3)
@@ -172,8 +179,10 @@ def test_changed_gcs_sysid_takes_effect_at_once(sim: int) -> None:
         assert servo_outputs(other) == [1260] * 4
         override(other, [1000] * 4)
     finally:
-        gcs.mav.param_set_send(1, 1, b"SYSID_MYGCS", 255, MAV.MAV_PARAM_TYPE_REAL32)
-        wait_for(gcs, "PARAM_VALUE", lambda p: p.param_id == "SYSID_MYGCS" and p.param_value == 255)
+        gcs.mav.param_set_send(1, 1, b"MAV_GCS_SYSID", 255, MAV.MAV_PARAM_TYPE_REAL32)
+        wait_for(
+            gcs, "PARAM_VALUE", lambda p: p.param_id == "MAV_GCS_SYSID" and p.param_value == 255
+        )
 
 
 def test_timesync_is_answered(sim: int) -> None:
@@ -183,20 +192,23 @@ def test_timesync_is_answered(sim: int) -> None:
     assert reply is not None and reply.tc1 != 0
 
 
-def test_override_timeout_sends_motors_to_minimum_and_says_so(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_override_timeout_falls_back_to_the_receiver_and_is_logged(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """ArduPilot says nothing over MAVLink when overrides expire: the outputs take the
+    receiver's channels again (RC 9..12: no signal on an 8-channel receiver, 0 µs)."""
     log = tmp_path / "sim.log"
-    with sim_process("--ekf-settle", "0", log=log) as (port,):
+    with sim_process("--ekf-settle", "0", *SHIPPED, log=log) as (port,):
         m = connect(port)
         m.mav.param_set_send(1, 1, b"RC_OVERRIDE_TIME", 0.5, MAV.MAV_PARAM_TYPE_REAL32)
         assert wait_for(m, "PARAM_VALUE", lambda p: p.param_id == "RC_OVERRIDE_TIME") is not None
         override(m, [1400] * 4)
         time.sleep(0.2)
         assert servo_outputs(m) == [1400] * 4
-        text = wait_for(m, "STATUSTEXT", lambda s: "override timeout" in s.text, timeout=2.0)
-        assert text is not None
-        time.sleep(0.2)
-        assert servo_outputs(m) == [1000] * 4
-    assert "RC override timeout (0.5 s): passthrough outputs at minimum" in log.read_text()
+        deadline = time.monotonic() + 3
+        while servo_outputs(m) != [0] * 4:
+            assert time.monotonic() < deadline
+    text = log.read_text()
+    assert "RC override timeout (0.5 s) on RC 9, 10, 11, 12: back to the receiver" in text
+    assert "RC9 0 us" in text
 
 
 def test_prearm_failure_is_refused_with_reason_and_force_arms() -> None:
@@ -220,14 +232,14 @@ def test_low_battery_refuses_arming() -> None:
 
 
 def test_refuse_disarmed_motors_setting_holds_minimum() -> None:
-    with sim_process("--ekf-settle", "0", "--refuse-disarmed-motors") as (port,):
+    with sim_process("--ekf-settle", "0", "--refuse-disarmed-motors", *SHIPPED) as (port,):
         m = connect(port)
         override(m, [1300] * 4)
         time.sleep(0.3)
         assert servo_outputs(m) == [1000] * 4
         assert command(m, MAV.MAV_CMD_DO_SET_MODE, 1, 9).result == MAV.MAV_RESULT_ACCEPTED  # LAND
         m.mav.command_long_send(1, 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        assert wait_for(m, "STATUSTEXT", lambda s: s.text == "Arm: Mode not armable") is not None
+        assert wait_for(m, "STATUSTEXT", lambda s: s.text == "Arm: LAND mode not armable")
         command(m, MAV.MAV_CMD_DO_SET_MODE, 1, 0)
         assert command(m, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == MAV.MAV_RESULT_ACCEPTED
         override(m, [1300] * 4)

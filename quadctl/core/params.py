@@ -89,13 +89,15 @@ class SimParams:
 
 
 FAILSAFE_ACTIONS = ("hold", "land", "cut")
+AUTOPILOT_DISARM_ACTIONS = ("land", "cut")  # the autopilot disarmed in flight: no hold
+AUDIT_MODES = ("refuse", "warn")
 
 
 @dataclass(frozen=True)
 class LinkParams:
     url: str  # MAVLink connection string (udpin:/udpout:/tcp:/serial:)
     profile: str  # output profile: "ardupilot-passthrough" or "none"
-    system_id: int  # ours; ArduPilot takes overrides only from SYSID_MYGCS (default 255)
+    system_id: int  # ours; ArduPilot takes overrides only from MAV_GCS_SYSID (default 255)
     component_id: int  # MAV_COMP_ID_ONBOARD_COMPUTER = 191
     telemetry_rate_hz: float  # ATTITUDE and LOCAL_POSITION_NED request rate
     heartbeat_rate_hz: float  # autopilot HEARTBEAT request rate (its default is 1 Hz)
@@ -115,6 +117,9 @@ class FailsafeParams:
     on_tilt: str
     on_autopilot_mode_change: str
     on_stop_request: str
+    # The autopilot disarmed while we fly: passthrough outputs still follow our overrides.
+    on_autopilot_disarm: str  # no reason given (a pilot's disarm, DISARM_DELAY): land | cut
+    on_autopilot_failsafe_disarm: str  # its own failsafe said so ("… Failsafe - Disarming")
 
 
 @dataclass(frozen=True)
@@ -137,6 +142,7 @@ class DaemonParams:
     socket_group: str | None  # group allowed on the socket besides the service user
     log_dir: str  # one MCAP per flight
     log_required: bool  # refuse to arm when the log cannot be written
+    audit: str  # the autopilot's setup against the profile: refuse (arming) | warn
 
 
 @dataclass(frozen=True)

@@ -1,23 +1,28 @@
 """``quadctl sim``: a simulated ArduPilot Copter on the far end of real MAVLink links.
 
 It flies ``sim.plant.Plant`` in real time and behaves, as far as quadctl can tell, like
-an ArduPilot Copter whose motor outputs are RC passthrough (SERVOn_FUNCTION = RCINn):
+ArduCopter with ArduCopter's default parameters (``sim.ardupilot``: its arming checks,
+land detector, auto-disarm, crash check, radio failsafe, RC input and servo outputs).
+``--params FILE`` loads a ``.parm`` at start, as a ground station's ``param load`` would;
+the motors' ESCs are on outputs ``esc_outputs`` (1..4), so with ArduPilot's defaults
+(Motor1..4 there) quadctl's overrides reach no motor, as on the vehicle:
 
 * HEARTBEAT as MAV_TYPE_QUADROTOR / MAV_AUTOPILOT_ARDUPILOTMEGA with the armed flag and
   the custom mode; modes STABILIZE 0, ALT_HOLD 2, GUIDED 4, LAND 9, GUIDED_NOGPS 20 by
   MAV_CMD_DO_SET_MODE or SET_MODE, each answered by COMMAND_ACK (SET_MODE's ACK carries
   command = 11, the message id, as ArduPilot does).
-* Arming by MAV_CMD_COMPONENT_ARM_DISARM with pre-arm checks (EKF settle time, battery,
-  armable mode) that refuse with a STATUSTEXT reason; 21196 in param2 forces. Disarming
-  in the air is refused unless forced, like Copter's MAVLink disarm.
+* Arming by MAV_CMD_COMPONENT_ARM_DISARM with ArduCopter's checks plus EKF settle time
+  and battery, each failure a STATUSTEXT in ArduPilot's words; 21196 in param2 forces. A
+  MAVLink disarm is refused while ArduPilot's land detector says flying, unless forced.
 * Streams by MAV_CMD_SET_MESSAGE_INTERVAL per link (ATTITUDE, LOCAL_POSITION_NED,
   SYS_STATUS, SERVO_OUTPUT_RAW; faster than 250 Hz is denied), TIMESYNC answers, and
-  the parameter protocol for a handful of parameters (SYSID_MYGCS, RC_OVERRIDE_TIME,
-  SERVOn_FUNCTION, SIM_WIND_*), settable live.
-* RC_CHANNELS_OVERRIDE with ArduPilot's rules: only from SYSID_MYGCS; UINT16_MAX leaves
-  a channel alone; 0 releases it (to a receiver this vehicle does not have, so the
-  output falls to the minimum); each channel's override expires after RC_OVERRIDE_TIME
-  (0 disables overrides, −1 never expires), and the expiry is logged.
+  the parameter protocol for every parameter the rules read (MAV_GCS_SYSID,
+  RC_OVERRIDE_TIME, SERVOn_FUNCTION, DISARM_DELAY, …) and the SIM_* ones, settable live.
+* RC_CHANNELS_OVERRIDE with ArduPilot's rules: only from MAV_GCS_SYSID; UINT16_MAX leaves
+  a channel alone (0 too on channels 9..18); 0 releases channels 1..8 (UINT16_MAX − 1 the
+  others) back to the receiver; each channel's override expires after RC_OVERRIDE_TIME
+  (0 disables overrides, −1 never expires), and the expiry is logged (ArduPilot says
+  nothing over MAVLink).
 * **Passthrough ignores arming**, as on real ArduPilot: the motors follow the overrides
   whether armed or not, unless ``refuse_disarmed_motors`` is set.
 
@@ -50,6 +55,14 @@ from quadctl.mavlink.codec import attitude_fields, ned_to_up, position_fields
 from quadctl.mavlink.link import reset_parser
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
+from quadctl.parm import load_parm
+from quadctl.sim.ardupilot import (
+    DEFAULT_PARAMS,
+    MODE_NAMES,
+    SERVO_OUTPUTS,
+    ArduCopterRules,
+    Disarm,
+)
 from quadctl.sim.disturbance import Combined, Disturbance, PaperGust, Turbulence, Wind
 from quadctl.sim.plant import Plant
 
@@ -57,8 +70,7 @@ log = logging.getLogger("quadctl.sim")
 MAV = mavlink2
 UINT16_MAX = 65535
 
-MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "GUIDED": 4, "LAND": 9, "GUIDED_NOGPS": 20}
-NOT_ARMABLE_MODES = {MODES["LAND"]}
+MODES = {name: number for number, name in MODE_NAMES.items()}
 FORCE_MAGIC = 21196
 MAX_STREAM_HZ = 250.0  # ArduPilot's practical ceiling at its default 400 Hz loop
 DEFAULT_STREAMS_HZ = {
@@ -91,6 +103,8 @@ class PeerOptions:
     battery_capacity_mah: float = 2200.0
     battery_start_fraction: float = 1.0
     paper_gust: bool = False  # add the paper's Sec. VII gust to the wind
+    param_file: Path | None = None  # a .parm loaded over ArduCopter's defaults at start
+    esc_outputs: tuple[int, ...] = (1, 2, 3, 4)  # servo output wired to motor 1..4's ESC
 
 
 @dataclass
@@ -139,15 +153,11 @@ class SimulatedAutopilot:
         self.mixer = Mixer(config.vehicle)
         self.rng = np.random.default_rng(options.seed)
         self.params: dict[str, float] = {
-            "SYSID_THISMAV": float(options.system_id),
-            "SYSID_MYGCS": 255.0,
-            "RC_OVERRIDE_TIME": 3.0,
-            **{
-                f"SERVO{i}_FUNCTION": float(50 + m.output_channel)
-                for i, m in enumerate(config.vehicle.motors, 1)
-            },
-            "SERVO_MIN_PWM": config.vehicle.pwm_min_us,
+            **DEFAULT_PARAMS,
+            "MAV_SYSID": float(options.system_id),
             "BATT_ARM_VOLT": 10.5,
+            "SIM_RC_CHANCOUNT": 8.0,  # receiver channels, as SITL's (beyond them: no signal)
+            "SIM_RC_FAIL": 0.0,  # 1: the receiver reports loss of the transmitter
             "SIM_WIND_SPD": options.wind_speed_m_s,
             "SIM_WIND_DIR": options.wind_dir_deg,
             "SIM_WIND_TURB": options.turbulence_m_s,
@@ -158,6 +168,16 @@ class SimulatedAutopilot:
             "SIM_DISARM": 0.0,  # write 1: the autopilot disarms on its own at once
             "SIM_POS_OFS_X": 0.0,  # m added to the reported x (an EKF position jump)
         }
+        self.unknown_params: list[str] = []  # in the .parm, not in this sim: skipped
+        if options.param_file is not None:
+            for name, value in load_parm(options.param_file).items():
+                if name in self.params:
+                    self.params[name] = value
+                else:
+                    self.unknown_params.append(name)
+        if not all(1 <= n <= SERVO_OUTPUTS for n in options.esc_outputs):
+            raise ValueError(f"ESC outputs must be in 1..{SERVO_OUTPUTS}: {options.esc_outputs}")
+        self.rules = ArduCopterRules(self.params)
         self.wind = Wind((0.0, 0.0, 0.0), config.sim.drag_n_per_m_s, config.vehicle.mass_kg)
         self._apply_wind()
         disturbance: Disturbance = self.wind
@@ -168,8 +188,7 @@ class SimulatedAutopilot:
         self.links: list[_Link] = []
         self.armed = False
         self.mode = MODES["STABILIZE"]
-        self.overrides: dict[int, tuple[int, float]] = {}  # channel → (µs, time set)
-        self.servo_out_us: list[int] = [int(config.vehicle.pwm_min_us)] * 4
+        self.servo_out_us: list[int] = self.rules.servo_outputs(armed=False)
         self.battery_used_mah = (
             1.0 - options.battery_start_fraction
         ) * options.battery_capacity_mah
@@ -178,7 +197,6 @@ class SimulatedAutopilot:
         self._skipped_s = 0.0  # wall time the plant skipped (dropped backlogs)
         self._delayed: list[tuple[float, int, int, bytes]] = []
         self._seq = 0
-        self._override_timed_out = False
         self._truth = _TruthLog(options.truth_mcap) if options.truth_mcap else None
         self._next_truth_s = 0.0
         self.events: list[str] = []  # what the log also says, for tests in process
@@ -226,9 +244,17 @@ class SimulatedAutopilot:
             self.links.append(link)
         self.boot_s = time.monotonic()
         self._event(
-            f"sim: ArduCopter passthrough peer up on {', '.join(self.options.endpoints)}",
+            f"sim: ArduCopter peer up on {', '.join(self.options.endpoints)}"
+            + (f", parameters from {self.options.param_file}" if self.options.param_file else "")
+            + f"; ESCs on outputs {', '.join(map(str, self.options.esc_outputs))}",
             statustext=False,
         )
+        if self.unknown_params:
+            self._event(
+                f"sim: skipped {len(self.unknown_params)} parameters it does not have: "
+                + ", ".join(self.unknown_params),
+                statustext=False,
+            )
 
     def close(self) -> None:
         for link in self.links:
@@ -257,37 +283,41 @@ class SimulatedAutopilot:
 
     # ---- physics ---------------------------------------------------------------------
 
-    def _servo_output(self, servo: int, now: float) -> int:
-        func = int(self.params.get(f"SERVO{servo}_FUNCTION", 0))
-        pwm_min = int(self.params["SERVO_MIN_PWM"])
-        if not 51 <= func <= 66:
-            return pwm_min
+    def _servo_outputs(self) -> list[int]:
+        out = self.rules.servo_outputs(self.armed)
         if self.options.refuse_disarmed_motors and not self.armed:
-            return pwm_min
-        override = self.overrides.get(func - 50)
-        # No RC receiver on this vehicle: an output without an override sits at the minimum.
-        return override[0] if override is not None else pwm_min
+            low = int(self.params["MOT_PWM_MIN"])
+            return [low if us else 0 for us in out]
+        return out
 
     def _expire_overrides(self, now: float) -> None:
-        timeout = self.params["RC_OVERRIDE_TIME"]
-        if timeout < 0 or not self.overrides:
-            return
-        expired = [ch for ch, (_, t) in self.overrides.items() if now - t > timeout]
-        for ch in expired:
-            del self.overrides[ch]
-        if expired and not self.overrides and not self._override_timed_out:
-            self._override_timed_out = True
+        expired = self.rules.expire_overrides(now)
+        if expired:
+            # ArduPilot says nothing over MAVLink; the outputs fall back to the receiver.
             self._event(
-                f"RC override timeout ({timeout:g} s): passthrough outputs at minimum",
+                f"RC override timeout ({self.params['RC_OVERRIDE_TIME']:g} s) on RC "
+                + ", ".join(map(str, sorted(expired)))
+                + ": back to the receiver ("
+                + ", ".join(f"RC{ch} {self.rules.radio_in(ch)} us" for ch in sorted(expired))
+                + ")",
                 MAV.MAV_SEVERITY_WARNING,
+                statustext=False,
             )
 
     def _physics_step(self, dt: float) -> None:
         now = time.monotonic()
         self._expire_overrides(now)
-        self.servo_out_us = [self._servo_output(i, now) for i in range(1, 5)]
-        self.plant.command_pwm(tuple(float(p) for p in self.servo_out_us))  # type: ignore[arg-type]
+        self.servo_out_us = self._servo_outputs()
+        esc = tuple(float(self.servo_out_us[n - 1]) for n in self.options.esc_outputs)
+        self.plant.command_pwm(esc)  # type: ignore[arg-type]
         self.plant.advance(dt)
+        t = self.plant.truth()
+        verdict = self.rules.update(dt, self.armed, self.mode, t.vel_m_s, t.quat)
+        if isinstance(verdict, Disarm):
+            self._disarm(verdict)
+        elif verdict is not None:
+            self._event("Radio Failsafe", MAV.MAV_SEVERITY_WARNING)
+            self._set_mode(verdict)
         thrust = sum(self.plant.truth().motor_thrust_n)
         # Battery: ~1.2 A per newton of thrust plus 0.5 A of avionics (a 3S S500 hovers near 16 A).
         self.current_a = 0.5 + 1.2 * thrust
@@ -368,9 +398,8 @@ class SimulatedAutopilot:
                 int(self.current_a * 100), int(remaining * 100), 0, 0, 0, 0, 0, 0,
             )  # fmt: skip
         if name == "SERVO_OUTPUT_RAW":
-            out = self.servo_out_us + [0] * 12
             return MAV.MAVLink_servo_output_raw_message(
-                int((time.monotonic() - self.boot_s) * 1e6) & 0xFFFFFFFF, 0, *out
+                int((time.monotonic() - self.boot_s) * 1e6) & 0xFFFFFFFF, 0, *self.servo_out_us
             )
         if name == "HEARTBEAT":
             base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -482,39 +511,53 @@ class SimulatedAutopilot:
             self._event(f"mode {name}", statustext=False)
         return int(MAV.MAV_RESULT_ACCEPTED)
 
-    def prearm_failure(self) -> str | None:
+    def arming_failures(self) -> list[str]:
+        """Every reason ArduCopter would give now, PreArm ones first (it reports them all)."""
+        failures = []
         if time.monotonic() - self.boot_s < self.options.ekf_settle_s:
-            return "PreArm: EKF attitude is bad"
+            failures.append("PreArm: EKF attitude is bad")
         if self.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
-            return "PreArm: Battery below minimum arming voltage"
-        if self.mode in NOT_ARMABLE_MODES:
-            return "Arm: Mode not armable"
-        return None
+            failures.append("PreArm: Battery below minimum arming voltage")
+        failures += self.rules.prearm_failures()
+        if failures:
+            return failures
+        euler = euler_from_quat(self.plant.truth().quat)
+        tilt = math.acos(max(-1.0, min(1.0, math.cos(euler[0]) * math.cos(euler[1]))))
+        return self.rules.arm_failures(self.mode, tilt)
 
     def _arm_disarm(self, arm: bool, force: bool) -> int:
         if arm:
             if self.armed:
                 return int(MAV.MAV_RESULT_ACCEPTED)
-            reason = None if force else self.prearm_failure()
-            if reason is not None:
+            reasons = [] if force else self.arming_failures()
+            for reason in reasons:
                 self._event(reason, MAV.MAV_SEVERITY_CRITICAL)
+            if reasons:
                 return int(MAV.MAV_RESULT_FAILED)
             self.armed = True
+            self.rules.on_armed()
             self._event("Arming motors" + (" (forced)" if force else ""))
             return int(MAV.MAV_RESULT_ACCEPTED)
         if not self.armed:
             return int(MAV.MAV_RESULT_ACCEPTED)
-        if not force and not self.plant.on_ground:
-            self._event("Disarm: not landed (force with 21196)", MAV.MAV_SEVERITY_WARNING)
+        if not force and not self.rules.gcs_disarm_allowed():
+            self._event("MAVLink disarm refused: the land detector says flying", statustext=False)
             return int(MAV.MAV_RESULT_FAILED)
-        self.armed = False
-        self._event("Disarming motors" + (" (forced)" if force else ""))
+        self._disarm(Disarm(None, "MAVLINK" + (" (forced)" if force else "")))
         return int(MAV.MAV_RESULT_ACCEPTED)
 
-    def disarm_now(self) -> None:
-        """Fault injection: the autopilot disarms on its own (e.g. a failsafe of its own)."""
+    def _disarm(self, why: Disarm) -> None:
+        if why.text is not None:
+            self._event(why.text, MAV.MAV_SEVERITY_EMERGENCY if "Crash" in why.text else
+                        MAV.MAV_SEVERITY_WARNING)  # fmt: skip
         self.armed = False
-        self._event("Disarming motors (autopilot)")
+        self._event(f"disarmed by {why.method}", statustext=False)
+        self._event("Disarming motors")  # what ArduPilot's SITL sends on every disarm
+
+    def disarm_now(self) -> None:
+        """Fault injection: the autopilot disarms on its own, unexplained (like a pilot's
+        disarm switch or another ground station: no STATUSTEXT on real hardware)."""
+        self._disarm(Disarm(None, "SIM_DISARM"))
 
     def _set_interval(self, link: _Link, msg_id: int, interval_us: float) -> int:
         name = {getattr(MAV, f"MAVLINK_MSG_ID_{n}"): n for n in [*STREAMABLE, "HEARTBEAT"]}.get(
@@ -534,7 +577,7 @@ class SimulatedAutopilot:
         return int(MAV.MAV_RESULT_ACCEPTED)
 
     def _on_rc_channels_override(self, link: _Link, msg: Any) -> None:
-        if msg.get_srcSystem() != int(self.params["SYSID_MYGCS"]):
+        if msg.get_srcSystem() != int(self.params["MAV_GCS_SYSID"]):
             return  # ArduPilot ignores overrides from anyone but its GCS, silently
         if self.params["RC_OVERRIDE_TIME"] == 0:
             return  # overrides disabled
@@ -544,10 +587,10 @@ class SimulatedAutopilot:
             if value == UINT16_MAX or (ch > 8 and value == 0):
                 continue  # leave this channel alone
             if (ch <= 8 and value == 0) or (ch > 8 and value == UINT16_MAX - 1):
-                self.overrides.pop(ch, None)  # release to the (absent) receiver
+                self.rules.overrides.pop(ch, None)  # release to the receiver
                 continue
-            self.overrides[ch] = (value, now)
-        self._override_timed_out = False
+            self.rules.overrides[ch] = (value, now)
+            self.rules.had_override = True
 
     def _on_timesync(self, link: _Link, msg: Any) -> None:
         if msg.tc1 == 0:

@@ -1,0 +1,233 @@
+"""The autopilot's parameters against what the configured output profile needs.
+
+Pure: parameter values in, findings out. ``quadctl preflight`` and the daemon (before
+every arm) read the parameters (``mavlink.params``) and call ``audit``. Each rule says
+what ArduPilot would do otherwise, from its source (the reasons are the ones the shipped
+``config/ardupilot/quadctl-passthrough.parm`` gives line by line).
+
+A finding is *required* (the daemon refuses to arm on it, unless ``daemon.audit: warn``)
+or advice (printed, logged, never refused).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from quadctl.core.params import Config
+
+RCIN1 = 51  # SERVOn_FUNCTION of RCIN1; RCINn = 50 + n, n = 1..16
+RC_PASSTHROUGH_CHANNELS = 16
+MOTOR1 = 33  # Motor1..4 = 33..36
+QUAD_MOTORS = 4
+SERVO_OUTPUTS = 16
+RC_OPTION_IGNORE_OVERRIDES = 1 << 1
+OVERRIDE_TIME_MAX_S = 3.0  # ArduPilot's default; longer only holds a dead companion's command
+# ArduPilot 4.7 renamed the GCS system id; older firmware has the old name.
+GCS_SYSID_NAMES = ("MAV_GCS_SYSID", "SYSID_MYGCS")
+ADVICE_PARAMS = ("BRD_SAFETY_DEFLT",)  # only boards with a safety switch have it
+# The pilot's sticks: RCMAP parameter, name, ArduPilot's default channel.
+STICKS = (
+    ("RCMAP_ROLL", "Roll", 1),
+    ("RCMAP_PITCH", "Pitch", 2),
+    ("RCMAP_THROTTLE", "Throttle", 3),
+    ("RCMAP_YAW", "Yaw", 4),
+)
+
+
+@dataclass(frozen=True)
+class Finding:
+    param: str
+    found: float | None  # None: the autopilot has no such parameter
+    needed: str
+    why: str
+    fix: str  # the .parm line that fixes it, or what to change in the quadctl config
+    required: bool = True
+
+    def text(self) -> str:
+        found = "absent" if self.found is None else f"{self.found:g}"
+        return f"{self.param} is {found} (needed: {self.needed}): {self.why}; fix: {self.fix}"
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def required_params(config: Config) -> list[str]:
+    """The parameters every audit of this config reads (besides the GCS system id, which
+    has two names, and the advice-only ones)."""
+    if config.daemon.link.profile != "ardupilot-passthrough":
+        return []
+    channels = [m.output_channel for m in config.vehicle.motors]
+    return [
+        "FRAME_CLASS",
+        *(f"SERVO{n}_FUNCTION" for n in range(1, SERVO_OUTPUTS + 1)),
+        "DISARM_DELAY",
+        "RC_OVERRIDE_TIME",
+        "RC_OPTIONS",
+        *(name for name, _, _ in STICKS),
+        "FLTMODE_CH",
+        *(f"RC{c}_OPTION" for c in channels if c <= RC_PASSTHROUGH_CHANNELS),
+        "FS_CRASH_CHECK",
+    ]
+
+
+def audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
+    """Findings for ``params`` (name → value, None when the autopilot has no such name),
+    required ones first, in the order a user should fix them."""
+    if config.daemon.link.profile != "ardupilot-passthrough":
+        return []
+    found: list[Finding] = []
+    channels = [m.output_channel for m in config.vehicle.motors]
+    servo = {n: params.get(f"SERVO{n}_FUNCTION") for n in range(1, SERVO_OUTPUTS + 1)}
+    functions = {int(v) for v in servo.values() if v is not None}
+
+    def need(name: str, needed: str, why: str, fix: str, required: bool = True) -> None:
+        found.append(Finding(name, params.get(name), needed, why, fix, required))
+
+    frame = params.get("FRAME_CLASS")
+    if frame != 1:
+        need(
+            "FRAME_CLASS",
+            "1 (Quad)",
+            "quadctl mixes four motors; ArduPilot's motor arming check wants the frame it drives",
+            "FRAME_CLASS 1",
+        )
+
+    # Passthrough: each motor's override channel copied to some output.
+    for k, ch in enumerate(channels, 1):
+        if ch > RC_PASSTHROUGH_CHANNELS:
+            found.append(
+                Finding(
+                    "vehicle.output_channels",
+                    float(ch),
+                    f"1..{RC_PASSTHROUGH_CHANNELS}",
+                    f"motor {k} is on RC {ch}, but passthrough (RCIN1..16) reaches only RC "
+                    f"1..{RC_PASSTHROUGH_CHANNELS}",
+                    "use RC 9..12 in the config",
+                )
+            )
+            continue
+        if RCIN1 + ch - 1 not in functions:
+            name = f"SERVO{k}_FUNCTION"
+            found.append(
+                Finding(
+                    name,
+                    servo[k],
+                    f"{RCIN1 + ch - 1} (RCIN{ch}) on motor {k}'s ESC output",
+                    f"no SERVOn_FUNCTION is RCIN{ch}: motor {k}'s pulse widths on RC {ch} reach "
+                    "no output",
+                    f"{name} {RCIN1 + ch - 1}  (on the output wired to motor {k}'s ESC)",
+                )
+            )
+
+    # ArduPilot's motor library wants an output for each of the frame's motors.
+    free = [n for n in range(5, SERVO_OUTPUTS + 1) if not servo[n]]
+    for i in range(QUAD_MOTORS):
+        if MOTOR1 + i not in functions:
+            out = free.pop(0) if free else 5 + i
+            found.append(
+                Finding(
+                    f"SERVO{out}_FUNCTION",
+                    servo.get(out),
+                    f"{MOTOR1 + i} (Motor{i + 1}) on an output with no ESC",
+                    f"no SERVOn_FUNCTION is Motor{i + 1}: ArduPilot refuses "
+                    f'to arm ("PreArm: Motors: no SERVOx_FUNCTION set to Motor{i + 1}")',
+                    f"SERVO{out}_FUNCTION {MOTOR1 + i}  (an output with nothing plugged in)",
+                )
+            )
+
+    # The pilot's sticks and mode switch must not be quadctl's motor channels.
+    for name, stick, default in STICKS:
+        value = params.get(name)
+        mapped = int(value) if value is not None else default
+        if mapped in channels:
+            need(
+                name,
+                f"not one of the override channels {channels}",
+                f"RC {mapped} is the pilot's {stick.lower()} and would carry motor "
+                f"{channels.index(mapped) + 1}'s pulse widths: ArduPilot refuses to arm "
+                f'("Arm: {stick} (RC{mapped}) is not neutral") and its STABILIZE would '
+                "fly by them",
+                "vehicle.output_channels: [9, 10, 11, 12] in the config, with the "
+                "SERVOn_FUNCTION lines of config/ardupilot/quadctl-passthrough.parm",
+            )
+    mode_ch = params.get("FLTMODE_CH")
+    if mode_ch is not None and int(mode_ch) in channels:
+        need(
+            "FLTMODE_CH",
+            f"not one of {channels}",
+            f"RC {int(mode_ch)} carries a motor's pulse widths and would switch flight modes",
+            "FLTMODE_CH 5",
+        )
+    for ch in channels:
+        option = params.get(f"RC{ch}_OPTION")
+        if option:
+            need(
+                f"RC{ch}_OPTION",
+                "0",
+                f"an aux function on RC {ch} would fire with motor "
+                f"{channels.index(ch) + 1}'s pulse widths",
+                f"RC{ch}_OPTION 0",
+            )
+
+    delay = params.get("DISARM_DELAY")
+    if delay != 0:
+        need(
+            "DISARM_DELAY",
+            "0",
+            f"ArduPilot would disarm in flight {delay or 10:g} s after "
+            "arming (its land detector believes the vehicle landed while RC 1..4 rest)",
+            "DISARM_DELAY 0",
+        )
+
+    gcs_name = next((n for n in GCS_SYSID_NAMES if params.get(n) is not None), GCS_SYSID_NAMES[0])
+    sysid = config.daemon.link.system_id
+    if params.get(gcs_name) != sysid:
+        need(
+            gcs_name,
+            f"{sysid} (daemon.link.system_id)",
+            "ArduPilot silently ignores overrides from any other system id",
+            f"{gcs_name} {sysid}",
+        )
+
+    override_s = params.get("RC_OVERRIDE_TIME")
+    if override_s is None or not 0 < override_s <= OVERRIDE_TIME_MAX_S:
+        why = {
+            0.0: "0 disables overrides: nothing would reach the motors",
+            -1.0: "-1 never expires: a dead daemon's last pulse widths would be held for ever",
+        }.get(override_s or 0.0, "a longer hold flies a dead companion's last command longer")
+        need("RC_OVERRIDE_TIME", f"0 < s <= {OVERRIDE_TIME_MAX_S:g}", why, "RC_OVERRIDE_TIME 1")
+    rc_options = params.get("RC_OPTIONS")
+    if rc_options is not None and int(rc_options) & RC_OPTION_IGNORE_OVERRIDES:
+        need(
+            "RC_OPTIONS",
+            "bit 1 (2) clear",
+            "ArduPilot ignores MAVLink overrides",
+            f"RC_OPTIONS {int(rc_options) & ~RC_OPTION_IGNORE_OVERRIDES}",
+        )
+
+    if params.get("FS_CRASH_CHECK") not in (0.0, None):
+        need(
+            "FS_CRASH_CHECK",
+            "0",
+            "the crash check measures the lean against ArduPilot's "
+            "level stick target, not quadctl's; live whenever the pilot's throttle stick is "
+            "above its minimum, it disarms a vehicle leaning over 30 deg for 2 s (the paper's "
+            "gust needs 34)",
+            "FS_CRASH_CHECK 0",
+            required=False,
+        )
+    if params.get("BRD_SAFETY_DEFLT") == 0:
+        need(
+            "BRD_SAFETY_DEFLT",
+            "1 on a board with a safety switch",
+            "outputs are live from "
+            "boot: passthrough drives the ESCs whenever overrides arrive, armed or not",
+            "BRD_SAFETY_DEFLT 1 (if the board has a safety switch)",
+            required=False,
+        )
+    return sorted(found, key=lambda f: not f.required)
+
+
+def first_problem(findings: list[Finding]) -> Finding | None:
+    return next((f for f in findings if f.required), None)

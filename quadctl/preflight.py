@@ -1,0 +1,72 @@
+"""``quadctl preflight`` without a daemon: read the autopilot's parameters over the
+configured link and audit them (``quadctl.audit``), as the daemon does before arming."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Any
+
+from quadctl.audit import ADVICE_PARAMS, GCS_SYSID_NAMES, audit, first_problem, required_params
+from quadctl.core.params import Config
+from quadctl.mavlink.link import MavlinkLink
+from quadctl.mavlink.params import NoAnswer, ParamReader
+from quadctl.mavlink.signing import load_key
+
+HEARTBEAT_WAIT_S = 5.0
+ADVICE_RETRIES = 5  # advice only: a name lost five times over is taken as absent, harmlessly
+
+
+async def read_audit_params(
+    reader: ParamReader, config: Config, absent: set[str]
+) -> dict[str, float | None]:
+    """What ``audit`` reads, by name (None: absent). ``absent`` holds names this autopilot
+    does not have (the other name of the GCS system id, a safety switch's parameter): they
+    are not asked again, since a name not answered costs every retry. Raises NoAnswer."""
+    names = [n for n in required_params(config) if n not in absent]
+    values = await reader.read(names) if names else {}
+    for name in GCS_SYSID_NAMES:  # the first name this firmware has
+        if name not in absent:
+            values.update(await reader.read([name], require_answer=False))
+        if values.get(name) is not None:
+            absent.update(n for n in GCS_SYSID_NAMES if n != name)
+            break
+    advice = [n for n in ADVICE_PARAMS if n not in absent]
+    if advice:
+        got = await reader.read(advice, retries=ADVICE_RETRIES, require_answer=False)
+        absent.update(n for n, v in got.items() if v is None)
+        values.update(got)
+    values.update({n: None for n in absent if n not in values})
+    return values
+
+
+async def audit_over_link(config: Config, url: str | None = None) -> dict[str, Any]:
+    """The audit result, in the daemon's shape. Raises NoAnswer when the autopilot stays
+    silent and OSError when the link cannot be opened."""
+    d = config.daemon.link
+    link = MavlinkLink(
+        url or d.url,
+        system_id=d.system_id,
+        component_id=d.component_id,
+        signing_key=load_key(d.signing_key_file) if d.signing_key_file else None,
+    )
+    reader = ParamReader(link)
+    await link.start()
+    try:
+        deadline = time.monotonic() + HEARTBEAT_WAIT_S
+        while link.autopilot_heartbeat is None:
+            if time.monotonic() > deadline:
+                raise NoAnswer(
+                    f"no autopilot heartbeat on {link.endpoint} in {HEARTBEAT_WAIT_S:g} s"
+                )
+            await asyncio.sleep(0.05)
+        values = await read_audit_params(reader, config, set())
+    finally:
+        await link.close()
+    findings = audit(config, values)
+    return {
+        "ok": first_problem(findings) is None,
+        "error": None,
+        "findings": [f.as_dict() for f in findings],
+        "endpoint": str(link.endpoint),
+    }
