@@ -95,6 +95,16 @@ def _vec3_arg(text: str) -> tuple[float, float, float]:
     return (x, y, z)
 
 
+def _range_arg(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected LO,HI in newtons, got {text!r}") from exc
+    if not 0 <= lo < hi:
+        raise argparse.ArgumentTypeError(f"expected 0 <= LO < HI, got {text!r}")
+    return (lo, hi)
+
+
 def _outputs_arg(text: str) -> tuple[int, ...]:
     try:
         outputs = tuple(int(v) for v in text.split(","))
@@ -384,7 +394,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
     try:
         pwm, thrust, torque = load_bench_csv(args.csv)
-        result = fit(pwm, thrust, torque, args.csv)
+        result = fit(pwm, thrust, torque, args.csv, args.thrust_range)
     except IdentifyError as exc:
         raise ClientError(EXIT_INVALID_FILE, str(exc)) from exc
     print(
@@ -398,6 +408,15 @@ def cmd_identify(args: argparse.Namespace) -> int:
     print(
         f"range: thrust {result.thrust_range_n[0]:.2f}..{result.thrust_range_n[1]:.2f} N, "
         f"PW {result.pwm_range_us[0]:.0f}..{result.pwm_range_us[1]:.0f} us, {result.points} points"
+    )
+    print(
+        f"eq. 82 worst: {result.worst_residual_us:+.1f} us at f = {result.worst_thrust_n:.2f} N"
+        + (
+            f"; {result.points_outside} points outside --thrust-range, where the fit is off by "
+            f"{result.outside_rms_us:.1f} us RMS"
+            if result.points_outside
+            else ""
+        )
     )
     if args.out:
         Path(args.out).write_text(result.yaml_fragment())
@@ -538,6 +557,13 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument(
         "csv", help="RCbenchmark 1580 export, or columns pwm_us, thrust_n, torque_n_m"
     )
+    ident.add_argument(
+        "--thrust-range",
+        type=_range_arg,
+        metavar="LO,HI",
+        help="fit only the points with thrust in LO..HI N (per motor): the range the vehicle "
+        "flies in, e.g. hover ± its roll authority; a quadratic rarely fits 0..100 %%",
+    )
     ident.add_argument("--out", help="write the vehicle config fragment (YAML) here")
     ident.add_argument("--plot", metavar="OUT.png", help="data and fits")
     ident.set_defaults(func=cmd_identify)
@@ -553,7 +579,9 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
-        return int(args.func(args))
+        code = int(args.func(args))
+        sys.stdout.flush()  # a reader gone away shows here, not as a traceback at exit
+        return code
     except ConfigError as exc:
         print(f"quadctl: invalid config: {exc}", file=sys.stderr)
         return 2

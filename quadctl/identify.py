@@ -9,6 +9,11 @@ plain CSV with columns ``pwm_us``, ``thrust_n``, ``torque_n_m``. Fits, by least 
 
 and refuses a polynomial that is not increasing over the measured thrust range (the
 mixer needs its inverse there). The result is a YAML fragment for the vehicle config.
+
+A quadratic cannot follow every motor over 0..100 % thrust (ArduPilot's own motor model,
+thrust ∝ 0.35 c + 0.65 c², leaves 12 µs RMS and a0 40 µs off). ``thrust_range_n`` fits
+only the points in the range the vehicle flies in (hover ± its control authority), and
+the report says where the fit is worst.
 """
 
 from __future__ import annotations
@@ -49,9 +54,13 @@ class Fit:
     offset: float
     torque_r2: float
     torque_rms_n: float
-    thrust_range_n: tuple[float, float]
+    thrust_range_n: tuple[float, float]  # of the points fitted
     pwm_range_us: tuple[float, float]
-    points: int
+    points: int  # fitted
+    worst_residual_us: float  # measured − fitted PW at the fitted point farthest from the fit
+    worst_thrust_n: float  # where that is
+    points_outside: int = 0  # measured but outside the thrust range asked for
+    outside_rms_us: float = math.nan  # the fit's RMS residual there (it was not fitted)
 
     def yaml_fragment(self) -> str:
         return (
@@ -119,8 +128,25 @@ def _r2(y: np.ndarray, fitted: np.ndarray) -> float:
 
 
 def fit(
-    pwm_us: np.ndarray, thrust_n: np.ndarray, torque_n_m: np.ndarray, source: str = "data"
+    pwm_us: np.ndarray,
+    thrust_n: np.ndarray,
+    torque_n_m: np.ndarray,
+    source: str = "data",
+    thrust_range_n: tuple[float, float] | None = None,
 ) -> Fit:
+    """Least-squares fits of eq. 82 and eq. 83; with ``thrust_range_n`` (N), over the points
+    whose thrust lies in it only."""
+    all_pwm, all_thrust = pwm_us, thrust_n
+    outside = np.zeros(len(thrust_n), dtype=bool)
+    if thrust_range_n is not None:
+        lo, hi = thrust_range_n
+        outside = (thrust_n < lo) | (thrust_n > hi)
+        if int((~outside).sum()) < MIN_POINTS:
+            raise IdentifyError(
+                f"{source}: {int((~outside).sum())} points with thrust in {lo:g}..{hi:g} N; "
+                f"a fit needs at least {MIN_POINTS}"
+            )
+        pwm_us, thrust_n, torque_n_m = pwm_us[~outside], thrust_n[~outside], torque_n_m[~outside]
     if np.ptp(thrust_n) <= 0 or np.ptp(torque_n_m) <= 0:
         raise IdentifyError(f"{source}: thrust and torque must vary over the test")
     a2, a1, a0 = np.polyfit(thrust_n, pwm_us, 2)
@@ -136,12 +162,19 @@ def fit(
     if slope <= 0:
         raise IdentifyError(f"{source}: thrust does not grow with torque (slope {slope:.4g})")
     f_fit = np.polyval([slope, offset], torque_n_m)
+    residual = pwm_us - pw_fit
+    worst = int(np.argmax(np.abs(residual)))
+    outside_rms = math.nan
+    if outside.any():
+        off = all_pwm[outside] - np.polyval([a2, a1, a0], all_thrust[outside])
+        outside_rms = float(np.sqrt(np.mean(off**2)))
     return Fit(
         float(a2), float(a1), float(a0),
-        _r2(pwm_us, pw_fit), float(np.sqrt(np.mean((pwm_us - pw_fit) ** 2))),
+        _r2(pwm_us, pw_fit), float(np.sqrt(np.mean(residual**2))),
         float(slope), float(offset),
         _r2(thrust_n, f_fit), float(np.sqrt(np.mean((thrust_n - f_fit) ** 2))),
         (fmin, fmax), (float(pwm_us.min()), float(pwm_us.max())), len(pwm_us),
+        float(residual[worst]), float(thrust_n[worst]), int(outside.sum()), outside_rms,
     )  # fmt: skip
 
 

@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.conftest import DEFAULT_CONFIG
+from tests.conftest import DEFAULT_CONFIG, REPO
 
 
 def _quadctl(*args: str) -> subprocess.CompletedProcess[str]:
@@ -33,3 +33,25 @@ def test_check_config_accepts_default_and_rejects_broken(tmp_path: Path) -> None
     res = _quadctl("check-config", str(bad))
     assert res.returncode == 2
     assert f"{bad}: vehicle.mass_kg: must be > 0" in res.stderr
+
+
+def test_help_describes_the_program_not_the_module() -> None:
+    res = subprocess.run([sys.executable, "-m", "quadctl.cli", "--help"],
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert res.returncode == 0
+    assert "MAVLink offboard flight control" in res.stdout
+    assert "Nothing else lives here" not in res.stdout
+    assert "preflight" in res.stdout
+
+
+def test_a_reader_that_goes_away_ends_the_cli_quietly() -> None:
+    """`quadctl … | grep -q …`: the pipe closes before quadctl writes; no traceback."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "quadctl.cli", "identify", str(REPO / "tests/data/bench_rcbenchmark.csv")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # the reader is gone before the first line
+    err = proc.stderr.read().decode()
+    assert proc.wait(60) == 141, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err

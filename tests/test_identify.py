@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -89,3 +90,42 @@ def test_cli_bad_csv_exits_6(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=60)  # fmt: skip
     assert res.returncode == 6
     assert f"{p}: no ESC signal (pulse width) column" in res.stderr
+
+
+def _ardupilot_motor_model() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ArduPilot SITL's motor (SIM_Motor.cpp): c = (PW − 1150)/800, thrust ∝ 0.35 c + 0.65 c²
+    (MOT_THST_EXPO 0.65), 7 N at full command; noise-free, so the residuals are the model's."""
+    pwm = np.linspace(1150.0, 1950.0, 81)
+    c = (pwm - 1150.0) / 800.0
+    thrust = 7.0 * (0.35 * c + 0.65 * c**2)
+    return pwm, thrust, thrust / 72.0 + 0.0005
+
+
+def test_a_fit_over_the_flown_thrust_range_follows_a_motor_the_quadratic_cannot() -> None:
+    """Over 0..100 % the quadratic is 13 µs RMS off and its a0 38 µs high; over the range a
+    vehicle flies in (here 1..5.5 N) it is within 2.5 µs RMS and 6.5 µs at worst."""
+    full = fit(*_ardupilot_motor_model())
+    assert full.pwm_rms_us == pytest.approx(13.0, abs=0.5)
+    assert full.a0 - 1150.0 == pytest.approx(37.8, abs=0.5)
+    assert full.worst_thrust_n == 0.0 and full.points_outside == 0  # worst at zero thrust
+    flown = fit(*_ardupilot_motor_model(), thrust_range_n=(1.0, 5.5))
+    assert flown.pwm_rms_us < 2.5 and abs(flown.worst_residual_us) < 6.5
+    assert flown.thrust_range_n[0] >= 1.0 and flown.thrust_range_n[1] <= 5.5
+    assert flown.points_outside == 81 - flown.points and flown.outside_rms_us > 20.0
+    with pytest.raises(
+        IdentifyError, match=r"bench.csv: 2 points with thrust in 6.8..7 N; a fit needs at least 6"
+    ):
+        fit(*_ardupilot_motor_model(), "bench.csv", thrust_range_n=(6.8, 7.0))
+
+
+def test_cli_thrust_range_reports_where_the_fit_is_worst(tmp_path: Path) -> None:
+    pwm, thrust, torque = _ardupilot_motor_model()
+    csv = tmp_path / "ap.csv"
+    csv.write_text("pwm_us,thrust_n,torque_n_m\n" + "".join(
+        f"{p},{f},{q}\n" for p, f, q in zip(pwm, thrust, torque, strict=True)))  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", "identify", str(csv), "--thrust-range", "1,5.5"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert "eq. 82 worst: " in res.stdout and "points outside --thrust-range" in res.stdout
