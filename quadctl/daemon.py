@@ -17,7 +17,13 @@ States (every transition is logged with its reason)::
 Motor safety, enforced in one place (``_gate``): nothing above the minimum unless the
 autopilot reports armed and we are in an armed state; nothing above idle unless a
 controller is flying; ``kill`` and every stop send the minimum on every motor and keep
-sending it until the autopilot is disarmed (never a release to the RC receiver).
+sending it until the autopilot is disarmed (never a release to the RC receiver). One
+exception, configured: when ArduPilot disarms itself in the air on a failsafe that it
+names (it believed the vehicle landed), the passthrough outputs still obey us, and the
+daemon lands before it stops (``on_autopilot_failsafe_disarm``).
+
+Before every arm the autopilot's parameters are audited against the profile
+(``quadctl.audit``); a mismatch refuses the arm unless ``daemon.audit`` is ``warn``.
 """
 
 from __future__ import annotations

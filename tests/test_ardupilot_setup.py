@@ -104,6 +104,10 @@ def test_the_audit_refuses_to_arm_with_disarm_delay_and_arms_once_it_is_fixed(
     parm = write_parm(tmp_path, PASSTHROUGH_9_12 + SPARE_MOTORS)  # DISARM_DELAY left at 10
     with rig(tmp_path, params=parm) as r:
         r.wait_state({"ready"}, 20)
+        res = preflight("--config", str(DEFAULT_CONFIG), "--socket", str(r.socket))
+        assert res.returncode == 7, res.stdout + res.stderr
+        assert "DISARM_DELAY: found 10, needed 0" in res.stdout
+        assert "1 mismatch, 1 advice: not ready to fly" in res.stdout  # FS_CRASH_CHECK: advice
         reply = r.call("arm")
         assert reply["ok"] is False
         assert reply["error"].startswith(
