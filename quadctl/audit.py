@@ -71,6 +71,51 @@ def required_params(config: Config) -> list[str]:
     ]
 
 
+def receiver_findings(config: Config, rc_in_us: dict[int, int] | None) -> list[Finding]:
+    """The RC receiver on quadctl's motor channels, read (RC_CHANNELS) before any override of
+    ours masks it. When overrides expire (RC_OVERRIDE_TIME after the daemon stops or dies)
+    the passthrough outputs take the receiver's value: it must be no signal or a stop."""
+    if config.daemon.link.profile != "ardupilot-passthrough":
+        return []
+    if rc_in_us is None:
+        return [
+            Finding(
+                "RC_CHANNELS",
+                None,
+                "an answer",
+                "the autopilot did not send its RC "
+                "inputs: what the receiver puts on the motor channels was not checked",
+                "check that the transmitter sends nothing on the motor channels",
+                required=False,
+            )
+        ]
+    found = []
+    stop_us = config.vehicle.pwm_min_us
+    for k, ch in enumerate((m.output_channel for m in config.vehicle.motors), 1):
+        us = rc_in_us.get(ch, 0)
+        if us > stop_us:
+            found.append(
+                Finding(
+                    f"RC{ch} input",
+                    float(us),
+                    f"0 (no signal) or at most {stop_us:g} us",
+                    f"when quadctl's overrides expire, motor {k}'s ESC gets the receiver's "
+                    f"RC {ch}: {us} us would spin it",
+                    f"send nothing on RC {ch} from the transmitter (or "
+                    "its minimum), or bind a receiver with 8 channels",
+                )
+            )
+    return found
+
+
+def full_audit(
+    config: Config, params: dict[str, float | None], rc_in_us: dict[int, int] | None
+) -> list[Finding]:
+    """``audit`` and ``receiver_findings`` together, required findings first."""
+    both = audit(config, params) + receiver_findings(config, rc_in_us)
+    return sorted(both, key=lambda f: not f.required)
+
+
 def audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
     """Findings for ``params`` (name → value, None when the autopilot has no such name),
     required ones first, in the order a user should fix them."""

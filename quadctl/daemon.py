@@ -46,7 +46,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 import quadctl
-from quadctl.audit import Finding, audit, first_problem
+from quadctl.audit import Finding, first_problem, full_audit
 from quadctl.control_socket import ControlServer
 from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller
@@ -66,7 +66,7 @@ from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.params import NoAnswer, ParamReader
 from quadctl.mavlink.profiles import ArduPilotPassthrough, NoOutput, OutputProfile
 from quadctl.mavlink.signing import load_key
-from quadctl.preflight import read_audit_params
+from quadctl.preflight import read_audit_params, read_rc_inputs
 from quadctl.recorder import KIND_LINK, LogWriter
 from quadctl.sdnotify import Notifier
 from quadctl.trajectory_file import Limits, TrajectoryError, trajectory_from_any, validate_async
@@ -223,6 +223,10 @@ class FlightDaemon:
         self.audit_result: dict[str, Any] | None = None
         self._absent_params: set[str] = set()  # names this autopilot has not (read_audit_params)
         self._audit_lock = asyncio.Lock()
+        # The receiver on our motor channels, read once per connection before our first
+        # override masks it: what the outputs fall back to when our overrides expire.
+        self._receiver_read = False
+        self._receiver_rc_us: dict[int, int] | None = None
         group = d.socket_group if socket_group == "" else socket_group
         self.server = ControlServer(socket_path or d.socket_path, group, self.handle_request)
         self.log_dir = Path(log_dir or d.log_dir)
@@ -305,6 +309,7 @@ class FlightDaemon:
             self._spawn(self._audit_quietly())
         elif new == State.DISCONNECTED:
             self.audit_result = None
+            self._receiver_read = False  # read it again: a rebooted autopilot holds none of ours
 
     # ---- telemetry side-channels -----------------------------------------------------
 
@@ -693,6 +698,10 @@ class FlightDaemon:
     def _send(self, pwm: tuple[float, ...]) -> None:
         if self.link.target_system is None:
             return
+        if not self._receiver_read and self.state not in ARMED_STATES:
+            # Until the receiver's RC 9..12 are read (a round trip after connecting): the
+            # outputs follow the receiver meanwhile, as they did before the daemon started.
+            return
         for msg in self.profile.motor_messages(
             pwm, self.link.target_system, self.link.target_component
         ):
@@ -884,13 +893,18 @@ class FlightDaemon:
         async with self._audit_lock:  # an arm waits for the audit already running
             t = round(self._t(), 3)
             try:
+                if not self._receiver_read:
+                    try:
+                        self._receiver_rc_us = await read_rc_inputs(self.link)
+                    finally:
+                        self._receiver_read = True  # overrides may go out now
                 values = await read_audit_params(
                     self.param_reader, self.config, self._absent_params
                 )
             except NoAnswer as exc:
                 result: dict[str, Any] = {"ok": False, "t_s": t, "error": str(exc), "findings": []}
             else:
-                findings = audit(self.config, values)
+                findings = full_audit(self.config, values, self._receiver_rc_us)
                 result = {"ok": first_problem(findings) is None, "t_s": t, "error": None,
                           "findings": [f.as_dict() for f in findings]}  # fmt: skip
         result["mode"] = self.config.daemon.audit

@@ -4,12 +4,19 @@ configured link and audit them (``quadctl.audit``), as the daemon does before ar
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from typing import Any
 
-from quadctl.audit import ADVICE_PARAMS, GCS_SYSID_NAMES, audit, first_problem, required_params
+from quadctl.audit import (
+    ADVICE_PARAMS,
+    GCS_SYSID_NAMES,
+    first_problem,
+    full_audit,
+    required_params,
+)
 from quadctl.core.params import Config
-from quadctl.mavlink.link import MavlinkLink
+from quadctl.mavlink.link import MAV, MavlinkLink
 from quadctl.mavlink.params import NoAnswer, ParamReader
 from quadctl.mavlink.signing import load_key
 
@@ -40,6 +47,27 @@ async def read_audit_params(
     return values
 
 
+async def read_rc_inputs(link: MavlinkLink, timeout_s: float = 0.5) -> dict[int, int] | None:
+    """RC 1..18 as the autopilot reads them (RC_CHANNELS, by MAV_CMD_REQUEST_MESSAGE), or
+    None when it does not answer. With no daemon running nothing of ours overrides them."""
+    loop = asyncio.get_running_loop()
+    got: asyncio.Future[Any] = loop.create_future()
+
+    def on_message(msg: Any) -> None:
+        if msg.get_type() == "RC_CHANNELS" and not got.done():
+            got.set_result(msg)
+
+    link.subscribe(on_message)
+    for _ in range(3):
+        with contextlib.suppress(TimeoutError):
+            await link.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_RC_CHANNELS,
+                               timeout_s=timeout_s, retries=1)  # fmt: skip
+        with contextlib.suppress(TimeoutError):
+            msg = await asyncio.wait_for(asyncio.shield(got), timeout_s)
+            return {ch: int(getattr(msg, f"chan{ch}_raw")) for ch in range(1, 19)}
+    return None
+
+
 async def audit_over_link(config: Config, url: str | None = None) -> dict[str, Any]:
     """The audit result, in the daemon's shape. Raises NoAnswer when the autopilot stays
     silent and OSError when the link cannot be opened."""
@@ -60,10 +88,11 @@ async def audit_over_link(config: Config, url: str | None = None) -> dict[str, A
                     f"no autopilot heartbeat on {link.endpoint} in {HEARTBEAT_WAIT_S:g} s"
                 )
             await asyncio.sleep(0.05)
+        rc_in_us = await read_rc_inputs(link)
         values = await read_audit_params(reader, config, set())
     finally:
         await link.close()
-    findings = audit(config, values)
+    findings = full_audit(config, values, rc_in_us)
     return {
         "ok": first_problem(findings) is None,
         "error": None,

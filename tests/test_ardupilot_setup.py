@@ -165,6 +165,26 @@ def test_receiver_loss_disarms_the_autopilot_and_the_daemon_lands_under_control(
     assert min(vz) > -1.0, min(vz)
 
 
+def test_a_receiver_that_would_spin_the_motors_when_overrides_expire_refuses_arming(
+    tmp_path: Path,
+) -> None:
+    """A 16-channel receiver sending 1500 µs on RC 9..12 (as many transmitters do on unused
+    channels): the daemon reads it before its first override, and will not arm."""
+    parm = write_parm(tmp_path, AUTOPILOT_PARAMS.read_text() + "SIM_RC_CHANCOUNT 16\n")
+    with rig(tmp_path, params=parm) as r:
+        r.wait_state({"ready"}, 20)
+        reply = r.call("arm")
+        assert reply["ok"] is False
+        assert reply["error"].startswith(
+            "autopilot setup: RC9 input is 1500 (needed: 0 (no signal) or at most 1000 us): "
+            "when quadctl's overrides expire, motor 1's ESC gets the receiver's RC 9"
+        ), reply
+        # and the daemon's own overrides hold the outputs at the stop meanwhile
+        assert (
+            r.gcs.recv_match(type="SERVO_OUTPUT_RAW", blocking=True, timeout=2).servo1_raw == 1000
+        )
+
+
 def test_preflight_over_the_link_exit_codes() -> None:
     """Without a daemon, over the configured link: 0 all hold, 7 mismatches, 8 no answer."""
     with (
@@ -179,6 +199,7 @@ def test_preflight_over_the_link_exit_codes() -> None:
         assert "SERVO1_FUNCTION: found 33, needed 59 (RCIN9)" in bad.stdout
         assert "fix: SERVO1_FUNCTION 59" in bad.stdout
         assert "fix: DISARM_DELAY 0" in bad.stdout
+        assert "RC9 input" not in bad.stdout  # an 8-channel receiver: nothing on RC 9..12
     t0 = time.monotonic()
     silent = preflight("--link", f"udpout:127.0.0.1:{free_udp_port()}")
     assert silent.returncode == 8

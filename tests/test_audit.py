@@ -12,6 +12,8 @@ from quadctl.audit import (
     Finding,
     audit,
     first_problem,
+    full_audit,
+    receiver_findings,
     required_params,
 )
 from quadctl.core.params import Config
@@ -106,3 +108,16 @@ def test_no_profile_no_audit(config: Config) -> None:
     link = dataclasses.replace(config.daemon.link, profile="none")
     cfg = dataclasses.replace(config, daemon=dataclasses.replace(config.daemon, link=link))
     assert required_params(cfg) == [] and audit(cfg, {}) == []
+
+
+def test_receiver_on_the_motor_channels_must_be_silent_or_a_stop(config: Config) -> None:
+    quiet = {ch: 0 for ch in range(1, 19)} | {1: 1500, 2: 1500, 3: 1000, 4: 1500}
+    assert receiver_findings(config, quiet) == []
+    assert receiver_findings(config, quiet | {9: 1000, 10: 990}) == []  # a stop is fine
+    (f,) = receiver_findings(config, quiet | {11: 1500})
+    assert (f.param, f.found, f.required) == ("RC11 input", 1500.0, True)
+    assert "motor 3's ESC gets the receiver's RC 11: 1500 us would spin it" in f.why
+    (unread,) = receiver_findings(config, None)
+    assert unread.param == "RC_CHANNELS" and not unread.required
+    both = full_audit(config, vehicle(config, FS_CRASH_CHECK=1.0), quiet | {12: 1600})
+    assert [g.param for g in both] == ["RC12 input", "FS_CRASH_CHECK"]  # required first

@@ -8,7 +8,9 @@ the vehicle fails in the sim with the same words.
   ``MAV_GCS_SYSID`` only, each expiring after ``RC_OVERRIDE_TIME``) or else the RC
   receiver. The simulated receiver is a transmitter at rest, as ArduPilot's SITL gives
   one: sticks centred at 1500 µs, throttle (RC3) and switches low at 1000 µs, on the first
-  ``SIM_RC_CHANCOUNT`` channels (8); a channel beyond them carries no signal (0).
+  ``SIM_RC_CHANCOUNT`` channels (8); a channel beyond them carries no signal (0). Channels
+  9..16 of a bigger receiver carry ``SIM_RC_SPARE_US`` (1500, as many transmitters send
+  on channels nothing is assigned to).
 * The pilot's sticks are RC ``RCMAP_ROLL/PITCH/THROTTLE/YAW`` (1, 2, 3, 4), read with
   ArduCopter's dead zones (20 µs; 30 µs at the bottom of the throttle) over 1100..1900 µs:
   an override on those channels *is* the pilot's stick (``RC_Channel::pwm_to_angle_dz``).
@@ -194,7 +196,9 @@ class ArduCopterRules:
         count = int(self.p("SIM_RC_CHANCOUNT")) if "SIM_RC_CHANCOUNT" in self.params else 8
         if self.params.get("SIM_RC_FAIL", 0.0) != 0 or ch > count:
             return 0
-        return RECEIVER_AT_REST_US[ch - 1] if ch <= len(RECEIVER_AT_REST_US) else 1000
+        if ch <= len(RECEIVER_AT_REST_US):
+            return RECEIVER_AT_REST_US[ch - 1]
+        return int(self.params.get("SIM_RC_SPARE_US", 1500.0))
 
     def has_receiver(self) -> bool:
         return self.receiver_us(1) != 0

@@ -158,6 +158,7 @@ class SimulatedAutopilot:
             "BATT_ARM_VOLT": 10.5,
             "SIM_RC_CHANCOUNT": 8.0,  # receiver channels, as SITL's (beyond them: no signal)
             "SIM_RC_FAIL": 0.0,  # 1: the receiver reports loss of the transmitter
+            "SIM_RC_SPARE_US": 1500.0,  # what a receiver with more than 8 channels sends on 9..16
             "SIM_WIND_SPD": options.wind_speed_m_s,
             "SIM_WIND_DIR": options.wind_dir_deg,
             "SIM_WIND_TURB": options.turbulence_m_s,
@@ -495,8 +496,20 @@ class SimulatedAutopilot:
             self._ack(link, cmd, self._set_mode(int(msg.param2)), msg)
         elif cmd == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._ack(link, cmd, self._set_interval(link, int(msg.param1), float(msg.param2)), msg)
+        elif (
+            cmd == MAV.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == MAV.MAVLINK_MSG_ID_RC_CHANNELS
+        ):
+            # GCS_MAVLINK::send_rc_channels: every channel's radio_in, overrides included.
+            self._send(link, self._rc_channels())
+            self._ack(link, cmd, MAV.MAV_RESULT_ACCEPTED, msg)
         else:
             self._ack(link, cmd, MAV.MAV_RESULT_UNSUPPORTED, msg)
+
+    def _rc_channels(self) -> Any:
+        count = int(self.params["SIM_RC_CHANCOUNT"]) if self.rules.has_receiver() else 0
+        return MAV.MAVLink_rc_channels_message(
+            self._time_boot_ms(), count, *(self.rules.radio_in(ch) for ch in range(1, 19)), 255
+        )
 
     def _on_set_mode(self, link: _Link, msg: Any) -> None:
         self._ack(link, MAV.MAVLINK_MSG_ID_SET_MODE, self._set_mode(int(msg.custom_mode)), msg)
