@@ -18,6 +18,9 @@ python3 -m venv "$prefix/venv"
 "$prefix/venv/bin/pip" install --quiet --upgrade pip
 "$prefix/venv/bin/pip" install --quiet "$src"
 install -m 0644 "$src/README.md" "$prefix/README.md"
+# The autopilot's half of the set-up: `param load` it from a ground station (README).
+install -d -m 0755 "$prefix/ardupilot"
+install -m 0644 "$src/config/ardupilot/quadctl-passthrough.parm" "$prefix/ardupilot/"
 
 install -d -m 0750 -g quadctl /etc/quadctl
 if [ ! -e /etc/quadctl/quadctl.yaml ]; then
@@ -32,3 +35,4 @@ systemctl daemon-reload
 systemctl enable quadctl.service
 echo "enabled quadctl.service; start it with: systemctl start quadctl"
 echo "operators need the quadctl group for the control socket: usermod -aG quadctl USER"
+echo "set up the autopilot with $prefix/ardupilot/quadctl-passthrough.parm, then: quadctl preflight"
