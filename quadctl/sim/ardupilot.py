@@ -236,24 +236,26 @@ class ArduCopterRules:
 
     # ---- outputs -----------------------------------------------------------------------
 
+    def servo_output(self, n: int, armed: bool) -> int:
+        """Pulse width (µs, 0 = none) on SERVOn, as SRV_Channel::output_ch sets it."""
+        func = int(self.p(f"SERVO{n}_FUNCTION"))
+        if RCIN1 <= func < RCIN1 + RC_CHANNELS:
+            return self.radio_in(func - RCIN1 + 1)
+        if func == RC_PASSTHRU:
+            return self.radio_in(n)
+        if MOTOR1 <= func < MOTOR1 + QUAD_MOTORS:
+            if not armed:
+                return round(self.p("MOT_PWM_MIN"))
+            throttle = pilot_throttle(self.sticks().throttle, self.p("MOT_THST_HOVER"))
+            spin_arm = self.p("MOT_SPIN_ARM")
+            level = spin_arm + (1.0 - spin_arm) * throttle
+            lo, hi = self.p("MOT_PWM_MIN"), self.p("MOT_PWM_MAX")
+            return round(lo + (hi - lo) * level)
+        return 0
+
     def servo_outputs(self, armed: bool) -> list[int]:
-        """Pulse widths (µs, 0 = none) on SERVO1..16, as SRV_Channel::output_ch sets them."""
-        out = []
-        throttle = pilot_throttle(self.sticks().throttle, self.p("MOT_THST_HOVER"))
-        lo, hi = self.p("MOT_PWM_MIN"), self.p("MOT_PWM_MAX")
-        spin_arm = self.p("MOT_SPIN_ARM")
-        for n in range(1, SERVO_OUTPUTS + 1):
-            func = int(self.p(f"SERVO{n}_FUNCTION"))
-            if RCIN1 <= func < RCIN1 + RC_CHANNELS:
-                out.append(self.radio_in(func - RCIN1 + 1))
-            elif func == RC_PASSTHRU:
-                out.append(self.radio_in(n))
-            elif MOTOR1 <= func < MOTOR1 + QUAD_MOTORS:
-                level = 0.0 if not armed else spin_arm + (1.0 - spin_arm) * throttle
-                out.append(round(lo + (hi - lo) * level))
-            else:
-                out.append(0)
-        return out
+        """SERVO1..16 (SERVO_OUTPUT_RAW)."""
+        return [self.servo_output(n, armed) for n in range(1, SERVO_OUTPUTS + 1)]
 
     # ---- arming ------------------------------------------------------------------------
 
@@ -368,17 +370,18 @@ class ArduCopterRules:
         else:
             self._disarm_timer_s = 0.0
         # crash_check: the thrust axis far from the stick target while not accelerating.
-        angle_max_rad = math.radians(self.p("ANGLE_MAX") / 100.0)
-        target_roll = sticks.roll / 4500 * angle_max_rad
-        # ArduPilot's pitch is nose-up positive (NED/FRD); about FLU's y axis nose-up is negative.
-        target_pitch = -sticks.pitch / 4500 * angle_max_rad
-        error_deg = math.degrees(_tilt_between(quat, target_roll, target_pitch))
         crashing = (
             not self.land_complete
             and self.p("FS_CRASH_CHECK") != 0
             and accel_len < CRASH_CHECK_ACCEL_MAX_M_S2
-            and error_deg > CRASH_CHECK_ANGLE_DEVIATION_DEG
         )
+        if crashing:
+            angle_max_rad = math.radians(self.p("ANGLE_MAX") / 100.0)
+            target_roll = sticks.roll / 4500 * angle_max_rad
+            # ArduPilot's pitch is nose-up positive (NED/FRD); about FLU's y nose-up is negative.
+            target_pitch = -sticks.pitch / 4500 * angle_max_rad
+            error_deg = math.degrees(_tilt_between(quat, target_roll, target_pitch))
+            crashing = error_deg > CRASH_CHECK_ANGLE_DEVIATION_DEG
         self._crash_timer_s = self._crash_timer_s + dt if crashing else 0.0
         if self._crash_timer_s >= CRASH_CHECK_TRIGGER_S:
             return Disarm("Crash: Disarming", "CRASH")

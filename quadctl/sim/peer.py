@@ -189,7 +189,6 @@ class SimulatedAutopilot:
         self.links: list[_Link] = []
         self.armed = False
         self.mode = MODES["STABILIZE"]
-        self.servo_out_us: list[int] = self.rules.servo_outputs(armed=False)
         self.battery_used_mah = (
             1.0 - options.battery_start_fraction
         ) * options.battery_capacity_mah
@@ -284,12 +283,16 @@ class SimulatedAutopilot:
 
     # ---- physics ---------------------------------------------------------------------
 
-    def _servo_outputs(self) -> list[int]:
-        out = self.rules.servo_outputs(self.armed)
-        if self.options.refuse_disarmed_motors and not self.armed:
-            low = int(self.params["MOT_PWM_MIN"])
-            return [low if us else 0 for us in out]
-        return out
+    def _servo_output(self, n: int) -> int:
+        us = self.rules.servo_output(n, self.armed)
+        if self.options.refuse_disarmed_motors and not self.armed and us:
+            return int(self.params["MOT_PWM_MIN"])
+        return us
+
+    @property
+    def servo_out_us(self) -> list[int]:
+        """SERVO1..16 now (µs, 0 = no pulses)."""
+        return [self._servo_output(n) for n in range(1, SERVO_OUTPUTS + 1)]
 
     def _expire_overrides(self, now: float) -> None:
         expired = self.rules.expire_overrides(now)
@@ -308,8 +311,8 @@ class SimulatedAutopilot:
     def _physics_step(self, dt: float) -> None:
         now = time.monotonic()
         self._expire_overrides(now)
-        self.servo_out_us = self._servo_outputs()
-        esc = tuple(float(self.servo_out_us[n - 1]) for n in self.options.esc_outputs)
+        # Only the outputs wired to ESCs every step; all sixteen when reported (servo_out_us).
+        esc = tuple(float(self._servo_output(n)) for n in self.options.esc_outputs)
         self.plant.command_pwm(esc)  # type: ignore[arg-type]
         self.plant.advance(dt)
         t = self.plant.truth()
