@@ -120,7 +120,9 @@ class Rig:
         children = subprocess.run(
             ["pgrep", "-P", str(self.daemon.pid)], capture_output=True, text=True
         ).stdout
-        for pid in [self.daemon.pid, *map(int, children.split())]:
+        # The writer first: killed second, it could see the daemon's end-of-file and finish
+        # the file in between (seen on a loaded machine), which is not what systemd does.
+        for pid in [*map(int, children.split()), self.daemon.pid]:
             os.kill(pid, signal.SIGKILL)
         self.daemon.wait()
 
