@@ -14,6 +14,7 @@ from quadctl.core.frames import quat_from_euler
 from quadctl.parm import ParmError, load_parm, parse_parm
 from quadctl.sim.ardupilot import (
     DEFAULT_PARAMS,
+    RECEIVER_PARAMS,
     ArduCopterRules,
     Disarm,
     angle_in,
@@ -29,8 +30,7 @@ DT = 0.0025  # ArduCopter's 400 Hz main loop
 
 
 def rules(**params: float) -> ArduCopterRules:
-    return ArduCopterRules({**DEFAULT_PARAMS, "SIM_RC_CHANCOUNT": 8.0, "SIM_RC_FAIL": 0.0,
-                            **params})  # fmt: skip
+    return ArduCopterRules({**DEFAULT_PARAMS, **RECEIVER_PARAMS, **params})
 
 
 def shipped() -> dict[str, float]:

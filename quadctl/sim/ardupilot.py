@@ -111,6 +111,12 @@ DEFAULT_PARAMS: dict[str, float] = {
     "ARMING_CHECK": 1.0,
     "ANGLE_MAX": 3000.0,  # centidegrees
 }
+# The simulated receiver, settable like SITL's SIM_ parameters.
+RECEIVER_PARAMS: dict[str, float] = {
+    "SIM_RC_CHANCOUNT": 8.0,  # receiver channels, as SITL's (beyond them: no signal)
+    "SIM_RC_FAIL": 0.0,  # 1: the receiver reports loss of the transmitter
+    "SIM_RC_SPARE_US": 1500.0,  # what a receiver with more than 8 channels sends on 9..16
+}
 
 
 @dataclass(frozen=True)
@@ -173,7 +179,8 @@ def _tilt_between(quat: Quat, roll_rad: float, pitch_rad: float) -> float:
 
 @dataclass
 class ArduCopterRules:
-    """The state those rules keep. ``params`` is the peer's live parameter table."""
+    """The state those rules keep. ``params`` is the peer's live parameter table, with
+    DEFAULT_PARAMS and RECEIVER_PARAMS (or values for them) in it."""
 
     params: dict[str, float]
     overrides: dict[int, tuple[int, float]] = field(default_factory=dict)  # ch → (µs, set at)
@@ -193,12 +200,11 @@ class ArduCopterRules:
 
     def receiver_us(self, ch: int) -> int:
         """What the RC receiver gives channel ``ch`` (1-based); 0 is no signal."""
-        count = int(self.p("SIM_RC_CHANCOUNT")) if "SIM_RC_CHANCOUNT" in self.params else 8
-        if self.params.get("SIM_RC_FAIL", 0.0) != 0 or ch > count:
+        if self.p("SIM_RC_FAIL") != 0 or ch > int(self.p("SIM_RC_CHANCOUNT")):
             return 0
         if ch <= len(RECEIVER_AT_REST_US):
             return RECEIVER_AT_REST_US[ch - 1]
-        return int(self.params.get("SIM_RC_SPARE_US", 1500.0))
+        return int(self.p("SIM_RC_SPARE_US"))
 
     def has_receiver(self) -> bool:
         return self.receiver_us(1) != 0
@@ -329,7 +335,7 @@ class ArduCopterRules:
         if not armed:
             self.land_complete = True
             self._land_count_s = self._disarm_timer_s = self._crash_timer_s = 0.0
-            self.radio_failsafe = self.params.get("SIM_RC_FAIL", 0.0) != 0
+            self.radio_failsafe = self.p("SIM_RC_FAIL") != 0
             return None
         sticks = self.sticks()
         throttle_zero = sticks.throttle <= 0
@@ -352,7 +358,7 @@ class ArduCopterRules:
             else:
                 self._land_count_s = 0.0
         # Radio failsafe: the receiver reports loss (events.cpp failsafe_radio_on_event).
-        rc_lost = self.params.get("SIM_RC_FAIL", 0.0) != 0 and self.p("FS_THR_ENABLE") != 0
+        rc_lost = self.p("SIM_RC_FAIL") != 0 and self.p("FS_THR_ENABLE") != 0
         if rc_lost and not self.radio_failsafe:
             self.radio_failsafe = True
             on_ground = self.land_complete or (mode in MANUAL_THROTTLE_MODES and throttle_zero)

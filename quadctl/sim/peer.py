@@ -59,6 +59,7 @@ from quadctl.parm import load_parm
 from quadctl.sim.ardupilot import (
     DEFAULT_PARAMS,
     MODE_NAMES,
+    RECEIVER_PARAMS,
     SERVO_OUTPUTS,
     ArduCopterRules,
     Disarm,
@@ -156,9 +157,7 @@ class SimulatedAutopilot:
             **DEFAULT_PARAMS,
             "MAV_SYSID": float(options.system_id),
             "BATT_ARM_VOLT": 10.5,
-            "SIM_RC_CHANCOUNT": 8.0,  # receiver channels, as SITL's (beyond them: no signal)
-            "SIM_RC_FAIL": 0.0,  # 1: the receiver reports loss of the transmitter
-            "SIM_RC_SPARE_US": 1500.0,  # what a receiver with more than 8 channels sends on 9..16
+            **RECEIVER_PARAMS,
             "SIM_WIND_SPD": options.wind_speed_m_s,
             "SIM_WIND_DIR": options.wind_dir_deg,
             "SIM_WIND_TURB": options.turbulence_m_s,
