@@ -72,6 +72,10 @@ daemon:                             # `quadctl run`
                                     # refuses to arm with it set)
     on_autopilot_failsafe_disarm: land  # "Radio/Battery/GCS Failsafe - Disarming", "Crash: Disarming":
                                     # ArduPilot believed it had landed; land under control (or cut)
+    # The loop watches itself: over the last second fewer ticks than this fraction of loop.rate_hz,
+    # or most of them over half a period late, is a starved loop (a busy or throttled computer).
+    loop_min_rate_fraction: 0.7     # 0 = off. One 60 ms stall a second still passes (94 %)
+    on_loop_starved: land           # hold | land | cut: land while the loop still flies
   flight:
     idle_pwm_us: 1100               # armed on the ground; must not lift (checked)
     takeoff_alt_m: 1.0

@@ -115,6 +115,15 @@ def _outputs_arg(text: str) -> tuple[int, ...]:
     return outputs
 
 
+def _realtime(args: argparse.Namespace, command: str) -> None:
+    if args.realtime is not None:
+        from quadctl.sched import request_fifo
+
+        why_not = request_fifo(args.realtime)
+        if why_not is not None:
+            print(f"quadctl {command}: {why_not}", file=sys.stderr)
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     import asyncio
     import contextlib
@@ -128,6 +137,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr
     )
+    _realtime(args, "sim")
     config = load_config(_config_path(args.config))
     try:
         key = load_key(args.signing_key) if args.signing_key else None
@@ -183,6 +193,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr
     )
+    _realtime(args, "run")
     config = load_config(_config_path(args.config))
     try:
         group = {None: "", "none": None}.get(args.socket_group, args.socket_group)
@@ -483,6 +494,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="servo outputs wired to the ESCs of motors 1..4 (default 1,2,3,4)",
     )
     peer.add_argument("--duration", type=float, default=None, help="exit after this many s")
+    peer.add_argument(
+        "--realtime",
+        type=int,
+        metavar="PRIORITY",
+        help="run SCHED_FIFO at this priority (1-99), so that a busy machine does not starve it",
+    )
     peer.set_defaults(func=cmd_sim)
 
     run = sub.add_parser("run", help="the flight daemon (systemd runs this)")
@@ -495,6 +512,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--dry-run", action="store_true", help="run everything, send no motor commands"
+    )
+    run.add_argument(
+        "--realtime",
+        type=int,
+        metavar="PRIORITY",
+        help="run SCHED_FIFO at this priority (1-99), as the systemd unit runs it",
     )
     run.set_defaults(func=cmd_run)
 

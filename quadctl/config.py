@@ -368,6 +368,8 @@ def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
         on_autopilot_failsafe_disarm=fs.choice(
             "on_autopilot_failsafe_disarm", AUTOPILOT_DISARM_ACTIONS
         ),
+        loop_min_rate_fraction=fs.number("loop_min_rate_fraction", ge=0.0, lt=1.0),
+        on_loop_starved=fs.choice("on_loop_starved", FAILSAFE_ACTIONS),
     )
     fs.finish()
 

@@ -25,6 +25,9 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 TRAJECTORY = CONFIG_DIR / "trajectories" / "paper_circle.yaml"
 # The simulated ArduPilot is set up as the README tells a user to set up theirs.
 AUTOPILOT_PARAMS = CONFIG_DIR / "ardupilot" / "quadctl-passthrough.parm"
+# SCHED_FIFO where this user may (quadctl.sched): the daemon as the systemd unit runs it,
+# the simulated world just below it; the demo's own process and the log writer stay normal.
+SIM_PRIORITY, DAEMON_PRIORITY = "45", "50"
 
 
 def _free_port() -> int:
@@ -95,14 +98,15 @@ def run_demo(config: Path, out: Path, duration_s: float = 40.0) -> int:
     daemon_err = (out / "daemon.log").open("wb")
     sim = subprocess.Popen(
         [*py, "sim", "--config", str(config), "--listen", f"udpin:127.0.0.1:{port}",
-         "--gust", "paper", "--params", str(AUTOPILOT_PARAMS)],
+         "--gust", "paper", "--params", str(AUTOPILOT_PARAMS), "--realtime", SIM_PRIORITY],
         stderr=sim_err, stdout=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     # Own sessions: a Ctrl-C reaches only this process, which then stops the daemon first
     # (it lands) and the simulator last, instead of both at once.
     daemon = subprocess.Popen(
         [*py, "run", "--config", str(config), "--link", f"udpout:127.0.0.1:{port}",
-         "--socket", str(sock), "--socket-group", "none", "--log-dir", str(logs)],
+         "--socket", str(sock), "--socket-group", "none", "--log-dir", str(logs),
+         "--realtime", DAEMON_PRIORITY],
         stderr=daemon_err, stdout=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     log_path: str | None = None

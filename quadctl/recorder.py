@@ -38,7 +38,8 @@ F_SETPIPE_SZ = 1031  # Linux fcntl: grow the pipe so the writer can fall ~8 s be
 # topic → [(field, width)]. One flat tuple of doubles per tick, in this order.
 TICK_LAYOUT: list[tuple[str, list[tuple[str, int]]]] = [
     ("/timing", [("t_s", 1), ("tick", 1), ("lateness_s", 1), ("compute_s", 1), ("overruns", 1),
-                 ("att_age_s", 1), ("pos_age_s", 1), ("state", 1)]),
+                 ("att_age_s", 1), ("pos_age_s", 1), ("state", 1),
+                 ("dt_s", 1)]),  # the interval the controller integrated over
     ("/state", [("pos_m", 3), ("vel_m_s", 3), ("euler_rad", 3), ("euler_rate_rad_s", 3),
                 # when the autopilot measured them, on the clock of /timing t_s
                 ("pos_time_s", 1), ("att_time_s", 1)]),

@@ -108,7 +108,9 @@ def rerun(log: FlightLog, config: Config, progress: Progress | None = None) -> R
             ref["yaw_rad"], ref["yaw_rate_rad_s"], ref["yaw_acc_rad_s2"],
         )  # fmt: skip
         state = _state(tick["/state"])
-        out = ctl.step(state, reference, dt, _times(tick))
+        # The interval the daemon integrated over (logs before 0.5 have the period only).
+        tick_dt = float(tick["/timing"].get("dt_s", dt))
+        out = ctl.step(state, reference, tick_dt, _times(tick))
         logged.append(tick["/motors"]["pwm_cmd_us"])
         fresh.append(out.pwm_us)
         times.append(tick["/timing"]["t_s"])

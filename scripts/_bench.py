@@ -15,7 +15,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -77,12 +77,18 @@ class Flight:
 
 @contextlib.contextmanager
 def hover_flight(
-    tmp: Path, sim_args: list[str], config: Path | None = None, rt: bool = False
+    tmp: Path,
+    sim_args: list[str],
+    config: Path | None = None,
+    rt: bool = False,
+    link_port: Callable[[int], int] | None = None,
 ) -> Iterator[Flight]:
-    """A daemon holding at 1 m for as long as the block runs; landed and stopped after."""
+    """A daemon holding at 1 m for as long as the block runs; landed and stopped after.
+    ``link_port(sim_port)`` gives the port the daemon talks to (a proxy's)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
+    daemon_port = link_port(port) if link_port else port
     sock = tmp / f"c{port}.sock"
     py = [sys.executable, "-m", "quadctl.cli"]
     cfg = ["--config", str(config)] if config else []
@@ -93,8 +99,8 @@ def hover_flight(
     # rt: SCHED_FIFO 50, as the systemd unit's CPUSchedulingPolicy gives the daemon.
     chrt = ["chrt", "-f", "50"] if rt else []
     daemon = subprocess.Popen(
-        [*chrt, *py, "run", *cfg, "--link", f"udpout:127.0.0.1:{port}", "--socket", str(sock),
-         "--socket-group", "none", "--log-dir", str(tmp / "logs")],
+        [*chrt, *py, "run", *cfg, "--link", f"udpout:127.0.0.1:{daemon_port}",
+         "--socket", str(sock), "--socket-group", "none", "--log-dir", str(tmp / "logs")],
         **quiet,
     )  # fmt: skip
     try:

@@ -15,6 +15,9 @@ stamp="$venv/.quadctl-installed"
 if [ ! -f "$stamp" ] || [ "$repo_root/pyproject.toml" -nt "$stamp" ]; then
     "$venv/bin/python" -m pip install --quiet --upgrade pip
     "$venv/bin/python" -m pip install --quiet -e "$repo_root[dev]"
+    # Byte-compile our own sources now (pip did the dependencies'), so that the first
+    # flight's processes do not compile them while they start.
+    "$venv/bin/python" -m compileall -q "$repo_root/quadctl" >/dev/null
     touch "$stamp"
 fi
 export PATH="$venv/bin:$PATH"

@@ -22,3 +22,28 @@ def config() -> Config:
 @pytest.fixture(scope="session")
 def mixer(config: Config) -> Mixer:
     return Mixer(config.vehicle)
+
+
+@pytest.fixture(scope="session")
+def circle_flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Two real flights, flown once for the suite (the end-to-end test and replay's tests
+    read them): the paper's circle for 22 s under the gust, landed and disarmed
+    ("complete"); then a second take-off, its daemon and writer SIGKILLed in hold ("cut")."""
+    import time
+
+    from tests.rig import rig
+
+    tmp = tmp_path_factory.mktemp("circle")
+    with rig(tmp, "--gust", "paper") as r:
+        complete = Path(r.fly_to_hold(1.0))
+        circle = {"trajectory": {"type": "circle", "center_m": [0.0, 0.0, 1.0], "radius_m": 0.5,
+                                 "period_s": 40.0, "duration_s": 22.0}}  # fmt: skip
+        assert r.upload(circle, "paper circle")["ok"]
+        start = r.ok("start")
+        r.wait_state({"hold"}, start["duration_s"] + 10)
+        r.ok("land")
+        r.wait_state({"disarmed", "ready"}, 30)
+        cut = Path(r.fly_to_hold())
+        time.sleep(1.0)
+        r.kill_daemon_and_writer()
+    return {"complete": complete, "cut": cut, "tmp": tmp}

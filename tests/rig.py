@@ -25,6 +25,12 @@ from tests.conftest import AUTOPILOT_PARAMS, DEFAULT_CONFIG
 from tests.simproc import free_udp_port
 
 MAV = mavutil.mavlink
+# As production runs them (the systemd unit: SCHED_FIFO 50), so that a busy machine (a
+# compile at nice 19 on every core) takes its CPU from everything else first. The
+# simulated world just below the daemon. Without the privilege both run on, normally.
+SIM_PRIORITY, DAEMON_PRIORITY = "45", "50"
+# Where most tests hold: in the air, and a climb and a landing 3.5 s shorter than from 1 m.
+HOLD_ALT_M = 0.5
 
 
 @dataclass
@@ -108,7 +114,7 @@ class Rig:
             time.sleep(0.5)
             self.wait_state({"ready"}, 10.0)
 
-    def fly_to_hold(self, alt_m: float = 1.0) -> str:
+    def fly_to_hold(self, alt_m: float = HOLD_ALT_M) -> str:
         """Arm, take off, wait for hold; returns the flight's log path."""
         reply = self.arm()
         self.ok("takeoff", alt_m=alt_m)
@@ -176,13 +182,15 @@ def rig(
     py = [sys.executable, "-m", "quadctl.cli"]
     sim_cmd = [*py, "sim", "--config", str(cfg), "--listen", f"udpin:127.0.0.1:{port}",
                "--listen", f"udpin:127.0.0.1:{gcs_port}", "--ekf-settle", "0.5",
+               "--realtime", SIM_PRIORITY,
                *(("--params", str(params)) if params else ()), *sim_args]  # fmt: skip
     sim = subprocess.Popen(
         sim_cmd, stdout=subprocess.DEVNULL, stderr=(tmp / "sim.log").open("ab"), env=env
     )
     daemon = subprocess.Popen(
         [*py, "run", "--config", str(cfg), "--link", f"udpout:127.0.0.1:{link_port}",
-         "--socket", str(sock), "--socket-group", "none", "--log-dir", str(log_dir), *daemon_args],
+         "--socket", str(sock), "--socket-group", "none", "--log-dir", str(log_dir),
+         "--realtime", DAEMON_PRIORITY, *daemon_args],
         stdout=subprocess.DEVNULL, stderr=(tmp / "daemon.log").open("wb"), env=env,
     )  # fmt: skip
     r = Rig(sim, daemon, sock, log_dir, gcs_port, tmp, proxy=proxy, sim_port=port, sim_cmd=sim_cmd)

@@ -38,3 +38,20 @@ def test_nothing_imports_the_cli() -> None:
 def test_sim_does_not_import_mavlink_or_daemon_into_core_paths() -> None:
     for path in (PKG / "sim").rglob("*.py"):
         assert not any(n.startswith("quadctl.daemon") for n in _imports(path)), path
+
+
+def test_the_daemons_flight_and_rules_are_pure() -> None:
+    """flight.py and supervisor.py step with the times they are given: no clock, no socket,
+    no event loop, no MAVLink. That is what lets tests/virtual.py run them in virtual time."""
+    for name in ("flight.py", "supervisor.py"):
+        path = PKG / "daemon" / name
+        for imported in _imports(path):
+            top = imported.split(".")[0]
+            assert top not in FORBIDDEN_IN_CORE, f"{path}: imports {imported}"
+            assert not imported.startswith("quadctl.mavlink"), f"{path}: imports {imported}"
+
+
+def test_only_the_cli_imports_the_daemon() -> None:
+    for path in PKG.rglob("*.py"):
+        if path.parent.name != "daemon" and path.name != "cli.py":
+            assert not any(n.startswith("quadctl.daemon") for n in _imports(path)), path

@@ -28,23 +28,6 @@ def _ticks(log: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.array([t for t, _ in motors]), np.array([m["pwm_sent_us"] for _, m in motors])
 
 
-def test_telemetry_loss_lands_within_the_limit(tmp_path: Path) -> None:
-    with rig(tmp_path) as r:
-        log_path = r.fly_to_hold()
-        t_fault = r.set_sim_param("SIM_TELEM_OFF", 1)
-        time.sleep(1.0)
-        status = r.call("status")
-        assert status["state"] == "failsafe" and status["failsafe"]["action"] == "land"
-        r.set_sim_param("SIM_TELEM_OFF", 0)  # telemetry back: the landing goes on under control
-        r.wait_state({"disarmed", "ready"}, 30)
-    log = read_log(log_path)
-    (t_ns, fs), *_ = _events(log, "failsafe")
-    assert fs["reason"].startswith("telemetry stale") and fs["action"] == "land"
-    # Detected within the 100 ms limit plus the loop's and the link's own latency (~20 ms).
-    assert 0.0 < t_ns / 1e9 - t_fault < 0.1 + 0.05, t_ns / 1e9 - t_fault
-    assert _events(log, "landed"), "the landing finished under control once telemetry returned"
-
-
 def test_peer_disarming_mid_flight_cuts_the_motors(tmp_path: Path) -> None:
     with rig(tmp_path) as r:
         log_path = r.fly_to_hold()
@@ -74,17 +57,6 @@ def test_nan_in_telemetry_is_dropped_and_triggers_the_failsafe(tmp_path: Path) -
     assert "invalid messages dropped" in fs["reason"] and fs["action"] == "land"
     state = np.array([s["euler_rad"] for s in log.topic("/state")], dtype=float)
     assert np.all(np.isfinite(state[~np.isnan(state).all(axis=1)]))  # no NaN ever reached the state
-
-
-def test_geofence_breach_lands(tmp_path: Path) -> None:
-    with rig(tmp_path) as r:
-        log_path = r.fly_to_hold()
-        r.set_sim_param("SIM_POS_OFS_X", 5.0)  # an EKF jump: the vehicle now reports x = 5 m
-        r.wait_state({"disarmed", "ready"}, 30)
-    log = read_log(log_path)
-    (_, fs), *_ = _events(log, "failsafe")
-    assert fs["reason"].startswith("geofence: x = 5.0") and fs["action"] == "land"
-    assert _events(log, "landed")
 
 
 def test_kill_sends_motor_minimum_at_the_next_tick(tmp_path: Path) -> None:

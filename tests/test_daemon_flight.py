@@ -10,9 +10,7 @@ from mcap.reader import make_reader
 
 from quadctl.recorder import read_log
 from quadctl.summary import summarize
-from tests.rig import rig
 
-RATE_HZ = 250.0
 EXPECTED_TRANSITIONS = [
     ("ready", "armed"),
     ("armed", "takeoff"),
@@ -24,18 +22,8 @@ EXPECTED_TRANSITIONS = [
 ]
 
 
-def test_paper_circle_under_gust_end_to_end(tmp_path: Path) -> None:
-    with rig(tmp_path, "--gust", "paper") as r:
-        log_path = r.fly_to_hold()
-        circle = {
-            "trajectory": {"type": "circle", "center_m": [0.0, 0.0, 1.0], "radius_m": 0.5,
-                           "period_s": 40.0, "duration_s": 22.0}
-        }  # fmt: skip
-        assert r.upload(circle, "paper circle")["ok"]
-        start = r.ok("start")
-        r.wait_state({"hold"}, start["duration_s"] + 10)
-        r.ok("land")
-        r.wait_state({"disarmed", "ready"}, 30)
+def test_paper_circle_under_gust_end_to_end(circle_flights: dict[str, Path]) -> None:
+    log_path = circle_flights["complete"]
     # The daemon has exited: its writer finished the file, so the seeking reader opens it.
     with open(log_path, "rb") as f:
         assert make_reader(f).get_summary() is not None
@@ -44,8 +32,10 @@ def test_paper_circle_under_gust_end_to_end(tmp_path: Path) -> None:
     s = summarize(log, skip_tracking_s=10.0)
     assert s.tracking_s >= 20.0
     assert s.rms_err_m <= 0.05, s
-    # Ticks logged = rate × duration within 1 %.
-    assert abs(s.ticks - (RATE_HZ * s.duration_s + 1)) <= 0.01 * RATE_HZ * s.duration_s, s
+    # Every tick is in the log, numbered without a gap (how many a second is a benchmark's
+    # business: scripts/bench_loop.py).
+    ticks = [t["tick"] for t in log.topic("/timing")]
+    assert ticks == list(range(int(ticks[0]), int(ticks[0]) + len(ticks)))
     seen = [(e["from"], e["to"]) for e in s.transitions]
     for pair in EXPECTED_TRANSITIONS:
         assert pair in seen, (pair, seen)

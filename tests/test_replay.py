@@ -8,8 +8,6 @@ import csv
 import json
 import subprocess
 import sys
-import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -20,27 +18,13 @@ from mcap.reader import make_reader
 from quadctl.recorder import read_log
 from quadctl.summary import summarize
 from tests.conftest import DEFAULT_CONFIG
-from tests.rig import rig
 
 TRACKING = 5  # State.TRACKING's index in the log
 
 
 @pytest.fixture(scope="module")
-def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path]]:
-    tmp = tmp_path_factory.mktemp("replay")
-    with rig(tmp, "--gust", "paper") as r:
-        complete = Path(r.fly_to_hold())
-        circle = {"trajectory": {"type": "circle", "center_m": [0, 0, 1], "radius_m": 0.5,
-                                 "period_s": 40, "duration_s": 12}}  # fmt: skip
-        assert r.upload(circle)["ok"]
-        r.ok("start")
-        r.wait_state({"hold"}, 30)
-        r.ok("land")
-        r.wait_state({"ready"}, 30)
-        cut = Path(r.fly_to_hold())
-        time.sleep(1.0)
-        r.kill_daemon_and_writer()
-    yield {"complete": complete, "cut": cut, "tmp": tmp}
+def flights(circle_flights: dict[str, Path]) -> dict[str, Path]:
+    return circle_flights
 
 
 def _raw_timing(path: Path) -> list[dict]:  # type: ignore[type-arg]

@@ -30,7 +30,7 @@ def tiny_fs(tmp_path: Path) -> Iterator[Path]:
 def test_full_disk_mid_flight_degrades_logging_not_the_loop(tmp_path: Path, tiny_fs: Path) -> None:
     with rig(tmp_path, daemon_args=("--log-dir", str(tiny_fs))) as r:
         log_path = r.fly_to_hold()
-        ticks_before, t_before = r.call("status")["loop"]["ticks"], time.monotonic()
+        ticks_before = r.call("status")["loop"]["ticks"]
         deadline = time.monotonic() + 30
         daemon_log = tmp_path / "daemon.log"
         while "log write failed" not in daemon_log.read_text() and time.monotonic() < deadline:
@@ -40,11 +40,13 @@ def test_full_disk_mid_flight_degrades_logging_not_the_loop(tmp_path: Path, tiny
         assert "ENOSPC" in daemon_log.read_text()
         assert status["state"] == "hold" and status["failsafe"] is None  # flying on, unharmed
         time.sleep(2.0)
-        rate_hz = (r.call("status")["loop"]["ticks"] - ticks_before) / (time.monotonic() - t_before)
-        # The loop kept its rate meanwhile: 250 Hz over ≥ 2 s; the status calls blur it by a
-        # few ms, and the floor leaves room for one stall of this VM of up to ~0.2 s (CI has
-        # shown 124 ms). A tick that waited on the full disk would lose far more.
-        assert 225 < rate_hz < 260, rate_hz
+        # Still flying, and the loop kept its rate meanwhile: its own check (LoopHealth)
+        # lands the vehicle when a second holds fewer than 70 % of the ticks, and a tick
+        # that waited on the full disk would lose far more. The rate itself is measured
+        # by scripts/bench_faults.py, not here: on a busy machine a test is no benchmark.
+        status = r.call("status")
+        assert status["state"] == "hold" and status["failsafe"] is None, status["failsafe"]
+        assert status["loop"]["ticks"] > ticks_before + 250
         r.ok("land")
         r.wait_state({"ready", "disarmed"}, 30)
     log = read_log(log_path)  # what was written before the disk filled still reads
@@ -110,11 +112,11 @@ def test_logs_opened_within_one_second_never_share_a_file(tmp_path: Path) -> Non
         )
         paths = []
         for _ in range(3):  # in well under a second: at least two share their stamp
-            assert d._open_log() is None
-            assert d.log_path is not None
-            paths.append(d.log_path)
-            d.event("test", message=str(d.log_path))
-            d._close_log()  # returns at once; the writer finishes in the background
+            assert d.log.start(d.events) is None
+            assert d.log.path is not None
+            paths.append(d.log.path)
+            d.event("test", message=str(d.log.path))
+            d.close_log()  # returns at once; the writer finishes in the background
         for task in d._tasks:
             await task
         return paths

@@ -120,6 +120,9 @@ class FailsafeParams:
     # The autopilot disarmed while we fly: passthrough outputs still follow our overrides.
     on_autopilot_disarm: str  # no reason given (a pilot's disarm, DISARM_DELAY): land | cut
     on_autopilot_failsafe_disarm: str  # its own failsafe said so ("… Failsafe - Disarming")
+    # The control loop's own health over the last second (daemon.loop.LoopHealth):
+    loop_min_rate_fraction: float  # starved below this fraction of loop.rate_hz; 0 = off
+    on_loop_starved: str  # hold | land | cut
 
 
 @dataclass(frozen=True)

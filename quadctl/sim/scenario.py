@@ -78,8 +78,11 @@ class LinkTiming:
     times: str = "mapped"
 
 
-class _Stream:
-    """One telemetry stream: (read s, time_boot s, measured s, state) samples on their way."""
+class TelemetryStream:
+    """One telemetry stream: (read s, time_boot s, measured s, state) samples on their way.
+
+    ``latest_read_s`` is when the newest sample in use was read, and ``reads_s`` the read
+    times of the last second (what the daemon's age and rate checks look at)."""
 
     def __init__(self, timing: LinkTiming, phase_s: float, rng: np.random.Generator) -> None:
         self.timing = timing
@@ -93,6 +96,8 @@ class _Stream:
         self.last_arrival_s = 0.0
         self.clock = StampClock()
         self.latest: tuple[float, VehicleState] | None = None
+        self.latest_read_s = -math.inf
+        self.reads_s: deque[float] = deque()
 
     def due(self, t_s: float) -> bool:
         return t_s * (1.0 + self.timing.clock_error) >= self.next_due_s
@@ -116,6 +121,10 @@ class _Stream:
             read, stamp, measured_s, state = self.in_flight.popleft()
             mapped = self.clock.to_local(stamp, read)
             self.latest = (measured_s if self.timing.times == "exact" else mapped, state)
+            self.latest_read_s = read
+            self.reads_s.append(read)
+        while self.reads_s and self.reads_s[0] <= t_s - 1.0:
+            self.reads_s.popleft()
         assert self.latest is not None, "a stream's first sample is taken before the first tick"
         return self.latest
 
@@ -148,12 +157,12 @@ def fly(
     rows: dict[str, list[object]] = {k: [] for k in FlightRecord.__dataclass_fields__}
     t0 = plant.t_s
     truth_model = disturbance if disturbance is not None else plant.disturbance
-    streams: tuple[_Stream, _Stream] | None = None
+    streams: tuple[TelemetryStream, TelemetryStream] | None = None
     timed = link is not None and link.times != "none"
     if link is not None:
         rng = np.random.default_rng(link.seed)
         # Position half a period after attitude: the two streams are not in step either.
-        streams = (_Stream(link, 0.5 / link.rate_hz, rng), _Stream(link, 0.0, rng))
+        streams = (TelemetryStream(link, 0.5 / link.rate_hz, rng), TelemetryStream(link, 0.0, rng))
         for stream in streams:  # the flight starts with telemetry in hand
             stream.sample(0.0, plant.measure(), delay=False)
     for k in range(n):

@@ -1,0 +1,94 @@
+"""The connected autopilot's setup, checked against the profile (``quadctl.audit``'s rules).
+
+Run when an autopilot connects and again before every arm; a mismatch refuses the arm
+unless ``daemon.audit`` is ``warn``. The first run on a connection also reads the RC
+receiver on the motor channels (what the outputs fall back to when our overrides
+expire), before the output stage sends its first override.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable
+from typing import Any
+
+from quadctl.audit import Finding, first_problem, full_audit
+from quadctl.core.params import Config
+from quadctl.daemon.output import OutputStage
+from quadctl.mavlink.link import MavlinkLink
+from quadctl.mavlink.params import NoAnswer, ParamReader
+from quadctl.preflight import read_audit_params, read_rc_inputs
+
+
+class AutopilotAudit:
+    def __init__(
+        self,
+        config: Config,
+        link: MavlinkLink,
+        output: OutputStage,
+        clock_s: Callable[[], float],
+        emit: Callable[..., Any],
+    ) -> None:
+        self.config = config
+        self.link = link
+        self.output = output
+        self.reader = ParamReader(link)
+        self._clock_s = clock_s  # the flight clock, for the result's time
+        self._emit = emit
+        self.result: dict[str, Any] | None = None
+        self.absent: set[str] = set()  # names this autopilot has not (read_audit_params)
+        self._lock = asyncio.Lock()
+
+    def forget(self) -> None:
+        """The autopilot went away: a new one (or the same, rebooted) is read afresh."""
+        self.result = None
+        self.output.receiver_read = False  # a rebooted autopilot holds none of our overrides
+
+    def connected(self) -> None:
+        self.absent.clear()
+
+    async def run(self) -> dict[str, Any]:
+        """Read the autopilot's parameters and check them against the profile.
+
+        The result (also in ``status`` and, as an ``audit`` event, in the flight log):
+        ``ok`` when nothing required is wrong, ``error`` when the parameters could not be
+        read, and every finding.
+        """
+        async with self._lock:  # an arm waits for the audit already running
+            t = round(self._clock_s(), 3)
+            try:
+                if not self.output.receiver_read:
+                    try:
+                        self.output.receiver_rc_us = await read_rc_inputs(self.link)
+                    finally:
+                        self.output.receiver_read = True  # overrides may go out now
+                values = await read_audit_params(self.reader, self.config, self.absent)
+            except NoAnswer as exc:
+                result: dict[str, Any] = {"ok": False, "t_s": t, "error": str(exc), "findings": []}
+            else:
+                findings = full_audit(self.config, values, self.output.receiver_rc_us)
+                result = {"ok": first_problem(findings) is None, "t_s": t, "error": None,
+                          "findings": [f.as_dict() for f in findings]}  # fmt: skip
+        result["mode"] = self.config.daemon.audit
+        self.result = result
+        self._emit("audit", ok=result["ok"], error=result["error"], findings=result["findings"])
+        return result
+
+    async def run_quietly(self) -> None:
+        with contextlib.suppress(Exception):  # logged as the audit event; arm audits again
+            await self.run()
+
+    def refusal(self, result: dict[str, Any]) -> str | None:
+        """Why the audit stops an arm, or None (it passed, or the config says warn)."""
+        if result["error"]:
+            problem = f"cannot read the autopilot's parameters: {result['error']}"
+        else:
+            first = first_problem([Finding(**f) for f in result["findings"]])
+            if first is None:
+                return None
+            problem = f"autopilot setup: {first.text()}"
+        if self.config.daemon.audit == "warn":
+            self._emit("audit", message=f"arming anyway (audit: warn): {problem}")
+            return None
+        return f"{problem} (`quadctl preflight` lists every mismatch; audit: warn arms anyway)"

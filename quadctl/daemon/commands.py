@@ -1,0 +1,249 @@
+"""The control socket's commands: each request checked against the flight's state, then
+turned into what the flight should do.
+
+A handler may await (the audit, the autopilot's answer, a trajectory's check); the
+control loop ticks meanwhile, so a handler looks at the state again after each await
+before it acts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from quadctl.core.trajectory import Quintic, TrajectorySequence
+from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, State
+from quadctl.trajectory_file import TrajectoryError, trajectory_from_any, validate_async
+
+if TYPE_CHECKING:
+    from quadctl.daemon.daemon import FlightDaemon
+
+log = logging.getLogger("quadctl.daemon")
+MAV = mavlink2
+
+
+def _refuse(text: str) -> dict[str, Any]:
+    return {"ok": False, "error": text}
+
+
+class Commands:
+    def __init__(self, daemon: FlightDaemon) -> None:
+        self.d = daemon
+        self.flight = daemon.flight
+
+    async def handle(self, req: dict[str, Any]) -> dict[str, Any]:
+        cmd = req["cmd"]
+        handler = getattr(self, f"_cmd_{cmd}", None)
+        if handler is None:
+            return {"ok": False, "error": f"unknown command {cmd!r}"}
+        try:
+            reply: dict[str, Any] = await handler(req)
+        except Exception as exc:  # a bug in a handler must not take the daemon down
+            log.exception("command %s failed", cmd)
+            reply = {"ok": False, "error": f"internal error: {exc}"}
+        if cmd != "status":
+            self.d.event("command", cmd=cmd, ok=reply.get("ok", False), error=reply.get("error"))
+        return reply
+
+    def _state(self) -> State:
+        """The state now (after an await, when a handler's earlier check may be stale)."""
+        return self.flight.state
+
+    async def _cmd_status(self, req: dict[str, Any]) -> dict[str, Any]:
+        return self.d.status()
+
+    async def _cmd_preflight(self, req: dict[str, Any]) -> dict[str, Any]:
+        if self.flight.state == State.DISCONNECTED:
+            return _refuse(f"no autopilot: {self.d.supervisor.not_ready_reason}")
+        return {"ok": True, "audit": await self.d.audit.run(), "profile": self.d.profile.name}
+
+    async def _cmd_arm(self, req: dict[str, Any]) -> dict[str, Any]:
+        d = self.d
+        if self.flight.state != State.READY:
+            reason = d.supervisor.not_ready_reason
+            why = f": {reason}" if reason else ""
+            return _refuse(f"cannot arm in state {self.flight.state.value}{why}")
+        if d.stop_requested:
+            return _refuse("daemon is stopping")
+        refusal = d.audit.refusal(await d.audit.run())
+        if refusal is not None:
+            return _refuse(refusal)
+        if self._state() != State.READY:  # the audit took a moment
+            return _refuse(f"state changed to {self.flight.state.value} during the audit")
+        problem = d.log.start(d.events)
+        if problem is not None:
+            if d.config.daemon.log_required:
+                return _refuse(f"{problem} (log_required is true)")
+            d.event("log", message=f"flying without a log: {problem}")
+        t_ask = time.monotonic()
+        self.flight.arming = True
+        try:
+            return await self._arm(t_ask)
+        finally:
+            self.flight.arming = False
+
+    async def _arm(self, t_ask: float) -> dict[str, Any]:
+        d = self.d
+        link = d.link
+        try:
+            result: int | None = await link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        except TimeoutError:
+            # Every ACK may be lost while the command itself got through: the autopilot can be
+            # armed now. Its heartbeat says which; never leave it armed with nobody flying it.
+            result = None
+        if result is not None and result != MAV.MAV_RESULT_ACCEPTED:
+            d.close_log()
+            # ArduPilot reports every failing check, one STATUSTEXT each.
+            texts = [t for ts, t in d.statustexts if ts >= t_ask - 0.1]
+            detail = f": {'; '.join(texts)}" if texts else ""
+            return _refuse(f"autopilot refused to arm (MAV_RESULT {result}){detail}")
+        # Heartbeats may come at 1 Hz: allow for a few lost on a bad link (as heartbeat_timeout_s).
+        deadline = time.monotonic() + d.config.daemon.failsafe.heartbeat_timeout_s
+        while time.monotonic() < deadline:
+            hb = link.autopilot_heartbeat
+            if hb is not None and hb.received_s > t_ask:
+                if hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED:
+                    break
+                if result is None:  # no ACK and a heartbeat after the ask shows it disarmed
+                    d.close_log()
+                    return _refuse("autopilot did not answer the arm command")
+            await asyncio.sleep(0.02)
+        else:
+            d.close_log()
+            self.flight.request_disarm(force=False)  # it may be armed after all: undo it
+            if result is None:
+                return _refuse(
+                    "autopilot did not answer the arm command, nor send a heartbeat; disarming"
+                )
+            return _refuse("autopilot acknowledged arming but its heartbeat does not show armed")
+        if result is None:
+            d.event("link", message="arm: no COMMAND_ACK, but the heartbeat shows armed")
+        fresh, why = d.telemetry_verdict  # the latest tick's (ticks ran while we waited)
+        if not fresh:  # readiness lapsed while the autopilot was arming: undo it
+            d.close_log()
+            self.flight.request_disarm(force=False)
+            return _refuse(f"not ready any more ({why}); disarming")
+        hb = link.autopilot_heartbeat
+        assert hb is not None
+        self.flight.confirm_armed(int(hb.value.custom_mode))
+        return {"ok": True, "state": self.flight.state.value, "log": str(d.log.path)}
+
+    async def _cmd_disarm(self, req: dict[str, Any]) -> dict[str, Any]:
+        f = self.flight
+        if f.state not in ARMED_STATES:
+            return {"ok": True, "state": f.state.value}
+        if f.state != State.ARMED and not f.landed and f.failsafe_action != "cut":
+            return _refuse(
+                f"vehicle is flying ({f.state.value}): use land, or kill in an emergency"
+            )
+        f.kill_requested = True  # motors to minimum before the autopilot disarms
+        f.request_disarm(force=False)
+        return {"ok": True, "state": f.state.value}
+
+    async def _cmd_takeoff(self, req: dict[str, Any]) -> dict[str, Any]:
+        f, limits = self.flight, self.d.limits
+        if f.state != State.ARMED:
+            return _refuse(f"take-off needs state armed, not {f.state.value}")
+        alt = req.get("alt_m", self.d.config.daemon.flight.takeoff_alt_m)
+        if (
+            isinstance(alt, bool)
+            or not isinstance(alt, int | float)
+            or not math.isfinite(alt)
+            or alt <= 0
+        ):
+            return _refuse(f"alt_m must be a positive number, got {alt!r}")
+        state = f.last_state
+        if state is None:
+            return _refuse("no telemetry")
+        top_z = state.pos_m[2] + float(alt)
+        if not limits.fence_min_m[2] <= top_z <= limits.fence_max_m[2]:
+            return _refuse(f"take-off to z = {top_z:.2f} m would leave the geofence")
+        duration = f.begin_takeoff(time.monotonic(), state, float(alt))
+        return {"ok": True, "state": f.state.value, "duration_s": duration}
+
+    async def _cmd_upload(self, req: dict[str, Any]) -> dict[str, Any]:
+        d = self.d
+        source = str(req.get("source", "upload"))
+        if "trajectory" not in req:
+            return _refuse('upload needs a "trajectory" (YAML text or mapping)')
+        if self.flight.state == State.TRACKING:
+            return _refuse("cannot replace the trajectory being flown: hold first")
+        try:
+            traj = trajectory_from_any(req["trajectory"], source)
+            await validate_async(traj, d.limits, source)
+        except TrajectoryError as exc:
+            return _refuse(str(exc))
+        if self._state() == State.TRACKING:  # started while we were checking
+            return _refuse("cannot replace the trajectory being flown: hold first")
+        d.uploaded = traj
+        d.uploaded_source = source
+        return {"ok": True, "duration_s": traj.duration_s}
+
+    async def _cmd_start(self, req: dict[str, Any]) -> dict[str, Any]:
+        d, f = self.d, self.flight
+        if f.state != State.HOLD:
+            return _refuse(f"start needs state hold (after take-off), not {f.state.value}")
+        if d.uploaded is None:
+            return _refuse("no trajectory uploaded")
+        here, yaw = f.here()
+        first = d.uploaded.sample(0.0)
+        dist = math.dist(here, first.pos_m)
+        # A gentle transfer: peak speed a quarter of the limit (min-jerk peaks at 1.875× the mean).
+        duration = max(2.0, 1.875 * dist / (0.25 * d.config.daemon.flight.max_speed_m_s))
+        # Arrive with the trajectory's own velocity and acceleration: no step at the join.
+        transfer = Quintic(
+            here, first.pos_m, first.vel_m_s, first.acc_m_s2, duration, yaw, first.yaw_rad
+        )
+        try:  # the uploaded part was checked at upload; the transfer is new
+            await validate_async(transfer, d.limits, "transfer to the trajectory's start")
+        except TrajectoryError as exc:
+            return _refuse(str(exc))
+        if self._state() != State.HOLD:
+            return _refuse(f"state changed to {f.state.value} during the check")
+        plan = TrajectorySequence([transfer, d.uploaded])
+        f.begin_tracking(
+            time.monotonic(), plan, f"start {d.uploaded_source} ({duration:.1f} s transfer)"
+        )
+        return {
+            "ok": True,
+            "state": f.state.value,
+            "transfer_s": duration,
+            "duration_s": plan.duration_s,
+        }
+
+    async def _cmd_hold(self, req: dict[str, Any]) -> dict[str, Any]:
+        f = self.flight
+        if f.state not in (State.TAKEOFF, State.TRACKING, State.LANDING, State.HOLD):
+            return _refuse(f"hold needs a flying state, not {f.state.value}")
+        f.begin_hold(time.monotonic())
+        f.transition(State.HOLD, "hold by request")
+        return {"ok": True, "state": f.state.value}
+
+    async def _cmd_land(self, req: dict[str, Any]) -> dict[str, Any]:
+        f = self.flight
+        allowed = f.state in FLYING_STATES or (
+            f.state == State.FAILSAFE and f.failsafe_action == "hold"
+        )
+        if f.state == State.LANDING or (f.state == State.FAILSAFE and f.failsafe_action == "land"):
+            return {"ok": True, "state": f.state.value}
+        if not allowed:
+            return _refuse(f"land needs a flying state, not {f.state.value}")
+        f.begin_landing(time.monotonic())
+        if f.state == State.FAILSAFE:
+            f.failsafe_action = "land"
+            self.d.event("failsafe", reason="land by request", action="land")
+        else:
+            f.transition(State.LANDING, "land by request")
+        return {"ok": True, "state": f.state.value}
+
+    async def _cmd_kill(self, req: dict[str, Any]) -> dict[str, Any]:
+        f = self.flight
+        f.kill_requested = True  # the very next tick sends the minimum
+        if f.state in ARMED_STATES:
+            f.failsafe(time.monotonic(), "cut", "kill requested")
+        return {"ok": True, "state": f.state.value}

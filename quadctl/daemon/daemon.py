@@ -1,0 +1,430 @@
+"""The flight daemon: wires the link, the loop, the supervisor, the flight, the output stage,
+the log and the control socket together. One asyncio process.
+
+A tick, in order (``_tick``)::
+
+    link (drained before the tick) → observation (telemetry verdict, heartbeat)
+    → supervisor (failsafe rules) → flight (phase, reference, controller)
+    → output (gate, profile) → link;  everything → the flight log
+
+Each part lives in its own module of this package: ``loop`` (the clock), ``supervisor``
+(the rules), ``flight`` (states and phases), ``output`` (gating), ``commands`` (the
+control socket), ``audit`` (the autopilot's setup), ``flightlog`` (the MCAP's lifecycle).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import gc
+import json
+import logging
+import math
+import signal
+import time
+from collections.abc import Coroutine
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+import quadctl
+from quadctl.control_socket import ControlServer
+from quadctl.core.allocation import Mixer
+from quadctl.core.control.controller import ndo_controller
+from quadctl.core.params import Config
+from quadctl.core.trajectory import Trajectory
+from quadctl.core.types import SampleTimes, VehicleState
+from quadctl.daemon.audit import AutopilotAudit
+from quadctl.daemon.commands import Commands
+from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
+from quadctl.daemon.flightlog import FlightLog
+from quadctl.daemon.loop import MAX_TICK_INTERVAL_S, FixedRateLoop, LoopHealth, PausedTime
+from quadctl.daemon.output import OutputStage, gate, profile_for
+from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
+from quadctl.mavlink.codec import vehicle_state
+from quadctl.mavlink.link import MavlinkLink
+from quadctl.mavlink.signing import load_key
+from quadctl.sdnotify import Notifier
+from quadctl.trajectory_file import Limits
+
+log = logging.getLogger("quadctl.daemon")
+MAV = mavlink2
+STATUSTEXT_KEEP = 10
+EVENTS_KEEP = 200
+TELEMETRY_STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED")  # the events before an arm go into its log
+
+
+class LinkSetupError(RuntimeError):
+    """The MAVLink endpoint cannot be opened (no such serial device, port in use, …)."""
+
+
+def trajectory_limits(config: Config) -> Limits:
+    """What an upload must respect: the geofence, the speed limit, tilt and thrust margins."""
+    f = config.daemon.flight
+    v = config.vehicle
+    return Limits(
+        f.fence_min_m,
+        f.fence_max_m,
+        f.max_speed_m_s,
+        config.gains.tilt_max_rad,
+        4 * Mixer(v).thrust_max_n,
+        v.mass_kg,
+        v.gravity_m_s2,
+    )
+
+
+class FlightDaemon:
+    def __init__(
+        self,
+        config: Config,
+        *,
+        link_url: str | None = None,
+        socket_path: str | None = None,
+        log_dir: str | None = None,
+        socket_group: str | None = "",
+        dry_run: bool = False,
+    ) -> None:
+        """Keyword arguments override the config's daemon section (``socket_group=None``:
+        service user only; the default ``""`` keeps the configured group)."""
+        self.config = config
+        d = config.daemon
+        self.period_s = 1.0 / config.loop.rate_hz
+        self.dry_run = dry_run
+        self.t0 = time.monotonic()  # the flight clock's zero: event and log times count from it
+        key = load_key(d.link.signing_key_file) if d.link.signing_key_file else None
+        rate = d.link.telemetry_rate_hz
+        # Heartbeats carry armed state and mode. At the autopilot's default 1 Hz, 30 % loss
+        # loses four in a row (a 5 s gap) every three minutes or so; 4 Hz rides through.
+        streams = {"ATTITUDE": rate, "LOCAL_POSITION_NED": rate}
+        if d.link.heartbeat_rate_hz > 1.0:
+            streams["HEARTBEAT"] = d.link.heartbeat_rate_hz
+        self.link = MavlinkLink(
+            link_url or d.link.url,
+            system_id=d.link.system_id,
+            component_id=d.link.component_id,
+            streams=streams,
+            signing_key=key,
+        )
+        self.link.subscribe(self._on_message)
+        self.profile = profile_for(config, dry_run)
+        self.output = OutputStage(self.link, self.profile)
+        self.audit = AutopilotAudit(config, self.link, self.output, self._t, self.event)
+        self.limits = trajectory_limits(config)
+        self.mixer = Mixer(config.vehicle)
+        self.flight = Flight(
+            config,
+            ndo_controller(config.vehicle, config.gains, self.mixer),
+            self.mixer,
+            t0_s=self.t0,
+            emit=self.event,
+            on_disarm=self._send_disarm,
+            on_transition=self._on_transition,
+        )
+        self.supervisor = Supervisor(config, self.limits)
+        self.commands = Commands(self)
+        group = d.socket_group if socket_group == "" else socket_group
+        self.server = ControlServer(socket_path or d.socket_path, group, self.commands.handle)
+        self.notifier = Notifier()
+        self.loop = FixedRateLoop(
+            self.period_s,
+            self._tick,
+            self._each_second,
+            self.notifier.watchdog if self.notifier.watchdog_s else None,
+            self.notifier.watchdog_s or 0.0,
+        )
+        self.paused = PausedTime(self.period_s)
+        self.health = LoopHealth(self.period_s, d.failsafe.loop_min_rate_fraction)
+        self.log = FlightLog(
+            Path(log_dir or d.log_dir), config, self.profile.name, dry_run, self._spawn, self.event
+        )
+        self.uploaded: Trajectory | None = None
+        self.uploaded_source = ""
+        self.stop_requested = False
+        self.exit_event = asyncio.Event()
+        self.statustexts: list[tuple[float, str]] = []
+        self.battery: dict[str, float] = {}
+        self.events: list[dict[str, Any]] = []
+        self.telemetry_verdict = (False, "no telemetry yet")  # (fresh, why not) at the last tick
+        self.last_pwm_sent: tuple[float, ...] = self.flight.pwm_min
+        self._last_tick_t_s: float | None = None
+        self._last_link_log = 0.0
+        self._tasks: list[asyncio.Task[Any]] = []
+
+    # ---- events ----------------------------------------------------------------------
+
+    def _t(self) -> float:
+        return time.monotonic() - self.t0
+
+    def event(self, kind: str, **fields: Any) -> None:
+        record = {"kind": kind, "t_s": round(self._t(), 4), **fields}
+        self.events.append(record)
+        del self.events[:-EVENTS_KEEP]
+        log.info("%s", json.dumps(record))
+        self.log.event(record)
+
+    def _on_transition(self, old: State, new: State) -> None:
+        self.notifier.status(f"{new.value}: {self.flight.state_reason}")
+        if old == State.DISCONNECTED:  # an autopilot (again, maybe rebooted): check its setup
+            self.audit.connected()
+            self._spawn(self.audit.run_quietly())
+        elif new == State.DISCONNECTED:
+            self.audit.forget()
+        if new == State.ARMED:
+            self.health.restart()  # judge the loop from the arm on
+
+    def _on_message(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            self.statustexts.append((time.monotonic(), text))
+            del self.statustexts[:-STATUSTEXT_KEEP]
+            self.event("autopilot", text=text)
+        elif mtype == "SYS_STATUS":
+            self.battery = {
+                "voltage_v": msg.voltage_battery / 1000.0,
+                "current_a": msg.current_battery / 100.0,
+                "remaining_pct": float(msg.battery_remaining),
+            }
+
+    # ---- the tick --------------------------------------------------------------------
+
+    def _tick(self, now: float, lateness_s: float) -> None:
+        self.link.poll()
+        t_s = now - self.t0
+        dt_s = self._interval_s(t_s)
+        self._note_pause(self.paused.tick(now))
+        obs = self._observe(now, self.health.tick(now, lateness_s))
+        self.flight.observe(obs.state, obs.fresh)
+        if self.flight.state == State.DISARMED:
+            self.close_log()
+        self.supervisor.step(obs, self.flight)
+        pwm_cmd, out, ref = self.flight.command(
+            now, obs.state, obs.fresh, dt_s, self._sample_times(now)
+        )
+        pwm = gate(self.config, self.flight, pwm_cmd, obs.autopilot_armed)
+        self.output.send(pwm, self.flight.state)
+        self.last_pwm_sent = pwm
+        if self.log.open:
+            loop = self.loop
+            self.log.tick(
+                t_s,
+                (float(loop.ticks), lateness_s, loop.last_compute_s, float(loop.overruns), dt_s),
+                self.link.attitude,
+                self.link.position,
+                now,
+                self.t0,
+                self.flight.state,
+                obs.state,
+                ref,
+                out,
+                pwm_cmd,
+                pwm,
+            )
+
+    def _interval_s(self, t_s: float) -> float:
+        """The time the controller integrates over this tick: the real interval since the
+        last tick, bounded (and the period for the first)."""
+        last, self._last_tick_t_s = self._last_tick_t_s, t_s
+        return self.period_s if last is None else min(t_s - last, MAX_TICK_INTERVAL_S)
+
+    def _note_pause(self, paused_s: float) -> None:
+        if paused_s > self.config.daemon.failsafe.telemetry_timeout_s / 4:
+            self.event(
+                "loop",
+                reason=f"no tick for {(paused_s + self.period_s) * 1e3:.0f} ms: the daemon was "
+                "not running; telemetry ages leave that time out",
+            )
+
+    def _observe(self, now: float, loop_starved: str | None) -> Observation:
+        link = self.link
+        att, pos = link.attitude, link.position
+        state: VehicleState | None = None
+        if att is None or pos is None:
+            fresh, why = False, "no telemetry yet"
+        else:
+            state = vehicle_state(att.value, pos.value)
+            fresh, why = telemetry_verdict(
+                self.config.daemon.failsafe,
+                state,
+                self.paused.age_s("ATTITUDE", att.received_s, now),
+                self.paused.age_s("LOCAL_POSITION_NED", pos.received_s, now),
+                [(name, link.streams[name].rate_hz(now)) for name in TELEMETRY_STREAMS],
+                link.counters.invalid_telemetry,
+            )
+        self.telemetry_verdict = fresh, why
+        hb = link.autopilot_heartbeat
+        return Observation(
+            now_s=now,
+            state=state,
+            fresh=fresh,
+            why_not_fresh=why,
+            heartbeat_age_s=link.heartbeat_age_s(),
+            autopilot_armed=hb is not None
+            and bool(hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED),
+            autopilot_mode=int(hb.value.custom_mode) if hb is not None else None,
+            statustexts=self.statustexts,
+            loop_starved=loop_starved if self.flight.state in ARMED_STATES else None,
+        )
+
+    def _sample_times(self, now: float) -> SampleTimes | None:
+        """This tick and the measurement times of the telemetry in use, on the flight clock."""
+        att, pos = self.link.attitude, self.link.position
+        if att is None or pos is None:
+            return None
+        return SampleTimes(now - self.t0, pos.measured_s - self.t0, att.measured_s - self.t0)
+
+    def _each_second(self, end: float) -> None:
+        if self.log.open and end - self._last_link_log > 1.0:
+            self._last_link_log = end
+            for line in self.log.link_health(self.link.health()):
+                self.event("log", message=line)
+
+    # ---- to the autopilot ------------------------------------------------------------
+
+    def _send_disarm(self, force: bool) -> None:
+        async def go() -> None:
+            for _ in range(5):
+                try:
+                    result = await self.link.command(
+                        MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, timeout_s=0.5
+                    )
+                except TimeoutError:
+                    continue
+                if result == MAV.MAV_RESULT_ACCEPTED:
+                    return
+                # refused (e.g. "not landed"): the motors are stopped, insist
+                await self.link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+                return
+
+        self._spawn(go())
+
+    def _spawn(self, coro: Coroutine[Any, Any, None]) -> None:
+        """Run a background job of the daemon's; exit awaits those still running."""
+        self._tasks = [t for t in self._tasks if not t.done()]
+        self._tasks.append(asyncio.ensure_future(coro))
+
+    def close_log(self) -> None:
+        self.log.close(self._t())
+
+    # ---- the control socket ----------------------------------------------------------
+
+    async def handle_request(self, req: dict[str, Any]) -> dict[str, Any]:
+        return await self.commands.handle(req)
+
+    def status(self) -> dict[str, Any]:
+        f, loop = self.flight, self.loop
+        s = f.last_state
+        return {
+            "ok": True,
+            "state": f.state.value,
+            "reason": f.state_reason,
+            "not_ready": self.supervisor.not_ready_reason or None,
+            "failsafe": f.last_failsafe,
+            "position_m": list(s.pos_m) if s else None,
+            "euler_deg": [math.degrees(a) for a in s.euler_rad] if s else None,
+            "trajectory": {"source": self.uploaded_source, "duration_s": self.uploaded.duration_s}
+            if self.uploaded
+            else None,
+            "battery": self.battery or None,
+            "link": self.link.health(),
+            "loop": {
+                "rate_hz": 1 / self.period_s,
+                "ticks": loop.ticks,
+                "overruns": loop.overruns,
+                "last_lateness_ms": loop.last_lateness_s * 1e3,
+                "max_lateness_ms": loop.max_lateness_s * 1e3,
+                "paused_s": self.paused.total_s,  # left out of telemetry ages (PausedTime)
+                "last_compute_ms": loop.last_compute_s * 1e3,
+                "gc_max_ms": loop.gc_max_s * 1e3,
+            },
+            "pwm_us": list(self.last_pwm_sent),
+            "log": str(self.log.path) if self.log.path else None,
+            "dry_run": self.dry_run,
+            "audit": self.audit.result,
+        }
+
+    # ---- lifecycle -------------------------------------------------------------------
+
+    def request_stop(self, signame: str) -> None:
+        """SIGTERM/SIGINT: land (or the configured action) if flying, then exit."""
+        if self.stop_requested:
+            return
+        self.stop_requested = True
+        self.event("stop", signal=signame)
+        self.notifier.stopping()
+        f, now = self.flight, time.monotonic()
+        if f.state in FLYING_STATES or f.state == State.FAILSAFE:
+            action = self.config.daemon.failsafe.on_stop_request
+            f.failsafe(now, action, f"stop requested ({signame})")
+        elif f.state == State.ARMED:
+            f.failsafe(now, "cut", f"stop requested ({signame})")
+
+    async def _stopper(self) -> None:
+        """Exit once a stop was asked and the motors are safe (disarmed) or time ran out."""
+        fs = self.config.daemon.failsafe
+        while True:
+            await asyncio.sleep(0.05)
+            if not self.stop_requested:
+                continue
+            started = time.monotonic()
+            while (
+                self.flight.state in ARMED_STATES
+                and time.monotonic() - started < fs.land_timeout_s + 5.0
+            ):
+                await asyncio.sleep(0.05)
+            # a few more ticks of minimum PWM, so the last thing the autopilot heard is a stop
+            await asyncio.sleep(5 * self.period_s)
+            self.exit_event.set()
+            return
+
+    async def run(self) -> None:
+        await self.server.start()
+        try:
+            await self.link.start()
+        except OSError as exc:
+            await self.server.close()
+            raise LinkSetupError(
+                f"cannot open the MAVLink link {self.link.endpoint}: {exc.strerror or exc}"
+            ) from exc
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self.request_stop, sig.name)
+        self.event(
+            "started",
+            version=quadctl.__version__,
+            link=str(self.link.endpoint),
+            socket=str(self.server.path),
+            profile=self.profile.name,
+            dry_run=self.dry_run,
+        )
+        f = self.flight
+        self.notifier.ready(f"{f.state.value}: {f.state_reason}")
+        # The cyclic garbage collector would otherwise run whenever allocations cross its
+        # threshold — inside a tick, for 1–10 ms (measured). Everything allocated so far lives
+        # as long as the daemon (freeze it out of every scan), and the loop collects itself
+        # where it has slack (``FixedRateLoop._collect_garbage``). Per-tick values have no
+        # cycles and are freed by reference counting as before.
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        control = asyncio.create_task(self.loop.run(self.exit_event), name="control loop")
+        stopper = asyncio.create_task(self._stopper(), name="stopper")
+        try:
+            await self.exit_event.wait()
+        finally:
+            control.cancel()
+            stopper.cancel()
+            for t in (control, stopper, *self._tasks):
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await t
+            # the last word to the motors is the minimum
+            for _ in range(3):
+                self.output.send(f.pwm_min, f.state)
+            self.close_log()
+            for t in self._tasks:  # the log's writer finishing its file
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await t
+            await self.link.close()
+            await self.server.close()
+            self.event("exited")

@@ -1,0 +1,330 @@
+"""The flight: its states, the phases and the references they fly, touchdown, blind descent.
+
+Pure: it steps with the times it is given (``time.monotonic`` seconds, from the daemon
+or from a virtual clock in the tests) and owns no socket and no clock. It is told what
+was observed; it answers what the motors should get, and asks, through ``on_disarm``,
+for the autopilot to be disarmed.
+
+States (every transition is an event with its reason)::
+
+    DISCONNECTED → CONNECTED (heartbeat) → READY (fresh telemetry, checks pass)
+    → ARMED (idle) → TAKEOFF → HOLD ⇄ TRACKING → LANDING → DISARMED → READY …
+    plus FAILSAFE (hold, land or cut, with its reason) from any armed state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict
+from enum import StrEnum
+from typing import Any
+
+from quadctl.core.allocation import Mixer
+from quadctl.core.control.controller import Controller
+from quadctl.core.params import Config
+from quadctl.core.trajectory import (
+    Hover,
+    Segment,
+    Trajectory,
+    TrajectorySequence,
+    brake,
+    takeoff,
+)
+from quadctl.core.types import ControlOutput, Reference, SampleTimes, VehicleState
+
+BLIND_DESCENT_FRACTION = 0.9  # thrust/weight while descending without telemetry
+BLIND_LIMIT_S = 5.0  # blind flight longer than this cuts the motors
+TOUCHDOWN_HEIGHT_M = 0.05
+TOUCHDOWN_SPEED_M_S = 0.15
+TOUCHDOWN_HOLD_S = 0.3
+LAND_BELOW_GROUND_M = 0.2  # the landing reference ends this far below the ground: a firm touchdown
+
+
+class State(StrEnum):
+    DISCONNECTED = "disconnected"
+    CONNECTED = "connected"
+    READY = "ready"
+    ARMED = "armed"
+    TAKEOFF = "takeoff"
+    TRACKING = "tracking"
+    HOLD = "hold"
+    LANDING = "landing"
+    FAILSAFE = "failsafe"
+    DISARMED = "disarmed"
+
+
+STATE_INDEX = {s: i for i, s in enumerate(State)}
+ARMED_STATES = {
+    State.ARMED,
+    State.TAKEOFF,
+    State.TRACKING,
+    State.HOLD,
+    State.LANDING,
+    State.FAILSAFE,
+}
+FLYING_STATES = {State.TAKEOFF, State.TRACKING, State.HOLD, State.LANDING}
+ACTION_RANK = {"hold": 1, "land": 2, "cut": 3}
+
+Emit = Callable[..., Any]  # emit(kind, **fields): one event for the log and the journal
+Motors = tuple[float, ...]
+
+
+class Flight:
+    """What the vehicle is doing and what it should do next.
+
+    ``emit`` records events; ``on_disarm(force)`` asks for the autopilot's disarm (the
+    daemon sends the command); ``on_transition(old, new)`` lets the daemon react to
+    connection changes (audit a new autopilot). ``t0_s`` is the flight clock's zero,
+    for the times in ``last_failsafe``.
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        controller: Controller,
+        mixer: Mixer,
+        *,
+        t0_s: float,
+        emit: Emit,
+        on_disarm: Callable[[bool], None],
+        on_transition: Callable[[State, State], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.controller = controller
+        self.mixer = mixer
+        self.t0_s = t0_s
+        self.emit = emit
+        self.on_disarm = on_disarm
+        self.on_transition = on_transition
+        v = config.vehicle
+        self.period_s = 1.0 / config.loop.rate_hz
+        self.pwm_min: Motors = (v.pwm_min_us,) * 4
+        self.pwm_idle: Motors = (config.daemon.flight.idle_pwm_us,) * 4
+        self.state = State.DISCONNECTED
+        self.state_reason = "starting"
+        self.failsafe_action: str | None = None
+        self.failsafe_reason: str | None = None
+        self.last_failsafe: dict[str, Any] | None = None
+        self.last_state: VehicleState | None = None  # the last fresh one
+        self.active: Trajectory | None = None
+        self.active_t0 = 0.0
+        self.hold_point = (0.0, 0.0, 0.0)
+        self.hold_yaw = 0.0
+        self.ground_z = 0.0
+        self.touchdown_since: float | None = None
+        self.landed = False
+        self.blind_since: float | None = None
+        self.kill_requested = False
+        self.armed_confirmed = False
+        self.armed_mode: int | None = None
+        self.disarm_pending = False
+        self.landing_after_autopilot_disarm = False  # its failsafe disarmed it in the air
+        self.arming = False  # an arm request owns the state until the autopilot answers
+
+    # ---- states ----------------------------------------------------------------------
+
+    def transition(self, new: State, reason: str) -> None:
+        if new == self.state:
+            return
+        old = self.state
+        self.state = new
+        self.state_reason = reason
+        self.emit("transition", **{"from": old.value, "to": new.value, "reason": reason})
+        if self.on_transition is not None:
+            self.on_transition(old, new)
+
+    def failsafe(self, now: float, action: str, reason: str) -> None:
+        """Act on a failsafe: the stronger action wins (hold < land < cut), once each."""
+        if self.state == State.ARMED or self.landed:
+            action = "cut"  # on the ground the only safe reaction is to stop
+        current = (
+            ACTION_RANK.get(self.failsafe_action or "", 0) if self.state == State.FAILSAFE else 0
+        )
+        if ACTION_RANK[action] <= current:
+            return
+        self.failsafe_action = action
+        self.failsafe_reason = reason
+        self.last_failsafe = {"reason": reason, "action": action, "t_s": round(now - self.t0_s, 3)}
+        self.emit("failsafe", reason=reason, action=action)
+        self.transition(State.FAILSAFE, f"{reason}: {action}")
+        if action == "hold":
+            self.begin_hold(now)
+        elif action == "land":
+            self.begin_landing(now)
+        else:
+            self.request_disarm(force=True)
+
+    def request_disarm(self, force: bool) -> None:
+        self.disarm_pending = True
+        self.on_disarm(force)
+
+    def confirm_armed(self, mode: int) -> None:
+        """The autopilot's heartbeat shows armed, in ``mode``: idle on the ground."""
+        self.armed_mode = mode
+        self.armed_confirmed = True
+        self.transition(State.ARMED, "armed by request")
+
+    def disarmed(self, reason: str) -> None:
+        self.transition(State.DISARMED, reason)
+        self.reset()
+
+    def reset(self) -> None:
+        self.armed_confirmed = False
+        self.landing_after_autopilot_disarm = False
+        self.armed_mode = None
+        self.disarm_pending = False
+        self.landed = False
+        self.kill_requested = False
+        self.failsafe_action = None
+        self.failsafe_reason = None
+        self.active = None
+        self.blind_since = None
+        self.touchdown_since = None
+
+    def landing(self) -> bool:
+        return self.state == State.LANDING or self.failsafe_action == "land"
+
+    def landing_overdue(self, now: float) -> bool:
+        return (
+            self.state in (State.LANDING, State.FAILSAFE)
+            and bool(self.active_t0)
+            and self.landing()
+            and now - self.active_t0 > self.config.daemon.failsafe.land_timeout_s
+        )
+
+    # ---- phases ----------------------------------------------------------------------
+
+    def here(self) -> tuple[tuple[float, float, float], float]:
+        s = self.last_state
+        if s is None:
+            return (0.0, 0.0, 0.0), 0.0
+        return s.pos_m, s.euler_rad[2]
+
+    def begin_takeoff(self, now: float, state: VehicleState, alt_m: float) -> float:
+        """Climb ``alt_m`` from where ``state`` rests; returns the climb's duration (s)."""
+        self.ground_z = state.pos_m[2]
+        duration = max(1.0, 1.875 * alt_m / self.config.daemon.flight.climb_speed_m_s)
+        self.active = takeoff(state.pos_m, alt_m, duration, state.euler_rad[2])
+        self.active_t0 = now
+        # The vehicle rests on the ground: the observer starts as if the motors carried the weight
+        # (ground reaction and thrust together do), so d̂ starts at zero.
+        weight_n = self.config.vehicle.weight_n
+        self.controller.reset(state, thrust_n=weight_n)
+        # Exactly what the controller was reset with, so replay can re-run it bit for bit.
+        self.emit("controller_reset", state=asdict(state), thrust_n=weight_n)
+        self.transition(State.TAKEOFF, f"take-off to {alt_m:g} m")
+        return duration
+
+    def begin_tracking(self, now: float, plan: Trajectory, reason: str) -> None:
+        self.active = plan
+        self.active_t0 = now
+        self.transition(State.TRACKING, reason)
+
+    def begin_hold(self, now: float) -> None:
+        self.hold_point, self.hold_yaw = self.here()
+        self.active = Hover(self.hold_point, self.hold_yaw)
+        self.active_t0 = now
+
+    def begin_landing(self, now: float) -> None:
+        pos, yaw = self.here()
+        bottom = self.ground_z - LAND_BELOW_GROUND_M
+        drop = max(pos[2] - bottom, 0.01)
+        # Minimum-jerk peak speed is 1.875 × the mean: choose the duration for the descent speed.
+        duration = 1.875 * drop / self.config.daemon.flight.descent_speed_m_s
+        self.active = TrajectorySequence(
+            [
+                Segment(pos, (pos[0], pos[1], bottom), duration, yaw, yaw),
+                Hover((pos[0], pos[1], bottom), yaw),
+            ]
+        )
+        self.active_t0 = now
+        self.touchdown_since = None
+
+    # ---- each tick -------------------------------------------------------------------
+
+    def observe(self, state: VehicleState | None, fresh: bool) -> None:
+        if fresh:
+            self.last_state = state
+
+    def command(
+        self,
+        now: float,
+        state: VehicleState | None,
+        fresh: bool,
+        dt_s: float,
+        times: SampleTimes | None,
+    ) -> tuple[Motors, ControlOutput | None, Reference | None]:
+        """What the motors should get, the controller's output and the reference it used."""
+        s = self.state
+        controlled = s in FLYING_STATES or (
+            s == State.FAILSAFE and self.failsafe_action in ("hold", "land")
+        )
+        if s == State.ARMED:
+            return self.pwm_idle, None, None
+        if not controlled or self.landed or self.kill_requested:
+            return self.pwm_min, None, None
+        if not fresh or state is None:
+            return self._blind(now), None, None
+        self.blind_since = None
+        assert self.active is not None
+        t = now - self.active_t0
+        if self.landing() and self._touchdown(now, state):
+            # On the ground: spool down to idle at once. Flying on, the controller would
+            # fight the ground's reaction (the observers take it for a disturbance) and
+            # thrash the motors until touchdown is confirmed.
+            return self.pwm_idle, None, None
+        ref = self.active.sample(t)
+        out = self.controller.step(state, ref, dt_s, times)
+        self._progress(now, t)
+        return out.pwm_us, out, ref
+
+    def _blind(self, now: float) -> Motors:
+        """No usable telemetry: level thrust, no torque. Hold hovers, land sinks, then cut."""
+        if self.blind_since is None:
+            self.blind_since = now
+        if now - self.blind_since > BLIND_LIMIT_S or self.failsafe_action == "cut":
+            if self.failsafe_action != "cut":
+                self.failsafe(now, "cut", f"no usable telemetry for {BLIND_LIMIT_S:g} s")
+            return self.pwm_min
+        fraction = BLIND_DESCENT_FRACTION if self.failsafe_action == "land" else 1.0
+        f = fraction * self.config.vehicle.weight_n / 4
+        return (self.mixer.pwm.thrust_to_pwm_us(f),) * 4
+
+    def _progress(self, now: float, t: float) -> None:
+        """Finish take-off and trajectory when their time has come."""
+        assert self.active is not None
+        if self.state == State.TAKEOFF and t >= self.active.duration_s:
+            self.transition(State.HOLD, "take-off complete")
+            top = self.active.sample(self.active.duration_s)  # where the climb ended, at rest
+            self.hold_point, self.hold_yaw = top.pos_m, top.yaw_rad
+            self.active = Hover(top.pos_m, top.yaw_rad)
+            self.active_t0 = now
+        elif self.state == State.TRACKING and t >= self.active.duration_s:
+            self.transition(State.HOLD, "trajectory complete")
+            # Come to rest from the trajectory's last state, then hold where that ends.
+            stop = brake(self.active.sample(t))
+            end = stop.sample(stop.duration_s)
+            self.active = TrajectorySequence([stop, Hover(end.pos_m, end.yaw_rad)])
+            self.active_t0 = now
+
+    def _touchdown(self, now: float, state: VehicleState) -> bool:
+        """True from the first tick near the ground and slow; landed (and disarm) after a hold."""
+        near = state.pos_m[2] - self.ground_z < TOUCHDOWN_HEIGHT_M
+        slow = abs(state.vel_m_s[2]) < TOUCHDOWN_SPEED_M_S
+        if not (near and slow):
+            self.touchdown_since = None
+            return False
+        if self.touchdown_since is None:
+            self.touchdown_since = now
+        elif now - self.touchdown_since > TOUCHDOWN_HOLD_S and not self.landed:
+            self.landed = True
+            self.emit("landed", z_m=round(state.pos_m[2], 3))
+            self.request_disarm(force=False)
+        return True
+
+
+def tilt_rad(state: VehicleState) -> float:
+    """The angle between the body's thrust axis and the vertical."""
+    roll, pitch = state.euler_rad[0], state.euler_rad[1]
+    return math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))

@@ -1,0 +1,169 @@
+"""The flight log's lifecycle: one MCAP per flight, opened at the arm, closed at the disarm.
+
+The writing happens in another process (``quadctl.recorder``); nothing here waits for
+I/O in a tick. Closing hands the writer's last chunk and summary to a thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Coroutine, Iterable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import quadctl
+from quadctl.core.params import Config
+from quadctl.core.types import ControlOutput, Reference, VehicleState
+from quadctl.daemon.flight import STATE_INDEX, Motors, State
+from quadctl.mavlink.link import Stamped
+from quadctl.recorder import KIND_LINK, LogWriter
+
+NAN3 = (math.nan,) * 3
+
+
+class FlightLog:
+    def __init__(
+        self,
+        log_dir: Path,
+        config: Config,
+        profile_name: str,
+        dry_run: bool,
+        spawn: Callable[[Coroutine[Any, Any, None]], None],
+        emit: Callable[..., Any],
+    ) -> None:
+        self.log_dir = log_dir
+        self.config = config
+        self.profile_name = profile_name
+        self.dry_run = dry_run
+        self._spawn = spawn
+        self._emit = emit
+        self.writer: LogWriter | None = None
+        self.path: Path | None = None
+
+    @property
+    def open(self) -> bool:
+        return self.writer is not None
+
+    def start(self, history: Iterable[dict[str, Any]]) -> str | None:
+        """Start this flight's MCAP, with the events so far; returns why it cannot."""
+        try:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            path = self._new_path()  # creating it is the check that we may write there
+        except OSError as exc:
+            return f"log directory {self.log_dir} is not writable: {exc.strerror or exc}"
+        self.writer = writer = LogWriter(path)
+        self.path = path
+        c = self.config
+        writer.metadata(
+            "quadctl",
+            {
+                "version": quadctl.__version__,
+                "config_source": c.source,
+                "rate_hz": str(c.loop.rate_hz),
+                "profile": self.profile_name,
+                "dry_run": str(self.dry_run),
+            },
+        )
+        writer.metadata("vehicle", {k: json.dumps(v) for k, v in asdict(c.vehicle).items()})
+        writer.metadata("gains", {k: json.dumps(v) for k, v in asdict(c.gains).items()})
+        with contextlib.suppress(OSError):
+            writer.attachment("config.yaml", "application/yaml", Path(c.source).read_text())
+        for record in history:  # what happened before the flight: connection, readiness
+            writer.event(record)
+        return None
+
+    def _new_path(self) -> Path:
+        """A file name of our own, created here: two arms in one second (a refused one and
+        its retry) must not share a file, nor may a writer still finishing the last one."""
+        base = f"flight-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
+        for n in range(1, 1000):
+            path = self.log_dir / (f"{base}.mcap" if n == 1 else f"{base}-{n}.mcap")
+            try:
+                path.touch(exist_ok=False)
+            except FileExistsError:
+                continue
+            return path
+        raise OSError(f"{self.log_dir}: no free file name for {base}")
+
+    def event(self, record: dict[str, Any]) -> None:
+        if self.writer is not None:
+            self.writer.event(record)
+
+    def link_health(self, health: dict[str, Any]) -> list[str]:
+        """Log the link's counters; returns what the writer has to say (its status lines)."""
+        if self.writer is None:
+            return []
+        self.writer.json(KIND_LINK, health)
+        return list(self.writer.read_status())
+
+    def close(self, t_s: float) -> None:
+        if self.writer is None:
+            return
+        writer, self.writer = self.writer, None
+        writer.event({"kind": "log", "t_s": round(t_s, 4), "message": "log closed",
+                      "frames": writer.stats.frames, "dropped": writer.stats.dropped})  # fmt: skip
+
+        async def finish() -> None:
+            # The writer compresses the last chunk and writes the file's summary: ~0.1 s, more
+            # for a writer just started (CI: a refused arm stalled the loop 113 ms). A thread
+            # waits for it, not the control loop.
+            await asyncio.to_thread(writer.close)
+            self._emit(
+                "log",
+                message=f"closed {writer.path}",
+                frames=writer.stats.frames,
+                dropped=writer.stats.dropped,
+            )
+
+        self._spawn(finish())
+
+    def tick(
+        self,
+        t_s: float,
+        timing: tuple[float, float, float, float, float],
+        att: Stamped | None,
+        pos: Stamped | None,
+        now: float,
+        t0: float,
+        flight_state: State,
+        state: VehicleState | None,
+        ref: Reference | None,
+        out: ControlOutput | None,
+        pwm_cmd: Motors,
+        pwm_sent: Motors,
+    ) -> None:
+        """One tick's record (``recorder.TICK_LAYOUT``); ``timing`` = (tick, lateness s,
+        compute s, overruns, dt s)."""
+        if self.writer is None:
+            return
+        tick, lateness_s, compute_s, overruns, dt_s = timing
+        s = state or VehicleState(NAN3, NAN3, NAN3, NAN3)
+        o = out
+        values: list[float] = [
+            t_s, tick, lateness_s, compute_s, overruns,
+            now - att.received_s if att else math.nan, now - pos.received_s if pos else math.nan,
+            float(STATE_INDEX[flight_state]), dt_s,
+            *s.pos_m, *s.vel_m_s, *s.euler_rad, *s.euler_rate_rad_s,
+            pos.measured_s - t0 if pos else math.nan,
+            att.measured_s - t0 if att else math.nan,
+            *(ref.pos_m if ref else NAN3), *(ref.vel_m_s if ref else NAN3),
+            *(ref.acc_m_s2 if ref else NAN3),
+            ref.yaw_rad if ref else math.nan, ref.yaw_rate_rad_s if ref else math.nan,
+            ref.yaw_acc_rad_s2 if ref else math.nan,
+            *(o.att_ref_rad if o else NAN3), *(o.att_rate_ref_rad_s if o else NAN3),
+            *(o.pos_err_m if o else NAN3), *(o.vel_err_m_s if o else NAN3),
+            *(o.att_err_rad if o else NAN3), *(o.sliding_rad_s if o else NAN3),
+            *(o.dist_pos_m_s2 if o else NAN3), *(o.dist_att_rad_s2 if o else NAN3),
+            o.thrust_cmd_n if o else math.nan, *(o.torque_cmd_n_m if o else NAN3),
+            o.thrust_n if o else math.nan, *(o.torque_n_m if o else NAN3),
+            *(o.motor_thrust_n if o else (math.nan,) * 4), *pwm_cmd, *pwm_sent,
+            1.0 if o else 0.0, 1.0 if o and o.saturation.any else 0.0,
+            float(o.saturation.motors_at_limit) if o else 0.0, 1.0 if o and o.tilt_clamped else 0.0,
+        ]  # fmt: skip
+        self.writer.tick(values, time.time_ns())

@@ -1,0 +1,193 @@
+"""The fixed-rate clock: deadlines, pauses, garbage collection in the slack, the watchdog,
+and the loop's own health.
+
+The loop is scheduled by absolute deadlines: it sleeps on the event loop until shortly
+before the deadline (so telemetry, the heartbeat and the control socket are served
+meanwhile), then waits the last stretch with ``time.sleep``, which is precise to ~0.1 ms
+where the event loop's timer is rounded up to whole milliseconds. A tick that overruns
+into the next period skips the periods it missed: never a burst of ticks to catch up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import gc
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+
+FINE_WAIT_S = 0.0015  # the last stretch before a deadline is waited with time.sleep
+GC_SLACK_S = 0.002  # collect garbage only when the next tick is at least this far off
+# The controller integrates over the real interval between ticks, but never more than
+# this: after a pause the vehicle's state is measured afresh, not extrapolated.
+MAX_TICK_INTERVAL_S = 0.02
+# The loop's health is judged over this much of its recent past: long enough that one
+# VM stall (60 ms was seen in the demo) does not land the vehicle, short enough that a
+# loop starved to 60 % of its rate (the demo that flipped, 2.4 s into the circle) acts
+# within a second.
+HEALTH_WINDOW_S = 1.0
+
+
+class PausedTime:
+    """Time the control loop did not run, so that telemetry ages can leave it out.
+
+    Ticks start a period apart. A longer gap between two tick starts, whether the tick
+    started late or the one before it never finished in time, means the daemon, or the
+    whole machine (with a simulated autopilot on it), was stopped: we were not listening.
+    What we did not hear then is no evidence against the link, so a sample's age counts
+    only the time since it came that we were running. A sample that came before the
+    pause could have begun (the moment the tick was due) is credited with it; one that
+    came later came after it. A link that is really gone is still found within the timeout
+    of listening after the pause, and the stream-rate check (over a second of wall time)
+    leaves nothing out.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.total_s = 0.0
+        self._last_start_s: float | None = None
+        self._before_tick_s = 0.0
+        self._credit_before_s = -math.inf
+        self._seen: dict[str, tuple[float, float]] = {}  # key → (received_s, total_s then)
+
+    def tick(self, start_s: float) -> float:
+        """Account for the tick starting now; returns the pause before it (s)."""
+        last, self._last_start_s = self._last_start_s, start_s
+        paused_s = 0.0 if last is None else max(0.0, start_s - last - self.period_s)
+        self._before_tick_s = self.total_s
+        self.total_s += paused_s
+        self._credit_before_s = start_s - paused_s
+        return paused_s
+
+    def age_s(self, key: str, received_s: float, now: float) -> float:
+        seen = self._seen.get(key)
+        if seen is None or seen[0] != received_s:
+            before = received_s < self._credit_before_s
+            seen = self._seen[key] = (received_s, self._before_tick_s if before else self.total_s)
+        return now - received_s - (self.total_s - seen[1])
+
+
+class LoopHealth:
+    """Whether the loop keeps its rate: its achieved rate and how late its ticks start,
+    over the last ``HEALTH_WINDOW_S``.
+
+    Starved is either of: fewer ticks than ``min_rate_fraction`` of the rate (the ticks
+    the loop skipped after overruns, and the time it was stopped), or most ticks starting
+    more than half a period late (every telemetry sample then waits that much longer).
+    A window must be full before it is judged: the first second after ``restart`` says
+    nothing. ``min_rate_fraction`` 0 turns the check off.
+    """
+
+    def __init__(self, period_s: float, min_rate_fraction: float) -> None:
+        self.period_s = period_s
+        self.min_rate_fraction = min_rate_fraction
+        self._ticks: deque[tuple[float, bool]] = deque()  # (start s, late)
+        self._late = 0
+        self._since_s: float | None = None
+
+    def restart(self) -> None:
+        self._ticks.clear()
+        self._late = 0
+        self._since_s = None
+
+    def tick(self, start_s: float, lateness_s: float) -> str | None:
+        """Count the tick starting now; returns why the loop is starved, or None."""
+        late = lateness_s > 0.5 * self.period_s
+        self._ticks.append((start_s, late))
+        self._late += late
+        while self._ticks[0][0] <= start_s - HEALTH_WINDOW_S:
+            self._late -= self._ticks.popleft()[1]
+        if self._since_s is None:
+            self._since_s = start_s
+        if self.min_rate_fraction <= 0 or start_s - self._since_s < HEALTH_WINDOW_S:
+            return None
+        n = len(self._ticks)
+        rate_hz = n / HEALTH_WINDOW_S
+        wanted_hz = 1.0 / self.period_s
+        if rate_hz < self.min_rate_fraction * wanted_hz:
+            return (
+                f"control loop starved: {rate_hz:.0f} Hz of {wanted_hz:g} over the last "
+                f"{HEALTH_WINDOW_S:g} s (below {self.min_rate_fraction:.0%})"
+            )
+        if self._late > n / 2:
+            return (
+                f"control loop starved: {self._late} of {n} ticks over the last "
+                f"{HEALTH_WINDOW_S:g} s started over {0.5 * self.period_s * 1e3:.0f} ms late"
+            )
+        return None
+
+
+class FixedRateLoop:
+    """Calls ``tick(start_s, lateness_s)`` every period, then ``after(end_s)``.
+
+    Counts what a status report and the log want: ticks, overruns, lateness, the time
+    a tick took, the longest garbage collection. The watchdog is pinged from here, so
+    a loop that stalls stops the pings (systemd then restarts the service).
+    """
+
+    def __init__(
+        self,
+        period_s: float,
+        tick: Callable[[float, float], None],
+        after: Callable[[float], None],
+        watchdog: Callable[[], None] | None = None,
+        watchdog_s: float = 0.0,
+    ) -> None:
+        self.period_s = period_s
+        self._tick = tick
+        self._after = after
+        self._watchdog = watchdog
+        self._watchdog_s = watchdog_s
+        self.ticks = 0
+        self.overruns = 0
+        self.last_lateness_s = 0.0
+        self.max_lateness_s = 0.0
+        self.last_compute_s = 0.0
+        self.gc_max_s = 0.0
+        self._last_gc = self._last_full_gc = time.monotonic()
+        self._last_watchdog = 0.0
+
+    async def run(self, stop: asyncio.Event) -> None:
+        period = self.period_s
+        deadline = time.monotonic() + period
+        while not stop.is_set():
+            remaining = deadline - time.monotonic()
+            if remaining > FINE_WAIT_S:
+                await asyncio.sleep(remaining - FINE_WAIT_S)
+            remaining = deadline - time.monotonic()
+            if remaining > 0:
+                time.sleep(remaining)
+            start = time.monotonic()
+            lateness = start - deadline
+            self.ticks += 1
+            self.last_lateness_s = lateness
+            self.max_lateness_s = max(self.max_lateness_s, lateness)
+            self._tick(start, lateness)
+            end = time.monotonic()
+            self.last_compute_s = end - start
+            deadline += period
+            if end > deadline:  # overran into the next period: skip, never burst
+                self.overruns += 1
+                deadline += math.ceil((end - deadline) / period) * period
+            self._collect_garbage(end, deadline)
+            if self._watchdog is not None and end - self._last_watchdog > self._watchdog_s / 2:
+                self._watchdog()
+                self._last_watchdog = end
+            self._after(end)
+
+    def _collect_garbage(self, now: float, next_deadline: float) -> None:
+        """Young generations every second, all of them every minute, only with ≥ 2 ms of slack."""
+        if next_deadline - now < GC_SLACK_S:
+            return
+        if now - self._last_full_gc > 60.0:
+            generation = 2
+            self._last_full_gc = now
+        elif now - self._last_gc > 1.0:
+            generation = 1
+        else:
+            return
+        self._last_gc = now
+        t0 = time.monotonic()
+        gc.collect(generation)
+        self.gc_max_s = max(self.gc_max_s, time.monotonic() - t0)

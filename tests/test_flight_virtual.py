@@ -1,0 +1,275 @@
+"""The flight and every failsafe rule, in virtual time (tests/virtual.py): the daemon's own
+parts against the in-process plant, its telemetry timed as a MAVLink link delivers it."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from quadctl.config import load_config
+from quadctl.core.params import Config
+from quadctl.core.trajectory import Circle
+from quadctl.daemon.flight import BLIND_LIMIT_S, State
+from quadctl.daemon.loop import HEALTH_WINDOW_S, LoopHealth
+from tests.conftest import DEFAULT_CONFIG
+from tests.virtual import T0_S, VirtualFlight
+
+PERIOD_S = 0.004
+
+
+def config_with(**failsafe: Any) -> Config:
+    c = load_config(DEFAULT_CONFIG)
+    return replace(c, daemon=replace(c.daemon, failsafe=replace(c.daemon.failsafe, **failsafe)))
+
+
+def circle(duration_s: float) -> Circle:
+    return Circle((0.0, 0.0, 1.0), 0.5, 40.0, duration_s=duration_s)
+
+
+def stalls(
+    from_s: float, to_s: float, every_s: float, stalled_s: float
+) -> list[tuple[float, float]]:
+    """The daemon stopped for ``stalled_s`` of every ``every_s`` (a starved process)."""
+    n = int((to_s - from_s) / every_s)
+    return [(from_s + k * every_s, from_s + k * every_s + stalled_s) for k in range(n)]
+
+
+def test_a_whole_flight_goes_through_every_phase_tracks_the_circle_and_lands() -> None:
+    v = VirtualFlight(gust=True)
+    v.fly_to_hold()
+    v.track(circle(12.0))
+    start_s = v.now - T0_S
+    v.run_until(lambda: v.flight.state == State.HOLD, 20.0)
+    v.land()
+    v.run_until(v.on_ground_disarmed, 10.0)
+    assert v.transitions()[2:] == [
+        ("ready", "armed"),
+        ("armed", "takeoff"),
+        ("takeoff", "hold"),
+        ("hold", "tracking"),
+        ("tracking", "hold"),
+        ("hold", "landing"),
+        ("landing", "disarmed"),
+    ]
+    assert v.failsafes() == []
+    # Tracking error after the 2 s transfer and 4 s of settling, against the circle itself:
+    # the paper's controller holds it to a few cm under the gust (5 cm, the e2e test's bound).
+    ref = circle(12.0)
+    errors = [
+        math.dist(t.pos_m, ref.sample(t.t_s - start_s - 2.0).pos_m)
+        for t in v.ticks
+        if start_s + 6.0 <= t.t_s <= start_s + 14.0
+    ]
+    assert float(np.sqrt(np.mean(np.square(errors)))) < 0.05
+    # Every tick after the landing was confirmed sent the motor minimum.
+    landed = next(e["t_s"] for e in v.events if e["kind"] == "landed")
+    assert all(t.pwm_us == v.flight.pwm_min for t in v.ticks if t.t_s > landed + PERIOD_S)
+
+
+def test_a_50ms_outage_rides_through() -> None:
+    v = VirtualFlight()
+    v.fly_to_hold()
+    t = v.now - T0_S
+    v.telemetry_off = [(t + 0.5, t + 0.55)]
+    v.run(2.0)
+    assert v.failsafes() == []
+    assert v.flight.state == State.HOLD
+
+
+def test_a_1s_outage_lands_blind_then_under_control_and_disarms() -> None:
+    v = VirtualFlight()
+    v.fly_to_hold()
+    t = v.now - T0_S
+    v.telemetry_off = [(t + 0.5, t + 1.5)]
+    v.run_until(v.on_ground_disarmed, 15.0)
+    (reason, action), *rest = v.failsafes()
+    assert reason.startswith("telemetry stale") and action == "land", v.failsafes()
+    assert rest == []
+    # Found within the timeout (0.1 s) plus a tick.
+    found = next(e["t_s"] for e in v.events if e["kind"] == "failsafe")
+    assert t + 0.5 < found <= t + 0.5 + 0.1 + 2 * PERIOD_S
+    blind = [k for k in v.ticks if found <= k.t_s < t + 1.5]
+    assert blind and not any(k.controlled for k in blind)  # fixed thrust while blind
+    assert any(k.controlled for k in v.ticks if k.t_s > t + 1.6)  # then under control
+    assert v.max_tilt_deg(from_s=t) < 10.0
+
+
+@pytest.mark.parametrize("action", ["hold", "cut"])
+def test_a_half_second_outage_does_what_the_config_says(action: str) -> None:
+    v = VirtualFlight(config=config_with(on_telemetry_loss=action))
+    v.fly_to_hold()
+    t = v.now - T0_S
+    v.telemetry_off = [(t + 0.5, t + 1.0)]
+    v.run(3.0)
+    assert [a for _, a in v.failsafes()] == [action]
+    found = next(e["t_s"] for e in v.events if e["kind"] == "failsafe")
+    after = [k for k in v.ticks if k.t_s >= found]
+    if action == "hold":
+        hover = v.mixer.pwm.thrust_to_pwm_us(v.config.vehicle.weight_n / 4)
+        assert all(k.pwm_us == (hover,) * 4 for k in after if k.t_s < t + 1.0)
+        assert v.flight.state == State.FAILSAFE and v.flight.failsafe_action == "hold"
+        assert abs(v.plant.measure().pos_m[2] - 1.0) < 0.1  # held, under control again
+    else:
+        assert all(k.pwm_us == v.flight.pwm_min for k in after)
+        assert not v.autopilot_armed and ("failsafe", "disarmed") in v.transitions()
+
+
+def test_blind_for_longer_than_the_limit_cuts() -> None:
+    v = VirtualFlight(config=config_with(on_telemetry_loss="hold"))
+    v.fly_to_hold()
+    t = v.now - T0_S
+    v.telemetry_off = [(t + 0.5, t + 20.0)]
+    v.run_until(lambda: v.flight.failsafe_action == "cut", 10.0)
+    assert v.failsafes()[-1] == (f"no usable telemetry for {BLIND_LIMIT_S:g} s", "cut")
+    cut = v.events[-1]["t_s"] if v.events[-1]["kind"] == "failsafe" else None
+    assert cut is None or cut == pytest.approx(t + 0.6 + BLIND_LIMIT_S, abs=0.02)
+
+
+def test_a_position_jump_out_of_the_fence_lands() -> None:
+    v = VirtualFlight()
+    v.fly_to_hold()
+    v.pos_offset_m = (4.0, 0.0, 0.0)  # the EKF's x jumps 4 m (fence at ±3 m)
+    v.run(0.1)
+    assert v.failsafes() == [("geofence: x = 4.00 m outside [-3, 3]", "land")]
+
+
+def test_heartbeat_loss_lands() -> None:
+    v = VirtualFlight()
+    v.fly_to_hold()
+    t = v.now - T0_S
+    v.heartbeat_off = [(t, t + 60.0)]
+    timeout = v.config.daemon.failsafe.heartbeat_timeout_s
+    v.run(timeout + 0.1)
+    assert v.failsafes() == [(f"autopilot heartbeat lost ({timeout:.1f} s)", "land")]
+
+
+def test_a_tilt_beyond_the_limit_cuts() -> None:
+    v = VirtualFlight()
+    v.fly_to_hold()
+    # Knock the vehicle over: 70° of roll.
+    x = list(v.plant._x)
+    half = math.radians(70.0) / 2
+    x[6:10] = [math.cos(half), math.sin(half), 0.0, 0.0]
+    v.plant._x = tuple(x)  # type: ignore[assignment]
+    v.run(0.1)
+    assert v.failsafes()[0][1] == "cut" and v.failsafes()[0][0].startswith("tilt 7")
+
+
+def test_an_unexplained_autopilot_disarm_cuts_and_a_named_failsafe_disarm_lands() -> None:
+    v = VirtualFlight()
+    v.fly_to_hold()
+    v.autopilot_armed = False
+    v.run(0.1)
+    assert [a for _, a in v.failsafes()] == ["cut"]
+    assert ("failsafe", "disarmed") in v.transitions()
+    assert v.ticks[-1].pwm_us == v.flight.pwm_min
+
+    v = VirtualFlight()
+    v.fly_to_hold()
+    v.statustexts.append((v.now, "Radio Failsafe - Disarming"))
+    v.autopilot_armed = False
+    v.run_until(v.on_ground_disarmed, 10.0)
+    assert v.failsafes() == [
+        ("autopilot disarmed itself in flight: Radio Failsafe - Disarming", "land")
+    ]
+    assert ("failsafe", "disarmed") in v.transitions()
+
+
+def test_a_landing_that_never_touches_down_cuts_after_the_timeout() -> None:
+    v = VirtualFlight()
+    v.fly_to_hold()
+    v.flight.ground_z = -10.0  # the flight believes the ground is far below: never "near"
+    v.land()
+    timeout = v.config.daemon.failsafe.land_timeout_s
+    v.run_until(lambda: v.flight.failsafe_action == "cut", timeout + 1.0)
+    assert v.failsafes() == [(f"landing not complete after {timeout:g} s", "cut")]
+
+
+# ---- a loop that is starved ------------------------------------------------------------
+
+
+def test_loop_health_judges_a_full_window_only() -> None:
+    health = LoopHealth(PERIOD_S, 0.7)
+    t = 0.0
+    verdicts = []
+    for _ in range(1000):  # 4 s: every other tick missing (125 Hz) from the start
+        t += 2 * PERIOD_S
+        verdicts.append((t, health.tick(t, 0.0)))
+    first = next(t for t, why in verdicts if why)
+    assert first == pytest.approx(HEALTH_WINDOW_S, abs=3 * PERIOD_S)
+    assert verdicts[-1][1] == (
+        f"control loop starved: 125 Hz of 250 over the last {HEALTH_WINDOW_S:g} s (below 70%)"
+    )
+
+
+def test_loop_health_passes_a_full_rate_and_one_long_stall_a_second() -> None:
+    health = LoopHealth(PERIOD_S, 0.7)
+    t = 0.0
+    for k in range(2500):  # 10 s at 250 Hz, with a 60 ms stall every second
+        t += PERIOD_S + (0.06 if k % 250 == 0 else 0.0)
+        assert health.tick(t, 0.0) is None
+
+
+def test_loop_health_flags_ticks_that_mostly_start_late() -> None:
+    health = LoopHealth(PERIOD_S, 0.7)
+    t, why = 0.0, None
+    for _ in range(300):
+        t += PERIOD_S
+        why = health.tick(t, 0.003)  # every tick 3 ms late: each sample waits that long
+    assert why is not None and "started over 2 ms late" in why
+
+
+def test_a_starved_loop_lands_instead_of_flipping() -> None:
+    """The demo that flipped: 155 Hz achieved, under the gust, on the circle. Here every
+    tick takes 5 ms (125 Hz) from 2 s into the circle until the end."""
+    v = VirtualFlight(gust=True)
+    v.fly_to_hold()
+    v.track(circle(20.0))
+    t = v.now - T0_S
+    v.slow_ticks = [(t + 2.0, t + 60.0, 0.005)]
+    v.run_until(v.on_ground_disarmed, 30.0)
+    (reason, action), *_ = v.failsafes()
+    assert reason.startswith("control loop starved: 1") and action == "land", v.failsafes()
+    # Still starved once on the ground: the only action left there is to stop.
+    landed = next(e["t_s"] for e in v.events if e["kind"] == "landed")
+    later = [e for e in v.events if e["kind"] == "failsafe"][1:]
+    assert all(e["action"] == "cut" and e["t_s"] > landed for e in later), later
+    found = next(e["t_s"] for e in v.events if e["kind"] == "failsafe")
+    assert found <= t + 2.0 + HEALTH_WINDOW_S + 0.1  # within the window, then a tick
+    assert v.max_tilt_deg() < 45.0  # the gust alone tilts it ~37°; the demo reached 76°
+
+
+def test_late_ticks_keep_the_laws_stable() -> None:
+    """With the check off, ticks every 12 ms (83 Hz) on the circle under the gust: the laws
+    integrate over the real interval (bounded by MAX_TICK_INTERVAL_S), and the vehicle
+    keeps to the circle. Integrating one period per tick instead flipped it (tilt 67° →
+    cut, measured with this test before 0.5)."""
+    v = VirtualFlight(config=config_with(loop_min_rate_fraction=0.0), gust=True)
+    v.fly_to_hold()
+    v.track(circle(20.0))
+    t = v.now - T0_S
+    v.slow_ticks = [(t + 2.0, t + 60.0, 0.011)]
+    v.run(20.0)
+    assert v.failsafes() == []
+    assert v.max_tilt_deg() < 45.0
+    ref = circle(20.0)
+    errors = [
+        math.dist(k.pos_m, ref.sample(k.t_s - t - 2.0).pos_m) for k in v.ticks if k.t_s > t + 6.0
+    ]
+    assert max(errors) < 0.15
+
+
+def test_a_60ms_stall_every_second_rides_through() -> None:
+    """A VM that stops the daemon 60 ms a second (the demo's worst, twice) is not starved:
+    the telemetry ages leave the stalls out, and 94 % of the ticks keep the loop healthy."""
+    v = VirtualFlight(gust=True)
+    v.fly_to_hold()
+    t = v.now - T0_S
+    v.stalls = stalls(t, t + 5.0, 1.0, 0.06)
+    v.run(5.0)
+    assert v.failsafes() == []
+    assert v.flight.state == State.HOLD
