@@ -163,10 +163,12 @@ def rig(
     daemon_args: tuple[str, ...] = (),
     faults: Any = None,
     params: Path | None = AUTOPILOT_PARAMS,
+    realtime: bool = True,
 ) -> Iterator[Rig]:
     """Sim and daemon as processes; ``faults`` (tests.faultproxy.Faults) puts a
     fault-injecting proxy on the daemon's link. The sim starts with ArduCopter's defaults
-    and ``params`` loaded over them (the shipped .parm; None: the defaults alone)."""
+    and ``params`` loaded over them (the shipped .parm; None: the defaults alone);
+    ``realtime=False`` runs the daemon at normal priority."""
     port, gcs_port = free_udp_port(), free_udp_port()
     proxy = None
     link_port = port
@@ -190,7 +192,7 @@ def rig(
     daemon = subprocess.Popen(
         [*py, "run", "--config", str(cfg), "--link", f"udpout:127.0.0.1:{link_port}",
          "--socket", str(sock), "--socket-group", "none", "--log-dir", str(log_dir),
-         "--realtime", DAEMON_PRIORITY, *daemon_args],
+         *(("--realtime", DAEMON_PRIORITY) if realtime else ()), *daemon_args],
         stdout=subprocess.DEVNULL, stderr=(tmp / "daemon.log").open("wb"), env=env,
     )  # fmt: skip
     r = Rig(sim, daemon, sock, log_dir, gcs_port, tmp, proxy=proxy, sim_port=port, sim_cmd=sim_cmd)

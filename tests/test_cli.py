@@ -55,3 +55,16 @@ def test_a_reader_that_goes_away_ends_the_cli_quietly() -> None:
     err = proc.stderr.read().decode()
     assert proc.wait(60) == 141, err
     assert "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+def test_realtime_that_may_not_be_had_is_said_and_the_sim_runs_on() -> None:
+    """--realtime asks for SCHED_FIFO; refused (here: a priority no kernel has), the process
+    says why on stderr and runs on at normal priority."""
+    out = subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", "sim", "--listen", "udpin:127.0.0.1:0",
+         "--realtime", "500", "--duration", "0.2"],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "quadctl sim: SCHED_FIFO 500 refused" in out.stderr
+    assert "running at normal priority" in out.stderr

@@ -3,16 +3,41 @@ sees its heartbeat, fetches its parameters, and loads the shipped .parm into it.
 
 from __future__ import annotations
 
+import os
 import re
 import selectors
 import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from tests.conftest import AUTOPILOT_PARAMS
 from tests.simproc import sim_process
+
+UNBUFFERED = {**os.environ, "PYTHONUNBUFFERED": "1"}  # each write reaches the pipe at once
+
+
+def read_until(proc: subprocess.Popen[bytes], done: Callable[[str], bool], timeout_s: float) -> str:
+    """MAVProxy's output so far, read as it comes, until ``done(output)`` or the timeout.
+
+    Read in chunks, not lines: its console prompt ("STABILIZE> ") can end the text
+    without a newline, and a line read then waits for output that does not come (it
+    held a test to its 30 s deadline)."""
+    assert proc.stdout is not None
+    fd = proc.stdout.fileno()
+    sel = selectors.DefaultSelector()
+    sel.register(fd, selectors.EVENT_READ)
+    out = ""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not done(out):
+        if sel.select(timeout=0.5):
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                break
+            out += chunk.decode(errors="replace")
+    return out
 
 
 def test_mavproxy_sees_heartbeat_and_lists_parameters(tmp_path: Path) -> None:
@@ -33,27 +58,14 @@ def test_mavproxy_sees_heartbeat_and_lists_parameters(tmp_path: Path) -> None:
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
-            text=True,
             cwd=tmp_path,
+            env=UNBUFFERED,
         )
-        lines: list[str] = []
         try:
-            assert proc.stdout is not None
-            sel = selectors.DefaultSelector()
-            sel.register(proc.stdout, selectors.EVENT_READ)
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline and not any(
-                "Saved" in ln and "parameters" in ln for ln in lines
-            ):
-                if sel.select(timeout=0.5):
-                    line = proc.stdout.readline()
-                    if not line:
-                        break
-                    lines.append(line.strip())
+            out = read_until(proc, lambda o: re.search(r"Saved \d+ parameters", o) is not None, 30)
         finally:
             proc.kill()
             proc.wait()
-    out = "\n".join(lines)
     assert "Detected vehicle 1:1" in out, out
     received = re.search(r"Received (\d+) parameters", out)
     assert received is not None, out
@@ -81,28 +93,20 @@ def test_mavproxy_param_load_of_the_shipped_file_sets_the_vehicle_up(tmp_path: P
             [mavproxy, f"--master=udpout:127.0.0.1:{port}", "--default-modules=param",
              f"--state-basedir={tmp_path}", "--cmd=param fetch"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, cwd=tmp_path,
+            cwd=tmp_path, env=UNBUFFERED,
         )  # fmt: skip
-        lines: list[str] = []
         try:
-            assert proc.stdin is not None and proc.stdout is not None
-            sel = selectors.DefaultSelector()
-            sel.register(proc.stdout, selectors.EVENT_READ)
-            deadline = time.monotonic() + 30
+            assert proc.stdin is not None
             # `param load` needs the vehicle's list first (else "Unknown parameter").
-            while time.monotonic() < deadline and not any("Loaded" in ln for ln in lines):
-                if sel.select(timeout=0.5):
-                    line = proc.stdout.readline()
-                    if not line:
-                        break
-                    lines.append(line.strip())
-                    if "Received" in line and "parameters" in line:
-                        proc.stdin.write(f"param load {AUTOPILOT_PARAMS}\n")
-                        proc.stdin.flush()
+            out = read_until(
+                proc, lambda o: re.search(r"Received \d+ parameters", o) is not None, 30
+            )
+            proc.stdin.write(f"param load {AUTOPILOT_PARAMS}\n".encode())
+            proc.stdin.flush()
+            out += read_until(proc, lambda o: "Loaded" in o, 30)
         finally:
             proc.kill()
             proc.wait()
-        out = "\n".join(lines)
         assert "changed DISARM_DELAY from 10.000000 to 0.000000" in out, out
         assert "changed SERVO1_FUNCTION from 33.000000 to 59.000000" in out, out
         after = subprocess.run(

@@ -1,5 +1,5 @@
-"""A daemon starved on purpose, for real: SIGSTOP bursts on the running process while it
-holds under the paper's gust. It notices its own rate, says why, and lands; the
+"""A daemon starved on purpose, for real: SIGSTOP bursts on the running process, and a
+CPU quota smaller than the loop needs. It notices its own rate, says why, and lands; the
 simulator's ground truth shows the vehicle never tipped over."""
 
 from __future__ import annotations
@@ -11,8 +11,10 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 from quadctl.recorder import read_log
@@ -62,3 +64,43 @@ def test_a_daemon_stopped_in_bursts_lands_instead_of_flipping(tmp_path: Path) ->
     # The gust alone tilts the vehicle ~37°; the starved demo reached 76°.
     assert max(tilts) < 50.0, max(tilts)
     assert records[-1]["on_ground"] and not records[-1]["armed"]
+
+
+CPU_CGROUP = Path("/sys/fs/cgroup/cpu")  # cgroup v1's cpu controller
+QUOTA_US, PERIOD_US = 2_000, 25_000  # 8 % of one CPU (quotas start at 1 ms); it needs ~14 %
+
+
+@contextlib.contextmanager
+def cpu_quota(name: str) -> Iterator[Path]:
+    group = CPU_CGROUP / name
+    try:
+        group.mkdir()
+    except OSError as exc:
+        pytest.skip(f"no writable cgroup v1 cpu controller here: {exc}")
+    try:
+        (group / "cpu.cfs_period_us").write_text(str(PERIOD_US))
+        (group / "cpu.cfs_quota_us").write_text(str(QUOTA_US))
+    except OSError:
+        group.rmdir()
+        raise
+    try:
+        yield group
+    finally:
+        for pid in (group / "cgroup.procs").read_text().split():  # back to the root group
+            with contextlib.suppress(OSError):
+                (CPU_CGROUP / "cgroup.procs").write_text(pid)
+        group.rmdir()
+
+
+def test_a_daemon_held_to_a_cpu_quota_lands(tmp_path: Path) -> None:
+    """A machine too slow for the loop, for real: the daemon (at normal priority: the kernel
+    keeps real-time tasks out of a CFS quota) moved into a cgroup that lets it 8 % of a CPU
+    in hold. It lands, saying why."""
+    with cpu_quota(f"quadctl-test-{os.getpid()}") as group, rig(tmp_path, realtime=False) as r:
+        log_path = r.fly_to_hold()
+        (group / "cgroup.procs").write_text(str(r.daemon.pid))
+        r.wait_state({"ready", "disarmed"}, 40.0)
+        (CPU_CGROUP / "cgroup.procs").write_text(str(r.daemon.pid))
+    failsafes = [e for e in read_log(log_path).topic("/events") if e["kind"] == "failsafe"]
+    assert failsafes and failsafes[0]["reason"].startswith("control loop starved"), failsafes
+    assert failsafes[0]["action"] == "land"
