@@ -23,6 +23,7 @@ from typing import Any
 from quadctl.control_socket import request_sync
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+REPO = Path(__file__).resolve().parent.parent
 
 
 def cpu_s(pid: int) -> float:
@@ -93,8 +94,10 @@ def hover_flight(
     py = [sys.executable, "-m", "quadctl.cli"]
     cfg = ["--config", str(config)] if config else []
     quiet: dict[str, Any] = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    # The simulated ArduPilot set up as the README tells a user (else the audit refuses).
+    parm = ["--params", str(REPO / "config" / "ardupilot" / "quadctl-passthrough.parm")]
     sim = subprocess.Popen(
-        [*py, "sim", *cfg, "--listen", f"udpin:127.0.0.1:{port}", *sim_args], **quiet
+        [*py, "sim", *cfg, "--listen", f"udpin:127.0.0.1:{port}", *parm, *sim_args], **quiet
     )
     # rt: SCHED_FIFO 50, as the systemd unit's CPUSchedulingPolicy gives the daemon.
     chrt = ["chrt", "-f", "50"] if rt else []
@@ -105,7 +108,10 @@ def hover_flight(
     )  # fmt: skip
     try:
         wait_state(sock, {"ready"}, 30)
+        deadline = time.monotonic() + 15
         while not (reply := request_sync(sock, {"cmd": "arm"}))["ok"]:
+            if "PreArm" not in str(reply.get("error")) or time.monotonic() > deadline:
+                raise RuntimeError(f"arm: {reply.get('error')}")
             time.sleep(0.5)  # the sim may still be settling its EKF-like start-up
             wait_state(sock, {"ready"}, 10)
         request_sync(sock, {"cmd": "takeoff", "alt_m": 1.0})

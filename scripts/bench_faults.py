@@ -58,7 +58,8 @@ def one_run(seconds: float, tmp: Path, rt: bool) -> dict[str, dict[str, float]]:
             t0 = time.time_ns()
             time.sleep(seconds)
             spans.append((name, t0 + 500_000_000, time.time_ns()))
-        proxy.close()
+        proxy.faults = Faults()  # the landing on a clean link
+    proxies[0].close()
     timing = read_log(flight.log_path).messages["/timing"]
     out: dict[str, dict[str, float]] = {}
     for name, a, b in spans:
