@@ -12,6 +12,16 @@ REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO / "config" / "s500.yaml"
 # What the README tells a user to load into ArduPilot; the simulated one gets it too.
 AUTOPILOT_PARAMS = REPO / "config" / "ardupilot" / "quadctl-passthrough.parm"
+# The state transitions of a flight from arm to disarm with nothing gone wrong, in order.
+A_WHOLE_FLIGHT = [
+    ("ready", "armed"),
+    ("armed", "takeoff"),
+    ("takeoff", "hold"),
+    ("hold", "tracking"),
+    ("tracking", "hold"),
+    ("hold", "landing"),
+    ("landing", "disarmed"),
+]
 
 
 @pytest.fixture(scope="session")

@@ -10,16 +10,9 @@ from mcap.reader import make_reader
 
 from quadctl.recorder import read_log
 from quadctl.summary import summarize
+from tests.conftest import A_WHOLE_FLIGHT
 
-EXPECTED_TRANSITIONS = [
-    ("ready", "armed"),
-    ("armed", "takeoff"),
-    ("takeoff", "hold"),
-    ("hold", "tracking"),
-    ("tracking", "hold"),
-    ("hold", "landing"),
-    ("landing", "disarmed"),
-]
+EXPECTED_TRANSITIONS = A_WHOLE_FLIGHT
 
 
 def test_paper_circle_under_gust_end_to_end(circle_flights: dict[str, Path]) -> None:

@@ -15,7 +15,7 @@ from quadctl.core.params import Config
 from quadctl.core.trajectory import Circle
 from quadctl.daemon.flight import BLIND_LIMIT_S, State
 from quadctl.daemon.loop import HEALTH_WINDOW_S, LoopHealth
-from tests.conftest import DEFAULT_CONFIG
+from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG
 from tests.virtual import T0_S, VirtualFlight
 
 PERIOD_S = 0.004
@@ -46,15 +46,7 @@ def test_a_whole_flight_goes_through_every_phase_tracks_the_circle_and_lands() -
     v.run_until(lambda: v.flight.state == State.HOLD, 20.0)
     v.land()
     v.run_until(v.on_ground_disarmed, 10.0)
-    assert v.transitions()[2:] == [
-        ("ready", "armed"),
-        ("armed", "takeoff"),
-        ("takeoff", "hold"),
-        ("hold", "tracking"),
-        ("tracking", "hold"),
-        ("hold", "landing"),
-        ("landing", "disarmed"),
-    ]
+    assert v.transitions()[2:] == A_WHOLE_FLIGHT
     assert v.failsafes() == []
     # Tracking error after the 2 s transfer and 4 s of settling, against the circle itself:
     # the paper's controller holds it to a few cm under the gust (5 cm, the e2e test's bound).

@@ -30,7 +30,7 @@ from quadctl.core.trajectory import Quintic, Trajectory, TrajectorySequence
 from quadctl.core.types import SampleTimes, VehicleState
 from quadctl.daemon.daemon import trajectory_limits
 from quadctl.daemon.flight import Flight, State, tilt_rad
-from quadctl.daemon.loop import MAX_TICK_INTERVAL_S, LoopHealth, PausedTime
+from quadctl.daemon.loop import LoopHealth, PausedTime, tick_interval_s
 from quadctl.daemon.output import gate
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.sim.disturbance import Disturbance, NoDisturbance, PaperGust
@@ -178,8 +178,8 @@ class VirtualFlight:
     def _tick(self, now: float, lateness_s: float) -> None:
         """``FlightDaemon._tick``, with the plant in place of the link."""
         t_s = now - T0_S
-        last, self._last_tick_t_s = self._last_tick_t_s, t_s
-        dt_s = self.period_s if last is None else min(t_s - last, MAX_TICK_INTERVAL_S)
+        dt_s = tick_interval_s(self._last_tick_t_s, t_s, self.period_s)
+        self._last_tick_t_s = t_s
         self.paused.tick(now)
         obs = self._observe(now, self.health.tick(now, lateness_s))
         f = self.flight

@@ -39,7 +39,7 @@ from quadctl.daemon.audit import AutopilotAudit
 from quadctl.daemon.commands import Commands
 from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
 from quadctl.daemon.flightlog import FlightLog
-from quadctl.daemon.loop import MAX_TICK_INTERVAL_S, FixedRateLoop, LoopHealth, PausedTime
+from quadctl.daemon.loop import FixedRateLoop, LoopHealth, PausedTime, tick_interval_s
 from quadctl.daemon.output import OutputStage, gate, profile_for
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.mavlink.codec import vehicle_state
@@ -192,7 +192,8 @@ class FlightDaemon:
     def _tick(self, now: float, lateness_s: float) -> None:
         self.link.poll()
         t_s = now - self.t0
-        dt_s = self._interval_s(t_s)
+        dt_s = tick_interval_s(self._last_tick_t_s, t_s, self.period_s)
+        self._last_tick_t_s = t_s
         self._note_pause(self.paused.tick(now))
         obs = self._observe(now, self.health.tick(now, lateness_s))
         self.flight.observe(obs.state, obs.fresh)
@@ -221,12 +222,6 @@ class FlightDaemon:
                 pwm_cmd,
                 pwm,
             )
-
-    def _interval_s(self, t_s: float) -> float:
-        """The time the controller integrates over this tick: the real interval since the
-        last tick, bounded (and the period for the first)."""
-        last, self._last_tick_t_s = self._last_tick_t_s, t_s
-        return self.period_s if last is None else min(t_s - last, MAX_TICK_INTERVAL_S)
 
     def _note_pause(self, paused_s: float) -> None:
         if paused_s > self.config.daemon.failsafe.telemetry_timeout_s / 4:

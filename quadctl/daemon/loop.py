@@ -29,6 +29,12 @@ MAX_TICK_INTERVAL_S = 0.02
 HEALTH_WINDOW_S = 1.0
 
 
+def tick_interval_s(last_t_s: float | None, t_s: float, period_s: float) -> float:
+    """What the controller integrates over at the tick starting at ``t_s``: the real time
+    since the last tick, bounded (the period for the first)."""
+    return period_s if last_t_s is None else min(t_s - last_t_s, MAX_TICK_INTERVAL_S)
+
+
 class PausedTime:
     """Time the control loop did not run, so that telemetry ages can leave it out.
 
