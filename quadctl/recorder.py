@@ -20,6 +20,7 @@ import contextlib
 import errno
 import fcntl
 import json
+import math
 import os
 import struct
 import subprocess
@@ -57,15 +58,25 @@ TICK_STRUCT = struct.Struct(f"<{TICK_WIDTH}d")
 JSON_TOPICS = {KIND_EVENT: "/events", KIND_LINK: "/link"}
 
 
+# A value the tick did not have (a reference or an output on a tick no controller ran, a
+# telemetry age before the first sample) is NaN in memory and null in the file: JSON has no
+# NaN, and a viewer's JSON.parse rejects a message that holds one. ``read_log`` gives NaN
+# back, so replay, summaries and CSV see what the daemon had.
+NUMBER_OR_NULL: dict[str, Any] = {
+    "type": ["number", "null"],
+    "description": "null: not known on this tick",
+}
+
+
 def _schema(topic: str, fields: list[tuple[str, int]]) -> dict[str, Any]:
     props: dict[str, Any] = {}
     for name, width in fields:
         props[name] = (
-            {"type": "number"}
+            NUMBER_OR_NULL
             if width == 1
             else {
                 "type": "array",
-                "items": {"type": "number"},
+                "items": NUMBER_OR_NULL,
                 "minItems": width,
                 "maxItems": width,
             }
@@ -85,6 +96,42 @@ EVENT_SCHEMA: dict[str, Any] = {
     },
 }
 LINK_SCHEMA: dict[str, Any] = {"title": "quadctl.link", "type": "object"}
+
+
+def _finite_or_none(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
+def strict_json(record: Any) -> bytes:
+    """``record`` as strict JSON (RFC 8259): a NaN or an infinity becomes null."""
+    try:
+        return json.dumps(record, allow_nan=False).encode()
+    except ValueError:  # the rare record with a non-finite number: only then walk it
+        return json.dumps(_finite_or_none(record), allow_nan=False).encode()
+
+
+def _none_to_nan(msg: dict[str, Any]) -> dict[str, Any]:
+    """A tick topic's message as the daemon had it: null back to NaN."""
+    for key, value in msg.items():
+        if value is None:
+            msg[key] = math.nan
+        elif isinstance(value, list) and None in value:
+            msg[key] = [math.nan if v is None else v for v in value]
+    return msg
+
+
+TICK_TOPICS = frozenset(topic for topic, _ in TICK_LAYOUT)
+
+
+def _decode(topic: str, data: bytes) -> dict[str, Any]:
+    msg: dict[str, Any] = json.loads(data)
+    return _none_to_nan(msg) if topic in TICK_TOPICS else msg
 
 
 def split_tick(values: tuple[float, ...] | list[float]) -> dict[str, dict[str, Any]]:
@@ -180,7 +227,7 @@ class LogWriter:
         self._frame(KIND_TICK, TICK_STRUCT.pack(*values), log_time_ns)
 
     def json(self, kind: int, record: dict[str, Any], log_time_ns: int | None = None) -> None:
-        self._frame(kind, json.dumps(record).encode(), log_time_ns or time.time_ns())
+        self._frame(kind, strict_json(record), log_time_ns or time.time_ns())
 
     def event(self, record: dict[str, Any], log_time_ns: int | None = None) -> None:
         self.json(KIND_EVENT, record, log_time_ns)
@@ -281,7 +328,7 @@ def writer_main(path: str) -> int:
                     writer.add_message(
                         channels[topic],
                         log_time=log_time,
-                        data=json.dumps(msg).encode(),
+                        data=strict_json(msg),
                         publish_time=log_time,
                     )
             elif kind in JSON_TOPICS:
@@ -353,7 +400,7 @@ def read_log(path: str | Path) -> FlightLog:
             msgs: dict[str, list[tuple[int, dict[str, Any]]]] = {}
             for _, channel, message in reader.iter_messages(log_time_order=False):
                 msgs.setdefault(channel.topic, []).append(
-                    (message.log_time, json.loads(message.data))
+                    (message.log_time, _decode(channel.topic, message.data))
                 )
             meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             att = {a.name: bytes(a.data) for a in reader.iter_attachments()}
@@ -377,8 +424,9 @@ def _stream_read(p: Path) -> FlightLog:
                     channels[record.id] = record.topic
                 elif isinstance(record, Message) and record.channel_id in channels:
                     with contextlib.suppress(ValueError):
-                        msgs.setdefault(channels[record.channel_id], []).append(
-                            (record.log_time, json.loads(record.data))
+                        topic = channels[record.channel_id]
+                        msgs.setdefault(topic, []).append(
+                            (record.log_time, _decode(topic, record.data))
                         )
                 elif isinstance(record, Metadata):
                     meta[record.name] = dict(record.metadata)
@@ -413,7 +461,7 @@ def rewrite_complete(log: FlightLog, out_path: str | Path) -> Path:
             ids[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         for topic, items in log.messages.items():
             for t, msg in items:
-                w.add_message(ids[topic], log_time=t, data=json.dumps(msg).encode(), publish_time=t)
+                w.add_message(ids[topic], log_time=t, data=strict_json(msg), publish_time=t)
         for name, data in log.metadata.items():
             w.add_metadata(name, data)
         for name, blob in log.attachments.items():

@@ -105,3 +105,32 @@ def test_replay_of_a_missing_file_exits_6(tmp_path: Path) -> None:
     res = subprocess.run([sys.executable, "-m", "quadctl.cli", "replay", str(tmp_path / "no.mcap")],
                          capture_output=True, text=True, timeout=60)  # fmt: skip
     assert res.returncode == 6 and "no.mcap: No such file or directory" in res.stderr
+
+
+def _reject(constant: str) -> float:
+    raise ValueError(f"not JSON: {constant}")
+
+
+def test_every_message_of_a_flight_is_strict_json(flights: dict[str, Path]) -> None:
+    """A viewer's JSON.parse (Foxglove's) accepts no NaN or Infinity: every message and
+    schema of a real flight's MCAP parses with a strict parser, and a value the tick did
+    not have is null in the file, NaN again through read_log."""
+    path = flights["complete"]
+    nulls = 0
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        for schema in summary.schemas.values():
+            json.loads(schema.data, parse_constant=_reject)
+        for _, channel, message in reader.iter_messages():
+            msg = json.loads(message.data, parse_constant=_reject)
+            if channel.topic == "/reference" and msg["pos_m"][0] is None:
+                nulls += 1
+    assert nulls > 0  # the idle ticks after the arm and after touchdown have no reference
+    uncontrolled = [
+        ref for ref, m in zip(read_log(path).topic("/reference"), read_log(path).topic("/motors"),
+                              strict=True) if not m["controlled"]
+    ]  # fmt: skip
+    assert len(uncontrolled) == nulls
+    assert all(np.isnan(ref["pos_m"]).all() for ref in uncontrolled)
