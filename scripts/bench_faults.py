@@ -25,14 +25,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _bench import busy_core, hover_flight
+from _bench import REPO, busy_core, hover_flight
 
-REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from quadctl.recorder import read_log  # noqa: E402
-from tests.faultproxy import FaultProxy, Faults  # noqa: E402
-from tests.test_flood import EXPECTED_HZ, hostile  # noqa: E402
+from quadctl.recorder import read_log
+from tests.faultproxy import FaultProxy, Faults
+from tests.test_flood import EXPECTED_HZ, hostile
 
 LOSSY = {"jitter_s": 0.003, "duplicate": 0.05, "reorder": 0.05}
 PHASES = ["clean", "loss 10 %", "loss 30 %", "clean again", "flood 10×"]

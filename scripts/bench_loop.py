@@ -22,12 +22,10 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from _bench import busy_core, cpu_s, hover_flight, rss_mb
+from _bench import REPO, busy_core, cpu_s, hover_flight, rss_mb
 
 from quadctl.recorder import read_log
 from quadctl.summary import pwm_steps
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def run(rate: float, seconds: float, tmp: Path, rt: bool) -> dict[str, float]:

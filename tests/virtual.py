@@ -29,7 +29,7 @@ from quadctl.core.params import Config
 from quadctl.core.trajectory import Quintic, Trajectory, TrajectorySequence
 from quadctl.core.types import SampleTimes, VehicleState
 from quadctl.daemon.daemon import trajectory_limits
-from quadctl.daemon.flight import Flight, State, tilt_rad
+from quadctl.daemon.flight import ARMED_STATES, Flight, State, tilt_rad
 from quadctl.daemon.loop import LoopHealth, PausedTime, tick_interval_s
 from quadctl.daemon.output import gate
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
@@ -172,7 +172,7 @@ class VirtualFlight:
             autopilot_armed=self.autopilot_armed,
             autopilot_mode=self.autopilot_mode,
             statustexts=self.statustexts,
-            loop_starved=loop_starved if self.flight.state not in NOT_ARMED else None,
+            loop_starved=loop_starved if self.flight.state in ARMED_STATES else None,
         )
 
     def _tick(self, now: float, lateness_s: float) -> None:
@@ -270,6 +270,3 @@ class VirtualFlight:
             and not self.autopilot_armed
             and self.plant.on_ground
         )
-
-
-NOT_ARMED = {State.DISCONNECTED, State.CONNECTED, State.READY, State.DISARMED}
