@@ -188,6 +188,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     from quadctl.control_socket import SocketSetupError
     from quadctl.daemon import FlightDaemon, LinkSetupError
+    from quadctl.daemon.loop import precise_event_loop
     from quadctl.mavlink.signing import SigningKeyError
 
     logging.basicConfig(
@@ -209,7 +210,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"quadctl run: {exc}", file=sys.stderr)
         return 2
     try:
-        asyncio.run(daemon.run())
+        with asyncio.Runner(loop_factory=precise_event_loop) as runner:
+            runner.run(daemon.run())
     except (SocketSetupError, LinkSetupError) as exc:
         print(f"quadctl run: {exc}", file=sys.stderr)
         return 2

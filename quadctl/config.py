@@ -33,7 +33,7 @@ from quadctl.core.params import (
 )
 from quadctl.core.vec import Vec3
 
-LOOP_RATE_RANGE_HZ = (50.0, 500.0)
+LOOP_RATE_RANGE_HZ = (50.0, 1000.0)
 
 
 class ConfigError(ValueError):

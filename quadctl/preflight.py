@@ -58,14 +58,17 @@ async def read_rc_inputs(link: MavlinkLink, timeout_s: float = 0.5) -> dict[int,
             got.set_result(msg)
 
     link.subscribe(on_message)
-    for _ in range(3):
-        with contextlib.suppress(TimeoutError):
-            await link.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_RC_CHANNELS,
-                               timeout_s=timeout_s, retries=1)  # fmt: skip
-        with contextlib.suppress(TimeoutError):
-            msg = await asyncio.wait_for(asyncio.shield(got), timeout_s)
-            return {ch: int(getattr(msg, f"chan{ch}_raw")) for ch in range(1, 19)}
-    return None
+    try:
+        for _ in range(3):
+            with contextlib.suppress(TimeoutError):
+                await link.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_RC_CHANNELS,
+                                   timeout_s=timeout_s, retries=1)  # fmt: skip
+            with contextlib.suppress(TimeoutError):
+                msg = await asyncio.wait_for(asyncio.shield(got), timeout_s)
+                return {ch: int(getattr(msg, f"chan{ch}_raw")) for ch in range(1, 19)}
+        return None
+    finally:  # the daemon audits every connection: a callback left behind runs per message
+        link.unsubscribe(on_message)
 
 
 async def audit_over_link(config: Config, url: str | None = None) -> dict[str, Any]:

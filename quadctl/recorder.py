@@ -1,17 +1,26 @@
 """The MCAP flight log: a writer process fed by a pipe, and a reader that survives crashes.
 
-Why a separate process: JSON encoding (~50–75 µs a tick) and closing a zstd chunk
-(11–22 ms) must never delay a control tick, and in a thread they would still hold the
-GIL. The daemon packs each tick into a fixed struct of doubles (~1 µs) and writes the
-frame to a non-blocking pipe; the writer process turns it into JSON messages on one
-channel per topic. A full pipe drops whole frames (counted), never blocks. When the
-daemon dies, even by SIGKILL, the writer sees end-of-file and finishes the file with
-its index; if the writer itself is killed, chunks of ~0.4 s bound the loss, and
-``read_log`` falls back to a streaming read of everything before the cut.
+What a log holds (every message decodes with the stock decoders of its encoding):
 
-Frame: ``<B kind><I length><Q log_time_ns>`` then the payload. Kinds: tick (doubles
-in ``TICK_LAYOUT`` order), event/link/status (JSON), metadata (JSON {name, data}),
-attachment (JSON {name, media_type, text}).
+* ``/tick``: one message a control tick, ROS 2 CDR (schema ``quadctl/msg/Tick``, ros2msg),
+  nested per part: ``timing``, ``state``, ``reference``, ``errors``, ``observer``,
+  ``wrench``, ``motors`` (``TICK_LAYOUT``). ``read_log`` splits it back into those topics.
+* ``/tf``: ``foxglove.FrameTransform`` (JSON) world → base_link and world → reference at
+  50 Hz, for Foxglove's 3D panel; ``/log``: every event as ``foxglove.Log``, for its Log
+  panel; ``/events`` and ``/link``: the daemon's own JSON records.
+
+Why a separate process: closing a zstd chunk (11–22 ms) must never delay a control tick,
+and in a thread it would still hold the GIL. The daemon packs each tick with one
+``struct.pack`` into its CDR message and hands it over a non-blocking pipe in batches;
+the writer adds it to the file as it is. A full pipe drops whole frames (counted), never
+blocks. When the daemon dies, even by SIGKILL, the writer sees end-of-file and finishes
+the file with its index; if the writer itself is killed, chunks of ~0.4 s bound the
+loss, and ``read_log`` falls back to a streaming read of everything before the cut.
+Logs of earlier versions (one JSON channel per part) read as before.
+
+Frame: ``<B kind><I length><Q log_time_ns>`` then the payload. Kinds: tick (the CDR
+message), event/link (JSON), metadata (JSON {name, data}), attachment (JSON {name,
+media_type, text}).
 """
 
 from __future__ import annotations
@@ -34,54 +43,141 @@ HEADER = struct.Struct("<BIQ")
 KIND_TICK, KIND_EVENT, KIND_LINK, KIND_METADATA, KIND_ATTACHMENT = 1, 2, 3, 4, 5
 CHUNK_SIZE = 128 * 1024  # ~0.4 s of ticks at 250 Hz: what a killed writer can lose
 PENDING_LIMIT = 4 * 1024 * 1024  # bytes waiting for the pipe before frames are dropped
+# Ticks are handed to the writer in batches of this many bytes (~8 ticks: 32 ms at 250 Hz,
+# what a SIGKILLed daemon can lose at most); events and the rest go at once.
+HANDOFF_BYTES = 4096
 F_SETPIPE_SZ = 1031  # Linux fcntl: grow the pipe so the writer can fall ~8 s behind
 
-# topic → [(field, width)]. One flat tuple of doubles per tick, in this order.
-TICK_LAYOUT: list[tuple[str, list[tuple[str, int]]]] = [
-    ("/timing", [("t_s", 1), ("tick", 1), ("lateness_s", 1), ("compute_s", 1), ("overruns", 1),
-                 ("att_age_s", 1), ("pos_age_s", 1), ("state", 1),
-                 ("dt_s", 1)]),  # the interval the controller integrated over
-    ("/state", [("pos_m", 3), ("vel_m_s", 3), ("euler_rad", 3), ("euler_rate_rad_s", 3),
+# topic → [(field, width, type)]. One flat tuple of values per tick, in this order. The
+# controller's inputs and its commands are float64, so that ``replay --rerun`` reproduces
+# them bit for bit; diagnostics are float32 (7 significant digits, half the bytes).
+F8, F4, U4, U1, BOOL = "float64", "float32", "uint32", "uint8", "bool"
+TICK_LAYOUT: list[tuple[str, list[tuple[str, int, str]]]] = [
+    ("/timing", [("t_s", 1, F8), ("tick", 1, U4), ("lateness_s", 1, F4), ("compute_s", 1, F4),
+                 ("overruns", 1, U4), ("att_age_s", 1, F4), ("pos_age_s", 1, F4),
+                 ("state", 1, U1),
+                 ("dt_s", 1, F8)]),  # the interval the controller integrated over
+    ("/state", [("pos_m", 3, F8), ("vel_m_s", 3, F8), ("euler_rad", 3, F8),
+                ("euler_rate_rad_s", 3, F8),
                 # when the autopilot measured them, on the clock of /timing t_s
-                ("pos_time_s", 1), ("att_time_s", 1)]),
-    ("/reference", [("pos_m", 3), ("vel_m_s", 3), ("acc_m_s2", 3), ("yaw_rad", 1),
-                    ("yaw_rate_rad_s", 1), ("yaw_acc_rad_s2", 1),
-                    ("att_ref_rad", 3), ("att_rate_ref_rad_s", 3)]),
-    ("/errors", [("pos_err_m", 3), ("vel_err_m_s", 3), ("att_err_rad", 3), ("sliding_rad_s", 3)]),
-    ("/observer", [("dist_pos_m_s2", 3), ("dist_att_rad_s2", 3)]),
-    ("/wrench", [("thrust_cmd_n", 1), ("torque_cmd_n_m", 3), ("thrust_n", 1), ("torque_n_m", 3)]),
-    ("/motors", [("thrust_n", 4), ("pwm_cmd_us", 4), ("pwm_sent_us", 4), ("controlled", 1),
-                 ("saturated", 1), ("motors_at_limit", 1), ("tilt_clamped", 1)]),
+                ("pos_time_s", 1, F8), ("att_time_s", 1, F8)]),
+    ("/reference", [("pos_m", 3, F8), ("vel_m_s", 3, F8), ("acc_m_s2", 3, F8), ("yaw_rad", 1, F8),
+                    ("yaw_rate_rad_s", 1, F8), ("yaw_acc_rad_s2", 1, F8),
+                    ("att_ref_rad", 3, F4), ("att_rate_ref_rad_s", 3, F4)]),
+    ("/errors", [("pos_err_m", 3, F4), ("vel_err_m_s", 3, F4), ("att_err_rad", 3, F4),
+                 ("sliding_rad_s", 3, F4)]),
+    ("/observer", [("dist_pos_m_s2", 3, F4), ("dist_att_rad_s2", 3, F4)]),
+    ("/wrench", [("thrust_cmd_n", 1, F4), ("torque_cmd_n_m", 3, F4), ("thrust_n", 1, F4),
+                 ("torque_n_m", 3, F4)]),
+    ("/motors", [("thrust_n", 4, F4), ("pwm_cmd_us", 4, F8), ("pwm_sent_us", 4, F4),
+                 ("controlled", 1, BOOL), ("saturated", 1, BOOL), ("motors_at_limit", 1, U1),
+                 ("tilt_clamped", 1, BOOL)]),
 ]  # fmt: skip
-TICK_WIDTH = sum(w for _, fields in TICK_LAYOUT for _, w in fields)
-TICK_STRUCT = struct.Struct(f"<{TICK_WIDTH}d")
+TICK_TOPICS = frozenset(topic for topic, _ in TICK_LAYOUT)
 JSON_TOPICS = {KIND_EVENT: "/events", KIND_LINK: "/link"}
+
+# ---- the tick as ROS 2 CDR: one message a tick on /tick --------------------------------
+# A stock encoding every MCAP tool decodes (Foxglove, mcap-ros2-support, ros2 bag): little-
+# endian CDR, a 4-byte encapsulation header, each primitive aligned to its size. Packing it
+# is one ``struct.pack``; the writer stores it as it comes.
+TICK_TOPIC = "/tick"
+TICK_SCHEMA_NAME = "quadctl/msg/Tick"
+CDR_HEADER = b"\x00\x01\x00\x00"  # CDR_LE, no options
+_PRIMITIVES = {F8: "d", F4: "f", U4: "I", U1: "B", BOOL: "?"}
+_F4_MAX = 3.4028234663852886e38
+ROS2_SEPARATOR = "=" * 80
+
+
+def _type_name(topic: str) -> str:
+    return topic.strip("/").capitalize()
+
+
+def _layout_struct(layout: list[tuple[str, list[tuple[str, int, str]]]]) -> struct.Struct:
+    """The CDR body of a tick: each field aligned to its primitive's size, from the body's start."""
+    fmt, offset = "<", 0
+    for _, fields in layout:
+        for _, width, kind in fields:
+            code = _PRIMITIVES[kind]
+            size = struct.calcsize(code)
+            pad = -offset % size
+            fmt += "x" * pad + f"{width}{code}"
+            offset += pad + width * size
+    return struct.Struct(fmt)
+
+
+def tick_schema_text(layout: list[tuple[str, list[tuple[str, int, str]]]] = TICK_LAYOUT) -> str:
+    """The ros2msg definition of /tick, its nested types after MSG: separators."""
+    lines = [
+        "# quadctl: one control tick. Frames: world ENU (x east, y north, z up), body FLU;",
+        "# ZYX Euler angles; times in s on the flight clock. NaN: not known on this tick.",
+    ]
+    lines += [f"{_type_name(t)} {t.strip('/')}" for t, _ in layout]
+    for topic, fields in layout:
+        lines += [ROS2_SEPARATOR, f"MSG: quadctl/{_type_name(topic)}"]
+        lines += [f"{kind}{f'[{w}]' if w > 1 else ''} {name}" for name, w, kind in fields]
+    return "\n".join(lines) + "\n"
+
+
+TICK_STRUCT = _layout_struct(TICK_LAYOUT)
+_KINDS = [kind for _, fields in TICK_LAYOUT for _, w, kind in fields for _ in range(w)]
+TICK_WIDTH = len(_KINDS)
+_F4_INDEX = [i for i, kind in enumerate(_KINDS) if kind == F4]
+
+
+def encode_tick(values: list[Any] | tuple[Any, ...]) -> bytes:
+    """A flat tick (``TICK_LAYOUT`` order) as a CDR message."""
+    try:
+        return CDR_HEADER + TICK_STRUCT.pack(*values)
+    except OverflowError:  # a float32 field beyond its range (a diverging estimate): ±inf
+        v = list(values)
+        for i in _F4_INDEX:
+            if isinstance(v[i], float) and math.isfinite(v[i]) and abs(v[i]) > _F4_MAX:
+                v[i] = math.copysign(math.inf, v[i])
+        return CDR_HEADER + TICK_STRUCT.pack(*v)
+
+
+def parse_tick_schema(text: str) -> list[tuple[str, list[tuple[str, int, str]]]]:
+    """The layout back from a /tick schema (as ``tick_schema_text`` writes it), so a log
+    decodes by its own schema, whatever the layout of the version reading it."""
+    blocks = text.split(ROS2_SEPARATOR)
+    top = [ln.split() for ln in blocks[0].splitlines() if ln.strip() and not ln.startswith("#")]
+    nested: dict[str, list[tuple[str, int, str]]] = {}
+    for block in blocks[1:]:
+        body = [ln.strip() for ln in block.strip().splitlines()]
+        name = body[0].removeprefix("MSG: ").rsplit("/", 1)[-1]
+        fields = []
+        for line in body[1:]:
+            if not line or line.startswith("#"):
+                continue
+            kind, field_name = line.split()[:2]
+            width = 1
+            if kind.endswith("]"):
+                kind, _, n = kind[:-1].partition("[")
+                width = int(n)
+            if kind not in _PRIMITIVES:
+                raise ValueError(f"/tick schema: field {field_name!r} has type {kind!r}")
+            fields.append((field_name, width, kind))
+        nested[name] = fields
+    return [(f"/{field}", nested[kind.rsplit("/", 1)[-1]]) for kind, field in top]
+
+
+class TickDecoder:
+    """CDR /tick messages → {topic: {field: value}}, by the layout of the file's schema."""
+
+    def __init__(self, schema_text: str) -> None:
+        self.layout = parse_tick_schema(schema_text)
+        self.struct = _layout_struct(self.layout)
+
+    def __call__(self, data: bytes) -> dict[str, dict[str, Any]]:
+        if data[:2] != CDR_HEADER[:2]:
+            raise ValueError(f"/tick: not little-endian CDR (header {bytes(data[:4]).hex()})")
+        return split_tick(self.struct.unpack_from(data, 4), self.layout)
 
 
 # A value the tick did not have (a reference or an output on a tick no controller ran, a
-# telemetry age before the first sample) is NaN in memory and null in the file: JSON has no
-# NaN, and a viewer's JSON.parse rejects a message that holds one. ``read_log`` gives NaN
-# back, so replay, summaries and CSV see what the daemon had.
-NUMBER_OR_NULL: dict[str, Any] = {
-    "type": ["number", "null"],
-    "description": "null: not known on this tick",
-}
-
-
-def _schema(topic: str, fields: list[tuple[str, int]]) -> dict[str, Any]:
-    props: dict[str, Any] = {}
-    for name, width in fields:
-        props[name] = (
-            NUMBER_OR_NULL
-            if width == 1
-            else {
-                "type": "array",
-                "items": NUMBER_OR_NULL,
-                "minItems": width,
-                "maxItems": width,
-            }
-        )
-    return {"title": f"quadctl{topic.replace('/', '.')}", "type": "object", "properties": props}
+# telemetry age before the first sample) is NaN, in memory and in the CDR tick. JSON has no
+# NaN, and a viewer's JSON.parse rejects a message that holds one: in the JSON topics (and
+# the per-topic ticks of logs before 0.6) it is null, and ``read_log`` gives NaN back.
 
 
 EVENT_SCHEMA: dict[str, Any] = {
@@ -96,6 +192,136 @@ EVENT_SCHEMA: dict[str, Any] = {
     },
 }
 LINK_SCHEMA: dict[str, Any] = {"title": "quadctl.link", "type": "object"}
+
+
+# ---- Foxglove's well-known schemas (JSON): the 3D panel's frames, the Log panel's lines ---
+TF_TOPIC, FOXGLOVE_LOG_TOPIC = "/tf", "/log"
+TF_EVERY_NS = 20_000_000  # frames at 50 Hz: the 3D view needs no more, and /tick has all
+_TIME = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer", "minimum": 0},
+                   "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
+}  # fmt: skip
+_XYZ = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
+FRAME_TRANSFORM_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.FrameTransform",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"},
+        "translation": _XYZ,
+        "rotation": {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}},
+    },
+}
+FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.Log",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "level": {"type": "integer", "description": "1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
+        "message": {"type": "string"},
+        "name": {"type": "string"},
+        "file": {"type": "string"},
+        "line": {"type": "integer", "minimum": 0},
+    },
+}
+LOG_INFO, LOG_WARNING, LOG_ERROR = 2, 3, 4
+WORLD_FRAME, BODY_FRAME, REFERENCE_FRAME = "world", "base_link", "reference"
+
+
+def _stamp(log_time_ns: int) -> dict[str, int]:
+    return {"sec": log_time_ns // 1_000_000_000, "nsec": log_time_ns % 1_000_000_000}
+
+
+def quaternion_zyx(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll): the core's ZYX Euler angles."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    )
+
+
+def frame_transforms(tick: dict[str, dict[str, Any]], log_time_ns: int) -> list[dict[str, Any]]:
+    """world → base_link (the vehicle) and world → reference, where the tick knows them."""
+    out = []
+    st, ref = tick["/state"], tick["/reference"]
+    for child, pos, euler in (
+        (BODY_FRAME, st["pos_m"], st["euler_rad"]),
+        (REFERENCE_FRAME, ref["pos_m"], [0.0, 0.0, ref["yaw_rad"]]),
+    ):
+        if not all(math.isfinite(v) for v in (*pos, *euler)):
+            continue
+        x, y, z, w = quaternion_zyx(*euler)
+        out.append({
+            "timestamp": _stamp(log_time_ns), "parent_frame_id": WORLD_FRAME,
+            "child_frame_id": child, "translation": {"x": pos[0], "y": pos[1], "z": pos[2]},
+            "rotation": {"x": x, "y": y, "z": z, "w": w},
+        })  # fmt: skip
+    return out
+
+
+def foxglove_log(event: dict[str, Any], log_time_ns: int) -> dict[str, Any]:
+    """An event as a line of Foxglove's Log panel: its kind, then its fields."""
+    kind = str(event.get("kind", "event"))
+    rest = {k: v for k, v in event.items() if k not in ("kind", "t_s")}
+    text = " ".join(f"{k}={v}" for k, v in rest.items())
+    error = bool(rest.get("error")) or str(rest.get("message", "")).startswith("ERROR")
+    level = LOG_ERROR if error else LOG_WARNING if kind == "failsafe" else LOG_INFO
+    return {"timestamp": _stamp(log_time_ns), "level": level, "message": f"{kind}: {text}",
+            "name": "quadctl", "file": "", "line": 0}  # fmt: skip
+
+
+class LogChannels:
+    """A flight log's channels on an ``mcap`` Writer, and what goes on each."""
+
+    def __init__(self, writer: Any) -> None:
+        self.writer = writer
+        self.ids: dict[str, int] = {}
+        tick_sid = writer.register_schema(
+            name=TICK_SCHEMA_NAME, encoding="ros2msg", data=tick_schema_text().encode()
+        )
+        self.ids[TICK_TOPIC] = writer.register_channel(
+            topic=TICK_TOPIC, message_encoding="cdr", schema_id=tick_sid
+        )
+        for topic, schema in (
+            ("/events", EVENT_SCHEMA),
+            ("/link", LINK_SCHEMA),
+            (TF_TOPIC, FRAME_TRANSFORM_SCHEMA),
+            (FOXGLOVE_LOG_TOPIC, FOXGLOVE_LOG_SCHEMA),
+        ):
+            sid = writer.register_schema(
+                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
+            )
+            self.ids[topic] = writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=sid
+            )
+        self._next_tf_ns = 0
+
+    def _add(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        self.writer.add_message(
+            self.ids[topic], log_time=log_time_ns, data=data, publish_time=log_time_ns
+        )
+
+    def tick(self, cdr: bytes, log_time_ns: int) -> None:
+        self._add(TICK_TOPIC, cdr, log_time_ns)
+        if log_time_ns >= self._next_tf_ns:  # on a 20 ms schedule (ticks come jittered)
+            self._next_tf_ns = max(self._next_tf_ns + TF_EVERY_NS, log_time_ns - TF_EVERY_NS)
+            tick = split_tick(TICK_STRUCT.unpack_from(cdr, 4))
+            for tf in frame_transforms(tick, log_time_ns):
+                self._add(TF_TOPIC, strict_json(tf), log_time_ns)
+
+    def event(self, record: dict[str, Any], log_time_ns: int) -> None:
+        self._add("/events", strict_json(record), log_time_ns)
+        self._add(FOXGLOVE_LOG_TOPIC, strict_json(foxglove_log(record, log_time_ns)), log_time_ns)
+
+    def link(self, data: bytes, log_time_ns: int) -> None:
+        self._add("/link", data, log_time_ns)
 
 
 def _finite_or_none(value: Any) -> Any:
@@ -126,25 +352,39 @@ def _none_to_nan(msg: dict[str, Any]) -> dict[str, Any]:
     return msg
 
 
-TICK_TOPICS = frozenset(topic for topic, _ in TICK_LAYOUT)
-
-
 def _decode(topic: str, data: bytes) -> dict[str, Any]:
     msg: dict[str, Any] = json.loads(data)
     return _none_to_nan(msg) if topic in TICK_TOPICS else msg
 
 
-def split_tick(values: tuple[float, ...] | list[float]) -> dict[str, dict[str, Any]]:
+def split_tick(
+    values: tuple[Any, ...] | list[Any],
+    layout: list[tuple[str, list[tuple[str, int, str]]]] = TICK_LAYOUT,
+) -> dict[str, dict[str, Any]]:
     """A flat tick → {topic: {field: number or list}}."""
     out: dict[str, dict[str, Any]] = {}
     i = 0
-    for topic, fields in TICK_LAYOUT:
+    for topic, fields in layout:
         msg: dict[str, Any] = {}
-        for name, width in fields:
+        for name, width, _ in fields:
             msg[name] = values[i] if width == 1 else list(values[i : i + width])
             i += width
         out[topic] = msg
     return out
+
+
+def join_tick(topics: dict[str, dict[str, Any]]) -> list[Any]:
+    """``split_tick``'s inverse, for the current layout (a field a message lacks is NaN)."""
+    values: list[Any] = []
+    for topic, fields in TICK_LAYOUT:
+        msg = topics.get(topic, {})
+        for name, width, kind in fields:
+            v = msg.get(name, math.nan if kind in (F8, F4) else 0)
+            values += v if width > 1 else [v]
+    return [
+        (int(v) if math.isfinite(v) else 0) if kind in (U4, U1) else v
+        for v, kind in zip(values, _KINDS, strict=True)
+    ]
 
 
 # ---- daemon side ------------------------------------------------------------------------
@@ -196,17 +436,20 @@ class LogWriter:
         self.stats.errors.extend(lines)
         return lines
 
-    def _frame(self, kind: int, payload: bytes, log_time_ns: int) -> None:
+    def _frame(self, kind: int, payload: bytes, log_time_ns: int, now: bool = True) -> None:
+        """Queue a frame; hand the queue to the pipe now, or (ticks) once it holds
+        ``HANDOFF_BYTES``: a write and a wake-up of the writer per ~30 ms, not per tick."""
         if self.broken:
             self.stats.dropped += 1
             return
-        frame = HEADER.pack(kind, len(payload), log_time_ns) + payload
-        if len(self._pending) + len(frame) > PENDING_LIMIT:
+        if len(self._pending) + HEADER.size + len(payload) > PENDING_LIMIT:
             self.stats.dropped += 1
             return
-        self._pending += frame
+        self._pending += HEADER.pack(kind, len(payload), log_time_ns)
+        self._pending += payload
         self.stats.frames += 1
-        self.flush_pending()
+        if now or len(self._pending) >= HANDOFF_BYTES:
+            self.flush_pending()
 
     def flush_pending(self) -> None:
         while self._pending:
@@ -223,8 +466,8 @@ class LogWriter:
                 raise
             del self._pending[:n]
 
-    def tick(self, values: list[float], log_time_ns: int) -> None:
-        self._frame(KIND_TICK, TICK_STRUCT.pack(*values), log_time_ns)
+    def tick(self, values: list[Any], log_time_ns: int) -> None:
+        self._frame(KIND_TICK, encode_tick(values), log_time_ns, now=False)
 
     def json(self, kind: int, record: dict[str, Any], log_time_ns: int | None = None) -> None:
         self._frame(kind, strict_json(record), log_time_ns or time.time_ns())
@@ -285,25 +528,8 @@ def writer_main(path: str) -> int:
     try:
         out = open(path, "wb")  # noqa: SIM115 - closed below, after finish()
         writer = Writer(out, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
-        writer.start(profile="", library="quadctl")
-        channels: dict[str, int] = {}
-        for topic, fields in TICK_LAYOUT:
-            sid = writer.register_schema(
-                name=_schema(topic, fields)["title"],
-                encoding="jsonschema",
-                data=json.dumps(_schema(topic, fields)).encode(),
-            )
-            channels[topic] = writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=sid
-            )
-        for kind, topic in JSON_TOPICS.items():
-            schema = EVENT_SCHEMA if kind == KIND_EVENT else LINK_SCHEMA
-            sid = writer.register_schema(
-                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-            channels[topic] = writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=sid
-            )
+        writer.start(profile="ros2", library="quadctl")
+        channels = LogChannels(writer)
     except OSError as exc:
         print(f"ERROR log cannot be written: {exc}", file=status, flush=True)
         while stdin.read(65536):
@@ -324,20 +550,11 @@ def writer_main(path: str) -> int:
             continue  # keep draining so the daemon never blocks
         try:
             if kind == KIND_TICK:
-                for topic, msg in split_tick(TICK_STRUCT.unpack(payload)).items():
-                    writer.add_message(
-                        channels[topic],
-                        log_time=log_time,
-                        data=strict_json(msg),
-                        publish_time=log_time,
-                    )
-            elif kind in JSON_TOPICS:
-                writer.add_message(
-                    channels[JSON_TOPICS[kind]],
-                    log_time=log_time,
-                    data=payload,
-                    publish_time=log_time,
-                )
+                channels.tick(payload, log_time)
+            elif kind == KIND_EVENT:
+                channels.event(json.loads(payload), log_time)
+            elif kind == KIND_LINK:
+                channels.link(payload, log_time)
             elif kind == KIND_METADATA:
                 rec = json.loads(payload)
                 writer.add_metadata(rec["name"], {str(k): str(v) for k, v in rec["data"].items()})
@@ -385,8 +602,27 @@ class FlightLog:
         return [m for _, m in self.messages.get(name, [])]
 
 
+class _Collect:
+    """Messages as read, per topic; /tick decoded by its own schema into its topics."""
+
+    def __init__(self) -> None:
+        self.msgs: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+        self._decoders: dict[bytes, TickDecoder] = {}
+
+    def add(self, topic: str, encoding: str, schema: bytes, log_time: int, data: bytes) -> None:
+        if topic == TICK_TOPIC and encoding == "cdr":
+            decoder = self._decoders.get(schema)
+            if decoder is None:
+                decoder = self._decoders[schema] = TickDecoder(schema.decode())
+            for t, msg in decoder(data).items():
+                self.msgs.setdefault(t, []).append((log_time, msg))
+        else:
+            self.msgs.setdefault(topic, []).append((log_time, _decode(topic, data)))
+
+
 def read_log(path: str | Path) -> FlightLog:
-    """Read a log; a file cut short (no footer) is read by streaming up to the cut."""
+    """Read a log (this version's or an earlier one's); a file cut short (no footer) is
+    read by streaming up to the cut."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
@@ -397,37 +633,42 @@ def read_log(path: str | Path) -> FlightLog:
             summary = reader.get_summary()
             if summary is None:
                 raise McapError("no summary")
-            msgs: dict[str, list[tuple[int, dict[str, Any]]]] = {}
-            for _, channel, message in reader.iter_messages(log_time_order=False):
-                msgs.setdefault(channel.topic, []).append(
-                    (message.log_time, _decode(channel.topic, message.data))
-                )
+            got = _Collect()
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
+                got.add(
+                    channel.topic, channel.message_encoding, schema.data if schema else b"",
+                    message.log_time, message.data,
+                )  # fmt: skip
             meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             att = {a.name: bytes(a.data) for a in reader.iter_attachments()}
-        return FlightLog(p, True, msgs, meta, att)
+        return FlightLog(p, True, got.msgs, meta, att)
     except (McapError, struct.error, EOFError, ValueError, AssertionError):
         return _stream_read(p)
 
 
 def _stream_read(p: Path) -> FlightLog:
-    from mcap.records import Attachment, Channel, Message, Metadata
+    from mcap.records import Attachment, Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
 
-    channels: dict[int, str] = {}
-    msgs: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    schemas: dict[int, bytes] = {}
+    channels: dict[int, Channel] = {}
+    got = _Collect()
     meta: dict[str, dict[str, str]] = {}
     att: dict[str, bytes] = {}
     with p.open("rb") as f:
         try:
             for record in StreamReader(f, skip_magic=False, emit_chunks=False).records:
-                if isinstance(record, Channel):
-                    channels[record.id] = record.topic
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.data
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
                 elif isinstance(record, Message) and record.channel_id in channels:
-                    with contextlib.suppress(ValueError):
-                        topic = channels[record.channel_id]
-                        msgs.setdefault(topic, []).append(
-                            (record.log_time, _decode(topic, record.data))
-                        )
+                    ch = channels[record.channel_id]
+                    with contextlib.suppress(ValueError, struct.error):
+                        got.add(
+                            ch.topic, ch.message_encoding, schemas.get(ch.schema_id, b""),
+                            record.log_time, record.data,
+                        )  # fmt: skip
                 elif isinstance(record, Metadata):
                     meta[record.name] = dict(record.metadata)
                 elif isinstance(record, Attachment):
@@ -436,32 +677,28 @@ def _stream_read(p: Path) -> FlightLog:
             Exception
         ):  # the cut: a truncated record ends the stream (struct.error, McapError, …)
             pass
-    return FlightLog(p, False, msgs, meta, att)
+    return FlightLog(p, False, got.msgs, meta, att)
 
 
 def rewrite_complete(log: FlightLog, out_path: str | Path) -> Path:
-    """Write a log (e.g. one cut short) again as a complete, indexed MCAP file."""
+    """Write a log (e.g. one cut short, or one of an earlier version) again as a complete,
+    indexed MCAP file in this version's format."""
     from mcap.writer import CompressionType, Writer
 
     out = Path(out_path)
+    topics = [t for t, _ in TICK_LAYOUT]
     with out.open("wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="", library="quadctl-replay")
-        ids: dict[str, int] = {}
-        layouts = dict(TICK_LAYOUT)
-        for topic in log.messages:
-            schema = (
-                _schema(topic, layouts[topic])
-                if topic in layouts
-                else (EVENT_SCHEMA if topic == "/events" else LINK_SCHEMA)
-            )
-            sid = w.register_schema(
-                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-            ids[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-        for topic, items in log.messages.items():
-            for t, msg in items:
-                w.add_message(ids[topic], log_time=t, data=strict_json(msg), publish_time=t)
+        w.start(profile="ros2", library="quadctl-replay")
+        channels = LogChannels(w)
+        lists = [log.messages.get(t, []) for t in topics]
+        for i in range(min(len(x) for x in lists)):
+            tick = join_tick({t: x[i][1] for t, x in zip(topics, lists, strict=True)})
+            channels.tick(encode_tick(tick), lists[0][i][0])
+        for t, record in log.messages.get("/events", []):
+            channels.event(record, t)
+        for t, record in log.messages.get("/link", []):
+            channels.link(strict_json(record), t)
         for name, data in log.metadata.items():
             w.add_metadata(name, data)
         for name, blob in log.attachments.items():

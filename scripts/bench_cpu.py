@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark: CPU per tick of the daemon and its log writer, against a plain pymavlink loop.
 
-Usage: .venv/bin/python scripts/bench_cpu.py [--seconds 20] [--rates 250 500] [--runs 3]
+Usage: .venv/bin/python scripts/bench_cpu.py [--seconds 20] [--rates 250 1000] [--runs 3]
 
 For each rate, on the simulated peer over loopback UDP, at normal scheduling:
 
@@ -10,13 +10,14 @@ For each rate, on the simulated peer over loopback UDP, at normal scheduling:
   its overruns as a share of those ticks;
 - the baseline: what a user's first loop does, in its own process against a sim of its
   own: pymavlink's ``recv_match(blocking=False)`` for ATTITUDE and LOCAL_POSITION_NED
-  (asked at the loop rate, at most the sim's 250 Hz), ``decode`` + ``Controller.step``,
+  (asked at the loop rate, at most the sim's maximum, 250 Hz as ArduPilot's practical
+  ceiling at its 400 Hz loop; the daemon asks the same), ``decode`` + ``Controller.step``,
   ``rc_channels_override_send`` on RC 9–12, sleep to the next deadline. Its CPU per tick
   is its own ``time.process_time`` over the loop, excluding start-up.
 
 Printed per run and as the median over --runs: µs per tick for each, and the ratio
-(daemon + writer) / baseline. The config's loop rate is at most 500 Hz today, so a 1 kHz
-row needs that range raised first.
+(daemon + writer) / baseline. Run it on an idle machine: the overruns are the 1 kHz goal's
+measure (≤ 0.1 % of ticks).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import yaml
 from _bench import REPO, cpu_s, hover_flight
 
 from quadctl.control_socket import request_sync
+from quadctl.sim.peer import MAX_STREAM_HZ
 
 PLAIN_LOOP = r"""
 import json, sys, time
@@ -44,6 +46,7 @@ from quadctl.core.trajectory import Hover
 from quadctl.mavlink.codec import decode_attitude, decode_position, vehicle_state
 
 port, rate_hz, seconds = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+max_stream_hz = float(sys.argv[5])
 cfg = load_config(sys.argv[4])
 ctl = ndo_controller(cfg.vehicle, cfg.gains)
 m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255)
@@ -52,7 +55,7 @@ m.mav.heartbeat_send(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 m.wait_heartbeat(timeout=10)
 for msg_id in (MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
     m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
-                            1e6 / min(rate_hz, 250.0), 0, 0, 0, 0, 0)
+                            1e6 / min(rate_hz, max_stream_hz), 0, 0, 0, 0, 0)
 time.sleep(1.0)
 ref = Hover((0.0, 0.0, 1.0), 0.0).sample(0.0)
 period = 1.0 / rate_hz
@@ -86,7 +89,8 @@ def plain_loop(rate_hz: float, seconds: float, config: Path) -> float:
 
     with sim_process() as (port,):
         out = subprocess.run(
-            [sys.executable, "-c", PLAIN_LOOP, str(port), str(rate_hz), str(seconds), str(config)],
+            [sys.executable, "-c", PLAIN_LOOP, str(port), str(rate_hz), str(seconds), str(config),
+             str(MAX_STREAM_HZ)],
             capture_output=True, text=True, check=True, timeout=seconds + 60,
         )  # fmt: skip
     r = json.loads(out.stdout.strip().splitlines()[-1])
@@ -99,7 +103,7 @@ def daemon_loop(rate_hz: float, seconds: float, tmp: Path) -> dict[str, float]:
     """The daemon's and its writer's CPU per tick (µs) in hold, and its overruns (%)."""
     cfg = yaml.safe_load((REPO / "config" / "s500.yaml").read_text())
     cfg["loop"]["rate_hz"] = rate_hz
-    cfg["daemon"]["link"]["telemetry_rate_hz"] = min(rate_hz, 250.0)
+    cfg["daemon"]["link"]["telemetry_rate_hz"] = min(rate_hz, MAX_STREAM_HZ)
     path = tmp / f"cpu-{rate_hz:g}.yaml"
     path.write_text(yaml.safe_dump(cfg))
     with hover_flight(tmp, [], path) as flight:
@@ -131,7 +135,7 @@ def _line(rate: float, r: dict[str, float]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--rates", type=float, nargs="+", default=[250.0, 500.0])
+    ap.add_argument("--rates", type=float, nargs="+", default=[250.0, 1000.0])
     ap.add_argument("--runs", type=int, default=3)
     args = ap.parse_args()
     sys.path.insert(0, str(REPO))

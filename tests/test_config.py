@@ -94,7 +94,7 @@ BAD = [
         _set("gains.l_pos", [300.0, 300.0, 300.0]),
         r"gains\.l_pos: 300/s is too fast for a 250 Hz loop",
     ),
-    ("loop rate out of range", _set("loop.rate_hz", 1000), r"loop\.rate_hz: must be <= 500"),
+    ("loop rate out of range", _set("loop.rate_hz", 2000), r"loop\.rate_hz: must be <= 1000"),
     (
         "heartbeat rate below the autopilot's own",
         _set("daemon.link.heartbeat_rate_hz", 0.5),

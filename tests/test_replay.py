@@ -9,13 +9,15 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
-from quadctl.recorder import read_log
+from quadctl.recorder import TICK_LAYOUT, read_log
 from quadctl.summary import summarize
 from tests.conftest import DEFAULT_CONFIG
 
@@ -27,32 +29,30 @@ def flights(circle_flights: dict[str, Path]) -> dict[str, Path]:
     return circle_flights
 
 
-def _raw_timing(path: Path) -> list[dict]:  # type: ignore[type-arg]
-    """/timing straight from the file with the mcap library (not our reader)."""
+def _raw_ticks(path: Path) -> list[Any]:
+    """/tick straight from the file with the mcap library and its stock ROS 2 decoder
+    (mcap-ros2-support), not our reader: one decoded message a tick."""
     with path.open("rb") as f:
-        return [json.loads(m.data) for _, ch, m in make_reader(f).iter_messages(topics=["/timing"])]
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [dec for _, _, _, dec in reader.iter_decoded_messages(topics=["/tick"])]
 
 
 def test_summary_matches_an_independent_computation(flights: dict[str, Path]) -> None:
     path = flights["complete"]
     s = summarize(read_log(path), skip_tracking_s=2.0)
-    timing = _raw_timing(path)
-    lat = np.array([t["lateness_s"] for t in timing]) * 1e3
-    t = np.array([t["t_s"] for t in timing])
-    assert s.ticks == len(timing)
+    ticks = _raw_ticks(path)
+    lat = np.array([tk.timing.lateness_s for tk in ticks]) * 1e3
+    t = np.array([tk.timing.t_s for tk in ticks])
+    assert s.ticks == len(ticks)
     assert s.duration_s == pytest.approx(t[-1] - t[0], abs=1e-12)
     assert s.lateness_p99_ms == pytest.approx(np.percentile(lat, 99), abs=1e-12)
-    assert s.overruns == timing[-1]["overruns"]
-    # tracking RMS from /state and /reference, the same ticks chosen by hand
-    with path.open("rb") as f:
-        msgs: dict[str, list[dict]] = {}  # type: ignore[type-arg]
-        for _, ch, m in make_reader(f).iter_messages(topics=["/state", "/reference"]):
-            msgs.setdefault(ch.topic, []).append(json.loads(m.data))
-    state = np.array([x["state"] for x in timing])
+    assert s.overruns == ticks[-1].timing.overruns
+    # tracking RMS from the state and the reference, the same ticks chosen by hand
+    state = np.array([tk.timing.state for tk in ticks])
     idx = np.flatnonzero(state == TRACKING)
     sel = idx[t[idx] >= t[idx[0]] + 2.0]
-    err = np.array([msgs["/reference"][i]["pos_m"] for i in sel]) - np.array(
-        [msgs["/state"][i]["pos_m"] for i in sel]
+    err = np.array([ticks[i].reference.pos_m for i in sel]) - np.array(
+        [ticks[i].state.pos_m for i in sel]
     )
     assert s.rms_err_m == pytest.approx(float(np.sqrt(np.mean(np.sum(err**2, axis=1)))), rel=1e-12)
     assert s.rms_err_m < 0.05
@@ -111,26 +111,161 @@ def _reject(constant: str) -> float:
     raise ValueError(f"not JSON: {constant}")
 
 
-def test_every_message_of_a_flight_is_strict_json(flights: dict[str, Path]) -> None:
-    """A viewer's JSON.parse (Foxglove's) accepts no NaN or Infinity: every message and
-    schema of a real flight's MCAP parses with a strict parser, and a value the tick did
-    not have is null in the file, NaN again through read_log."""
+def test_every_message_of_a_flight_decodes_with_stock_decoders(flights: dict[str, Path]) -> None:
+    """Every message of a real flight's MCAP decodes with the stock decoder of its encoding,
+    as Foxglove would: JSON (its schemas too) with a strict parser, which takes no NaN or
+    Infinity (a viewer's JSON.parse rejects them); CDR with mcap-ros2-support. A value the
+    tick did not have is NaN in the CDR tick, NaN again through read_log."""
     path = flights["complete"]
-    nulls = 0
+    nan_refs = 0
+    encodings: dict[str, str] = {}
+    ros2 = DecoderFactory()
     with path.open("rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None
         for schema in summary.schemas.values():
-            json.loads(schema.data, parse_constant=_reject)
-        for _, channel, message in reader.iter_messages():
-            msg = json.loads(message.data, parse_constant=_reject)
-            if channel.topic == "/reference" and msg["pos_m"][0] is None:
-                nulls += 1
-    assert nulls > 0  # the idle ticks after the arm and after touchdown have no reference
+            if schema.encoding == "jsonschema":
+                json.loads(schema.data, parse_constant=_reject)
+            else:
+                assert schema.encoding == "ros2msg", schema
+        for schema, channel, message in reader.iter_messages():
+            encodings[channel.topic] = channel.message_encoding
+            if channel.message_encoding == "json":
+                json.loads(message.data, parse_constant=_reject)
+                continue
+            decode = ros2.decoder_for(channel.message_encoding, schema)
+            assert decode is not None, channel
+            if np.isnan(decode(message.data).reference.pos_m[0]):
+                nan_refs += 1
+    assert encodings == {"/tick": "cdr", "/tf": "json", "/log": "json", "/events": "json",
+                         "/link": "json"}  # fmt: skip
+    assert nan_refs > 0  # the idle ticks after the arm and after touchdown have no reference
+    log = read_log(path)
     uncontrolled = [
-        ref for ref, m in zip(read_log(path).topic("/reference"), read_log(path).topic("/motors"),
-                              strict=True) if not m["controlled"]
+        ref for ref, m in zip(log.topic("/reference"), log.topic("/motors"), strict=True)
+        if not m["controlled"]
     ]  # fmt: skip
-    assert len(uncontrolled) == nulls
+    assert len(uncontrolled) == nan_refs
     assert all(np.isnan(ref["pos_m"]).all() for ref in uncontrolled)
+
+
+OLD_LOG = Path(__file__).parent / "data" / "flight-0.5.mcap"  # 1.7 s of a 0.5 circle flight
+
+
+def test_a_log_of_an_earlier_version_still_replays_and_reruns_bit_for_bit(tmp_path: Path) -> None:
+    """0.5 logged one JSON channel per part; it reads, re-runs exactly, exports, and
+    ``--repair`` writes it anew in this version's format with every float64 value kept
+    exactly and every float32 one to its precision."""
+    fixed = tmp_path / "fixed.mcap"
+    res = subprocess.run([sys.executable, "-m", "quadctl.cli", "replay", str(OLD_LOG), "--rerun",
+                          "--csv", str(tmp_path / "csv"), "--repair", str(fixed)],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert res.returncode == 0, res.stdout + res.stderr
+    line = next(ln for ln in res.stdout.splitlines() if ln.startswith("rerun"))
+    assert int(line.split(": ")[1].split()[0]) > 300 and line.endswith("bit for bit"), line
+    assert (tmp_path / "csv" / "state.csv").exists()
+    old, new = read_log(OLD_LOG), read_log(fixed)
+    for topic, fields in TICK_LAYOUT:
+        assert len(new.messages[topic]) == len(old.messages[topic]) == 425
+        for (t_old, a), (t_new, b) in zip(old.messages[topic], new.messages[topic], strict=True):
+            assert t_old == t_new
+            for name, _, kind in fields:
+                x = np.asarray(a[name], dtype=float)
+                want = x.astype(np.float32).astype(float) if kind == "float32" else x
+                np.testing.assert_array_equal(np.asarray(b[name], dtype=float), want, err_msg=name)
+    assert [e for _, e in new.messages["/events"]] == [e for _, e in old.messages["/events"]]
+    res = subprocess.run([sys.executable, "-m", "quadctl.cli", "replay", str(fixed), "--rerun"],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert res.stdout.rstrip().endswith("bit for bit") or "bit for bit" in res.stdout, res.stdout
+
+
+def test_the_3d_panel_frames_follow_the_vehicle_and_the_reference(flights: dict[str, Path]) -> None:
+    """/tf carries foxglove.FrameTransform world → base_link at the tick's position and
+    attitude (the quaternion's rotation matrix is R = Rz(ψ) Ry(θ) Rx(φ) of the logged
+    Euler angles, to 1e-12), and world → reference at the reference, at 50 Hz."""
+    log = read_log(flights["complete"])
+    ticks = {t: (s, r) for (t, s), (_, r) in zip(log.messages["/state"], log.messages["/reference"],
+                                                strict=True)}  # fmt: skip
+    tfs = log.messages["/tf"]
+    body = [(t, tf) for t, tf in tfs if tf["child_frame_id"] == "base_link"]
+    ref = [(t, tf) for t, tf in tfs if tf["child_frame_id"] == "reference"]
+    duration_s = (log.messages["/state"][-1][0] - log.messages["/state"][0][0]) / 1e9
+    assert len(body) == pytest.approx(50 * duration_s, rel=0.05)
+    assert len(ref) > 0.5 * len(body)  # the reference exists while controlled
+    for t, tf in body:
+        state = ticks[t][0]
+        assert tf["parent_frame_id"] == "world"
+        assert tf["timestamp"]["sec"] * 10**9 + tf["timestamp"]["nsec"] == t
+        tr = tf["translation"]
+        assert [tr["x"], tr["y"], tr["z"]] == state["pos_m"]
+        q = tf["rotation"]
+        x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+        rot = np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ])  # fmt: skip
+        phi, theta, psi = state["euler_rad"]
+        rz = np.array([[np.cos(psi), -np.sin(psi), 0], [np.sin(psi), np.cos(psi), 0], [0, 0, 1]])
+        ry = np.array(
+            [[np.cos(theta), 0, np.sin(theta)], [0, 1, 0], [-np.sin(theta), 0, np.cos(theta)]]
+        )
+        rx = np.array([[1, 0, 0], [0, np.cos(phi), -np.sin(phi)], [0, np.sin(phi), np.cos(phi)]])
+        np.testing.assert_allclose(rot, rz @ ry @ rx, atol=1e-12)
+    for t, tf in ref:
+        tr = tf["translation"]
+        assert [tr["x"], tr["y"], tr["z"]] == ticks[t][1]["pos_m"]
+
+
+def test_every_event_is_a_line_of_the_log_panel(flights: dict[str, Path]) -> None:
+    """/log holds each /events record as foxglove.Log, at its time, failsafes as warnings."""
+    log = read_log(flights["complete"])
+    events, lines = log.messages["/events"], log.messages["/log"]
+    assert len(lines) == len(events) > 5
+    for (t, event), (t_line, line) in zip(events, lines, strict=True):
+        assert t_line == t and line["timestamp"]["sec"] * 10**9 + line["timestamp"]["nsec"] == t
+        assert line["message"].startswith(f"{event['kind']}: ") and line["name"] == "quadctl"
+        assert line["level"] == (3 if event["kind"] == "failsafe" else line["level"])
+        assert line["level"] in (2, 3, 4)
+    assert any(line["message"].startswith("transition: ") for _, line in lines)
+
+
+LAYOUT = Path(__file__).parent.parent / "config" / "foxglove" / "quadctl-flight.json"
+
+
+def _resolve(msg: Any, path: str) -> Any:
+    """A Foxglove message path's field part (``.a.b[2]``) on a decoded message."""
+    for part in path.strip(".").split("."):
+        name, _, index = part.partition("[")
+        msg = getattr(msg, name)
+        if index:
+            msg = msg[int(index.rstrip("]"))]
+    return msg
+
+
+def test_the_foxglove_layout_plots_fields_that_a_flight_has(flights: dict[str, Path]) -> None:
+    """The shipped layout is strict JSON; every plotted path names a topic of a real
+    flight's log and a numeric field of its decoded message (by the stock ROS 2 decoder);
+    the 3D panel follows a frame /tf carries and the Log panel reads /log."""
+    layout = json.loads(LAYOUT.read_text(), parse_constant=_reject)
+    panels = layout["configById"]
+    paths = [p["value"] for cfg in panels.values() for p in cfg.get("paths", [])]
+    assert len(paths) >= 20
+    with flights["complete"].open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        tick = next(dec for _, _, _, dec in reader.iter_decoded_messages(topics=["/tick"]))
+    for path in paths:
+        topic, _, fields = path.partition(".")
+        assert topic == "/tick", path
+        assert isinstance(_resolve(tick, fields), float | int), path
+    (scene,) = [cfg for key, cfg in panels.items() if key.startswith("3D!")]
+    assert scene["followTf"] == "base_link"
+    (events,) = [cfg for key, cfg in panels.items() if key.startswith("RosOut!")]
+    assert events["topicToRender"] == "/log"
+    ids = set(panels)
+
+    def leaves(node: Any) -> list[str]:
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert sorted(leaves(layout["layout"])) == sorted(ids)

@@ -210,7 +210,7 @@ class FlightDaemon:
             loop = self.loop
             self.log.tick(
                 t_s,
-                (float(loop.ticks), lateness_s, loop.last_compute_s, float(loop.overruns), dt_s),
+                (loop.ticks, lateness_s, loop.last_compute_s, loop.overruns, dt_s),
                 self.link.attitude,
                 self.link.position,
                 now,
@@ -403,6 +403,8 @@ class FlightDaemon:
         gc.collect()
         gc.freeze()
         gc.disable()
+        # From here the loop reads the link at each tick; arrivals no longer wake it.
+        self.link.transport.tick_driven(True)
         control = asyncio.create_task(self.loop.run(self.exit_event), name="control loop")
         stopper = asyncio.create_task(self._stopper(), name="stopper")
         try:
@@ -410,6 +412,7 @@ class FlightDaemon:
         finally:
             control.cancel()
             stopper.cancel()
+            self.link.transport.tick_driven(False)  # the last commands' replies: read them
             for t in (control, stopper, *self._tasks):
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t

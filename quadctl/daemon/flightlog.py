@@ -126,7 +126,7 @@ class FlightLog:
     def tick(
         self,
         t_s: float,
-        timing: tuple[float, float, float, float, float],
+        timing: tuple[int, float, float, int, float],
         att: Stamped | None,
         pos: Stamped | None,
         now: float,
@@ -145,10 +145,10 @@ class FlightLog:
         tick, lateness_s, compute_s, overruns, dt_s = timing
         s = state or VehicleState(NAN3, NAN3, NAN3, NAN3)
         o = out
-        values: list[float] = [
+        values: list[Any] = [
             t_s, tick, lateness_s, compute_s, overruns,
             now - att.received_s if att else math.nan, now - pos.received_s if pos else math.nan,
-            float(STATE_INDEX[flight_state]), dt_s,
+            STATE_INDEX[flight_state], dt_s,
             *s.pos_m, *s.vel_m_s, *s.euler_rad, *s.euler_rate_rad_s,
             pos.measured_s - t0 if pos else math.nan,
             att.measured_s - t0 if att else math.nan,
@@ -163,7 +163,7 @@ class FlightLog:
             o.thrust_cmd_n if o else math.nan, *(o.torque_cmd_n_m if o else NAN3),
             o.thrust_n if o else math.nan, *(o.torque_n_m if o else NAN3),
             *(o.motor_thrust_n if o else (math.nan,) * 4), *pwm_cmd, *pwm_sent,
-            1.0 if o else 0.0, 1.0 if o and o.saturation.any else 0.0,
-            float(o.saturation.motors_at_limit) if o else 0.0, 1.0 if o and o.tilt_clamped else 0.0,
+            o is not None, o is not None and o.saturation.any,
+            o.saturation.motors_at_limit if o else 0, o is not None and o.tilt_clamped,
         ]  # fmt: skip
         self.writer.tick(values, time.time_ns())

@@ -1,11 +1,12 @@
 """The fixed-rate clock: deadlines, pauses, garbage collection in the slack, the watchdog,
 and the loop's own health.
 
-The loop is scheduled by absolute deadlines: it sleeps on the event loop until shortly
-before the deadline (so telemetry, the heartbeat and the control socket are served
-meanwhile), then waits the last stretch with ``time.sleep``, which is precise to ~0.1 ms
-where the event loop's timer is rounded up to whole milliseconds. A tick that overruns
-into the next period skips the periods it missed: never a burst of ticks to catch up.
+The loop is scheduled by absolute deadlines: it sleeps on the event loop until the
+deadline (so the heartbeat and the control socket are served meanwhile). The daemon's
+event loop (``precise_event_loop``) waits in ``select()``, precise to microseconds, so a
+tick is one wake-up; on another loop (epoll rounds its timeout up to whole milliseconds)
+it sleeps until shortly before and waits the last stretch with ``time.sleep``. A tick
+that overruns into the next period skips the periods it missed: never a burst of ticks.
 """
 
 from __future__ import annotations
@@ -13,11 +14,13 @@ from __future__ import annotations
 import asyncio
 import gc
 import math
+import selectors
 import time
 from collections import deque
 from collections.abc import Callable
 
 FINE_WAIT_S = 0.0015  # the last stretch before a deadline is waited with time.sleep
+SLEEP_MIN_S = 20e-6  # a timer this close to its deadline starts the tick at once
 GC_SLACK_S = 0.002  # collect garbage only when the next tick is at least this far off
 # The controller integrates over the real interval between ticks, but never more than
 # this: after a pause the vehicle's state is measured afresh, not extrapolated.
@@ -124,6 +127,18 @@ class LoopHealth:
         return None
 
 
+def precise_timers(loop: asyncio.AbstractEventLoop) -> bool:
+    """Whether the loop's timers fire within microseconds: its selector is ``select()``,
+    whose timeout has microsecond resolution (epoll's and poll()'s round up to 1 ms)."""
+    return isinstance(getattr(loop, "_selector", None), selectors.SelectSelector)
+
+
+def precise_event_loop() -> asyncio.AbstractEventLoop:
+    """The daemon's event loop: ``select()`` for microsecond timers. Its limit of 1024 file
+    descriptors is far off: the control socket holds at most ``MAX_CLIENTS``."""
+    return asyncio.SelectorEventLoop(selectors.SelectSelector())
+
+
 class FixedRateLoop:
     """Calls ``tick(start_s, lateness_s)`` every period, then ``after(end_s)``.
 
@@ -155,32 +170,65 @@ class FixedRateLoop:
         self._last_watchdog = 0.0
 
     async def run(self, stop: asyncio.Event) -> None:
+        """Tick until ``stop`` is set; an exception of a tick ends the run with it.
+
+        Each tick runs in a timer callback of the event loop (no task switch, no future a
+        tick), which then schedules the next: every wake-up costs CPU (~50 µs on a VM).
+        Where the loop's timers are precise that is one wake-up a tick; elsewhere the
+        timer fires ``FINE_WAIT_S`` early and ``time.sleep`` waits the rest.
+        """
+        loop = asyncio.get_running_loop()
+        fine_wait_s = 0.0 if precise_timers(loop) else FINE_WAIT_S
         period = self.period_s
         deadline = time.monotonic() + period
-        while not stop.is_set():
-            remaining = deadline - time.monotonic()
-            if remaining > FINE_WAIT_S:
-                await asyncio.sleep(remaining - FINE_WAIT_S)
-            remaining = deadline - time.monotonic()
-            if remaining > 0:
-                time.sleep(remaining)
-            start = time.monotonic()
-            lateness = start - deadline
-            self.ticks += 1
-            self.last_lateness_s = lateness
-            self.max_lateness_s = max(self.max_lateness_s, lateness)
-            self._tick(start, lateness)
-            end = time.monotonic()
-            self.last_compute_s = end - start
-            deadline += period
-            if end > deadline:  # overran into the next period: skip, never burst
-                self.overruns += 1
-                deadline += math.ceil((end - deadline) / period) * period
-            self._collect_garbage(end, deadline)
-            if self._watchdog is not None and end - self._last_watchdog > self._watchdog_s / 2:
-                self._watchdog()
-                self._last_watchdog = end
-            self._after(end)
+        done: asyncio.Future[None] = loop.create_future()
+        handle: asyncio.TimerHandle | None = None
+
+        def fire() -> None:
+            nonlocal deadline, handle
+            if done.done():
+                return
+            if stop.is_set():
+                done.set_result(None)
+                return
+            try:
+                remaining = deadline - time.monotonic()
+                if remaining > SLEEP_MIN_S:  # a few µs early is not worth a wake-up
+                    time.sleep(remaining)
+                deadline = self._one_tick(deadline)
+            except BaseException as exc:
+                done.set_exception(exc)
+                return
+            handle = loop.call_at(deadline - fine_wait_s, fire)
+
+        handle = loop.call_at(deadline - fine_wait_s, fire)
+        try:
+            await done
+        finally:
+            if handle is not None:
+                handle.cancel()
+
+    def _one_tick(self, deadline: float) -> float:
+        """The tick due at ``deadline``, and its bookkeeping; returns the next deadline."""
+        period = self.period_s
+        start = time.monotonic()
+        lateness = start - deadline
+        self.ticks += 1
+        self.last_lateness_s = lateness
+        self.max_lateness_s = max(self.max_lateness_s, lateness)
+        self._tick(start, lateness)
+        end = time.monotonic()
+        self.last_compute_s = end - start
+        deadline += period
+        if end > deadline:  # overran into the next period: skip, never burst
+            self.overruns += 1
+            deadline += math.ceil((end - deadline) / period) * period
+        self._collect_garbage(end, deadline)
+        if self._watchdog is not None and end - self._last_watchdog > self._watchdog_s / 2:
+            self._watchdog()
+            self._last_watchdog = end
+        self._after(end)
+        return deadline
 
     def _collect_garbage(self, now: float, next_deadline: float) -> None:
         """Young generations every second, all of them every minute, only with ≥ 2 ms of slack."""

@@ -201,6 +201,10 @@ class MavlinkLink:
     def subscribe(self, callback: Callable[[Message], None]) -> None:
         self._subscribers.append(callback)
 
+    def unsubscribe(self, callback: Callable[[Message], None]) -> None:
+        with contextlib.suppress(ValueError):
+            self._subscribers.remove(callback)
+
     async def command(
         self, command: int, *params: float, timeout_s: float = 1.0, retries: int = 3
     ) -> int:

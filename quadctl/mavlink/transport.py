@@ -9,7 +9,8 @@ Connection strings (MAVProxy/pymavlink spellings accepted):
 
 Writes never block the event loop: UDP sends are single non-blocking syscalls, TCP uses
 the transport's buffer (dropped past a bound so a stalled peer cannot grow memory), and
-the serial port is opened non-blocking with ``add_reader``.
+the serial port is opened non-blocking with ``add_reader``. UDP and serial stop waking the
+event loop once a fixed-rate loop polls them (``tick_driven``).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ OnBytes = Callable[[bytes], None]
 TCP_WRITE_BUFFER_LIMIT = 64 * 1024
 # One poll takes at most this many datagrams, so a flood cannot stall a tick.
 POLL_MAX_DATAGRAMS = 64
+SERIAL_POLL_READS = 16  # reads of 4 KiB
 
 
 @dataclass(frozen=True)
@@ -118,6 +120,10 @@ class Transport:
     def poll(self) -> None:
         """Take in whatever has already arrived, without waiting (called before a tick)."""
 
+    def tick_driven(self, enabled: bool) -> None:
+        """``True``: only ``poll`` reads (a fixed-rate loop calls it every tick), the event
+        loop no longer wakes for arriving bytes; ``False``: the event loop reads them."""
+
     @property
     def connected(self) -> bool:
         raise NotImplementedError
@@ -126,19 +132,11 @@ class Transport:
         raise NotImplementedError
 
 
-class _Datagram(asyncio.DatagramProtocol):
-    def __init__(self, owner: UdpTransport) -> None:
-        self.owner = owner
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        self.owner._received(data, addr)
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable and the like: the peer is not there (yet); not fatal.
-        self.owner.errors += 1
-
-
 class UdpTransport(Transport):
+    """A non-blocking UDP socket. Until ``tick_driven(True)`` the event loop reads it as
+    datagrams arrive; after, only ``poll`` does, once a tick: at 250 Hz telemetry two or
+    three datagrams come each period, and a wake-up each costs more than parsing them."""
+
     datagrams = True
 
     def __init__(self, endpoint: Endpoint) -> None:
@@ -146,27 +144,39 @@ class UdpTransport(Transport):
         self.peer: tuple[str, int] | None = (
             (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None
         )
-        self._transport: asyncio.DatagramTransport | None = None
         self._sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._reading = False
         self._on_bytes: OnBytes | None = None
         self.errors = 0
 
     async def open(self, on_bytes: OnBytes) -> None:
         self._on_bytes = on_bytes
-        loop = asyncio.get_running_loop()
         if self.endpoint.kind == "udpin":
             local = (self.endpoint.host, self.endpoint.port)
         else:
             local = ("127.0.0.1", 0) if self.endpoint.host.startswith("127.") else ("0.0.0.0", 0)
-        # Our own socket object, so that ``poll`` can drain it between event-loop turns.
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setblocking(False)
         with contextlib.suppress(OSError):  # no receive timestamps: arrivals are read times
             sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-        sock.bind(local)
+        try:
+            sock.bind(local)
+        except OSError:
+            sock.close()
+            raise
         self._sock = sock
-        transport, _ = await loop.create_datagram_endpoint(lambda: _Datagram(self), sock=sock)
-        self._transport = transport
+        self._loop = asyncio.get_running_loop()
+        self.tick_driven(False)
+
+    def tick_driven(self, enabled: bool) -> None:
+        if self._sock is None or self._loop is None or self._reading == (not enabled):
+            return
+        if enabled:
+            self._loop.remove_reader(self._sock)
+        else:
+            self._loop.add_reader(self._sock, self.poll)
+        self._reading = not enabled
 
     @property
     def local_port(self) -> int:
@@ -174,18 +184,19 @@ class UdpTransport(Transport):
         return int(self._sock.getsockname()[1])
 
     def poll(self) -> None:
-        if self._sock is None:
+        sock = self._sock
+        if sock is None:
             return
         for _ in range(POLL_MAX_DATAGRAMS):
             try:
-                data, ancillary, _, addr = self._sock.recvmsg(65536, 64)
+                data, ancillary, _, addr = sock.recvmsg(65536, 64)
             except (BlockingIOError, InterruptedError):
                 return
-            except OSError:
+            except OSError:  # ICMP port unreachable and the like: the peer is not there (yet)
                 self.errors += 1
                 return
-            # Read at the tick, a datagram may have waited up to the loop's fine wait
-            # (1.5 ms): the kernel's receive time says when it really came.
+            # Read at the tick, a datagram may have waited up to a period: the kernel's
+            # receive time says when it really came.
             self.arrival_s = _kernel_arrival_s(ancillary)
             try:
                 self._received(data, addr)
@@ -202,18 +213,29 @@ class UdpTransport(Transport):
 
     @property
     def connected(self) -> bool:
-        return self._transport is not None and self.peer is not None
+        return self._sock is not None and self.peer is not None
 
     def write(self, data: bytes) -> None:
-        if self._transport is None or self.peer is None:
+        """One non-blocking ``sendto``: a datagram the kernel cannot take now is dropped
+        (counted), as a radio would drop it; a stale one is worth less than the next."""
+        if self._sock is None or self.peer is None:
             self.bytes_dropped += len(data)
             return
-        self._transport.sendto(data, self.peer)
+        try:
+            self._sock.sendto(data, self.peer)
+        except (BlockingIOError, InterruptedError):
+            self.bytes_dropped += len(data)
+        except OSError:  # ECONNREFUSED from an earlier ICMP error, no route, …
+            self.errors += 1
+            self.bytes_dropped += len(data)
 
     def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
-            self._transport = None
+        if self._sock is not None:
+            if self._reading and self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(self._sock)
+            self._reading = False
+            self._sock.close()
+            self._sock = None
 
 
 class TcpClientTransport(Transport):
@@ -288,11 +310,14 @@ _BAUDS = {
 
 
 class SerialTransport(Transport):
-    """A tty in raw mode, non-blocking, read through the event loop's ``add_reader``."""
+    """A tty in raw mode, non-blocking, read through the event loop's ``add_reader`` until
+    the loop ticks (``tick_driven``), then drained by ``poll``."""
 
     def __init__(self, endpoint: Endpoint) -> None:
         self.endpoint = endpoint
         self._fd: int | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._reading = False
         self._on_bytes: OnBytes | None = None
 
     async def open(self, on_bytes: OnBytes) -> None:
@@ -313,21 +338,36 @@ class SerialTransport(Transport):
         except termios.error:
             pass  # a pty or pipe in tests: raw mode is best effort
         self._fd = fd
-        asyncio.get_running_loop().add_reader(fd, self._readable)
+        self._loop = asyncio.get_running_loop()
+        self.tick_driven(False)
+
+    def tick_driven(self, enabled: bool) -> None:
+        if self._fd is None or self._loop is None or self._reading == (not enabled):
+            return
+        if enabled:
+            self._loop.remove_reader(self._fd)
+        else:
+            self._loop.add_reader(self._fd, self._readable)
+        self._reading = not enabled
 
     def poll(self) -> None:
-        self._readable()
+        # A tick's worth at 921600 baud is ~370 bytes at 250 Hz: a few reads drain it.
+        for _ in range(SERIAL_POLL_READS):
+            if not self._readable():
+                return
 
-    def _readable(self) -> None:
+    def _readable(self) -> bool:
+        """One read; whether it got bytes."""
         assert self._fd is not None
         try:
             data = os.read(self._fd, 4096)
         except BlockingIOError:
-            return
+            return False
         except OSError:
-            return
+            return False
         if data and self._on_bytes is not None:
             self._on_bytes(data)
+        return bool(data)
 
     @property
     def connected(self) -> bool:
