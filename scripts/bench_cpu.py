@@ -111,8 +111,13 @@ def daemon_loop(rate_hz: float, seconds: float, tmp: Path) -> dict[str, float]:
         loop0 = request_sync(flight.sock, {"cmd": "status"})["loop"]
         d0, w0 = cpu_s(flight.daemon_pid), cpu_s(flight.writer_pid)
         time.sleep(seconds)
+        status = request_sync(flight.sock, {"cmd": "status"})
+        if status["state"] != "hold":  # a failsafe ended the hover: its CPU would flatter it
+            raise RuntimeError(
+                f"{rate_hz:g} Hz: the hover ended ({status['state']}): {status['failsafe']}"
+            )
         d1, w1 = cpu_s(flight.daemon_pid), cpu_s(flight.writer_pid)
-        loop1 = request_sync(flight.sock, {"cmd": "status"})["loop"]
+        loop1 = status["loop"]
     ticks = loop1["ticks"] - loop0["ticks"]
     return {
         "daemon_us": 1e6 * (d1 - d0) / ticks,
@@ -145,12 +150,18 @@ def main() -> None:
         for k in range(args.runs):
             print(f"run {k + 1}", flush=True)
             for rate in args.rates:
-                r = daemon_loop(rate, args.seconds, tmp)
+                try:
+                    r = daemon_loop(rate, args.seconds, tmp)
+                except RuntimeError as exc:
+                    print(f"  {exc}", flush=True)
+                    continue
                 r["plain_us"] = plain_loop(rate, args.seconds, REPO / "config" / "s500.yaml")
                 results[rate].append(r)
                 print(_line(rate, r), flush=True)
-    print(f"median of {args.runs} runs")
+    print(f"median of the runs that held their hover ({args.runs} tried)")
     for rate, runs in results.items():
+        if not runs:
+            continue
         print(_line(rate, {key: statistics.median(r[key] for r in runs) for key in runs[0]}))
 
 

@@ -9,12 +9,20 @@ src="$(cd "$(dirname "$0")/.." && pwd)"
 prefix=/opt/quadctl
 
 apt-get install -y python3-venv python3-dev >/dev/null
+# PyPI has aarch64 wheels of every dependency, but none for armhf (32-bit, e.g. the Odroid
+# XU4's image) of numpy, PyYAML, lz4 and zstandard: pip would compile them for an hour.
+# There the distribution's builds serve, seen by the venv through its system site-packages.
+venv_opts=()
+if [ "$(dpkg --print-architecture)" = armhf ]; then
+    apt-get install -y python3-numpy python3-yaml python3-lz4 python3-zstandard python3-lxml >/dev/null
+    venv_opts=(--system-site-packages)
+fi
 getent group quadctl >/dev/null || groupadd --system quadctl
 id quadctl >/dev/null 2>&1 || useradd --system --gid quadctl --groups dialout \
     --home-dir /nonexistent --shell /usr/sbin/nologin quadctl
 
 install -d -m 0755 "$prefix"
-python3 -m venv "$prefix/venv"
+python3 -m venv "${venv_opts[@]}" "$prefix/venv"
 "$prefix/venv/bin/pip" install --quiet --upgrade pip
 "$prefix/venv/bin/pip" install --quiet "$src"
 install -m 0644 "$src/README.md" "$prefix/README.md"

@@ -283,7 +283,7 @@ def test_an_autopilot_that_does_not_advance_its_stamps_is_timed_by_arrival() -> 
 
 
 def test_a_datagram_read_late_carries_its_kernel_arrival_time() -> None:
-    """The loop reads the socket at the tick, up to 1.5 ms after a datagram came: the
+    """The loop reads the socket at the tick, up to a period after a datagram came: the
     kernel's receive timestamp (SO_TIMESTAMPNS) says when it really did. Here it waits
     30 ms unread (the event loop blocked); its arrival is placed within 5 ms of the send."""
     from quadctl.mavlink.transport import UdpTransport, parse_endpoint

@@ -141,6 +141,7 @@ class FlightDaemon:
         self.uploaded: Trajectory | None = None
         self.uploaded_source = ""
         self.stop_requested = False
+        self._stop_event = asyncio.Event()  # wakes the stopper: no polling it
         self.exit_event = asyncio.Event()
         self.statustexts: list[tuple[float, str]] = []
         self.battery: dict[str, float] = {}
@@ -346,6 +347,7 @@ class FlightDaemon:
         if self.stop_requested:
             return
         self.stop_requested = True
+        self._stop_event.set()
         self.event("stop", signal=signame)
         self.notifier.stopping()
         f, now = self.flight, time.monotonic()
@@ -358,20 +360,16 @@ class FlightDaemon:
     async def _stopper(self) -> None:
         """Exit once a stop was asked and the motors are safe (disarmed) or time ran out."""
         fs = self.config.daemon.failsafe
-        while True:
+        await self._stop_event.wait()
+        started = time.monotonic()
+        while (
+            self.flight.state in ARMED_STATES
+            and time.monotonic() - started < fs.land_timeout_s + 5.0
+        ):
             await asyncio.sleep(0.05)
-            if not self.stop_requested:
-                continue
-            started = time.monotonic()
-            while (
-                self.flight.state in ARMED_STATES
-                and time.monotonic() - started < fs.land_timeout_s + 5.0
-            ):
-                await asyncio.sleep(0.05)
-            # a few more ticks of minimum PWM, so the last thing the autopilot heard is a stop
-            await asyncio.sleep(5 * self.period_s)
-            self.exit_event.set()
-            return
+        # a few more ticks of minimum PWM, so the last thing the autopilot heard is a stop
+        await asyncio.sleep(5 * self.period_s)
+        self.exit_event.set()
 
     async def run(self) -> None:
         await self.server.start()

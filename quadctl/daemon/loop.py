@@ -21,7 +21,11 @@ from collections.abc import Callable
 
 FINE_WAIT_S = 0.0015  # the last stretch before a deadline is waited with time.sleep
 SLEEP_MIN_S = 20e-6  # a timer this close to its deadline starts the tick at once
-GC_SLACK_S = 0.002  # collect garbage only when the next tick is at least this far off
+# Collect garbage only when the next tick is at least this far off, or, at rates whose
+# period never leaves that much (500 Hz and up), this share of a period: a young
+# collection of what is not frozen takes ~0.1 ms. (Before 0.6, 500 Hz never collected.)
+GC_SLACK_S = 0.002
+GC_SLACK_PERIODS = 0.6
 # The controller integrates over the real interval between ticks, but never more than
 # this: after a pause the vehicle's state is measured afresh, not extrapolated.
 MAX_TICK_INTERVAL_S = 0.02
@@ -231,8 +235,8 @@ class FixedRateLoop:
         return deadline
 
     def _collect_garbage(self, now: float, next_deadline: float) -> None:
-        """Young generations every second, all of them every minute, only with ≥ 2 ms of slack."""
-        if next_deadline - now < GC_SLACK_S:
+        """Young generations every second, all of them every minute, only with slack."""
+        if next_deadline - now < min(GC_SLACK_S, GC_SLACK_PERIODS * self.period_s):
             return
         if now - self._last_full_gc > 60.0:
             generation = 2
