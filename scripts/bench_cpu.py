@@ -7,7 +7,9 @@ For each rate, on the simulated peer over loopback UDP, at normal scheduling:
 
 - the daemon: armed, taken off to 1 m, holding; its CPU and its writer's over --seconds
   of hold (from /proc), divided by the ticks it made meanwhile (from ``status``), and
-  its overruns as a share of those ticks;
+  its overruns as a share of those ticks; and where its tick's time goes, by stage (the
+  daemon's own ``StageClock``: link, observe, supervise, flight, output, log), with what
+  is left of its CPU outside the tick (the event loop, the wake-up, the rest);
 - the baseline: what a user's first loop does, in its own process against a sim of its
   own: pymavlink's ``recv_match(blocking=False)`` for ATTITUDE and LOCAL_POSITION_NED
   (asked at the loop rate, at most the sim's maximum, 250 Hz as ArduPilot's practical
@@ -119,21 +121,28 @@ def daemon_loop(rate_hz: float, seconds: float, tmp: Path) -> dict[str, float]:
         d1, w1 = cpu_s(flight.daemon_pid), cpu_s(flight.writer_pid)
         loop1 = status["loop"]
     ticks = loop1["ticks"] - loop0["ticks"]
+    stages = {
+        f"stage_{k}_us": (v - loop0["stages_us"][k]) / ticks for k, v in loop1["stages_us"].items()
+    }
     return {
         "daemon_us": 1e6 * (d1 - d0) / ticks,
         "writer_us": 1e6 * (w1 - w0) / ticks,
         "overruns_pct": 100 * (loop1["overruns"] - loop0["overruns"]) / ticks,
         "rate_hz": ticks / seconds,
+        **stages,
     }
 
 
 def _line(rate: float, r: dict[str, float]) -> str:
     both = r["daemon_us"] + r["writer_us"]
+    stages = {k[6:-3]: v for k, v in r.items() if k.startswith("stage_")}
     return (
         f"  {rate:4.0f} Hz: daemon {r['daemon_us']:6.0f} µs + writer {r['writer_us']:5.0f} µs"
         f" = {both:6.0f} µs a tick ({r['rate_hz']:.1f} Hz achieved, overruns "
         f"{r['overruns_pct']:.2f} %); plain pymavlink loop {r['plain_us']:5.0f} µs;"
-        f" ratio {both / r['plain_us']:.2f}"
+        f" ratio {both / r['plain_us']:.2f}\n        the daemon's tick by stage (wall µs): "
+        + ", ".join(f"{k} {v:.0f}" for k, v in stages.items())
+        + f"; outside the tick {r['daemon_us'] - sum(stages.values()):.0f}"
     )
 
 

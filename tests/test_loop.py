@@ -130,3 +130,19 @@ def test_garbage_is_collected_at_every_rate_in_the_slack(rate_hz: float) -> None
     finally:
         if was_enabled:
             gc.enable()
+
+
+def test_the_stage_clock_gives_each_stage_the_time_since_the_last_lap() -> None:
+    from quadctl.daemon.loop import StageClock
+
+    clock = StageClock()
+    clock.start()
+    time.sleep(0.02)
+    clock.lap("link")
+    clock.lap("observe")
+    time.sleep(0.01)
+    clock.lap("log")
+    us = clock.totals_us()
+    assert set(us) == set(StageClock.STAGES)
+    assert us["link"] >= 20_000 and us["log"] >= 10_000
+    assert us["supervise"] == 0  # never lapped

@@ -39,7 +39,13 @@ from quadctl.daemon.audit import AutopilotAudit
 from quadctl.daemon.commands import Commands
 from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
 from quadctl.daemon.flightlog import FlightLog
-from quadctl.daemon.loop import FixedRateLoop, LoopHealth, PausedTime, tick_interval_s
+from quadctl.daemon.loop import (
+    FixedRateLoop,
+    LoopHealth,
+    PausedTime,
+    StageClock,
+    tick_interval_s,
+)
 from quadctl.daemon.output import OutputStage, gate, profile_for
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.mavlink.codec import vehicle_state
@@ -134,6 +140,7 @@ class FlightDaemon:
             self.notifier.watchdog_s or 0.0,
         )
         self.paused = PausedTime(self.period_s)
+        self.stages = StageClock()
         self.health = LoopHealth(self.period_s, d.failsafe.loop_min_rate_fraction)
         self.log = FlightLog(
             Path(log_dir or d.log_dir), config, self.profile.name, dry_run, self._spawn, self.event
@@ -191,22 +198,29 @@ class FlightDaemon:
     # ---- the tick --------------------------------------------------------------------
 
     def _tick(self, now: float, lateness_s: float) -> None:
+        stages = self.stages
+        stages.start()
         self.link.poll()
+        stages.lap("link")
         t_s = now - self.t0
         dt_s = tick_interval_s(self._last_tick_t_s, t_s, self.period_s)
         self._last_tick_t_s = t_s
         self._note_pause(self.paused.tick(now))
         obs = self._observe(now, self.health.tick(now, lateness_s))
         self.flight.observe(obs.state, obs.fresh)
+        stages.lap("observe")
         if self.flight.state == State.DISARMED:
             self.close_log()
         self.supervisor.step(obs, self.flight)
+        stages.lap("supervise")
         pwm_cmd, out, ref = self.flight.command(
             now, obs.state, obs.fresh, dt_s, self._sample_times(now)
         )
+        stages.lap("flight")
         pwm = gate(self.config, self.flight, pwm_cmd, obs.autopilot_armed)
         self.output.send(pwm, self.flight.state)
         self.last_pwm_sent = pwm
+        stages.lap("output")
         if self.log.open:
             loop = self.loop
             self.log.tick(
@@ -223,6 +237,7 @@ class FlightDaemon:
                 pwm_cmd,
                 pwm,
             )
+        stages.lap("log")
 
     def _note_pause(self, paused_s: float) -> None:
         if paused_s > self.config.daemon.failsafe.telemetry_timeout_s / 4:
@@ -333,6 +348,7 @@ class FlightDaemon:
                 "paused_s": self.paused.total_s,  # left out of telemetry ages (PausedTime)
                 "last_compute_ms": loop.last_compute_s * 1e3,
                 "gc_max_ms": loop.gc_max_s * 1e3,
+                "stages_us": self.stages.totals_us(),  # summed since start: see StageClock
             },
             "pwm_us": list(self.last_pwm_sent),
             "log": str(self.log.path) if self.log.path else None,

@@ -143,6 +143,33 @@ def precise_event_loop() -> asyncio.AbstractEventLoop:
     return asyncio.SelectorEventLoop(selectors.SelectSelector())
 
 
+class StageClock:
+    """Where a tick's time goes: wall time per stage, summed since the start.
+
+    ``perf_counter_ns`` reads the vDSO clock (~50 ns), so it can stay on in flight; on an
+    otherwise idle machine wall time in a tick is its CPU time. ``status`` reports the
+    sums, a benchmark divides their differences by the ticks between two reports.
+    """
+
+    STAGES = ("link", "observe", "supervise", "flight", "output", "log")
+
+    def __init__(self) -> None:
+        self.total_ns = dict.fromkeys(self.STAGES, 0)
+        self._t_ns = 0
+
+    def start(self) -> None:
+        self._t_ns = time.perf_counter_ns()
+
+    def lap(self, stage: str) -> None:
+        """The time since ``start`` or the last lap goes to ``stage``."""
+        t_ns = time.perf_counter_ns()
+        self.total_ns[stage] += t_ns - self._t_ns
+        self._t_ns = t_ns
+
+    def totals_us(self) -> dict[str, float]:
+        return {stage: ns / 1e3 for stage, ns in self.total_ns.items()}
+
+
 class FixedRateLoop:
     """Calls ``tick(start_s, lateness_s)`` every period, then ``after(end_s)``.
 
