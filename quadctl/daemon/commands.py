@@ -37,6 +37,7 @@ class Commands:
         self.flight = daemon.flight
 
     async def handle(self, req: dict[str, Any]) -> dict[str, Any]:
+        await self.d.loop.after_tick()  # in the tick's slack, never just before a deadline
         cmd = req["cmd"]
         handler = getattr(self, f"_cmd_{cmd}", None)
         if handler is None:
