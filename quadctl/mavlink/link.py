@@ -103,7 +103,8 @@ class LinkCounters:
 
 @dataclass(frozen=True)
 class Stamped:
-    """A decoded value and the monotonic time (s) it arrived.
+    """A decoded value and the monotonic time (s) it arrived (the kernel's receive time
+    where the transport knows it: the loop reads the socket at its ticks).
 
     ``measured_s``: for telemetry, when the autopilot measured it, on the same clock
     (its time_boot_ms placed by a ``StampClock``).
@@ -315,7 +316,7 @@ class MavlinkLink:
                 first = self.autopilot_heartbeat is None
                 self.target_system = src
                 self.target_component = msg.get_srcComponent()
-                self.autopilot_heartbeat = Stamped(msg, now)
+                self.autopilot_heartbeat = Stamped(msg, self._arrival_s(now))
                 if first:  # ask for our streams now, not at the next supervision round
                     for name, stats in self.streams.items():
                         self.request_stream(name, stats.wanted_hz)
@@ -358,10 +359,7 @@ class MavlinkLink:
         """
         last = self.attitude if mtype == "ATTITUDE" else self.position
         stamp_s = value.time_boot_ms / 1000.0
-        # The kernel's receive time where the transport has one (a datagram read at the
-        # tick may have waited), else now: the event loop reads as soon as bytes come.
-        arrival = self.transport.arrival_s
-        arrival_s = now if arrival is None or arrival > now else arrival
+        arrival_s = self._arrival_s(now)
         if last is not None:
             last_stamp_s = last.value.time_boot_ms / 1000.0
             if last_stamp_s - REORDER_WINDOW_S < stamp_s < last_stamp_s:
@@ -369,10 +367,16 @@ class MavlinkLink:
                 return None
             if stamp_s == last_stamp_s:
                 if value == last.value:
-                    return Stamped(value, now, last.measured_s)
+                    return Stamped(value, arrival_s, last.measured_s)
                 self.counters.unstamped_telemetry += 1
-                return Stamped(value, now, arrival_s)
-        return Stamped(value, now, self.stamp_clocks[mtype].to_local(stamp_s, arrival_s))
+                return Stamped(value, arrival_s, arrival_s)
+        return Stamped(value, arrival_s, self.stamp_clocks[mtype].to_local(stamp_s, arrival_s))
+
+    def _arrival_s(self, now: float) -> float:
+        """When the bytes being parsed came: the kernel's receive time where the transport
+        has one (a datagram read at the tick waited up to a period), else now."""
+        arrival = self.transport.arrival_s
+        return now if arrival is None or arrival > now else arrival
 
     def _on_timesync(self, msg: Message, now: float) -> None:
         if msg.tc1 == 0:
