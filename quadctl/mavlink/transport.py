@@ -25,6 +25,7 @@ import termios
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 OnBytes = Callable[[bytes], None]
 
@@ -122,7 +123,24 @@ class Transport:
 
     def tick_driven(self, enabled: bool) -> None:
         """``True``: only ``poll`` reads (a fixed-rate loop calls it every tick), the event
-        loop no longer wakes for arriving bytes; ``False``: the event loop reads them."""
+        loop no longer wakes for arriving bytes; ``False``: the event loop reads them.
+        A transport without ``_reader`` (TCP's asyncio stream) keeps waking the loop."""
+        reader = self._reader()
+        if reader is None or self._loop is None or self._reading == (not enabled):
+            return
+        fd, callback = reader
+        if enabled:
+            self._loop.remove_reader(fd)
+        else:
+            self._loop.add_reader(fd, callback)
+        self._reading = not enabled
+
+    _loop: asyncio.AbstractEventLoop | None = None
+    _reading = False  # the event loop reads it (add_reader)
+
+    def _reader(self) -> tuple[Any, Callable[[], object]] | None:
+        """What the event loop watches and calls when it may read: (fd or socket, callback)."""
+        return None
 
     @property
     def connected(self) -> bool:
@@ -145,8 +163,6 @@ class UdpTransport(Transport):
             (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None
         )
         self._sock: socket.socket | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._reading = False
         self._on_bytes: OnBytes | None = None
         self.errors = 0
 
@@ -169,14 +185,8 @@ class UdpTransport(Transport):
         self._loop = asyncio.get_running_loop()
         self.tick_driven(False)
 
-    def tick_driven(self, enabled: bool) -> None:
-        if self._sock is None or self._loop is None or self._reading == (not enabled):
-            return
-        if enabled:
-            self._loop.remove_reader(self._sock)
-        else:
-            self._loop.add_reader(self._sock, self.poll)
-        self._reading = not enabled
+    def _reader(self) -> tuple[Any, Callable[[], object]] | None:
+        return None if self._sock is None else (self._sock, self.poll)
 
     @property
     def local_port(self) -> int:
@@ -316,8 +326,6 @@ class SerialTransport(Transport):
     def __init__(self, endpoint: Endpoint) -> None:
         self.endpoint = endpoint
         self._fd: int | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._reading = False
         self._on_bytes: OnBytes | None = None
 
     async def open(self, on_bytes: OnBytes) -> None:
@@ -341,14 +349,8 @@ class SerialTransport(Transport):
         self._loop = asyncio.get_running_loop()
         self.tick_driven(False)
 
-    def tick_driven(self, enabled: bool) -> None:
-        if self._fd is None or self._loop is None or self._reading == (not enabled):
-            return
-        if enabled:
-            self._loop.remove_reader(self._fd)
-        else:
-            self._loop.add_reader(self._fd, self._readable)
-        self._reading = not enabled
+    def _reader(self) -> tuple[Any, Callable[[], object]] | None:
+        return None if self._fd is None else (self._fd, self._readable)
 
     def poll(self) -> None:
         # A tick's worth at 921600 baud is ~370 bytes at 250 Hz: a few reads drain it.
