@@ -74,7 +74,6 @@ TICK_LAYOUT: list[tuple[str, list[tuple[str, int, str]]]] = [
                  ("tilt_clamped", 1, BOOL)]),
 ]  # fmt: skip
 TICK_TOPICS = frozenset(topic for topic, _ in TICK_LAYOUT)
-JSON_TOPICS = {KIND_EVENT: "/events", KIND_LINK: "/link"}
 
 # ---- the tick as ROS 2 CDR: one message a tick on /tick --------------------------------
 # A stock encoding every MCAP tool decodes (Foxglove, mcap-ros2-support, ros2 bag): little-
@@ -120,7 +119,6 @@ def tick_schema_text(layout: list[tuple[str, list[tuple[str, int, str]]]] = TICK
 
 TICK_STRUCT = _layout_struct(TICK_LAYOUT)
 _KINDS = [kind for _, fields in TICK_LAYOUT for _, w, kind in fields for _ in range(w)]
-TICK_WIDTH = len(_KINDS)
 _F4_INDEX = [i for i, kind in enumerate(_KINDS) if kind == F4]
 
 
@@ -528,7 +526,7 @@ def writer_main(path: str) -> int:
     try:
         out = open(path, "wb")  # noqa: SIM115 - closed below, after finish()
         writer = Writer(out, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
-        writer.start(profile="ros2", library="quadctl")
+        writer.start(profile="", library="quadctl")  # no profile: JSON channels too
         channels = LogChannels(writer)
     except OSError as exc:
         print(f"ERROR log cannot be written: {exc}", file=status, flush=True)
@@ -689,7 +687,7 @@ def rewrite_complete(log: FlightLog, out_path: str | Path) -> Path:
     topics = [t for t, _ in TICK_LAYOUT]
     with out.open("wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="ros2", library="quadctl-replay")
+        w.start(profile="", library="quadctl-replay")
         channels = LogChannels(w)
         lists = [log.messages.get(t, []) for t in topics]
         for i in range(min(len(x) for x in lists)):
