@@ -51,10 +51,12 @@ F_SETPIPE_SZ = 1031  # Linux fcntl: grow the pipe so the writer can fall ~8 s be
 # topic → [(field, width, type)]. One flat tuple of values per tick, in this order. The
 # controller's inputs and its commands are float64, so that ``replay --rerun`` reproduces
 # them bit for bit; diagnostics are float32 (7 significant digits, half the bytes).
-F8, F4, U4, U1, BOOL = "float64", "float32", "uint32", "uint8", "bool"
+F8, F4, U8, U1, BOOL = "float64", "float32", "uint64", "uint8", "bool"
 TICK_LAYOUT: list[tuple[str, list[tuple[str, int, str]]]] = [
-    ("/timing", [("t_s", 1, F8), ("tick", 1, U4), ("lateness_s", 1, F4), ("compute_s", 1, F4),
-                 ("overruns", 1, U4), ("att_age_s", 1, F4), ("pos_age_s", 1, F4),
+    ("/timing", [("t_s", 1, F8),
+                 ("tick", 1, U8),  # since the daemon started: a uint32 wraps in 50 days at 1 kHz
+                 ("lateness_s", 1, F4), ("compute_s", 1, F4), ("overruns", 1, U8),
+                 ("att_age_s", 1, F4), ("pos_age_s", 1, F4),
                  ("state", 1, U1),
                  ("dt_s", 1, F8)]),  # the interval the controller integrated over
     ("/state", [("pos_m", 3, F8), ("vel_m_s", 3, F8), ("euler_rad", 3, F8),
@@ -82,7 +84,7 @@ TICK_TOPICS = frozenset(topic for topic, _ in TICK_LAYOUT)
 TICK_TOPIC = "/tick"
 TICK_SCHEMA_NAME = "quadctl/msg/Tick"
 CDR_HEADER = b"\x00\x01\x00\x00"  # CDR_LE, no options
-_PRIMITIVES = {F8: "d", F4: "f", U4: "I", U1: "B", BOOL: "?"}
+_PRIMITIVES = {F8: "d", F4: "f", U8: "Q", U1: "B", BOOL: "?"}
 _F4_MAX = 3.4028234663852886e38
 ROS2_SEPARATOR = "=" * 80
 
@@ -377,10 +379,11 @@ def join_tick(topics: dict[str, dict[str, Any]]) -> list[Any]:
     for topic, fields in TICK_LAYOUT:
         msg = topics.get(topic, {})
         for name, width, kind in fields:
-            v = msg.get(name, math.nan if kind in (F8, F4) else 0)
+            missing = math.nan if kind in (F8, F4) else 0
+            v = msg.get(name, [missing] * width if width > 1 else missing)
             values += v if width > 1 else [v]
     return [
-        (int(v) if math.isfinite(v) else 0) if kind in (U4, U1) else v
+        (int(v) if math.isfinite(v) else 0) if kind in (U8, U1) else v
         for v, kind in zip(values, _KINDS, strict=True)
     ]
 

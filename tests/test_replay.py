@@ -124,11 +124,11 @@ def test_every_message_of_a_flight_decodes_with_stock_decoders(flights: dict[str
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None
-        for schema in summary.schemas.values():
-            if schema.encoding == "jsonschema":
-                json.loads(schema.data, parse_constant=_reject)
+        for stored in summary.schemas.values():
+            if stored.encoding == "jsonschema":
+                json.loads(stored.data, parse_constant=_reject)
             else:
-                assert schema.encoding == "ros2msg", schema
+                assert stored.encoding == "ros2msg", stored
         for schema, channel, message in reader.iter_messages():
             encodings[channel.topic] = channel.message_encoding
             if channel.message_encoding == "json":
@@ -269,3 +269,39 @@ def test_the_foxglove_layout_plots_fields_that_a_flight_has(flights: dict[str, P
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
 
     assert sorted(leaves(layout["layout"])) == sorted(ids)
+
+
+def test_a_tick_beyond_float32_or_uint32_still_encodes_and_decodes() -> None:
+    """A diverging estimate beyond float32's range is logged as ±inf, not an error in the
+    tick; a tick counter past 2**32 (50 days at 1 kHz) fits; the stock decoder agrees."""
+    from mcap.records import Schema
+
+    from quadctl.recorder import (
+        TICK_SCHEMA_NAME,
+        TickDecoder,
+        encode_tick,
+        join_tick,
+        split_tick,
+        tick_schema_text,
+    )
+
+    values = join_tick({})  # NaN floats, zero counters and flags
+    tick = split_tick(values)
+    tick["/timing"]["tick"] = 2**40
+    tick["/observer"]["dist_att_rad_s2"] = [1e39, -1e39, 1.5]
+    tick["/state"]["pos_m"] = [1e39, 2.0, 3.0]  # float64: kept as it is
+    data = encode_tick(join_tick(tick))
+    ours = TickDecoder(tick_schema_text())(data)
+    assert ours["/timing"]["tick"] == 2**40
+    assert ours["/observer"]["dist_att_rad_s2"] == [np.inf, -np.inf, 1.5]
+    assert ours["/state"]["pos_m"] == [1e39, 2.0, 3.0]
+    schema = Schema(id=1, name=TICK_SCHEMA_NAME, encoding="ros2msg",
+                    data=tick_schema_text().encode())  # fmt: skip
+    decode = DecoderFactory().decoder_for("cdr", schema)
+    assert decode is not None
+    stock = decode(data)
+    assert stock.timing.tick == 2**40 and list(stock.observer.dist_att_rad_s2[:2]) == [
+        np.inf,
+        -np.inf,
+    ]
+    assert np.isnan(stock.reference.pos_m[0])
