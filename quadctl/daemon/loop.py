@@ -206,8 +206,8 @@ class FixedRateLoop:
         """Done right after the next tick, where its period has the most slack left; at
         once when the loop is not running. The control socket's requests wait for it:
         with one wake-up a tick there is no early margin, and a request handled just
-        before a deadline would start the tick late (measured: a status poll at 10 Hz put
-        the 250 Hz p99 lateness at 1.1–1.9 ms, 0.2 ms once deferred)."""
+        before a deadline (a status reply is a few hundred µs from cold caches) would
+        start the tick late."""
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         if self._running:
             self._after_tick.append(fut)
@@ -248,7 +248,7 @@ class FixedRateLoop:
                 if remaining > SLEEP_MIN_S:  # a few µs early is not worth a wake-up
                     time.sleep(remaining)
                 deadline = self._one_tick(deadline)
-            except BaseException as exc:
+            except Exception as exc:  # the awaiting task raises it, as the loop did before 0.6
                 done.set_exception(exc)
                 return
             handle = loop.call_at(deadline - fine_wait_s, fire)

@@ -111,6 +111,8 @@ class Transport:
     # When the bytes now being delivered arrived (monotonic s), if the transport knows it
     # better than "now" (a kernel receive timestamp); None otherwise.
     arrival_s: float | None = None
+    _loop: asyncio.AbstractEventLoop | None = None  # the event loop it was opened on
+    _reading = False  # that loop reads it (add_reader): see tick_driven
 
     async def open(self, on_bytes: OnBytes) -> None:
         raise NotImplementedError
@@ -134,9 +136,6 @@ class Transport:
         else:
             self._loop.add_reader(fd, callback)
         self._reading = not enabled
-
-    _loop: asyncio.AbstractEventLoop | None = None
-    _reading = False  # the event loop reads it (add_reader)
 
     def _reader(self) -> tuple[Any, Callable[[], object]] | None:
         """What the event loop watches and calls when it may read: (fd or socket, callback)."""
