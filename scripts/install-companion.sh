@@ -8,7 +8,7 @@ set -euo pipefail
 src="$(cd "$(dirname "$0")/.." && pwd)"
 prefix=/opt/quadctl
 
-apt-get install -y python3-venv python3-dev >/dev/null
+apt-get install -y python3-venv python3-dev gcc >/dev/null
 # PyPI has aarch64 wheels of every dependency, but none for armhf (32-bit, e.g. the Odroid
 # XU4's image) of numpy, PyYAML, lz4 and zstandard: pip would compile them for an hour.
 # There the distribution's builds serve, seen by the venv through its system site-packages.
@@ -25,6 +25,15 @@ install -d -m 0755 "$prefix"
 python3 -m venv "${venv_opts[@]}" "$prefix/venv"
 "$prefix/venv/bin/pip" install --quiet --upgrade pip
 "$prefix/venv/bin/pip" install --quiet "$src"
+# The flight core compiled with mypyc in the installed copy: Controller.step ~2.5x faster,
+# the same bits (tests/test_compiled_core.py). Without a compiler it stays interpreted.
+site=$("$prefix/venv/bin/python" -c 'import pathlib, quadctl; print(pathlib.Path(quadctl.__file__).parents[1])')
+if "$prefix/venv/bin/pip" install --quiet "mypy>=1.10" \
+        && "$src/scripts/compile-core" "$prefix/venv/bin/python" "$site"; then
+    :
+else
+    echo "warning: could not compile quadctl/core with mypyc; it runs interpreted" >&2
+fi
 install -m 0644 "$src/README.md" "$prefix/README.md"
 # The autopilot's half of the set-up: `param load` it from a ground station (README).
 install -d -m 0755 "$prefix/ardupilot"
