@@ -27,7 +27,8 @@ python3 -m venv "${venv_opts[@]}" "$prefix/venv"
 "$prefix/venv/bin/pip" install --quiet "$src"
 # The flight core compiled with mypyc in the installed copy: Controller.step ~2.5x faster,
 # the same bits (tests/test_compiled_core.py). Without a compiler it stays interpreted.
-site=$("$prefix/venv/bin/python" -c 'import pathlib, quadctl; print(pathlib.Path(quadctl.__file__).parents[1])')
+# -I: the installed copy, never a quadctl/ in the current directory.
+site=$("$prefix/venv/bin/python" -I -c 'import pathlib, quadctl; print(pathlib.Path(quadctl.__file__).parents[1])')
 if "$prefix/venv/bin/pip" install --quiet "mypy>=1.10" \
         && "$src/scripts/compile-core" "$prefix/venv/bin/python" "$site"; then
     :
