@@ -112,7 +112,9 @@ def tick_schema_text(layout: list[tuple[str, list[tuple[str, int, str]]]] = TICK
         "# quadctl: one control tick. Frames: world ENU (x east, y north, z up), body FLU;",
         "# ZYX Euler angles; times in s on the flight clock. NaN: not known on this tick.",
     ]
-    lines += [f"{_type_name(t)} {t.strip('/')}" for t, _ in layout]
+    # Nested types by their full name (package/Type), as ros2 bag writes them: every
+    # ros2msg parser resolves those, not all resolve a bare name within the package.
+    lines += [f"quadctl/{_type_name(t)} {t.strip('/')}" for t, _ in layout]
     for topic, fields in layout:
         lines += [ROS2_SEPARATOR, f"MSG: quadctl/{_type_name(topic)}"]
         lines += [f"{kind}{f'[{w}]' if w > 1 else ''} {name}" for name, w, kind in fields]
