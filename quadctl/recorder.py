@@ -39,6 +39,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from quadctl.core.frames import quat_from_euler
+
 HEADER = struct.Struct("<BIQ")
 KIND_TICK, KIND_EVENT, KIND_LINK, KIND_METADATA, KIND_ATTACHMENT = 1, 2, 3, 4, 5
 CHUNK_SIZE = 128 * 1024  # ~0.4 s of ticks at 250 Hz: what a killed writer can lose
@@ -176,12 +178,6 @@ class TickDecoder:
         return split_tick(self.struct.unpack_from(data, 4), self.layout)
 
 
-# A value the tick did not have (a reference or an output on a tick no controller ran, a
-# telemetry age before the first sample) is NaN, in memory and in the CDR tick. JSON has no
-# NaN, and a viewer's JSON.parse rejects a message that holds one: in the JSON topics (and
-# the per-topic ticks of logs before 0.6) it is null, and ``read_log`` gives NaN back.
-
-
 EVENT_SCHEMA: dict[str, Any] = {
     "title": "quadctl.events",
     "type": "object",
@@ -236,19 +232,6 @@ def _stamp(log_time_ns: int) -> dict[str, int]:
     return {"sec": log_time_ns // 1_000_000_000, "nsec": log_time_ns % 1_000_000_000}
 
 
-def quaternion_zyx(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll): the core's ZYX Euler angles."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    )
-
-
 def frame_transforms(tick: dict[str, dict[str, Any]], log_time_ns: int) -> list[dict[str, Any]]:
     """world → base_link (the vehicle) and world → reference, where the tick knows them."""
     out = []
@@ -259,7 +242,7 @@ def frame_transforms(tick: dict[str, dict[str, Any]], log_time_ns: int) -> list[
     ):
         if not all(math.isfinite(v) for v in (*pos, *euler)):
             continue
-        x, y, z, w = quaternion_zyx(*euler)
+        w, x, y, z = quat_from_euler((euler[0], euler[1], euler[2]))
         out.append({
             "timestamp": _stamp(log_time_ns), "parent_frame_id": WORLD_FRAME,
             "child_frame_id": child, "translation": {"x": pos[0], "y": pos[1], "z": pos[2]},
@@ -326,6 +309,10 @@ class LogChannels:
         self._add("/link", data, log_time_ns)
 
 
+# A value the tick did not have (a reference or an output on a tick no controller ran, a
+# telemetry age before the first sample) is NaN, in memory and in the CDR tick. JSON has no
+# NaN, and a viewer's JSON.parse rejects a message that holds one: in the JSON topics (and
+# the per-topic ticks of logs before 0.6) it is null, and ``read_log`` gives NaN back.
 def _finite_or_none(value: Any) -> Any:
     if isinstance(value, float):
         return value if math.isfinite(value) else None
