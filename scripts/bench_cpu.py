@@ -17,6 +17,11 @@ For each rate, on the simulated peer over loopback UDP, at normal scheduling:
   ``rc_channels_override_send`` on RC 9–12, sleep to the next deadline. Its CPU per tick
   is its own ``time.process_time`` over the loop, excluding start-up.
 
+- the floor: the least any loop that steps this controller spends, in a process of its
+  own: wake at the rate (``time.sleep`` to the deadline) and ``Controller.step`` on a fixed
+  hover state, no link, no log. Any daemon pays at least this; the printed share
+  floor / baseline bounds the ratio a daemon could reach on this machine.
+
 Printed per run and as the median over --runs: µs per tick for each, and the ratio
 (daemon + writer) / baseline. Run it on an idle machine: the overruns are the 1 kHz goal's
 measure (≤ 0.1 % of ticks).
@@ -84,6 +89,42 @@ while time.monotonic() - t0 < seconds:
 print(json.dumps({"ticks": ticks, "steps": steps, "cpu_s": time.process_time() - cpu0}))
 """
 
+FLOOR_LOOP = r"""
+import json, sys, time
+from quadctl.config import load_config
+from quadctl.core.control.controller import ndo_controller
+from quadctl.core.trajectory import Hover
+from quadctl.core.types import VehicleState
+
+rate_hz, seconds = float(sys.argv[1]), float(sys.argv[2])
+cfg = load_config(sys.argv[3])
+ctl = ndo_controller(cfg.vehicle, cfg.gains)
+ref = Hover((0.0, 0.0, 1.0), 0.0).sample(0.0)
+state = VehicleState((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+period = 1.0 / rate_hz
+ticks = 0
+cpu0, t0 = time.process_time(), time.monotonic()
+deadline = t0 + period
+while time.monotonic() - t0 < seconds:
+    ctl.step(state, ref, period)
+    ticks += 1
+    remaining = deadline - time.monotonic()
+    if remaining > 0:
+        time.sleep(remaining)
+    deadline += period
+print(json.dumps({"ticks": ticks, "cpu_s": time.process_time() - cpu0}))
+"""
+
+
+def floor_loop(rate_hz: float, seconds: float, config: Path) -> float:
+    """The floor's CPU per tick (µs): a wake-up and a controller step, nothing else."""
+    out = subprocess.run(
+        [sys.executable, "-c", FLOOR_LOOP, str(rate_hz), str(seconds), str(config)],
+        capture_output=True, text=True, check=True, timeout=seconds + 60,
+    )  # fmt: skip
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    return 1e6 * r["cpu_s"] / r["ticks"]
+
 
 def plain_loop(rate_hz: float, seconds: float, config: Path) -> float:
     """The baseline's CPU per tick (µs), against a sim of its own."""
@@ -140,7 +181,9 @@ def _line(rate: float, r: dict[str, float]) -> str:
         f"  {rate:4.0f} Hz: daemon {r['daemon_us']:6.0f} µs + writer {r['writer_us']:5.0f} µs"
         f" = {both:6.0f} µs a tick ({r['rate_hz']:.1f} Hz achieved, overruns "
         f"{r['overruns_pct']:.2f} %); plain pymavlink loop {r['plain_us']:5.0f} µs;"
-        f" ratio {both / r['plain_us']:.2f}\n        the daemon's tick by stage (wall µs): "
+        f" ratio {both / r['plain_us']:.2f}; floor (wake + step) {r['floor_us']:4.0f} µs ="
+        f" {r['floor_us'] / r['plain_us']:.2f} of the plain loop"
+        "\n        the daemon's tick by stage (wall µs): "
         + ", ".join(f"{k} {v:.0f}" for k, v in stages.items())
         + f"; outside the tick {r['daemon_us'] - sum(stages.values()):.0f}"
     )
@@ -165,6 +208,7 @@ def main() -> None:
                     print(f"  {exc}", flush=True)
                     continue
                 r["plain_us"] = plain_loop(rate, args.seconds, REPO / "config" / "s500.yaml")
+                r["floor_us"] = floor_loop(rate, args.seconds, REPO / "config" / "s500.yaml")
                 results[rate].append(r)
                 print(_line(rate, r), flush=True)
     print(f"median of the runs that held their hover ({args.runs} tried)")
