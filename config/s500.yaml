@@ -37,6 +37,13 @@ gains:                              # placeholders (Table 2 lost): tuned on the 
   tilt_max_deg: 45.0                # the paper gust alone needs ~34° (5.7 m/s² sideways, 1.5 up)
   min_vertical_thrust_n: 2.5        # about 0.2 m g: U_z never commanded below this
 
+attitude_target_gains:              # the position gains the attitude-target profiles fly with, over
+                                    # `gains` (their autopilot's attitude loop is slower than the SMC);
+                                    # tuned on the in-process paper scenario with its inner loop
+  ardupilot-guided: {}              # ArduCopter's defaults (ATC_ANG_P 4.5, rate FF taken): `gains` as is
+  px4-offboard:                     # PX4's defaults (MC_ROLL_P 6.5, roll/pitch rate FF dropped)
+    k2: [8.0, 8.0, 12.0]            # 1/s: 12 horizontally oscillates against its attitude loop
+
 loop:
   rate_hz: 250                      # paper scenario's control rate
 

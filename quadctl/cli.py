@@ -147,6 +147,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     options = PeerOptions(
         endpoints=args.listen or ["udpin:127.0.0.1:14550"],
         system_id=args.sysid,
+        autopilot=args.autopilot,
         ekf_settle_s=args.ekf_settle,
         refuse_disarmed_motors=args.refuse_disarmed_motors,
         wind_speed_m_s=args.wind_speed,
@@ -221,7 +222,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from quadctl.demo import run_demo
 
-    return run_demo(_config_path(args.config), Path(args.out), args.duration)
+    return run_demo(_config_path(args.config), Path(args.out), args.duration, args.autopilot)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -462,6 +463,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--listen", action="append", help="endpoint, repeatable (default udpin:127.0.0.1:14550)"
     )
     peer.add_argument("--sysid", type=int, default=1, help="autopilot system id (default 1)")
+    peer.add_argument(
+        "--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
+        help="the autopilot it is: ArduCopter's rules (default) or PX4's",
+    )
     peer.add_argument("--ekf-settle", type=float, default=1.0, help="s before pre-arm passes")
     peer.add_argument(
         "--refuse-disarmed-motors",
@@ -526,6 +531,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="sim + daemon on loopback: the paper's circle end to end")
     demo.add_argument("--config", help="config file (default: the bundled s500.yaml)")
     demo.add_argument("--out", default="out", help="directory for logs and figures (default ./out)")
+    demo.add_argument(
+        "--autopilot", choices=("ardupilot", "ardupilot-guided", "px4"), default="ardupilot",
+        help="ardupilot: per-motor passthrough (default); ardupilot-guided: attitude target in "
+        "GUIDED_NOGPS; px4: attitude target in OFFBOARD (the sim as PX4)",
+    )
     demo.add_argument(
         "--duration", type=float, default=40.0, help="seconds on the circle (default 40)"
     )

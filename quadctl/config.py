@@ -282,6 +282,12 @@ def _custom_motors(sec: Section) -> list[tuple[float, float, int]]:
     return layout
 
 
+ATTITUDE_TARGET_PROFILES = ("ardupilot-guided", "px4-offboard")
+# What ``attitude_target_gains`` may override: the position subsystem's gains.
+POSITION_GAIN_KEYS = ("k1", "k2", "l_pos", "cmd_filter_bw_rad_s", "tilt_max_deg",
+                      "min_vertical_thrust_n")  # fmt: skip
+
+
 def _gains(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Gains:
     pos = {"gt": 0.0}
     gains = Gains(
@@ -342,7 +348,9 @@ def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
         raise link_sec.error(str(exc), "url") from exc
     link = LinkParams(
         url=url,
-        profile=link_sec.choice("profile", ("ardupilot-passthrough", "none")),
+        profile=link_sec.choice(
+            "profile", ("ardupilot-passthrough", "ardupilot-guided", "px4-offboard", "none")
+        ),
         system_id=link_sec.integer("system_id", ge=1, le=255),
         component_id=link_sec.integer("component_id", ge=1, le=255),
         telemetry_rate_hz=link_sec.number("telemetry_rate_hz", ge=10.0, le=500.0),
@@ -429,7 +437,25 @@ def parse_config(data: object, source: str) -> Config:
         rate_hz=loop_sec.number("rate_hz", ge=LOOP_RATE_RANGE_HZ[0], le=LOOP_RATE_RANGE_HZ[1])
     )
     loop_sec.finish()
-    gains = _gains(top.section("gains"), vehicle, loop.rate_hz)
+    gains_sec = top.section("gains")
+    gains = _gains(gains_sec, vehicle, loop.rate_hz)
+    attitude_target_gains: dict[str, Gains] = {}
+    if top.has("attitude_target_gains"):
+        per_profile = top.section("attitude_target_gains")
+        for profile in ATTITUDE_TARGET_PROFILES:
+            if not per_profile.has(profile):
+                continue
+            over = per_profile.section(profile)
+            for key in over.data:
+                if key not in POSITION_GAIN_KEYS:
+                    raise over.error(
+                        "not a gain of the position subsystem (the autopilot flies the "
+                        f"attitude in this profile); one of {', '.join(POSITION_GAIN_KEYS)}",
+                        str(key),
+                    )
+            merged = Section({**gains_sec.data, **over.data}, over.path, source)
+            attitude_target_gains[profile] = _gains(merged, vehicle, loop.rate_hz)
+        per_profile.finish()
     sim_sec = top.section("sim")
     sim = SimParams(
         rate_hz=sim_sec.number("rate_hz", ge=1000.0, le=20000.0),
@@ -439,7 +465,8 @@ def parse_config(data: object, source: str) -> Config:
     sim_sec.finish()
     daemon = _daemon(top.section("daemon"), vehicle)
     top.finish()
-    return Config(vehicle=vehicle, gains=gains, loop=loop, sim=sim, daemon=daemon, source=source)
+    return Config(vehicle=vehicle, gains=gains, loop=loop, sim=sim, daemon=daemon, source=source,
+                  attitude_target_gains=attitude_target_gains)  # fmt: skip
 
 
 def load_config(path: str | Path) -> Config:

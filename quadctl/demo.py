@@ -23,8 +23,21 @@ from quadctl.summary import format_summary, summarize
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 TRAJECTORY = CONFIG_DIR / "trajectories" / "paper_circle.yaml"
-# The simulated ArduPilot is set up as the README tells a user to set up theirs.
-AUTOPILOT_PARAMS = CONFIG_DIR / "ardupilot" / "quadctl-passthrough.parm"
+# The simulated autopilot is set up as the README tells a user to set up theirs:
+# --autopilot → (the sim's personality, its parameter file, the daemon's output profile,
+# the daemon's system id: ArduPilot listens to its GCS id 255 for overrides, PX4 records a
+# companion only with its own id, 1).
+AUTOPILOTS: dict[str, tuple[str, Path | None, str, int]] = {
+    "ardupilot": (
+        "ardupilot", CONFIG_DIR / "ardupilot" / "quadctl-passthrough.parm",
+        "ardupilot-passthrough", 255,
+    ),
+    "ardupilot-guided": (
+        "ardupilot", CONFIG_DIR / "ardupilot" / "quadctl-guided.parm", "ardupilot-guided", 255,
+    ),
+    "px4": ("px4", None, "px4-offboard", 1),
+}  # fmt: skip
+AUTOPILOT_PARAMS = AUTOPILOTS["ardupilot"][1]
 # SCHED_FIFO where this user may (quadctl.sched): the daemon as the systemd unit runs it,
 # the simulated world just below it; the demo's own process and the log writer stay normal.
 SIM_PRIORITY, DAEMON_PRIORITY = "45", "50"
@@ -87,18 +100,35 @@ def _stop(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
             proc.wait()
 
 
-def run_demo(config: Path, out: Path, duration_s: float = 40.0) -> int:
+def daemon_config(config: Path, profile: str, system_id: int, into: Path) -> Path:
+    """``config`` with the output profile and system id of ``--autopilot`` (what a user
+    edits in their own file), written to ``into``."""
+    doc = yaml.safe_load(config.read_text())
+    doc["daemon"]["link"]["profile"] = profile
+    doc["daemon"]["link"]["system_id"] = system_id
+    path = into / "config.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def run_demo(
+    config: Path, out: Path, duration_s: float = 40.0, autopilot: str = "ardupilot"
+) -> int:
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     port = _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="quadctl-demo-"))
     sock = tmp / "control.sock"
+    personality, params, profile, system_id = AUTOPILOTS[autopilot]
+    config = daemon_config(config, profile, system_id, tmp)
     py = [sys.executable, "-m", "quadctl.cli"]
     sim_err = (out / "sim.log").open("wb")
     daemon_err = (out / "daemon.log").open("wb")
+    param_args = ["--params", str(params)] if params is not None else []
     sim = subprocess.Popen(
         [*py, "sim", "--config", str(config), "--listen", f"udpin:127.0.0.1:{port}",
-         "--gust", "paper", "--params", str(AUTOPILOT_PARAMS), "--realtime", SIM_PRIORITY],
+         "--gust", "paper", "--autopilot", personality, *param_args,
+         "--realtime", SIM_PRIORITY],
         stderr=sim_err, stdout=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     # Own sessions: a Ctrl-C reaches only this process, which then stops the daemon first
@@ -114,9 +144,8 @@ def run_demo(config: Path, out: Path, duration_s: float = 40.0) -> int:
         print(f"sim on udp {port}, daemon socket {sock}; logs in {out}")
         _wait_state(sock, {"ready"}, 20.0)
         audit = _call(sock, {"cmd": "preflight"})["audit"]
-        print(
-            f"preflight ({AUTOPILOT_PARAMS.name} loaded): " + format_audit(audit).splitlines()[-1]
-        )
+        setup = f"{params.name} loaded" if params is not None else f"{personality} defaults"
+        print(f"preflight ({profile}, {setup}): " + format_audit(audit).splitlines()[-1])
         doc = yaml.safe_load(TRAJECTORY.read_text())
         doc["trajectory"]["duration_s"] = duration_s
         _call(sock, {"cmd": "upload", "trajectory": doc, "source": TRAJECTORY.name})

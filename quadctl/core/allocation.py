@@ -168,6 +168,14 @@ class Mixer:
         )
         return self._result(f, sat, fmax)
 
+    def collective(self, thrust_n: float) -> Allocation:
+        """Total thrust alone, shared equally, within [0, 4 f_max]: what an autopilot's
+        mixer gives the collective thrust of an attitude target, the torque its own."""
+        fmax = self.thrust_max_n
+        share = min(max(thrust_n / 4.0, 0.0), fmax)
+        clipped = abs(4.0 * share - thrust_n) > 1e-9 * max(1.0, abs(thrust_n))
+        return self._result((share,) * 4, Saturation(1.0, clipped, 1.0, 0), fmax)
+
     def _result(self, f: Motors, sat: Saturation, fmax: float) -> Allocation:
         applied_thrust, applied_torque = self.wrench(f)
         at_limit = sum(1 for fi in f if fi <= 1e-9 or fi >= fmax - 1e-9)

@@ -7,7 +7,7 @@ where its Tables 1 and 2 were lost in the text.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from quadctl.core.vec import Vec3
 
@@ -96,7 +96,7 @@ AUDIT_MODES = ("refuse", "warn")
 @dataclass(frozen=True)
 class LinkParams:
     url: str  # MAVLink connection string (udpin:/udpout:/tcp:/serial:)
-    profile: str  # output profile: "ardupilot-passthrough" or "none"
+    profile: str  # ardupilot-passthrough | ardupilot-guided | px4-offboard | none
     system_id: int  # ours; ArduPilot takes overrides only from MAV_GCS_SYSID (default 255)
     component_id: int  # MAV_COMP_ID_ONBOARD_COMPUTER = 191
     telemetry_rate_hz: float  # ATTITUDE and LOCAL_POSITION_NED request rate
@@ -158,3 +158,10 @@ class Config:
     sim: SimParams
     daemon: DaemonParams
     source: str  # the file it came from, for messages and logs
+    # Per attitude-target profile, the gains with its ``attitude_target_gains`` over them:
+    # the position subsystem's, tuned to that autopilot's attitude loop (slower than the SMC).
+    attitude_target_gains: dict[str, Gains] = field(default_factory=dict)
+
+    def gains_for(self, profile: str) -> Gains:
+        """The gains ``profile`` flies with (``gains`` unless overridden for it)."""
+        return self.attitude_target_gains.get(profile, self.gains)

@@ -27,6 +27,12 @@ log = logging.getLogger("quadctl.daemon")
 MAV = mavlink2
 
 
+def mode_name(profile: Any) -> str:
+    return {"ardupilot-guided": "GUIDED_NOGPS (20)", "px4-offboard": "OFFBOARD (main mode 6)"}.get(
+        profile.name, str(profile.flight_mode)
+    )
+
+
 def _refuse(text: str) -> dict[str, Any]:
     return {"ok": False, "error": text}
 
@@ -88,9 +94,43 @@ class Commands:
         finally:
             self.flight.arming = False
 
+    async def _enter_mode(self, t_ask: float) -> str | None:
+        """The profile's flight mode, before arming (why it failed, or None).
+
+        ArduPilot: GUIDED_NOGPS by MAV_CMD_DO_SET_MODE(1, 20). PX4: OFFBOARD by
+        MAV_CMD_DO_SET_MODE(1, 6, 0), which it grants only while our setpoints already
+        stream (the output stage sends them from the connection on)."""
+        d = self.d
+        mode = d.profile.flight_mode
+        hb = d.link.autopilot_heartbeat
+        if mode is None or (hb is not None and int(hb.value.custom_mode) == mode):
+            return None
+        params = (1.0, float(mode >> 16), float((mode >> 24) & 0xFF)) if mode >= 1 << 16 else (
+            1.0, float(mode))  # fmt: skip
+        try:
+            result = await d.link.command(MAV.MAV_CMD_DO_SET_MODE, *params)
+        except TimeoutError:
+            return f"the autopilot did not answer the mode change to {mode_name(d.profile)}"
+        if result != MAV.MAV_RESULT_ACCEPTED:
+            texts = [t for ts, t in d.statustexts if ts >= t_ask - 0.1]
+            detail = f": {'; '.join(texts)}" if texts else ""
+            return f"the autopilot refused {mode_name(d.profile)} (MAV_RESULT {result}){detail}"
+        deadline = time.monotonic() + d.config.daemon.failsafe.heartbeat_timeout_s
+        while time.monotonic() < deadline:  # arm only once the heartbeat shows the mode
+            hb = d.link.autopilot_heartbeat
+            if hb is not None and hb.received_s > t_ask and int(hb.value.custom_mode) == mode:
+                d.event("link", message=f"autopilot in {mode_name(d.profile)}")
+                return None
+            await asyncio.sleep(0.02)
+        return f"the autopilot accepted {mode_name(d.profile)} but its heartbeat does not show it"
+
     async def _arm(self, t_ask: float) -> dict[str, Any]:
         d = self.d
         link = d.link
+        problem = await self._enter_mode(t_ask)
+        if problem is not None:
+            d.close_log()
+            return _refuse(problem)
         try:
             result: int | None = await link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         except TimeoutError:

@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 import quadctl
 from quadctl.control_socket import ControlServer
 from quadctl.core.allocation import Mixer
-from quadctl.core.control.controller import ndo_controller
+from quadctl.core.control.controller import ndo_controller, position_controller
 from quadctl.core.params import Config
 from quadctl.core.trajectory import Trajectory
 from quadctl.core.types import SampleTimes, VehicleState
@@ -46,7 +46,7 @@ from quadctl.daemon.loop import (
     StageClock,
     tick_interval_s,
 )
-from quadctl.daemon.output import OutputStage, gate, profile_for
+from quadctl.daemon.output import ATTITUDE_TARGET_PROFILES, OutputStage, gate, profile_for
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.mavlink.codec import vehicle_state
 from quadctl.mavlink.link import MavlinkLink
@@ -120,7 +120,11 @@ class FlightDaemon:
         self.mixer = Mixer(config.vehicle)
         self.flight = Flight(
             config,
-            ndo_controller(config.vehicle, config.gains, self.mixer),
+            (
+                position_controller(config.vehicle, config.gains_for(d.link.profile), self.mixer)
+                if d.link.profile in ATTITUDE_TARGET_PROFILES
+                else ndo_controller(config.vehicle, config.gains, self.mixer)
+            ),
             self.mixer,
             t0_s=self.t0,
             emit=self.event,
@@ -218,7 +222,9 @@ class FlightDaemon:
         )
         stages.lap("flight")
         pwm = gate(self.config, self.flight, pwm_cmd, obs.autopilot_armed)
-        self.output.send(pwm, self.flight.state)
+        self.output.send(
+            pwm, self.flight.state, out, obs.state.euler_rad[2] if obs.state is not None else 0.0
+        )
         self.last_pwm_sent = pwm
         stages.lap("output")
         if self.log.open:

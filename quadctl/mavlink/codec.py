@@ -18,7 +18,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from quadctl.core.frames import euler_rate_matrix, euler_rate_matrix_inv
+from quadctl.core.attitude_target import AttitudeTarget
+from quadctl.core.frames import (
+    Quat,
+    euler_from_quat,
+    euler_rate_matrix,
+    euler_rate_matrix_inv,
+    quat_from_euler,
+)
 from quadctl.core.types import VehicleState
 from quadctl.core.vec import Vec3, is_finite, mat_vec, wrap_pi
 
@@ -145,3 +152,15 @@ def position_fields(pos_up_m: Vec3, vel_up_m_s: Vec3) -> dict[str, float]:
 def body_rates_from_euler_rates(euler_rad: Vec3, euler_rate_rad_s: Vec3) -> Vec3:
     """Ω = M(Θ) Θ̇ (z-up frame), for building ATTITUDE from a VehicleState."""
     return mat_vec(euler_rate_matrix(euler_rad), euler_rate_rad_s)
+
+
+def attitude_target_fields(target: AttitudeTarget) -> tuple[list[float], Vec3]:
+    """SET_ATTITUDE_TARGET's q (w, x, y, z of body FRD → NED) and body rates (FRD, rad/s)."""
+    q = quat_from_euler(euler_up_to_ned(target.euler_rad))
+    return list(q), rates_flu_to_frd(target.body_rate_rad_s)
+
+
+def attitude_target_from_fields(q: Quat, rates_frd: Vec3, throttle: float) -> AttitudeTarget:
+    """The inverse of ``attitude_target_fields`` (what an autopilot makes of the message)."""
+    euler = euler_ned_to_up(euler_from_quat(q))
+    return AttitudeTarget(euler, rates_frd_to_flu(rates_frd), throttle)

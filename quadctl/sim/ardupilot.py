@@ -110,7 +110,17 @@ DEFAULT_PARAMS: dict[str, float] = {
     "FS_GCS_ENABLE": 0.0,
     "ARMING_CHECK": 1.0,
     "ANGLE_MAX": 3000.0,  # centidegrees
+    # Guided attitude targets (ModeGuided, GCS_MAVLink_Copter, AP_MotorsMulticopter).
+    "GUID_OPTIONS": 0.0,  # bit 3 (8): SET_ATTITUDE_TARGET's thrust is thrust, else a climb rate
+    "GUID_TIMEOUT": 3.0,  # s without a target: level, climb rate 0
+    "WPNAV_SPEED_UP": 250.0,  # cm/s: a climb-rate "thrust" of 1
+    "WPNAV_SPEED_DN": 150.0,
+    "ATC_ANGLE_BOOST": 1.0,  # throttle / cos(tilt) on top of the target's thrust
+    "MOT_THST_EXPO": 0.65,  # thrust curve; 0 = linear (the companion linearizes)
+    "MOT_SPIN_MIN": 0.15,
+    "MOT_SPIN_MAX": 0.95,
 }
+GUIDED_THRUST_AS_THRUST = 1 << 3  # GUID_OPTIONS: SetAttitudeTarget_ThrustAsThrust
 # The simulated receiver, settable like SITL's SIM_ parameters.
 RECEIVER_PARAMS: dict[str, float] = {
     "SIM_RC_CHANCOUNT": 8.0,  # receiver channels, as SITL's (beyond them: no signal)
@@ -192,6 +202,9 @@ class ArduCopterRules:
     _accel_filt: Vec3 = (0.0, 0.0, 0.0)
     _last_vel: Vec3 | None = None
     radio_failsafe: bool = False
+    # Motor1..4 outputs while ArduPilot's own attitude loop flies (guided attitude target):
+    # the mixer's pulse widths, set by the peer each loop; None: the stick-throttle model.
+    mixer_pwm_us: tuple[float, ...] | None = None
 
     def p(self, name: str) -> float:
         return self.params[name]
@@ -252,6 +265,8 @@ class ArduCopterRules:
         if MOTOR1 <= func < MOTOR1 + QUAD_MOTORS:
             if not armed:
                 return round(self.p("MOT_PWM_MIN"))
+            if self.mixer_pwm_us is not None:
+                return round(self.mixer_pwm_us[func - MOTOR1])
             throttle = pilot_throttle(self.sticks().throttle, self.p("MOT_THST_HOVER"))
             spin_arm = self.p("MOT_SPIN_ARM")
             level = spin_arm + (1.0 - spin_arm) * throttle
@@ -317,10 +332,20 @@ class ArduCopterRules:
     # ---- the detectors, each physics step ----------------------------------------------
 
     def update(
-        self, dt: float, armed: bool, mode: int, vel_m_s: Vec3, quat: Quat
+        self,
+        dt: float,
+        armed: bool,
+        mode: int,
+        vel_m_s: Vec3,
+        quat: Quat,
+        autopilot_throttle: float | None = None,
+        target_euler: Vec3 | None = None,
     ) -> Disarm | int | None:
         """Land detector, auto-disarm, crash check and radio failsafe over ``dt`` seconds.
 
+        ``autopilot_throttle``: in a mode whose throttle is ArduPilot's own (guided), the
+        throttle it outputs (0..1), which the land detector reads instead of the stick's;
+        ``target_euler`` (z-up): the attitude target the crash check measures against.
         Returns a Disarm when ArduCopter disarms itself, a mode when it changes mode
         (radio failsafe in the air), else None.
         """
@@ -340,14 +365,19 @@ class ArduCopterRules:
         sticks = self.sticks()
         throttle_zero = sticks.throttle <= 0
         hover = self.p("MOT_THST_HOVER")
-        throttle_out = pilot_throttle(sticks.throttle, hover)
+        throttle_out = (
+            pilot_throttle(sticks.throttle, hover)
+            if autopilot_throttle is None
+            else autopilot_throttle
+        )
         accel_len = math.sqrt(sum(a * a for a in self._accel_filt))
         if self.land_complete:
             if throttle_out > hover / 2.0:  # get_non_takeoff_throttle
                 self.land_complete = False
                 self._land_count_s = 0.0
         else:
-            lower_limit = throttle_zero  # throttle output at its lower limit
+            # throttle output at its lower limit
+            lower_limit = throttle_zero if autopilot_throttle is None else throttle_out <= 0.01
             still = accel_len <= LAND_DETECTOR_ACCEL_MAX_M_S2
             slow = abs(vel_m_s[2]) < LAND_DETECTOR_DESCENT_MAX_M_S
             if lower_limit and still and slow:
@@ -386,6 +416,8 @@ class ArduCopterRules:
             target_roll = sticks.roll / 4500 * angle_max_rad
             # ArduPilot's pitch is nose-up positive (NED/FRD); about FLU's y nose-up is negative.
             target_pitch = -sticks.pitch / 4500 * angle_max_rad
+            if target_euler is not None:  # the attitude controller's target: the guided one
+                target_roll, target_pitch = target_euler[0], target_euler[1]
             error_deg = math.degrees(_tilt_between(quat, target_roll, target_pitch))
             crashing = error_deg > CRASH_CHECK_ANGLE_DEVIATION_DEG
         self._crash_timer_s = self._crash_timer_s + dt if crashing else 0.0

@@ -48,23 +48,32 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from quadctl.core.allocation import Mixer
+from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
 from quadctl.core.frames import euler_from_quat
 from quadctl.core.params import Config
 from quadctl.core.vec import Vec3
-from quadctl.mavlink.codec import attitude_fields, ned_to_up, position_fields
+from quadctl.mavlink.codec import (
+    attitude_fields,
+    attitude_target_from_fields,
+    ned_to_up,
+    position_fields,
+)
 from quadctl.mavlink.link import reset_parser
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
 from quadctl.parm import load_parm
 from quadctl.sim.ardupilot import (
     DEFAULT_PARAMS,
+    GUIDED_THRUST_AS_THRUST,
     MODE_NAMES,
     RECEIVER_PARAMS,
     SERVO_OUTPUTS,
     ArduCopterRules,
     Disarm,
 )
+from quadctl.sim import px4
 from quadctl.sim.disturbance import Combined, Disturbance, PaperGust, Turbulence, Wind
+from quadctl.sim.inner_loop import ARDUCOPTER_GAINS, PX4_GAINS, HoldStandIn, InnerLoop
 from quadctl.sim.plant import Plant
 
 log = logging.getLogger("quadctl.sim")
@@ -106,6 +115,7 @@ class PeerOptions:
     paper_gust: bool = False  # add the paper's Sec. VII gust to the wind
     param_file: Path | None = None  # a .parm loaded over ArduCopter's defaults at start
     esc_outputs: tuple[int, ...] = (1, 2, 3, 4)  # servo output wired to motor 1..4's ESC
+    autopilot: str = "ardupilot"  # personality: "ardupilot" (ArduCopter) or "px4"
 
 
 @dataclass
@@ -153,9 +163,16 @@ class SimulatedAutopilot:
         self.options = options
         self.mixer = Mixer(config.vehicle)
         self.rng = np.random.default_rng(options.seed)
+        if options.autopilot not in ("ardupilot", "px4"):
+            raise ValueError(f"autopilot must be ardupilot or px4, got {options.autopilot!r}")
+        self.px4 = options.autopilot == "px4"
+        own = (
+            {**px4.DEFAULT_PARAMS, "MAV_SYS_ID": float(options.system_id)}
+            if self.px4
+            else {**DEFAULT_PARAMS, "MAV_SYSID": float(options.system_id)}
+        )
         self.params: dict[str, float] = {
-            **DEFAULT_PARAMS,
-            "MAV_SYSID": float(options.system_id),
+            **own,
             "BATT_ARM_VOLT": 10.5,
             **RECEIVER_PARAMS,
             "SIM_WIND_SPD": options.wind_speed_m_s,
@@ -177,7 +194,11 @@ class SimulatedAutopilot:
                     self.unknown_params.append(name)
         if not all(1 <= n <= SERVO_OUTPUTS for n in options.esc_outputs):
             raise ValueError(f"ESC outputs must be in 1..{SERVO_OUTPUTS}: {options.esc_outputs}")
-        self.rules = ArduCopterRules(self.params)
+        # PX4's rules live in this class (px4.py has its constants); ArduCopter's in theirs,
+        # which for PX4 only model the receiver (on a private table: PX4 has no such names).
+        self.rules = ArduCopterRules(
+            {**DEFAULT_PARAMS, **RECEIVER_PARAMS} if self.px4 else self.params
+        )
         self.wind = Wind((0.0, 0.0, 0.0), config.sim.drag_n_per_m_s, config.vehicle.mass_kg)
         self._apply_wind()
         disturbance: Disturbance = self.wind
@@ -187,7 +208,23 @@ class SimulatedAutopilot:
         self.plant.reset(pos_m=options.start_pos_m)
         self.links: list[_Link] = []
         self.armed = False
-        self.mode = MODES["STABILIZE"]
+        self.mode = px4.POSCTL if self.px4 else MODES["STABILIZE"]
+        # The autopilot's own attitude and rate loops, for SET_ATTITUDE_TARGET (and the
+        # holds of its failsafes), on the same plant.
+        v = config.vehicle
+        spin = (0.0, 1.0) if self.px4 else (self.params["MOT_SPIN_MIN"], self.params["MOT_SPIN_MAX"])
+        self.throttle_map = ThrottleMap(v.pwm_min_us, v.pwm_max_us, *spin)
+        self.inner = InnerLoop(
+            PX4_GAINS if self.px4 else ARDUCOPTER_GAINS, self.mixer, self.throttle_map
+        )
+        self.target: AttitudeTarget | None = None  # the last SET_ATTITUDE_TARGET, as taken
+        self.target_climb_m_s: float | None = None  # ArduPilot without GUID_OPTIONS bit 3
+        self.offboard = px4.OffboardWatch()  # setpoint arrivals (monotonic s)
+        self.hold: HoldStandIn | None = None  # the autopilot flying itself (failsafe, timeout)
+        self._inner_clock_s = 0.0
+        self._px4_landed = True
+        self._px4_land_timer_s = 0.0
+        self._px4_armed_s = 0.0
         self.battery_used_mah = (
             1.0 - options.battery_start_fraction
         ) * options.battery_capacity_mah
@@ -283,6 +320,13 @@ class SimulatedAutopilot:
     # ---- physics ---------------------------------------------------------------------
 
     def _servo_output(self, n: int) -> int:
+        if self.px4:  # PX4 drives its motors on outputs 1..4, nothing passes through
+            if n > 4:
+                return 0
+            if not self.armed:
+                return int(self.params[f"PWM_MAIN_DIS{n}"])
+            mix = self.rules.mixer_pwm_us
+            return round(mix[n - 1]) if mix is not None else int(self.params[f"PWM_MAIN_MIN{n}"])
         us = self.rules.servo_output(n, self.armed)
         if self.options.refuse_disarmed_motors and not self.armed and us:
             return int(self.params["MOT_PWM_MIN"])
@@ -294,6 +338,8 @@ class SimulatedAutopilot:
         return [self._servo_output(n) for n in range(1, SERVO_OUTPUTS + 1)]
 
     def _expire_overrides(self, now: float) -> None:
+        if self.px4:
+            return
         expired = self.rules.expire_overrides(now)
         if expired:
             # ArduPilot says nothing over MAVLink; the outputs fall back to the receiver.
@@ -310,12 +356,21 @@ class SimulatedAutopilot:
     def _physics_step(self, dt: float) -> None:
         now = time.monotonic()
         self._expire_overrides(now)
+        self._fly_inner(dt, now)
         # Only the outputs wired to ESCs every step; all sixteen when reported (servo_out_us).
         esc = tuple(float(self._servo_output(n)) for n in self.options.esc_outputs)
         self.plant.command_pwm(esc)  # type: ignore[arg-type]
         self.plant.advance(dt)
         t = self.plant.truth()
-        verdict = self.rules.update(dt, self.armed, self.mode, t.vel_m_s, t.quat)
+        if self.px4:
+            verdict = self._px4_update(dt, now)
+        else:
+            flown = self.target if self._guided() and self.hold is None else None
+            verdict = self.rules.update(
+                dt, self.armed, self.mode, t.vel_m_s, t.quat,
+                autopilot_throttle=self._throttle_out if self._guided() else None,
+                target_euler=flown.euler_rad if flown is not None else None,
+            )  # fmt: skip
         if isinstance(verdict, Disarm):
             self._disarm(verdict)
         elif verdict is not None:
@@ -342,6 +397,138 @@ class SimulatedAutopilot:
                     "on_ground": t.on_ground,
                 },
             )
+
+    # ---- the autopilot's own attitude loops (attitude targets) -------------------------
+
+    def _guided(self) -> bool:
+        return not self.px4 and self.mode in (MODES["GUIDED"], MODES["GUIDED_NOGPS"])
+
+    @property
+    def _throttle_out(self) -> float:
+        return self._last_target.throttle if self._last_target is not None else 0.0
+
+    _last_target: AttitudeTarget | None = None
+
+    def _flown_target(self, now: float) -> AttitudeTarget | None:
+        """What the autopilot's attitude loop flies now, or None (it does not fly one)."""
+        if not self.armed:
+            return None
+        t = self.plant.truth()
+        yaw = euler_from_quat(t.quat)[2]
+        if self.px4:
+            if self.mode == px4.OFFBOARD and self.target is not None:
+                return self.target
+            if self.hold is not None:
+                return self.hold.target(t.pos_m, t.vel_m_s, yaw)
+            return AttitudeTarget((0.0, 0.0, yaw), (0.0, 0.0, 0.0), 0.0)  # Stabilized, stick down
+        if not self._guided():
+            return None
+        last = self.offboard.last_s()
+        timeout = self.params["GUID_TIMEOUT"]
+        if self.target is None or last is None or now - last > timeout:
+            if self.hold is None and self.target is not None:  # ModeGuided: angle timeout
+                self._event(f"sim: guided attitude target older than {timeout:g} s: level, "
+                            "climb rate 0", statustext=False)  # fmt: skip
+                self.hold = self._hold_here(horizontal=False)
+            return self.hold.target(t.pos_m, t.vel_m_s, yaw) if self.hold is not None else None
+        self.hold = None
+        target = self.target
+        if self.target_climb_m_s is not None:  # thrust is a climb rate: ArduPilot's z controller
+            climb = HoldStandIn(self.throttle_map, self.mixer.pwm, self.config.vehicle.mass_kg,
+                                self.config.vehicle.gravity_m_s2, t.pos_m, False)  # fmt: skip
+            climb.land_speed_m_s = -self.target_climb_m_s if self.target_climb_m_s < 0 else 0.0
+            z = climb.target(t.pos_m, (0.0, 0.0, t.vel_m_s[2] - self.target_climb_m_s), yaw)
+            target = AttitudeTarget(target.euler_rad, target.body_rate_rad_s, z.throttle)
+        if self.params["ATC_ANGLE_BOOST"] != 0:  # get_throttle_boosted: 1/cos(tilt)
+            cos_tilt = math.cos(target.euler_rad[0]) * math.cos(target.euler_rad[1])
+            boosted = target.throttle / min(max(cos_tilt, 0.1), 1.0)
+            target = AttitudeTarget(target.euler_rad, target.body_rate_rad_s, boosted)
+        return target
+
+    def _hold_here(self, horizontal: bool, land_speed_m_s: float = 0.0) -> HoldStandIn:
+        v = self.config.vehicle
+        return HoldStandIn(self.throttle_map, self.mixer.pwm, v.mass_kg, v.gravity_m_s2,
+                           self.plant.truth().pos_m, horizontal, land_speed_m_s)  # fmt: skip
+
+    def _fly_inner(self, dt: float, now: float) -> None:
+        target = self._flown_target(now)
+        self._last_target = target
+        if target is None:
+            self.rules.mixer_pwm_us = None
+            self.inner.reset()
+            return
+        self._inner_clock_s += dt
+        if self.rules.mixer_pwm_us is not None and self._inner_clock_s < 1.0 / self.inner.gains.loop_hz - 1e-9:
+            return
+        t = self.plant.truth()
+        landed = t.on_ground and target.throttle < 0.05
+        self.inner.thrust_expo = 0.0 if self.px4 else self.params["MOT_THST_EXPO"]
+        self.rules.mixer_pwm_us = self.inner.step(
+            max(self._inner_clock_s, dt), t.quat, t.rate_body_rad_s, target, landed
+        )
+        self._inner_clock_s = 0.0
+
+    def _on_set_attitude_target(self, link: _Link, msg: Any) -> None:
+        now = time.monotonic()
+        q = tuple(float(v) for v in msg.q)
+        values = (*q, msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust)
+        if not all(math.isfinite(v) for v in values) or abs(sum(c * c for c in q) - 1.0) > 1e-3:
+            return  # both autopilots drop a setpoint they cannot use
+        rates = (float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate))
+        if self.px4:
+            # mavlink_receiver: an attitude with its thrust (thrust_body z = −thrust); the
+            # roll/pitch rates are not used with an attitude (the inner loop's rate_ff).
+            self.offboard.received(now)
+            self.target = attitude_target_from_fields(q, rates, min(max(msg.thrust, 0.0), 1.0))  # type: ignore[arg-type]
+            return
+        if not self._guided():
+            return  # GCS_MAVLINK_Copter: only in a guided mode
+        if int(self.params["GUID_OPTIONS"]) & GUIDED_THRUST_AS_THRUST:
+            throttle, climb = min(max(msg.thrust, -1.0), 1.0), None
+        else:  # thrust 0..1 is a climb rate: 0.5 holds, above climbs at up to WPNAV_SPEED_UP
+            t = min(max(msg.thrust, 0.0), 1.0)
+            up, down = self.params["WPNAV_SPEED_UP"] / 100, self.params["WPNAV_SPEED_DN"] / 100
+            climb = (t - 0.5) * 2.0 * (up if t > 0.5 else down)
+            throttle = 0.0
+        self.offboard.received(now)
+        self.target = attitude_target_from_fields(q, rates, max(throttle, 0.0))  # type: ignore[arg-type]
+        self.target_climb_m_s = climb
+
+    # ---- PX4 ---------------------------------------------------------------------------
+
+    def _px4_update(self, dt: float, now: float) -> Disarm | int | None:
+        """Offboard loss, land detector, auto-disarm (PX4's rules, px4.py)."""
+        if not self.armed:
+            self._px4_landed, self._px4_land_timer_s = True, 0.0
+            return None
+        p = self.params
+        if self.mode == px4.OFFBOARD and self.offboard.lost(now, p["COM_OF_LOSS_T"]):
+            action = int(p["COM_OBL_RC_ACT"])
+            self._event("Failsafe activated: no offboard signal", MAV.MAV_SEVERITY_CRITICAL)
+            if action == px4.OBL_DISARM or action == px4.OBL_TERMINATE:
+                return Disarm("Failsafe: disarming", "OFFBOARD_LOSS")
+            return px4.OBL_ACTIONS.get(action, px4.LAND)
+        t = self.plant.truth()
+        throttle = self._throttle_out
+        # mc_land_detector, reduced: on the ground (or still) with low thrust.
+        low = throttle < 0.15 and abs(t.vel_m_s[2]) < 0.5
+        if self._px4_landed:
+            if throttle > 0.3 and not t.on_ground:
+                self._px4_landed = False
+        elif low and t.on_ground:
+            self._px4_landed = True
+        if self._px4_landed:
+            self._px4_land_timer_s += dt
+            flown = now - self._px4_armed_s
+            limit = p["COM_DISARM_LAND"] if self._px4_took_off else p["COM_DISARM_PRFLT"]
+            if limit > 0 and (self._px4_land_timer_s >= limit if self._px4_took_off else flown >= limit):
+                return Disarm(None, "LAND_DETECTOR" if self._px4_took_off else "PREFLIGHT_TIMEOUT")
+        else:
+            self._px4_took_off = True
+            self._px4_land_timer_s = 0.0
+        return None
+
+    _px4_took_off = False
 
     def battery_voltage_v(self) -> float:
         remaining = max(0.0, 1.0 - self.battery_used_mah / self.options.battery_capacity_mah)
@@ -408,6 +595,11 @@ class SimulatedAutopilot:
             base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
             if self.armed:
                 base |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
+            if self.px4:
+                status = MAV.MAV_STATE_ACTIVE if self.armed else MAV.MAV_STATE_STANDBY
+                return MAV.MAVLink_heartbeat_message(
+                    MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, base, self.mode, status, 3
+                )
             if self.mode in (MODES["GUIDED"], MODES["GUIDED_NOGPS"]):
                 base |= MAV.MAV_MODE_FLAG_GUIDED_ENABLED
             status = MAV.MAV_STATE_ACTIVE if self.armed else MAV.MAV_STATE_STANDBY
@@ -495,7 +687,8 @@ class SimulatedAutopilot:
             result = self._arm_disarm(msg.param1 == 1.0, int(msg.param2) == FORCE_MAGIC)
             self._ack(link, cmd, result, msg)
         elif cmd == MAV.MAV_CMD_DO_SET_MODE:
-            self._ack(link, cmd, self._set_mode(int(msg.param2)), msg)
+            mode = px4.custom_mode(int(msg.param2), int(msg.param3)) if self.px4 else int(msg.param2)
+            self._ack(link, cmd, self._set_mode(mode), msg)
         elif cmd == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._ack(link, cmd, self._set_interval(link, int(msg.param1), float(msg.param2)), msg)
         elif (
@@ -517,17 +710,46 @@ class SimulatedAutopilot:
         self._ack(link, MAV.MAVLINK_MSG_ID_SET_MODE, self._set_mode(int(msg.custom_mode)), msg)
 
     def _set_mode(self, mode: int) -> int:
+        if self.px4:
+            return self._px4_set_mode(mode)
         if mode not in MODES.values():
             self._event(f"Mode change to {mode} failed: unknown mode", MAV.MAV_SEVERITY_WARNING)
             return int(MAV.MAV_RESULT_FAILED)
         if mode != self.mode:
             self.mode = mode
+            self.target, self.hold = None, None  # a guided mode starts from no target
             name = next(k for k, v in MODES.items() if v == mode)
+            self._event(f"mode {name}", statustext=False)
+        return int(MAV.MAV_RESULT_ACCEPTED)
+
+    def _px4_set_mode(self, mode: int) -> int:
+        name = px4.MODE_NAMES.get(mode)
+        if name is None:
+            self._event(f"Mode change to {mode:#x} failed: unknown mode", MAV.MAV_SEVERITY_WARNING)
+            return int(MAV.MAV_RESULT_FAILED)
+        if mode == px4.OFFBOARD and not self.offboard.streaming(
+            time.monotonic(), self.params["COM_OF_LOSS_T"]
+        ):
+            self._event("Switching to Offboard is currently not available",
+                        MAV.MAV_SEVERITY_CRITICAL)  # fmt: skip
+            return int(MAV.MAV_RESULT_TEMPORARILY_REJECTED)
+        if mode != self.mode:
+            self.mode = mode
+            # The modes PX4 then flies by itself (its failsafes' targets).
+            self.hold = None
+            if mode in (px4.POSCTL, px4.HOLD):
+                self.hold = self._hold_here(horizontal=True)
+            elif mode == px4.ALTCTL:
+                self.hold = self._hold_here(horizontal=False)
+            elif mode == px4.LAND:
+                self.hold = self._hold_here(horizontal=True, land_speed_m_s=0.7)
             self._event(f"mode {name}", statustext=False)
         return int(MAV.MAV_RESULT_ACCEPTED)
 
     def arming_failures(self) -> list[str]:
         """Every reason ArduCopter would give now, PreArm ones first (it reports them all)."""
+        if self.px4:
+            return self._px4_arming_failures()
         failures = []
         if time.monotonic() - self.boot_s < self.options.ekf_settle_s:
             failures.append("PreArm: EKF attitude is bad")
@@ -540,6 +762,18 @@ class SimulatedAutopilot:
         tilt = math.acos(max(-1.0, min(1.0, math.cos(euler[0]) * math.cos(euler[1]))))
         return self.rules.arm_failures(self.mode, tilt)
 
+    def _px4_arming_failures(self) -> list[str]:
+        failures = []
+        if time.monotonic() - self.boot_s < self.options.ekf_settle_s:
+            failures.append("Preflight Fail: ekf2 not ready")
+        if self.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
+            failures.append("Preflight Fail: low battery")
+        if self.mode == px4.OFFBOARD and not self.offboard.streaming(
+            time.monotonic(), self.params["COM_OF_LOSS_T"]
+        ):
+            failures.append("Arming denied: offboard signal lost")
+        return failures
+
     def _arm_disarm(self, arm: bool, force: bool) -> int:
         if arm:
             if self.armed:
@@ -551,11 +785,13 @@ class SimulatedAutopilot:
                 return int(MAV.MAV_RESULT_FAILED)
             self.armed = True
             self.rules.on_armed()
+            self._px4_armed_s, self._px4_took_off, self._px4_landed = time.monotonic(), False, True
             self._event("Arming motors" + (" (forced)" if force else ""))
             return int(MAV.MAV_RESULT_ACCEPTED)
         if not self.armed:
             return int(MAV.MAV_RESULT_ACCEPTED)
-        if not force and not self.rules.gcs_disarm_allowed():
+        allowed = self._px4_landed if self.px4 else self.rules.gcs_disarm_allowed()
+        if not force and not allowed:
             self._event("MAVLink disarm refused: the land detector says flying", statustext=False)
             return int(MAV.MAV_RESULT_FAILED)
         self._disarm(Disarm(None, "MAVLINK" + (" (forced)" if force else "")))
@@ -592,6 +828,8 @@ class SimulatedAutopilot:
         return int(MAV.MAV_RESULT_ACCEPTED)
 
     def _on_rc_channels_override(self, link: _Link, msg: Any) -> None:
+        if self.px4:
+            return  # not modelled for PX4 (it takes overrides as manual control input only)
         if msg.get_srcSystem() != int(self.params["MAV_GCS_SYSID"]):
             return  # ArduPilot ignores overrides from anyone but its GCS, silently
         if self.params["RC_OVERRIDE_TIME"] == 0:

@@ -21,7 +21,9 @@ from quadctl.core.params import Config, VehicleParams
 from quadctl.core.trajectory import Trajectory, paper_circle
 from quadctl.core.types import SampleTimes, VehicleState
 from quadctl.mavlink.clock import StampClock
+from quadctl.core.attitude_target import attitude_target
 from quadctl.sim.disturbance import Disturbance, PaperGust
+from quadctl.sim.inner_loop import InnerLoop
 from quadctl.sim.plant import Plant
 
 
@@ -146,11 +148,16 @@ def fly(
     rate_hz: float,
     disturbance: Disturbance | None = None,
     link: LinkTiming | None = None,
+    inner: InnerLoop | None = None,
+    lead_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> FlightRecord:
     """Fly ``trajectory`` for ``duration_s`` with the controller ticking at ``rate_hz``.
 
     With ``link``, the controller gets the latest telemetry that has arrived and the
-    samples' times; the record holds the plant's true state either way.
+    samples' times; the record holds the plant's true state either way. With ``inner``,
+    the controller's output is an attitude target that the autopilot's loops fly (at
+    their own rate, on the plant's true attitude and rates, as from its IMU), sent with
+    the profile's attitude ``lead_s`` (``core.attitude_target``).
     """
     dt = 1.0 / rate_hz
     n = round(duration_s * rate_hz)
@@ -165,6 +172,7 @@ def fly(
         streams = (TelemetryStream(link, 0.5 / link.rate_hz, rng), TelemetryStream(link, 0.0, rng))
         for stream in streams:  # the flight starts with telemetry in hand
             stream.sample(0.0, plant.measure(), delay=False)
+    inner_clock_s = 1.0 / inner.gains.loop_hz if inner is not None else 0.0  # runs at once
     for k in range(n):
         t = k * dt
         state = plant.measure()
@@ -175,7 +183,11 @@ def fly(
             (t_pos, pos), (t_att, att) = streams[0].receive(t), streams[1].receive(t)
             seen = VehicleState(pos.pos_m, pos.vel_m_s, att.euler_rad, att.euler_rate_rad_s)
             out = controller.step(seen, ref, dt, SampleTimes(t, t_pos, t_att) if timed else None)
-        plant.command_pwm(out.pwm_us)
+        target = None
+        if inner is None:
+            plant.command_pwm(out.pwm_us)
+        else:
+            target = attitude_target(out, inner.throttle_map, inner.mixer.pwm, lead_s)
         d_pos, d_att = truth_model.accel(t0 + t, state.vel_m_s)
         rows["t_s"].append(t)
         rows["pos_m"].append(state.pos_m)
@@ -193,11 +205,22 @@ def fly(
         rows["saturated"].append(out.saturation.any)
         rows["motors_at_limit"].append(out.saturation.motors_at_limit)
         rows["tilt_clamped"].append(out.tilt_clamped)
-        if streams is None:
+        if streams is None and target is None:
             plant.advance(dt)
             continue
         for _ in range(max(1, round(dt / plant.step_s))):
+            if inner is not None and target is not None:
+                inner_clock_s += plant.step_s
+                if inner_clock_s >= 1.0 / inner.gains.loop_hz - 1e-12:
+                    truth = plant.truth()
+                    plant.command_pwm(
+                        inner.step(inner_clock_s, truth.quat, truth.rate_body_rad_s, target,
+                                   truth.on_ground and target.throttle <= 0.0)
+                    )  # fmt: skip
+                    inner_clock_s = 0.0
             plant.advance(plant.step_s)
+            if streams is None:
+                continue
             t_plant = plant.t_s - t0
             for stream in streams:
                 if stream.due(t_plant):

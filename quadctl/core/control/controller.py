@@ -21,6 +21,13 @@ sample taken at the tick (in-process flights), and the two ways agree exactly.
 
 The baseline the paper compares against is the same law with d̂ ≡ 0 and A = 0
 (``baseline_controller``).
+
+With ``attitude_loop=False`` (the attitude-target output profiles, ``position_controller``)
+steps 4 and 5 belong to the autopilot: the tick ends at U1 and the filtered Θ_r, Θ̇_r, which
+the autopilot's own attitude and rate loops follow. d̂_Θ and the sliding-mode law are not
+computed; the position observer is told that U1 (within what four motors can give) was
+applied along the measured thrust axis, so what the autopilot's loops make of it (their lag,
+its thrust map's error) shows up in d̂_p, where the position law cancels it.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from collections import deque
 from typing import Protocol
 
 from quadctl.core.allocation import Mixer
-from quadctl.core.control.attitude import AttitudeSlidingMode
+from quadctl.core.control.attitude import AttitudeCommand, AttitudeSlidingMode
 from quadctl.core.control.command_filter import CommandFilter
 from quadctl.core.control.observer import DisturbanceObserver
 from quadctl.core.control.position import PositionBackstepping
@@ -38,7 +45,7 @@ from quadctl.core.frames import thrust_axis
 from quadctl.core.model import RigidBodyModel
 from quadctl.core.params import Gains, VehicleParams
 from quadctl.core.types import ControlOutput, Reference, SampleTimes, VehicleState
-from quadctl.core.vec import ZERO3, Vec3, add, scale
+from quadctl.core.vec import ZERO3, Vec3, add, scale, wrap_pi
 
 # Longer than this between two measurements and the forcing held over the interval means
 # nothing (a link outage): the observer restarts at the new measurement, keeping its d̂.
@@ -83,10 +90,12 @@ class NdoBacksteppingController:
         *,
         use_observer: bool = True,
         use_switching: bool = True,
+        attitude_loop: bool = True,
     ) -> None:
         self.vehicle = vehicle
         self.gains = gains
         self.use_observer = use_observer
+        self.attitude_loop = attitude_loop
         self.model = RigidBodyModel(vehicle)
         self.mixer = mixer if mixer is not None else Mixer(vehicle)
         self.position = PositionBackstepping(gains, vehicle.mass_kg, vehicle.gravity_m_s2)
@@ -243,7 +252,11 @@ class NdoBacksteppingController:
                 self._att_last = (math.inf, euler, drift)
         if self.use_observer:
             d_pos = self._observe_position(times.pos_s, state.vel_m_s, axis, gap_s)
-            d_att = self._observe_attitude(times.att_s, euler, rate, drift, gap_s)
+            d_att = (
+                self._observe_attitude(times.att_s, euler, rate, drift, gap_s)
+                if self.attitude_loop
+                else ZERO3
+            )
         else:
             d_pos = d_att = ZERO3
         if times.pos_s != times.tick_s or times.att_s != times.tick_s:
@@ -252,7 +265,8 @@ class NdoBacksteppingController:
                 # step at each tick without a new sample (the command filter's ω²
                 # then turns that step into a torque spike).
                 d_pos = self.obs_pos.extrapolate(_age(times.tick_s, times.pos_s))
-                d_att = self.obs_att.extrapolate(_age(times.tick_s, times.att_s))
+                if self.attitude_loop:
+                    d_att = self.obs_att.extrapolate(_age(times.tick_s, times.att_s))
             state = self._predict(state, times, d_pos, d_att, drift, axis)
             # Φ(Θ, Θ̇) stays the sample's: its terms are products of rates, which change
             # by a percent or so over the few ms carried (and it costs a fifth of a tick).
@@ -265,9 +279,18 @@ class NdoBacksteppingController:
         att_ref = (roll_r, pitch_r, ref.yaw_rad)
         att_rate_ref = (roll_rate_r, pitch_rate_r, ref.yaw_rate_rad_s)
         att_acc_ref = (roll_acc_r, pitch_acc_r, ref.yaw_acc_rad_s2)
-        att = self.attitude.step(euler, rate, att_ref, att_rate_ref, att_acc_ref, drift, d_att)
-        torque_cmd = m.euler_accel_to_torque(euler, att.euler_accel_rad_s2)
-        alloc = self.mixer.allocate(pos.thrust_n, torque_cmd)
+        if self.attitude_loop:
+            att = self.attitude.step(euler, rate, att_ref, att_rate_ref, att_acc_ref, drift, d_att)
+            torque_cmd = m.euler_accel_to_torque(euler, att.euler_accel_rad_s2)
+            alloc = self.mixer.allocate(pos.thrust_n, torque_cmd)
+        else:
+            torque_cmd = ZERO3
+            alloc = self.mixer.collective(pos.thrust_n)
+            att = AttitudeCommand(
+                ZERO3,
+                (att_ref[0] - euler[0], att_ref[1] - euler[1], wrap_pi(att_ref[2] - euler[2])),
+                ZERO3,
+            )
 
         self._inputs.append((times.tick_s, alloc.thrust_n, alloc.torque_n_m))
         self._rotor_momentum = m.rotor_momentum(alloc.motor_thrust_n)
@@ -312,3 +335,11 @@ def baseline_controller(
 ) -> NdoBacksteppingController:
     """The paper's comparison: the same backstepping, no observer, no switching term."""
     return NdoBacksteppingController(vehicle, gains, mixer, use_observer=False, use_switching=False)
+
+
+def position_controller(
+    vehicle: VehicleParams, gains: Gains, mixer: Mixer | None = None
+) -> NdoBacksteppingController:
+    """The position subsystem alone (NDO for d_p, backstepping, the attitude reference), for
+    an autopilot that flies the attitude target itself."""
+    return NdoBacksteppingController(vehicle, gains, mixer, attitude_loop=False)

@@ -1,0 +1,107 @@
+"""PX4's rules for the simulated peer's PX4 personality (``quadctl sim --autopilot px4``).
+
+Read from PX4's source (main, early 2026) and named after it; the peer keeps them with
+PX4's default parameters, so that a companion that fails on a PX4 vehicle fails here:
+
+* Modes (``px4_custom_mode.h``): HEARTBEAT custom_mode = main << 16 | sub << 24; main
+  modes MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4 (sub LOITER 3, LAND 6), ACRO 5, OFFBOARD 6,
+  STABILIZED 7. Set by MAV_CMD_DO_SET_MODE(1, main, sub) or SET_MODE.
+* OFFBOARD (``Commander``, ``offboard_control_mode`` checks): entered only while a
+  setpoint stream runs (a setpoint in the last ``COM_OF_LOSS_T`` and at ≥ 2 Hz); refused
+  otherwise ("Switching to Offboard is currently not available", TEMPORARILY_REJECTED).
+  SET_ATTITUDE_TARGET is taken from any system id when addressed to PX4's own id or 0
+  (``mavlink_receiver``), and is the stream's proof of life.
+* Offboard loss: no setpoint for ``COM_OF_LOSS_T`` (default 1 s) in OFFBOARD → the
+  failsafe action ``COM_OBL_RC_ACT`` (default 0): 0 Position, 1 Altitude, 2 Manual
+  (Stabilized), 3 Return (not modelled: land), 4 Land, 5 Hold, 6 Terminate, 7 Disarm.
+* RC loss (``SIM_RC_FAIL``) in OFFBOARD is ignored when ``COM_RCL_EXCEPT`` bit 2 is set,
+  else ``NAV_RCL_ACT`` (default 2: Return, here Land).
+* Arming (``HealthAndArmingChecks``): refused in a mode that needs what it lacks (OFFBOARD
+  without the stream); after arming, ``COM_DISARM_PRFLT`` (10 s) without taking off
+  disarms; landed for ``COM_DISARM_LAND`` (2 s) disarms. A MAVLink disarm in the air is
+  refused unless forced (21196).
+* Outputs: PX4 drives motors 1..4 itself (no passthrough): disarmed ``PWM_MAIN_DISn``
+  (900 µs: below any ESC's start), armed the mixer's (``sim.inner_loop``), with thrust
+  0..1 mapped linearly onto ``PWM_MAIN_MINn``..``PWM_MAIN_MAXn`` (``THR_MDL_FAC`` 0).
+
+The STATUSTEXT wordings other than the OFFBOARD refusal are approximations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
+    1, 2, 3, 4, 5, 6, 7,
+)  # fmt: skip
+SUB_AUTO_LOITER, SUB_AUTO_LAND = 3, 6
+
+
+def custom_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+MODE_NAMES = {
+    custom_mode(MAIN_MANUAL): "Manual",
+    custom_mode(MAIN_ALTCTL): "Altitude",
+    custom_mode(MAIN_POSCTL): "Position",
+    custom_mode(MAIN_AUTO, SUB_AUTO_LOITER): "Hold",
+    custom_mode(MAIN_AUTO, SUB_AUTO_LAND): "Land",
+    custom_mode(MAIN_ACRO): "Acro",
+    custom_mode(MAIN_OFFBOARD): "Offboard",
+    custom_mode(MAIN_STABILIZED): "Stabilized",
+}
+OFFBOARD = custom_mode(MAIN_OFFBOARD)
+POSCTL = custom_mode(MAIN_POSCTL)
+ALTCTL = custom_mode(MAIN_ALTCTL)
+LAND = custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
+HOLD = custom_mode(MAIN_AUTO, SUB_AUTO_LOITER)
+STABILIZED = custom_mode(MAIN_STABILIZED)
+OFFBOARD_MIN_RATE_HZ = 2.0
+RCL_EXCEPT_OFFBOARD = 1 << 2
+
+# COM_OBL_RC_ACT → (mode, or an action on the motors)
+OBL_ACTIONS = {0: POSCTL, 1: ALTCTL, 2: STABILIZED, 3: LAND, 4: LAND, 5: HOLD}
+OBL_TERMINATE, OBL_DISARM = 6, 7
+
+DEFAULT_PARAMS: dict[str, float] = {
+    "MAV_SYS_ID": 1.0,
+    "COM_OF_LOSS_T": 1.0,
+    "COM_OBL_RC_ACT": 0.0,
+    "COM_RCL_EXCEPT": 0.0,
+    "NAV_RCL_ACT": 2.0,
+    "COM_DISARM_PRFLT": 10.0,
+    "COM_DISARM_LAND": 2.0,
+    "THR_MDL_FAC": 0.0,
+    "MC_ROLL_P": 6.5,
+    "MC_PITCH_P": 6.5,
+    "MC_YAW_P": 2.8,
+    **{f"PWM_MAIN_MIN{n}": 1000.0 for n in range(1, 5)},
+    **{f"PWM_MAIN_MAX{n}": 2000.0 for n in range(1, 5)},
+    **{f"PWM_MAIN_DIS{n}": 900.0 for n in range(1, 5)},
+}
+
+
+@dataclass
+class OffboardWatch:
+    """Setpoint arrivals, for OFFBOARD's entry and loss rules."""
+
+    times_s: list[float] = field(default_factory=list)
+
+    def received(self, now_s: float) -> None:
+        self.times_s.append(now_s)
+        del self.times_s[:-8]
+
+    def last_s(self) -> float | None:
+        return self.times_s[-1] if self.times_s else None
+
+    def streaming(self, now_s: float, loss_s: float) -> bool:
+        """A setpoint within ``loss_s`` and the last ones at ≥ 2 Hz: OFFBOARD may start."""
+        if len(self.times_s) < 2 or now_s - self.times_s[-1] > loss_s:
+            return False
+        span = self.times_s[-1] - self.times_s[0]
+        return span > 0 and (len(self.times_s) - 1) / span >= OFFBOARD_MIN_RATE_HZ
+
+    def lost(self, now_s: float, loss_s: float) -> bool:
+        last = self.last_s()
+        return last is None or now_s - last > loss_s
