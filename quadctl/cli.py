@@ -464,7 +464,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     peer.add_argument("--sysid", type=int, default=1, help="autopilot system id (default 1)")
     peer.add_argument(
-        "--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
+        "--autopilot",
+        choices=("ardupilot", "px4"),
+        default="ardupilot",
         help="the autopilot it is: ArduCopter's rules (default) or PX4's",
     )
     peer.add_argument("--ekf-settle", type=float, default=1.0, help="s before pre-arm passes")
@@ -532,7 +534,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--config", help="config file (default: the bundled s500.yaml)")
     demo.add_argument("--out", default="out", help="directory for logs and figures (default ./out)")
     demo.add_argument(
-        "--autopilot", choices=("ardupilot", "ardupilot-guided", "px4"), default="ardupilot",
+        "--autopilot",
+        choices=("ardupilot", "ardupilot-guided", "px4"),
+        default="ardupilot",
         help="ardupilot: per-motor passthrough (default); ardupilot-guided: attitude target in "
         "GUIDED_NOGPS; px4: attitude target in OFFBOARD (the sim as PX4)",
     )

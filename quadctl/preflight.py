@@ -32,6 +32,8 @@ async def read_audit_params(
     are not asked again, since a name not answered costs every retry. Raises NoAnswer."""
     names = [n for n in required_params(config) if n not in absent]
     values = await reader.read(names) if names else {}
+    if config.daemon.link.profile != "ardupilot-passthrough":
+        return values  # no GCS system id, no safety switch advice: attitude targets
     for name in GCS_SYSID_NAMES:  # the first name this firmware has
         if name not in absent:
             values.update(await reader.read([name], require_answer=False))
@@ -91,7 +93,8 @@ async def audit_over_link(config: Config, url: str | None = None) -> dict[str, A
                     f"no autopilot heartbeat on {link.endpoint} in {HEARTBEAT_WAIT_S:g} s"
                 )
             await asyncio.sleep(0.05)
-        rc_in_us = await read_rc_inputs(link)
+        passthrough = config.daemon.link.profile == "ardupilot-passthrough"
+        rc_in_us = await read_rc_inputs(link) if passthrough else None
         values = await read_audit_params(reader, config, set())
     finally:
         await link.close()

@@ -86,7 +86,9 @@ def attitude_target(
     euler = out.att_ref_rad
     rates = mat_vec(euler_rate_matrix(euler), out.att_rate_ref_rad_s)
     if lead_s != (0.0, 0.0, 0.0):
-        euler = tuple(e + k * r for e, k, r in zip(euler, lead_s, out.att_rate_ref_rad_s, strict=True))  # type: ignore[assignment]
+        euler = tuple(
+            e + k * r for e, k, r in zip(euler, lead_s, out.att_rate_ref_rad_s, strict=True)
+        )  # type: ignore[assignment]
     return AttitudeTarget(euler, rates, throttle.throttle_for_thrust(pwm_map, out.thrust_cmd_n))
 
 

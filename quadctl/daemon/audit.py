@@ -58,7 +58,7 @@ class AutopilotAudit:
         async with self._lock:  # an arm waits for the audit already running
             t = round(self._clock_s(), 3)
             try:
-                if not self.output.receiver_read:
+                if not self.output.receiver_read and not self.output.streams_always:
                     try:
                         self.output.receiver_rc_us = await read_rc_inputs(self.link)
                     finally:

@@ -128,7 +128,8 @@ class InnerLoop:
         sign = 1.0 if e[0] >= 0.0 else -1.0
         g = self.gains
         sp = [
-            g.angle_p[i] * 2.0 * sign * e[i + 1] + (target.body_rate_rad_s[i] if g.rate_ff[i] else 0.0)
+            g.angle_p[i] * 2.0 * sign * e[i + 1]
+            + (target.body_rate_rad_s[i] if g.rate_ff[i] else 0.0)
             for i in range(3)
         ]
         return tuple(  # type: ignore[return-value]

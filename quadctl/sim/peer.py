@@ -212,7 +212,9 @@ class SimulatedAutopilot:
         # The autopilot's own attitude and rate loops, for SET_ATTITUDE_TARGET (and the
         # holds of its failsafes), on the same plant.
         v = config.vehicle
-        spin = (0.0, 1.0) if self.px4 else (self.params["MOT_SPIN_MIN"], self.params["MOT_SPIN_MAX"])
+        spin = (
+            (0.0, 1.0) if self.px4 else (self.params["MOT_SPIN_MIN"], self.params["MOT_SPIN_MAX"])
+        )
         self.throttle_map = ThrottleMap(v.pwm_min_us, v.pwm_max_us, *spin)
         self.inner = InnerLoop(
             PX4_GAINS if self.px4 else ARDUCOPTER_GAINS, self.mixer, self.throttle_map
@@ -458,7 +460,10 @@ class SimulatedAutopilot:
             self.inner.reset()
             return
         self._inner_clock_s += dt
-        if self.rules.mixer_pwm_us is not None and self._inner_clock_s < 1.0 / self.inner.gains.loop_hz - 1e-9:
+        if (
+            self.rules.mixer_pwm_us is not None
+            and self._inner_clock_s < 1.0 / self.inner.gains.loop_hz - 1e-9
+        ):
             return
         t = self.plant.truth()
         landed = t.on_ground and target.throttle < 0.05
@@ -521,7 +526,9 @@ class SimulatedAutopilot:
             self._px4_land_timer_s += dt
             flown = now - self._px4_armed_s
             limit = p["COM_DISARM_LAND"] if self._px4_took_off else p["COM_DISARM_PRFLT"]
-            if limit > 0 and (self._px4_land_timer_s >= limit if self._px4_took_off else flown >= limit):
+            if limit > 0 and (
+                self._px4_land_timer_s >= limit if self._px4_took_off else flown >= limit
+            ):
                 return Disarm(None, "LAND_DETECTOR" if self._px4_took_off else "PREFLIGHT_TIMEOUT")
         else:
             self._px4_took_off = True
@@ -687,7 +694,9 @@ class SimulatedAutopilot:
             result = self._arm_disarm(msg.param1 == 1.0, int(msg.param2) == FORCE_MAGIC)
             self._ack(link, cmd, result, msg)
         elif cmd == MAV.MAV_CMD_DO_SET_MODE:
-            mode = px4.custom_mode(int(msg.param2), int(msg.param3)) if self.px4 else int(msg.param2)
+            mode = (
+                px4.custom_mode(int(msg.param2), int(msg.param3)) if self.px4 else int(msg.param2)
+            )
             self._ack(link, cmd, self._set_mode(mode), msg)
         elif cmd == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._ack(link, cmd, self._set_interval(link, int(msg.param1), float(msg.param2)), msg)
