@@ -65,14 +65,29 @@ PX4_OBL_ACTIONS = {0: "Position", 1: "Altitude", 2: "Manual", 3: "Return", 4: "L
 
 
 def _guided_params() -> list[str]:
-    return ["FRAME_CLASS", "GUID_OPTIONS", "GUID_TIMEOUT", "ATC_ANGLE_BOOST", "MOT_THST_EXPO",
-            *ARDUPILOT_SPIN, "MOT_PWM_MIN", "MOT_PWM_MAX"]  # fmt: skip
+    return [
+        "FRAME_CLASS",
+        "GUID_OPTIONS",
+        "GUID_TIMEOUT",
+        "ATC_ANGLE_BOOST",
+        "MOT_THST_EXPO",
+        *ARDUPILOT_SPIN,
+        "MOT_PWM_MIN",
+        "MOT_PWM_MAX",
+    ]
 
 
 def _px4_params() -> list[str]:
-    return ["MAV_SYS_ID", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RCL_EXCEPT", "THR_MDL_FAC",
-            *PX4_ANGLE_P, *(f"PWM_MAIN_MIN{n}" for n in range(1, 5)),
-            *(f"PWM_MAIN_MAX{n}" for n in range(1, 5))]  # fmt: skip
+    return [
+        "MAV_SYS_ID",
+        "COM_OF_LOSS_T",
+        "COM_OBL_RC_ACT",
+        "COM_RCL_EXCEPT",
+        "THR_MDL_FAC",
+        *PX4_ANGLE_P,
+        *(f"PWM_MAIN_MIN{n}" for n in range(1, 5)),
+        *(f"PWM_MAIN_MAX{n}" for n in range(1, 5)),
+    ]
 
 
 def _close(a: float | None, b: float) -> bool:
@@ -94,28 +109,54 @@ def guided_audit(config: Config, params: dict[str, float | None]) -> list[Findin
     options = params.get("GUID_OPTIONS")
     if options is None or not int(options) & GUIDED_THRUST_AS_THRUST:
         fixed = int(options or 0) | GUIDED_THRUST_AS_THRUST
-        need("GUID_OPTIONS", "bit 3 (8) set", "without it ArduPilot reads SET_ATTITUDE_TARGET's "
-             "thrust as a climb rate: quadctl's hover thrust (~0.6) would climb at 0.5 m/s",
-             f"GUID_OPTIONS {fixed}")  # fmt: skip
+        need(
+            "GUID_OPTIONS",
+            "bit 3 (8) set",
+            "without it ArduPilot reads SET_ATTITUDE_TARGET's "
+            "thrust as a climb rate: quadctl's hover thrust (~0.6) would climb at 0.5 m/s",
+            f"GUID_OPTIONS {fixed}",
+        )
     if not _close(params.get("ATC_ANGLE_BOOST"), 0.0):
-        need("ATC_ANGLE_BOOST", "0", "ArduPilot would divide the thrust by cos(tilt): quadctl's "
-             "U1 already is the thrust along the tilted axis", "ATC_ANGLE_BOOST 0")  # fmt: skip
+        need(
+            "ATC_ANGLE_BOOST",
+            "0",
+            "ArduPilot would divide the thrust by cos(tilt): quadctl's "
+            "U1 already is the thrust along the tilted axis",
+            "ATC_ANGLE_BOOST 0",
+        )
     if not _close(params.get("MOT_THST_EXPO"), 0.0):
-        need("MOT_THST_EXPO", "0", "quadctl linearizes the thrust with the identified map "
-             "(eq. 82); ArduPilot's curve on top would bend it again", "MOT_THST_EXPO 0")  # fmt: skip
+        need(
+            "MOT_THST_EXPO",
+            "0",
+            "quadctl linearizes the thrust with the identified map "
+            "(eq. 82); ArduPilot's curve on top would bend it again",
+            "MOT_THST_EXPO 0",
+        )
     for name, value in ARDUPILOT_SPIN.items():
         if not _close(params.get(name), value):
-            need(name, f"{value:g}", "quadctl's throttle map assumes ArduCopter's default "
-                 "throttle range", f"{name} {value:g}")  # fmt: skip
+            need(
+                name,
+                f"{value:g}",
+                "quadctl's throttle map assumes ArduCopter's default throttle range",
+                f"{name} {value:g}",
+            )
     for name, value in (("MOT_PWM_MIN", v.pwm_min_us), ("MOT_PWM_MAX", v.pwm_max_us)):
         if not _close(params.get(name), value):
-            need(name, f"{value:g} (vehicle.{name[4:].lower()}_us)", "the throttle map maps "
-                 "0..1 onto the vehicle's pulse-width range", f"{name} {value:g}")  # fmt: skip
+            need(
+                name,
+                f"{value:g} (vehicle.{name[4:].lower()}_us)",
+                "the throttle map maps 0..1 onto the vehicle's pulse-width range",
+                f"{name} {value:g}",
+            )
     timeout = params.get("GUID_TIMEOUT")
     if timeout is None or not 0 < timeout <= GUIDED_TIMEOUT_MAX_S:
-        need("GUID_TIMEOUT", f"0 < s <= {GUIDED_TIMEOUT_MAX_S:g}", "how long ArduPilot flies "
-             "a silent companion's last target before it levels and holds its altitude",
-             "GUID_TIMEOUT 3")  # fmt: skip
+        need(
+            "GUID_TIMEOUT",
+            f"0 < s <= {GUIDED_TIMEOUT_MAX_S:g}",
+            "how long ArduPilot flies "
+            "a silent companion's last target before it levels and holds its altitude",
+            "GUID_TIMEOUT 3",
+        )
     return found
 
 
@@ -129,32 +170,55 @@ def px4_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
 
     sysid = config.daemon.link.system_id
     if params.get("MAV_SYS_ID") != sysid:
-        need("MAV_SYS_ID", f"{sysid} (daemon.link.system_id)", "PX4 counts a companion's "
-             "heartbeat only from its own system id", f"daemon.link.system_id: "
-             f"{int(params.get('MAV_SYS_ID') or 1)} in the config")  # fmt: skip
+        need(
+            "MAV_SYS_ID",
+            f"{sysid} (daemon.link.system_id)",
+            "PX4 counts a companion's heartbeat only from its own system id",
+            f"daemon.link.system_id: {int(params.get('MAV_SYS_ID') or 1)} in the config",
+        )
     if not _close(params.get("THR_MDL_FAC"), 0.0):
-        need("THR_MDL_FAC", "0", "quadctl linearizes the thrust with the identified map "
-             "(eq. 82); PX4's thrust model on top would bend it again", "THR_MDL_FAC 0")  # fmt: skip
+        need(
+            "THR_MDL_FAC",
+            "0",
+            "quadctl linearizes the thrust with the identified map "
+            "(eq. 82); PX4's thrust model on top would bend it again",
+            "THR_MDL_FAC 0",
+        )
     for name, value in PX4_ANGLE_P.items():
         if not _close(params.get(name), value):
-            need(name, f"{value:g}", "PX4 drops the roll/pitch rate feed-forward with an "
-                 f"attitude; quadctl sends the attitude ahead by rate / {value:g} instead",
-                 f"{name} {value:g}")  # fmt: skip
+            need(
+                name,
+                f"{value:g}",
+                "PX4 drops the roll/pitch rate feed-forward with an "
+                f"attitude; quadctl sends the attitude ahead by rate / {value:g} instead",
+                f"{name} {value:g}",
+            )
     for n in range(1, 5):
         for name, value in ((f"PWM_MAIN_MIN{n}", v.pwm_min_us), (f"PWM_MAIN_MAX{n}", v.pwm_max_us)):
             if not _close(params.get(name), value):
-                need(name, f"{value:g}", "thrust 0..1 maps onto the vehicle's pulse-width "
-                     "range", f"{name} {value:g}")  # fmt: skip
+                need(
+                    name,
+                    f"{value:g}",
+                    "thrust 0..1 maps onto the vehicle's pulse-width range",
+                    f"{name} {value:g}",
+                )
     loss = params.get("COM_OF_LOSS_T")
     if loss is None or not 0 < loss <= OFFBOARD_LOSS_MAX_S:
-        need("COM_OF_LOSS_T", f"0 < s <= {OFFBOARD_LOSS_MAX_S:g}", "how long PX4 flies a "
-             "silent companion's last setpoint before its failsafe (COM_OBL_RC_ACT)",
-             "COM_OF_LOSS_T 1")  # fmt: skip
+        need(
+            "COM_OF_LOSS_T",
+            f"0 < s <= {OFFBOARD_LOSS_MAX_S:g}",
+            "how long PX4 flies a "
+            "silent companion's last setpoint before its failsafe (COM_OBL_RC_ACT)",
+            "COM_OF_LOSS_T 1",
+        )
     action = params.get("COM_OBL_RC_ACT")
     if action is not None and int(action) in (6, 7):
-        need("COM_OBL_RC_ACT", "0..5 (a flying mode)", f"{PX4_OBL_ACTIONS[int(action)]} on "
-             "offboard loss stops the motors in the air", "COM_OBL_RC_ACT 0 (Position) or 4 "
-             "(Land)")  # fmt: skip
+        need(
+            "COM_OBL_RC_ACT",
+            "0..5 (a flying mode)",
+            f"{PX4_OBL_ACTIONS[int(action)]} on offboard loss stops the motors in the air",
+            "COM_OBL_RC_ACT 0 (Position) or 4 (Land)",
+        )
     elif action is not None:
         need(
             "COM_OBL_RC_ACT",
@@ -165,9 +229,13 @@ def px4_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
         )
     except_bits = params.get("COM_RCL_EXCEPT")
     if except_bits is not None and int(except_bits) & PX4_RCL_EXCEPT_OFFBOARD:
-        need("COM_RCL_EXCEPT", "bit 2 clear with a pilot on RC", "RC loss is ignored in "
-             "OFFBOARD: the pilot's transmitter cannot take over by losing it",
-             "COM_RCL_EXCEPT 0 unless flying without RC", required=False)  # fmt: skip
+        need(
+            "COM_RCL_EXCEPT",
+            "bit 2 clear with a pilot on RC",
+            "RC loss is ignored in OFFBOARD: the pilot's transmitter cannot take over by losing it",
+            "COM_RCL_EXCEPT 0 unless flying without RC",
+            required=False,
+        )
     return found
 
 

@@ -16,6 +16,7 @@ import yaml
 
 from quadctl.core.allocation import Mixer, PwmMap
 from quadctl.core.params import (
+    ATTITUDE_TARGET_PROFILES,
     AUDIT_MODES,
     AUTOPILOT_DISARM_ACTIONS,
     FAILSAFE_ACTIONS,
@@ -282,7 +283,6 @@ def _custom_motors(sec: Section) -> list[tuple[float, float, int]]:
     return layout
 
 
-ATTITUDE_TARGET_PROFILES = ("ardupilot-guided", "px4-offboard")
 # What ``attitude_target_gains`` may override: the position subsystem's gains.
 POSITION_GAIN_KEYS = ("k1", "k2", "l_pos", "cmd_filter_bw_rad_s", "tilt_max_deg",
                       "min_vertical_thrust_n")  # fmt: skip
@@ -349,7 +349,7 @@ def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
     link = LinkParams(
         url=url,
         profile=link_sec.choice(
-            "profile", ("ardupilot-passthrough", "ardupilot-guided", "px4-offboard", "none")
+            "profile", ("ardupilot-passthrough", *ATTITUDE_TARGET_PROFILES, "none")
         ),
         system_id=link_sec.integer("system_id", ge=1, le=255),
         component_id=link_sec.integer("component_id", ge=1, le=255),

@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from quadctl.core.control.controller import ndo_controller
-from quadctl.core.params import Config
+from quadctl.core.control.controller import ndo_controller, position_controller
+from quadctl.core.params import ATTITUDE_TARGET_PROFILES, Config
 from quadctl.core.types import Reference, SampleTimes, VehicleState
 from quadctl.core.vec import vec3
 from quadctl.recorder import TICK_LAYOUT, FlightLog
@@ -87,7 +87,13 @@ def _ticks(log: FlightLog) -> list[tuple[int, dict[str, dict[str, Any]]]]:
 
 
 def rerun(log: FlightLog, config: Config, progress: Progress | None = None) -> RerunResult:
-    ctl = ndo_controller(config.vehicle, config.gains)
+    # The controller the flight flew: an attitude-target profile's position subsystem alone.
+    profile = log.metadata.get("quadctl", {}).get("profile", "")
+    ctl = (
+        position_controller(config.vehicle, config.gains_for(profile))
+        if profile in ATTITUDE_TARGET_PROFILES
+        else ndo_controller(config.vehicle, config.gains)
+    )
     dt = 1.0 / float(log.metadata.get("quadctl", {}).get("rate_hz", config.loop.rate_hz))
     resets = sorted(
         (t, e) for t, e in log.messages.get("/events", []) if e.get("kind") == "controller_reset"

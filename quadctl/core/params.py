@@ -148,6 +148,10 @@ class DaemonParams:
     audit: str  # the autopilot's setup against the profile: refuse (arming) | warn
 
 
+# The output profiles that send an attitude target (the autopilot flies the attitude).
+ATTITUDE_TARGET_PROFILES = ("ardupilot-guided", "px4-offboard")
+
+
 @dataclass(frozen=True)
 class Config:
     """Everything one YAML file holds."""

@@ -32,7 +32,7 @@ import quadctl
 from quadctl.control_socket import ControlServer
 from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller, position_controller
-from quadctl.core.params import Config
+from quadctl.core.params import ATTITUDE_TARGET_PROFILES, Config
 from quadctl.core.trajectory import Trajectory
 from quadctl.core.types import SampleTimes, VehicleState
 from quadctl.daemon.audit import AutopilotAudit
@@ -46,7 +46,7 @@ from quadctl.daemon.loop import (
     StageClock,
     tick_interval_s,
 )
-from quadctl.daemon.output import ATTITUDE_TARGET_PROFILES, OutputStage, gate, profile_for
+from quadctl.daemon.output import OutputStage, gate, profile_for
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.mavlink.codec import vehicle_state
 from quadctl.mavlink.link import MavlinkLink

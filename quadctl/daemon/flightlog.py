@@ -71,7 +71,9 @@ class FlightLog:
             },
         )
         writer.metadata("vehicle", {k: json.dumps(v) for k, v in asdict(c.vehicle).items()})
-        writer.metadata("gains", {k: json.dumps(v) for k, v in asdict(c.gains).items()})
+        # The gains flown: an attitude-target profile's own (attitude_target_gains).
+        gains = c.gains_for(self.profile_name)
+        writer.metadata("gains", {k: json.dumps(v) for k, v in asdict(gains).items()})
         with contextlib.suppress(OSError):
             writer.attachment("config.yaml", "application/yaml", Path(c.source).read_text())
         for record in history:  # what happened before the flight: connection, readiness

@@ -13,7 +13,7 @@ passthrough outputs still obey us, and the flight lands before it stops
 from __future__ import annotations
 
 from quadctl.core.allocation import PwmMap
-from quadctl.core.params import Config
+from quadctl.core.params import ATTITUDE_TARGET_PROFILES, Config
 from quadctl.core.types import ControlOutput
 from quadctl.daemon.flight import ARMED_STATES, Flight, Motors, State
 from quadctl.mavlink.link import MavlinkLink
@@ -24,8 +24,6 @@ from quadctl.mavlink.profiles import (
     ardupilot_guided,
     px4_offboard,
 )
-
-ATTITUDE_TARGET_PROFILES = ("ardupilot-guided", "px4-offboard")
 
 
 def profile_for(config: Config, dry_run: bool) -> OutputProfile:

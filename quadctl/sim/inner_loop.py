@@ -88,7 +88,7 @@ PX4_GAINS = InnerLoopGains(
 
 
 def _quat_error(q: Quat, q_sp: Quat) -> Quat:
-    """q⁻¹ ⊗ q_sp (Hamilton, unit q): the rotation from the attitude to the setpoint, in body axes."""
+    """q⁻¹ ⊗ q_sp (Hamilton, unit q): from the attitude to the setpoint, in body axes."""
     w, x, y, z = q[0], -q[1], -q[2], -q[3]
     a, b, c, d = q_sp
     return (
@@ -146,10 +146,7 @@ class InnerLoop:
         d_in = [-rate_body_rad_s[i] if g.d_on_measurement else err[i] for i in range(3)]
         u = [0.0, 0.0, 0.0]
         for i in range(3):
-            if self._last is None:
-                deriv = 0.0
-            else:
-                deriv = (d_in[i] - self._last[i]) / dt_s
+            deriv = 0.0 if self._last is None else (d_in[i] - self._last[i]) / dt_s
             alpha = 1.0 - math.exp(-2.0 * math.pi * g.d_filter_hz[i] * dt_s)
             self._d_state[i] += alpha * (deriv - self._d_state[i])
             if landed:  # both autopilots relax their integrators on the ground
@@ -158,8 +155,8 @@ class InnerLoop:
                 self._integral[i] = min(
                     max(self._integral[i] + g.rate_i[i] * err[i] * dt_s, -g.rate_imax), g.rate_imax
                 )
-            u[i] = min(max(g.rate_p[i] * err[i] + self._integral[i] + g.rate_d[i] * self._d_state[i],
-                           -1.0), 1.0)  # fmt: skip
+            pid = g.rate_p[i] * err[i] + self._integral[i] + g.rate_d[i] * self._d_state[i]
+            u[i] = min(max(pid, -1.0), 1.0)
         self._last = d_in
         return self.mix(target.throttle, u, landed)
 
@@ -216,16 +213,25 @@ class HoldStandIn:
     land_speed_m_s: float = 0.0  # > 0: descend at this speed instead of holding z
     kp: float = 1.0  # 1/s²
     kd: float = 2.0  # 1/s
+    ki: float = 2.0  # 1/s²: on the vertical speed error (the hover thrust is not known exactly)
+    climb_m_s: float = 0.0  # with neither z hold nor landing: follow this vertical speed
+    hold_z: bool = True
     tilt_max_rad: float = math.radians(20.0)
+    _iz: float = 0.0
 
-    def target(self, pos_m: Vec3, vel_m_s: Vec3, yaw_rad: float) -> AttitudeTarget:
+    def target(self, pos_m: Vec3, vel_m_s: Vec3, yaw_rad: float, dt_s: float) -> AttitudeTarget:
         kp, kd = self.kp, self.kd
         ax = kp * (self.hold_pos_m[0] - pos_m[0]) - kd * vel_m_s[0] if self.horizontal else 0.0
         ay = kp * (self.hold_pos_m[1] - pos_m[1]) - kd * vel_m_s[1] if self.horizontal else 0.0
         if self.land_speed_m_s > 0.0:
-            az = 2.0 * (-self.land_speed_m_s - vel_m_s[2])
+            vz_sp = -self.land_speed_m_s
+        elif self.hold_z:
+            vz_sp = kp * (self.hold_pos_m[2] - pos_m[2])
         else:
-            az = 2.0 * kp * (self.hold_pos_m[2] - pos_m[2]) - kd * vel_m_s[2]
+            vz_sp = self.climb_m_s
+        vz_err = vz_sp - vel_m_s[2]
+        self._iz = min(max(self._iz + self.ki * vz_err * dt_s, -3.0), 3.0)
+        az = kd * vz_err + self._iz
         g = self.gravity_m_s2
         # World acceleration → tilt at this yaw (small-angle ZYX): pitch forward, roll left.
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)

@@ -62,6 +62,7 @@ from quadctl.mavlink.link import reset_parser
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
 from quadctl.parm import load_parm
+from quadctl.sim import px4
 from quadctl.sim.ardupilot import (
     DEFAULT_PARAMS,
     GUIDED_THRUST_AS_THRUST,
@@ -71,7 +72,6 @@ from quadctl.sim.ardupilot import (
     ArduCopterRules,
     Disarm,
 )
-from quadctl.sim import px4
 from quadctl.sim.disturbance import Combined, Disturbance, PaperGust, Turbulence, Wind
 from quadctl.sim.inner_loop import ARDUCOPTER_GAINS, PX4_GAINS, HoldStandIn, InnerLoop
 from quadctl.sim.plant import Plant
@@ -223,6 +223,8 @@ class SimulatedAutopilot:
         self.target_climb_m_s: float | None = None  # ArduPilot without GUID_OPTIONS bit 3
         self.offboard = px4.OffboardWatch()  # setpoint arrivals (monotonic s)
         self.hold: HoldStandIn | None = None  # the autopilot flying itself (failsafe, timeout)
+        self._climb: HoldStandIn | None = None  # its z controller (thrust as a climb rate)
+        self._step_s = 1.0 / config.sim.rate_hz
         self._inner_clock_s = 0.0
         self._px4_landed = True
         self._px4_land_timer_s = 0.0
@@ -421,7 +423,7 @@ class SimulatedAutopilot:
             if self.mode == px4.OFFBOARD and self.target is not None:
                 return self.target
             if self.hold is not None:
-                return self.hold.target(t.pos_m, t.vel_m_s, yaw)
+                return self.hold.target(t.pos_m, t.vel_m_s, yaw, self._step_s)
             return AttitudeTarget((0.0, 0.0, yaw), (0.0, 0.0, 0.0), 0.0)  # Stabilized, stick down
         if not self._guided():
             return None
@@ -432,15 +434,20 @@ class SimulatedAutopilot:
                 self._event(f"sim: guided attitude target older than {timeout:g} s: level, "
                             "climb rate 0", statustext=False)  # fmt: skip
                 self.hold = self._hold_here(horizontal=False)
-            return self.hold.target(t.pos_m, t.vel_m_s, yaw) if self.hold is not None else None
+            if self.hold is None:
+                return None
+            return self.hold.target(t.pos_m, t.vel_m_s, yaw, self._step_s)
         self.hold = None
         target = self.target
         if self.target_climb_m_s is not None:  # thrust is a climb rate: ArduPilot's z controller
-            climb = HoldStandIn(self.throttle_map, self.mixer.pwm, self.config.vehicle.mass_kg,
-                                self.config.vehicle.gravity_m_s2, t.pos_m, False)  # fmt: skip
-            climb.land_speed_m_s = -self.target_climb_m_s if self.target_climb_m_s < 0 else 0.0
-            z = climb.target(t.pos_m, (0.0, 0.0, t.vel_m_s[2] - self.target_climb_m_s), yaw)
+            if self._climb is None:
+                self._climb = self._hold_here(horizontal=False)
+                self._climb.hold_z = False
+            self._climb.climb_m_s = self.target_climb_m_s
+            z = self._climb.target(t.pos_m, t.vel_m_s, yaw, self._step_s)
             target = AttitudeTarget(target.euler_rad, target.body_rate_rad_s, z.throttle)
+        else:
+            self._climb = None
         if self.params["ATC_ANGLE_BOOST"] != 0:  # get_throttle_boosted: 1/cos(tilt)
             cos_tilt = math.cos(target.euler_rad[0]) * math.cos(target.euler_rad[1])
             boosted = target.throttle / min(max(cos_tilt, 0.1), 1.0)

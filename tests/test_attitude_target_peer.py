@@ -1,0 +1,177 @@
+"""The simulated autopilots' attitude-target rules over real UDP (pymavlink's mavutil as the
+companion), and the daemon flying px4-offboard end to end."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+from quadctl.recorder import read_log
+from quadctl.sim import px4
+from tests.conftest import AUTOPILOT_PARAMS
+from tests.rig import rig, write_config
+from tests.simproc import sim_process
+
+MAV = mavutil.mavlink
+GUIDED_PARM = AUTOPILOT_PARAMS.parent / "quadctl-guided.parm"
+LEVEL_EAST = [0.7071067811865476, 0.0, 0.0, 0.7071067811865476]  # NED q of level, facing east
+
+
+def connect(port: int, sysid: int) -> Any:
+    m = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=191
+    )
+    m.mav.heartbeat_send(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    assert m.wait_heartbeat(timeout=5) is not None
+    return m
+
+
+def wait_for(m: Any, mtype: str, cond=lambda msg: True, timeout: float = 5.0, keep=None) -> Any:  # type: ignore[no-untyped-def]
+    """The first ``mtype`` message meeting ``cond``; ``keep()`` runs between reads (a stream)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if keep is not None:
+            keep()
+        msg = m.recv_match(type=mtype, blocking=True, timeout=0.02)
+        if msg is not None and cond(msg):
+            return msg
+    return None
+
+
+def setpoint(m: Any, thrust: float, target_system: int = 1) -> None:
+    m.mav.set_attitude_target_send(0, target_system, 1, 0, LEVEL_EAST, 0.0, 0.0, 0.0, thrust)
+
+
+def ack(m: Any, command: int, keep=None) -> int:  # type: ignore[no-untyped-def]
+    msg = wait_for(m, "COMMAND_ACK", lambda a: a.command == command, keep=keep)
+    assert msg is not None, f"no COMMAND_ACK for {command}"
+    return int(msg.result)
+
+
+def arm(m: Any, keep=None) -> int:  # type: ignore[no-untyped-def]
+    """Arm, retrying while the sim's EKF settles (1 s)."""
+    deadline = time.monotonic() + 10
+    while True:
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        result = ack(m, MAV.MAV_CMD_COMPONENT_ARM_DISARM, keep)
+        if result == MAV.MAV_RESULT_ACCEPTED or time.monotonic() > deadline:
+            return result
+        wait_for(m, "HEARTBEAT", timeout=0.5, keep=keep)
+
+
+@pytest.fixture
+def px4_sim() -> Iterator[int]:
+    with sim_process("--autopilot", "px4") as (port,):
+        yield port
+
+
+def test_px4_heartbeat_says_px4_in_position_mode(px4_sim: int) -> None:
+    m = connect(px4_sim, 1)
+    hb = wait_for(m, "HEARTBEAT", lambda h: h.get_srcSystem() == 1)
+    assert hb.autopilot == MAV.MAV_AUTOPILOT_PX4
+    assert hb.custom_mode == px4.POSCTL == 3 << 16
+
+
+def test_offboard_is_refused_without_a_setpoint_stream_and_granted_with_one(px4_sim: int) -> None:
+    m = connect(px4_sim, 1)
+    m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+    text = wait_for(m, "STATUSTEXT", lambda t: "Offboard" in t.text)  # PX4 says why, then ACKs
+    assert text is not None and "not available" in text.text
+    assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_TEMPORARILY_REJECTED
+    # Setpoints for another vehicle are not this one's stream.
+    wait_for(m, "HEARTBEAT", timeout=0.4, keep=lambda: setpoint(m, 0.0, target_system=7))
+    m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+    assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_TEMPORARILY_REJECTED
+    # A stream of our own (every read, ~50 Hz) for 0.4 s: granted.
+    stream = lambda: setpoint(m, 0.0)  # noqa: E731
+    wait_for(m, "HEARTBEAT", timeout=0.4, keep=stream)
+    m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+    assert ack(m, MAV.MAV_CMD_DO_SET_MODE, keep=stream) == MAV.MAV_RESULT_ACCEPTED
+    assert wait_for(m, "HEARTBEAT", lambda h: h.custom_mode == px4.OFFBOARD, keep=stream)
+
+
+def test_setpoint_loss_in_offboard_starts_px4s_own_failsafe(px4_sim: int) -> None:
+    m = connect(px4_sim, 1)
+    stream = lambda: setpoint(m, 0.0)  # noqa: E731
+    wait_for(m, "HEARTBEAT", timeout=0.4, keep=stream)
+    m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+    assert ack(m, MAV.MAV_CMD_DO_SET_MODE, keep=stream) == MAV.MAV_RESULT_ACCEPTED
+    assert arm(m, keep=stream) == MAV.MAV_RESULT_ACCEPTED
+    t_stop = time.monotonic()  # the companion goes silent
+    text = wait_for(m, "STATUSTEXT", lambda t: "Failsafe" in t.text, timeout=5.0)
+    assert text is not None
+    hb = wait_for(m, "HEARTBEAT", lambda h: h.custom_mode != px4.OFFBOARD, timeout=3.0)
+    # COM_OBL_RC_ACT 0: Position mode, still armed; not before COM_OF_LOSS_T (1 s).
+    assert hb.custom_mode == px4.POSCTL
+    assert hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
+    assert time.monotonic() - t_stop >= 1.0
+
+
+def test_ardupilot_takes_attitude_targets_only_in_guided_and_thrust_as_climb_rate_by_default() -> (
+    None
+):
+    with sim_process() as (port,):
+        m = connect(port, 255)
+        m.mav.request_data_stream_send(1, 1, 0, 10, 1)
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50_000, 0, 0, 0, 0, 0)  # fmt: skip
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 20, 0, 0, 0, 0, 0)
+        assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_ACCEPTED
+        climb = lambda: setpoint(m, 0.7)  # noqa: E731  (without GUID_OPTIONS bit 3: +1 m/s)
+        assert arm(m, keep=climb) == MAV.MAV_RESULT_ACCEPTED
+        up = wait_for(m, "LOCAL_POSITION_NED", lambda p: p.vz < -0.8, keep=climb, timeout=5.0)
+        assert up is not None, "thrust 0.7 should climb at (0.7 - 0.5) * 2 * 2.5 m/s"
+        hold = lambda: setpoint(m, 0.5)  # noqa: E731  (0.5: climb rate 0)
+        assert wait_for(m, "LOCAL_POSITION_NED", lambda p: abs(p.vz) < 0.1 and p.z < -0.3,
+                        keep=hold, timeout=5.0) is not None  # fmt: skip
+
+
+def test_guided_timeout_levels_and_holds_altitude() -> None:
+    with sim_process("--params", str(GUIDED_PARM)) as (port,):
+        m = connect(port, 255)
+        m.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 0.5, MAV.MAV_PARAM_TYPE_REAL32)
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50_000, 0, 0, 0, 0, 0)  # fmt: skip
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 20, 0, 0, 0, 0, 0)
+        assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_ACCEPTED
+        lift = lambda: setpoint(m, 0.75)  # noqa: E731  (thrust as thrust: above hover, ~0.6)
+        assert arm(m, keep=lift) == MAV.MAV_RESULT_ACCEPTED
+        assert wait_for(m, "LOCAL_POSITION_NED", lambda p: p.z < -1.0, keep=lift, timeout=6.0)
+        # Silence: after GUID_TIMEOUT (0.5 s) ArduPilot levels and holds its altitude by
+        # itself (climb rate 0); the vehicle, climbing then, comes back to it and stays.
+        t_silent = time.monotonic()
+        samples = []
+        while time.monotonic() - t_silent < 7.0:
+            msg = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.5)
+            if msg is not None:
+                samples.append((time.monotonic() - t_silent, msg.z, msg.vz))
+        tail = [(z, vz) for t, z, vz in samples if t > 5.5]
+        assert len(tail) > 10
+        # Settled: still in the air, vertical speed under 0.15 m/s, altitude within 10 cm.
+        assert all(z < -0.5 and abs(vz) < 0.15 for z, vz in tail), tail
+        assert max(z for z, _ in tail) - min(z for z, _ in tail) < 0.1, tail
+
+
+def test_daemon_flies_px4_offboard_end_to_end(tmp_path: Path) -> None:
+    """Mode entry (stream, then OFFBOARD), arm, take off, hold, land, disarm; the log says
+    what went out."""
+    cfg = write_config(tmp_path, link__profile="px4-offboard", link__system_id=1)
+    with rig(tmp_path, "--autopilot", "px4", config=cfg, params=None) as r:
+        log = r.fly_to_hold()
+        status = r.call("status")
+        assert status["state"] == "hold"
+        assert abs(status["position_m"][2] - 0.5) < 0.1, status
+        r.ok("land")
+        r.wait_state({"disarmed", "ready", "connected"}, 20.0)
+    flight = read_log(log)
+    texts = [str(e.get("message", "")) for e in flight.topic("/events")]
+    assert any("autopilot in OFFBOARD" in t for t in texts), texts
+    assert flight.metadata["quadctl"]["profile"] == "px4-offboard"
+    # The gains flown are the profile's (attitude_target_gains), and the log says so.
+    assert json.loads(flight.metadata["gains"]["k2"]) == [8.0, 8.0, 12.0]
