@@ -83,6 +83,7 @@ def hover_flight(
     config: Path | None = None,
     rt: bool = False,
     link_port: Callable[[int], int] | None = None,
+    params: Path | None = REPO / "config" / "ardupilot" / "quadctl-passthrough.parm",
 ) -> Iterator[Flight]:
     """A daemon holding at 1 m for as long as the block runs; landed and stopped after.
     ``link_port(sim_port)`` gives the port the daemon talks to (a proxy's)."""
@@ -94,8 +95,9 @@ def hover_flight(
     py = [sys.executable, "-m", "quadctl.cli"]
     cfg = ["--config", str(config)] if config else []
     quiet: dict[str, Any] = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-    # The simulated ArduPilot set up as the README tells a user (else the audit refuses).
-    parm = ["--params", str(REPO / "config" / "ardupilot" / "quadctl-passthrough.parm")]
+    # The simulated ArduPilot set up as the README tells a user (else the audit refuses);
+    # ``params`` None: the sim's defaults (PX4's need no file).
+    parm = ["--params", str(params)] if params is not None else []
     sim = subprocess.Popen(
         [*py, "sim", *cfg, "--listen", f"udpin:127.0.0.1:{port}", *parm, *sim_args], **quiet
     )

@@ -2,6 +2,7 @@
 """Benchmark: CPU per tick of the daemon and its log writer, against a plain pymavlink loop.
 
 Usage: .venv/bin/python scripts/bench_cpu.py [--seconds 20] [--rates 250 1000] [--runs 3]
+       [--autopilot ardupilot|ardupilot-guided|px4]
 
 For each rate, on the simulated peer over loopback UDP, at normal scheduling:
 
@@ -142,14 +143,29 @@ def plain_loop(rate_hz: float, seconds: float, config: Path) -> float:
     return 1e6 * r["cpu_s"] / r["ticks"]
 
 
-def daemon_loop(rate_hz: float, seconds: float, tmp: Path) -> dict[str, float]:
+# --autopilot → (sim arguments, parameter file, output profile, system id), as `quadctl demo`.
+AUTOPILOTS: dict[str, tuple[list[str], Path | None, str, int]] = {
+    "ardupilot": ([], REPO / "config" / "ardupilot" / "quadctl-passthrough.parm",
+                  "ardupilot-passthrough", 255),
+    "ardupilot-guided": ([], REPO / "config" / "ardupilot" / "quadctl-guided.parm",
+                         "ardupilot-guided", 255),
+    "px4": (["--autopilot", "px4"], None, "px4-offboard", 1),
+}  # fmt: skip
+
+
+def daemon_loop(
+    rate_hz: float, seconds: float, tmp: Path, autopilot: str = "ardupilot"
+) -> dict[str, float]:
     """The daemon's and its writer's CPU per tick (µs) in hold, and its overruns (%)."""
+    sim_args, params, profile, system_id = AUTOPILOTS[autopilot]
     cfg = yaml.safe_load((REPO / "config" / "s500.yaml").read_text())
+    cfg["daemon"]["link"]["profile"] = profile
+    cfg["daemon"]["link"]["system_id"] = system_id
     cfg["loop"]["rate_hz"] = rate_hz
     cfg["daemon"]["link"]["telemetry_rate_hz"] = min(rate_hz, MAX_STREAM_HZ)
     path = tmp / f"cpu-{rate_hz:g}.yaml"
     path.write_text(yaml.safe_dump(cfg))
-    with hover_flight(tmp, [], path) as flight:
+    with hover_flight(tmp, sim_args, path, params=params) as flight:
         time.sleep(1.0)  # past the take-off's end
         loop0 = request_sync(flight.sock, {"cmd": "status"})["loop"]
         d0, w0 = cpu_s(flight.daemon_pid), cpu_s(flight.writer_pid)
@@ -194,6 +210,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--rates", type=float, nargs="+", default=[250.0, 1000.0])
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument(
+        "--autopilot", choices=sorted(AUTOPILOTS), default="ardupilot",
+        help="the daemon's output profile against the matching sim (as `quadctl demo`)",
+    )  # fmt: skip
     args = ap.parse_args()
     sys.path.insert(0, str(REPO))
     results: dict[float, list[dict[str, float]]] = {rate: [] for rate in args.rates}
@@ -203,7 +223,7 @@ def main() -> None:
             print(f"run {k + 1}", flush=True)
             for rate in args.rates:
                 try:
-                    r = daemon_loop(rate, args.seconds, tmp)
+                    r = daemon_loop(rate, args.seconds, tmp, args.autopilot)
                 except RuntimeError as exc:
                     print(f"  {exc}", flush=True)
                     continue
