@@ -76,14 +76,16 @@ def _wait_state(sock: Path, states: set[str], timeout_s: float) -> dict[str, Any
 
 
 def _arm(sock: Path, patience_s: float = 15.0) -> str:
-    """Arm, retrying while the autopilot's pre-arm checks still fail (its EKF settling)."""
+    """Arm, retrying while the autopilot's pre-arm checks still fail (its EKF settling:
+    ArduPilot's "PreArm: …", PX4's "Preflight Fail: …")."""
     deadline = time.monotonic() + patience_s
     while True:
         reply = request_sync(sock, {"cmd": "arm"}, timeout_s=10.0)
         if reply.get("ok"):
             return str(reply["log"])
         error = str(reply.get("error"))
-        if "PreArm" not in error or time.monotonic() > deadline:
+        settling = "PreArm" in error or "Preflight Fail" in error
+        if not settling or time.monotonic() > deadline:
             raise DemoError(f"arm: {error}")
         print(f"waiting for the autopilot: {error}")
         time.sleep(1.0)

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from quadctl.core.params import ATTITUDE_TARGET_PROFILES
 from quadctl.recorder import FlightLog
 
 STATE_NAMES = [
@@ -77,6 +78,9 @@ class Summary:
     saturated_fraction: float
     transitions: list[dict[str, Any]]
     failsafes: list[dict[str, Any]]
+    profile: str = "ardupilot-passthrough"
+    # U1 asked over controlled ticks (N): what an attitude-target profile sends as thrust
+    thrust_cmd_range_n: tuple[float, float] = (math.nan, math.nan)
 
 
 def _arr(rows: list[dict[str, Any]], key: str) -> np.ndarray:
@@ -110,6 +114,9 @@ def summarize(log: FlightLog, skip_tracking_s: float = 10.0) -> Summary:
     pwm = np.array([r["pwm_sent_us"] for r in motors[:n]], dtype=float)
     controlled = _arr(motors[:n], "controlled") > 0
     saturated = _arr(motors[:n], "saturated") > 0
+    wrench = log.topic("/wrench")[:n]
+    thrust = np.array([r["thrust_cmd_n"] for r in wrench], dtype=float)[controlled[: len(wrench)]]
+    thrust = thrust[np.isfinite(thrust)]
     duration = float(t[-1] - t[0]) if n > 1 else 0.0
     finite_age = age[np.isfinite(age)]
     return Summary(
@@ -136,7 +143,30 @@ def summarize(log: FlightLog, skip_tracking_s: float = 10.0) -> Summary:
         saturated_fraction=float(saturated[controlled].mean()) if controlled.any() else 0.0,
         transitions=[e for e in events if e.get("kind") == "transition"],
         failsafes=[e for e in events if e.get("kind") == "failsafe"],
+        profile=log.metadata.get("quadctl", {}).get("profile", "ardupilot-passthrough"),
+        thrust_cmd_range_n=(float(thrust.min()), float(thrust.max()))
+        if thrust.size
+        else (math.nan, math.nan),
     )
+
+
+def _pwm_lines(s: Summary) -> list[str]:
+    return [
+        f"PWM sent {s.pwm_min_us:.0f} .. {s.pwm_max_us:.0f} us; mixer saturated on "
+        f"{100 * s.saturated_fraction:.1f} % of controlled ticks",
+        f"PWM steps (controlled ticks): p99 {s.pwm_steps.step_p99_us:.1f} us, "
+        f"max {s.pwm_steps.step_max_us:.0f} us; "
+        f"{s.pwm_steps.spikes_per_s:.2f} single-tick spikes/s",
+    ]
+
+
+def _attitude_target_lines(s: Summary) -> list[str]:
+    lo, hi = s.thrust_cmd_range_n
+    return [
+        f"{s.profile}: attitude targets with U1 {lo:.2f} .. {hi:.2f} N (controlled ticks); "
+        "the autopilot's loops and mixer drive the motors (their pulse widths are not in "
+        "this log)"
+    ]
 
 
 def format_summary(s: Summary) -> str:
@@ -150,11 +180,7 @@ def format_summary(s: Summary) -> str:
         f"max {100 * s.max_err_m:.2f} cm; per axis "
         + " / ".join(f"{100 * v:.2f}" for v in s.rms_err_axis_m)
         + " cm",
-        f"PWM sent {s.pwm_min_us:.0f} .. {s.pwm_max_us:.0f} us; mixer saturated on "
-        f"{100 * s.saturated_fraction:.1f} % of controlled ticks",
-        f"PWM steps (controlled ticks): p99 {s.pwm_steps.step_p99_us:.1f} us, "
-        f"max {s.pwm_steps.step_max_us:.0f} us; "
-        f"{s.pwm_steps.spikes_per_s:.2f} single-tick spikes/s",
+        *(_attitude_target_lines(s) if s.profile in ATTITUDE_TARGET_PROFILES else _pwm_lines(s)),
         "transitions: " + ", ".join(f"{e['from']}→{e['to']}" for e in s.transitions),
         "failsafes: "
         + (

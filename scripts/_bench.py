@@ -112,7 +112,8 @@ def hover_flight(
         wait_state(sock, {"ready"}, 30)
         deadline = time.monotonic() + 15
         while not (reply := request_sync(sock, {"cmd": "arm"}))["ok"]:
-            if "PreArm" not in str(reply.get("error")) or time.monotonic() > deadline:
+            settling = any(t in str(reply.get("error")) for t in ("PreArm", "Preflight Fail"))
+            if not settling or time.monotonic() > deadline:
                 raise RuntimeError(f"arm: {reply.get('error')}")
             time.sleep(0.5)  # the sim may still be settling its EKF-like start-up
             wait_state(sock, {"ready"}, 10)

@@ -38,7 +38,7 @@ fi
 install -m 0644 "$src/README.md" "$prefix/README.md"
 # The autopilot's half of the set-up: `param load` it from a ground station (README).
 install -d -m 0755 "$prefix/ardupilot"
-install -m 0644 "$src/config/ardupilot/quadctl-passthrough.parm" "$prefix/ardupilot/"
+install -m 0644 "$src"/config/ardupilot/*.parm "$prefix/ardupilot/"
 
 install -d -m 0750 -g quadctl /etc/quadctl
 if [ ! -e /etc/quadctl/quadctl.yaml ]; then
@@ -53,4 +53,4 @@ systemctl daemon-reload
 systemctl enable quadctl.service
 echo "enabled quadctl.service; start it with: systemctl start quadctl"
 echo "operators need the quadctl group for the control socket: usermod -aG quadctl USER"
-echo "set up the autopilot with $prefix/ardupilot/quadctl-passthrough.parm, then: quadctl preflight"
+echo "set up the autopilot: ArduPilot with $prefix/ardupilot/quadctl-passthrough.parm (or quadctl-guided.parm for ardupilot-guided; PX4: see the README), then: quadctl preflight"

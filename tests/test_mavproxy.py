@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from tests.conftest import AUTOPILOT_PARAMS
+from tests.rig import write_config
 from tests.simproc import sim_process
 
 UNBUFFERED = {**os.environ, "PYTHONUNBUFFERED": "1"}  # each write reaches the pipe at once
@@ -113,4 +114,40 @@ def test_mavproxy_param_load_of_the_shipped_file_sets_the_vehicle_up(tmp_path: P
             [sys.executable, "-m", "quadctl.cli", "preflight", "--link",
              f"udpout:127.0.0.1:{port}"], capture_output=True, text=True, timeout=60,
         )  # fmt: skip
+        assert after.returncode == 0, after.stdout + after.stderr
+
+
+def test_mavproxy_param_load_of_the_guided_file_sets_the_vehicle_up(tmp_path: Path) -> None:
+    """The ardupilot-guided set-up with a real ground station: `param load` of
+    config/ardupilot/quadctl-guided.parm, after which `quadctl preflight` passes."""
+    mavproxy = shutil.which("mavproxy.py")
+    assert mavproxy is not None
+    config = write_config(tmp_path, link__profile="ardupilot-guided")
+    with sim_process("--ekf-settle", "0") as (port,):
+        preflight = [sys.executable, "-m", "quadctl.cli", "preflight", "--config", str(config),
+                     "--link", f"udpout:127.0.0.1:{port}"]  # fmt: skip
+        before = subprocess.run(preflight, capture_output=True, text=True, timeout=60)
+        assert before.returncode == 7, before.stdout + before.stderr
+        assert "GUID_OPTIONS" in before.stdout + before.stderr
+        proc = subprocess.Popen(
+            [mavproxy, f"--master=udpout:127.0.0.1:{port}", "--default-modules=param",
+             f"--state-basedir={tmp_path}", "--cmd=param fetch"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            cwd=tmp_path, env=UNBUFFERED,
+        )  # fmt: skip
+        try:
+            assert proc.stdin is not None
+            out = read_until(
+                proc, lambda o: re.search(r"Received \d+ parameters", o) is not None, 30
+            )
+            proc.stdin.write(
+                f"param load {AUTOPILOT_PARAMS.parent / 'quadctl-guided.parm'}\n".encode()
+            )
+            proc.stdin.flush()
+            out += read_until(proc, lambda o: "Loaded" in o, 30)
+        finally:
+            proc.kill()
+            proc.wait()
+        assert "changed GUID_OPTIONS from 0.000000 to 8.000000" in out, out
+        after = subprocess.run(preflight, capture_output=True, text=True, timeout=60)
         assert after.returncode == 0, after.stdout + after.stderr
