@@ -265,3 +265,20 @@ def test_a_60ms_stall_every_second_rides_through() -> None:
     v.run(5.0)
     assert v.failsafes() == []
     assert v.flight.state == State.HOLD
+
+
+def test_with_an_attitude_target_profile_every_autopilot_disarm_cuts() -> None:
+    """The autopilot drives the motors there: a named failsafe disarm stops them too, so
+    the daemon does not pretend to land."""
+    base = VirtualFlight().config
+    link = replace(base.daemon.link, profile="ardupilot-guided")
+    v = VirtualFlight(config=replace(base, daemon=replace(base.daemon, link=link)))
+    v.fly_to_hold()
+    v.statustexts.append((v.now, "Radio Failsafe - Disarming"))
+    v.autopilot_armed = False
+    v.run(0.1)
+    assert v.failsafes() == [
+        ("autopilot disarmed itself in flight: Radio Failsafe - Disarming; its motors stopped "
+         "with it", "cut")
+    ]  # fmt: skip
+    assert ("failsafe", "disarmed") in v.transitions()

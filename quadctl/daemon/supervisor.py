@@ -12,7 +12,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from quadctl.core.params import Config, FailsafeParams
+from quadctl.core.params import ATTITUDE_TARGET_PROFILES, Config, FailsafeParams
 from quadctl.core.types import VehicleState
 from quadctl.daemon.flight import ARMED_STATES, Flight, State, tilt_rad
 from quadctl.trajectory_file import Limits
@@ -139,6 +139,9 @@ class Supervisor:
     def __init__(self, config: Config, limits: Limits) -> None:
         self.fs = config.daemon.failsafe
         self.limits = limits
+        # With an attitude target the autopilot drives the motors: disarmed, they stop,
+        # whatever its reason; there is nothing left to land with.
+        self.autopilot_owns_motors = config.daemon.link.profile in ATTITUDE_TARGET_PROFILES
         self.not_ready_reason = "no autopilot heartbeat yet"
 
     def step(self, obs: Observation, flight: Flight) -> None:
@@ -156,6 +159,8 @@ class Supervisor:
                 flight.disarmed("autopilot disarmed")
                 return
             action, reason = autopilot_disarm_verdict(fs, obs)
+            if self.autopilot_owns_motors and action != "cut":
+                action, reason = "cut", f"{reason}; its motors stopped with it"
             flight.failsafe(now, action, reason)
             if action == "cut":
                 flight.disarmed("autopilot disarmed")

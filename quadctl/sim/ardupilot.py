@@ -40,9 +40,10 @@ the vehicle fails in the sim with the same words.
   ArduCopter disarms ("Radio Failsafe - Disarming"), else it lands (RTL is not modelled).
 * A MAVLink disarm is refused while the land detector says flying, unless forced.
 
-What is not here: ArduPilot's attitude and position controllers (the Motor outputs follow
-the throttle stick only), its EKF (positions are exact), the no-pulse RC timeout, GPS and
-compass checks.
+What is not here: ArduPilot's position controller, and its attitude controller outside the
+guided modes (there the Motor outputs follow the throttle stick only; in GUIDED /
+GUIDED_NOGPS ``sim.inner_loop`` flies the attitude target on them, ``mixer_pwm_us``), its
+EKF (positions are exact), the no-pulse RC timeout, GPS and compass checks.
 """
 
 from __future__ import annotations

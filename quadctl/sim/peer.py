@@ -1,4 +1,4 @@
-"""``quadctl sim``: a simulated ArduPilot Copter on the far end of real MAVLink links.
+"""``quadctl sim``: a simulated ArduPilot Copter (or PX4) on the far end of real MAVLink links.
 
 It flies ``sim.plant.Plant`` in real time and behaves, as far as quadctl can tell, like
 ArduCopter with ArduCopter's default parameters (``sim.ardupilot``: its arming checks,
@@ -25,6 +25,12 @@ the motors' ESCs are on outputs ``esc_outputs`` (1..4), so with ArduPilot's defa
   nothing over MAVLink).
 * **Passthrough ignores arming**, as on real ArduPilot: the motors follow the overrides
   whether armed or not, unless ``refuse_disarmed_motors`` is set.
+
+* SET_ATTITUDE_TARGET flown by the autopilot's own attitude and rate loops
+  (``sim.inner_loop``): as ArduCopter in GUIDED / GUIDED_NOGPS only, its thrust a climb rate
+  unless GUID_OPTIONS bit 3, GUID_TIMEOUT → level and hold altitude; ``autopilot="px4"``
+  gives PX4's rules instead (``sim.px4``: its modes, OFFBOARD entry and loss, arming,
+  auto-disarm, motors on outputs 1..4).
 
 Several endpoints can be open at once (the daemon and a ground station), each with its
 own stream rates, like an autopilot's serial ports.
