@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -402,6 +404,87 @@ def cmd_preflight(args: argparse.Namespace) -> int:
     return 0 if result["ok"] else EXIT_MISMATCH
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import json
+
+    from quadctl.sweep import (
+        SCENARIOS,
+        as_dicts,
+        distributions,
+        eta_progress,
+        format_table,
+        run,
+        tasks_for,
+    )
+
+    path = _config_path(args.config)
+    load_config(path)  # a bad config is named here, not in every worker
+    names = args.scenarios.split(",") if args.scenarios else list(SCENARIOS)
+    unknown = [n for n in names if n not in SCENARIOS]
+    if unknown:
+        print(f"quadctl sweep: unknown scenario {unknown[0]!r}; one of {', '.join(SCENARIOS)}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    tasks = tasks_for(path, [SCENARIOS[n] for n in names], args.seeds)
+    where = f"Ray at {args.ray}" if args.ray else f"{args.workers or os.cpu_count()} processes"
+    print(f"sweep of {path}: {len(names)} scenarios x {args.seeds} seeds on {where}")
+    t0 = time.monotonic()
+    results = run(tasks, args.workers, args.ray, eta_progress("flights"))
+    wall = time.monotonic() - t0
+    print(format_table(distributions(results)))
+    cpu = sum(r.cpu_s for r in results)
+    print(f"{len(results)} flights in {wall:.1f} s: {len(results) / wall:.2f} flights/s "
+          f"({cpu / len(results):.2f} s of CPU each)")  # fmt: skip
+    if args.json:  # strict JSON: a failed flight's metrics are null
+        Path(args.json).write_text(json.dumps(as_dicts(results), indent=1, allow_nan=False))
+    if args.plot:
+        from quadctl.plotting import sweep_figure
+
+        print(f"figure: {sweep_figure(results, Path(args.plot))}")
+    return 1 if any(r.failed for r in results) else 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from quadctl import tune as tu
+    from quadctl.sweep import SCENARIOS, eta_progress, run, tasks_for
+
+    path = _config_path(args.config)
+    config = load_config(path)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    storage = args.storage or f"sqlite:///{out / 'tune.db'}"
+    print(f"tune {path}: study {args.study!r} in {storage}, {args.trials} trials, seed {args.seed}")
+    try:
+        st = tu.tune(path, args.trials, storage, args.study, args.seed, args.workers, args.ray,
+                     progress=eta_progress("trials"))  # fmt: skip
+        chosen = tu.choose(st, args.max_rms_cm / 100)
+    except RuntimeError as exc:
+        print(f"quadctl tune: {exc}", file=sys.stderr)
+        return 1
+    start = st.trials[0]
+    print("Pareto front (feasible, non-dominated):")
+    print(tu.format_front(tu.pareto(st), start))
+    print(f"chosen: trial {chosen.number}: paper RMS {100 * chosen.values[0]:.2f} cm, "
+          f"PWM step RMS {chosen.values[1]:.1f} us (start: {100 * start.values[0]:.2f} cm, "
+          f"{start.values[1]:.1f} us)")  # fmt: skip
+    written = tu.write_config(path, config.gains, chosen.params, out / "tuned.yaml")
+    print(f"config: {written} (check-config accepts it)")
+    try:
+        from quadctl.plotting import pareto_figure
+
+        print(f"figure: {pareto_figure(st, chosen, out / 'tune_pareto.png')}")
+    except RuntimeError:
+        pass
+    if args.sweep_seeds:
+        scenarios = list(SCENARIOS.values())
+        before = run(tasks_for(path, scenarios, args.sweep_seeds), args.workers, args.ray,
+                     eta_progress("sweep, start"))  # fmt: skip
+        after = run(tasks_for(written, scenarios, args.sweep_seeds), args.workers, args.ray,
+                    eta_progress("sweep, tuned"))  # fmt: skip
+        print(tu.results_table(before, after))
+    return 0
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     from quadctl.client import EXIT_INVALID_FILE, ClientError
     from quadctl.identify import IdentifyError, fit, load_bench_csv, plot_fit
@@ -606,6 +689,35 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--out", help="write the vehicle config fragment (YAML) here")
     ident.add_argument("--plot", metavar="OUT.png", help="data and fits")
     ident.set_defaults(func=cmd_identify)
+
+    sw = sub.add_parser(
+        "sweep", help="Monte-Carlo: one config's in-process flights across scenarios"
+    )
+    sw.add_argument("config", nargs="?", help=f"config file (default {DEFAULT_CONFIG})")
+    sw.add_argument("--scenarios", help="comma-separated (default: all of quadctl.sweep.SCENARIOS)")
+    sw.add_argument("--seeds", type=int, default=3, help="flights per scenario (default 3)")
+    sw.add_argument("--workers", type=int, help="local processes (default: every core)")
+    sw.add_argument("--ray", metavar="ADDRESS", help="run on this Ray cluster (quadctl[cluster])")
+    sw.add_argument("--json", metavar="FILE", help="every flight's metrics as JSON")
+    sw.add_argument("--plot", metavar="OUT.png", help="the distributions per scenario")
+    sw.set_defaults(func=cmd_sweep)
+
+    tn = sub.add_parser("tune", help="search the gains: paper tracking against motor smoothness")
+    tn.add_argument("config", nargs="?", help=f"starting config (default {DEFAULT_CONFIG})")
+    tn.add_argument("--trials", type=int, default=96, help="finished trials to reach (default 96)")
+    tn.add_argument("--storage", help="optuna storage URL (default sqlite:///OUT/tune.db)")
+    tn.add_argument("--study", default="quadctl", help="study name (resumed if it exists)")
+    tn.add_argument("--seed", type=int, default=0)
+    tn.add_argument("--max-rms-cm", type=float, default=2.0,
+                    help="the chosen point's paper RMS at most this (default 2)")  # fmt: skip
+    tn.add_argument("--workers", type=int, help="local processes (default: every core)")
+    tn.add_argument("--ray", metavar="ADDRESS", help="run on this Ray cluster (quadctl[cluster])")
+    tn.add_argument("--out", default="out/tune", help="directory for tuned.yaml and figures")
+    tn.add_argument(
+        "--sweep-seeds", type=int, default=2,
+        help="then sweep the start and the chosen gains, this many seeds (0: skip)",
+    )  # fmt: skip
+    tn.set_defaults(func=cmd_tune)
 
     chk = sub.add_parser("check-config", help="validate a config file without flying")
     chk.add_argument("file")

@@ -137,3 +137,55 @@ def flight_figure(log: FlightLog, out_path: Path) -> Path:
     fig.savefig(out_path, dpi=90)
     plt.close(fig)
     return out_path
+
+
+def sweep_figure(results: list[Any], out_path: Path) -> Path:
+    """Per scenario: tracking RMS and PWM step RMS of every flight (``quadctl sweep``)."""
+    plt = _pyplot()
+    names = list(dict.fromkeys(r.scenario for r in results))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
+    for ax, key, scale, label in (
+        (axes[0], "rms_m", 100.0, "tracking RMS (cm)"),
+        (axes[1], "pwm_step_rms_us", 1.0, "PWM step RMS (µs)"),
+    ):
+        data = [[scale * getattr(r, key) for r in results if r.scenario == n and not r.failed]
+                for n in names]  # fmt: skip
+        ax.boxplot(data, labels=names, showfliers=True)
+        ax.set_ylabel(label)
+        ax.tick_params(axis="x", rotation=30)
+        ax.grid(alpha=0.3)
+    failed = sum(1 for r in results if r.failed)
+    fig.suptitle(f"quadctl sweep: {len(results)} flights, {failed} failed")
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path
+
+
+def pareto_figure(study: Any, chosen: Any, out_path: Path) -> Path:
+    """Every feasible trial, the front, the start and the chosen point (``quadctl tune``)."""
+    from quadctl.tune import feasible, pareto
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    ok = feasible(study)
+    ax.scatter([100 * t.values[0] for t in ok], [t.values[1] for t in ok], s=12,
+               color="0.6", label="trials")  # fmt: skip
+    front = pareto(study)
+    ax.plot([100 * t.values[0] for t in front], [t.values[1] for t in front], "o-",
+            color="tab:blue", label="Pareto front")  # fmt: skip
+    start = study.trials[0]
+    if start.values is not None:
+        ax.scatter([100 * start.values[0]], [start.values[1]], marker="s", s=60,
+                   color="tab:red", label="starting gains", zorder=3)  # fmt: skip
+    ax.scatter([100 * chosen.values[0]], [chosen.values[1]], marker="*", s=160,
+               color="tab:green", label=f"chosen (trial {chosen.number})", zorder=3)  # fmt: skip
+    ax.set_xlabel("paper scenario tracking RMS (cm)")
+    ax.set_ylabel("PWM step RMS under link timing and noise (µs)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path

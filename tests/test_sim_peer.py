@@ -122,6 +122,10 @@ def test_overrides_from_a_wrong_system_id_are_ignored(sim: int) -> None:
     time.sleep(0.3)
     assert servo_outputs(stranger) == before != [1300] * 4
     gcs = connect(sim)
+    # The shipped RC_OVERRIDE_TIME (1 s) would expire channels 9, 11, 12 while a busy
+    # machine delays the reads below: this test is about who may override, not expiry.
+    gcs.mav.param_set_send(1, 1, b"RC_OVERRIDE_TIME", 30.0, MAV.MAV_PARAM_TYPE_REAL32)
+    assert wait_for(gcs, "PARAM_VALUE", lambda p: p.param_id == "RC_OVERRIDE_TIME") is not None
     override(gcs, [1100, 1110, 1120, 1130])
     time.sleep(0.3)
     assert servo_outputs(gcs) == [1100, 1110, 1120, 1130]

@@ -150,6 +150,8 @@ def fly(
     link: LinkTiming | None = None,
     inner: InnerLoop | None = None,
     lead_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    noise: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    noise_seed: int = 0,
 ) -> FlightRecord:
     """Fly ``trajectory`` for ``duration_s`` with the controller ticking at ``rate_hz``.
 
@@ -157,8 +159,24 @@ def fly(
     samples' times; the record holds the plant's true state either way. With ``inner``,
     the controller's output is an attitude target that the autopilot's loops fly (at
     their own rate, on the plant's true attitude and rates, as from its IMU), sent with
-    the profile's attitude ``lead_s`` (``core.attitude_target``).
+    the profile's attitude ``lead_s`` (``core.attitude_target``). ``noise``: standard
+    deviations of what the controller is told (position m, velocity 2× that in m/s, Euler
+    angles rad, their rates rad/s), as the simulated peer's ``--noise-*``.
     """
+    rng_noise = np.random.default_rng(noise_seed)
+
+    def sense(s: VehicleState) -> VehicleState:
+        if noise == (0.0, 0.0, 0.0):
+            return s
+        n_pos, n_att, n_rate = noise
+        g = rng_noise.standard_normal(12)
+        return VehicleState(
+            tuple(v + n_pos * g[i] for i, v in enumerate(s.pos_m)),
+            tuple(v + 2 * n_pos * g[3 + i] for i, v in enumerate(s.vel_m_s)),
+            tuple(v + n_att * g[6 + i] for i, v in enumerate(s.euler_rad)),
+            tuple(v + n_rate * g[9 + i] for i, v in enumerate(s.euler_rate_rad_s)),
+        )
+
     dt = 1.0 / rate_hz
     n = round(duration_s * rate_hz)
     rows: dict[str, list[object]] = {k: [] for k in FlightRecord.__dataclass_fields__}
@@ -171,14 +189,14 @@ def fly(
         # Position half a period after attitude: the two streams are not in step either.
         streams = (TelemetryStream(link, 0.5 / link.rate_hz, rng), TelemetryStream(link, 0.0, rng))
         for stream in streams:  # the flight starts with telemetry in hand
-            stream.sample(0.0, plant.measure(), delay=False)
+            stream.sample(0.0, sense(plant.measure()), delay=False)
     inner_clock_s = 1.0 / inner.gains.loop_hz if inner is not None else 0.0  # runs at once
     for k in range(n):
         t = k * dt
         state = plant.measure()
         ref = trajectory.sample(t)
         if streams is None:
-            out = controller.step(state, ref, dt)
+            out = controller.step(sense(state), ref, dt)
         else:
             (t_pos, pos), (t_att, att) = streams[0].receive(t), streams[1].receive(t)
             seen = VehicleState(pos.pos_m, pos.vel_m_s, att.euler_rad, att.euler_rate_rad_s)
@@ -224,7 +242,7 @@ def fly(
             t_plant = plant.t_s - t0
             for stream in streams:
                 if stream.due(t_plant):
-                    stream.sample(t_plant, plant.measure())
+                    stream.sample(t_plant, sense(plant.measure()))
     return FlightRecord(**{k: np.asarray(v) for k, v in rows.items()})
 
 

@@ -1,0 +1,127 @@
+"""`quadctl sweep` and `quadctl tune`: in-process flights on local processes and on a Ray
+head the test starts, failures as results, studies that resume and reproduce."""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from quadctl import tune as tu
+from quadctl.config import load_config
+from quadctl.sweep import SCENARIOS, Task, distributions, fly_task, run, tasks_for
+from tests.conftest import DEFAULT_CONFIG
+from tests.simproc import free_udp_port
+
+# Short flights: what is tested is the machinery, not the tracking (the README's figures
+# come from the full-length scenarios).
+SHORT = [replace(SCENARIOS["paper"], duration_s=12.0),
+         replace(SCENARIOS["noisy-link"], duration_s=12.0)]  # fmt: skip
+CONFIG = str(DEFAULT_CONFIG)
+
+
+def test_parallel_flights_equal_the_same_flights_in_process() -> None:
+    tasks = tasks_for(CONFIG, SHORT, seeds=2)
+    here = [fly_task(t) for t in tasks]
+    pooled = run(tasks, workers=2)
+    strip = [replace(r, cpu_s=0.0) for r in here]
+    assert [replace(r, cpu_s=0.0) for r in pooled] == strip  # bit for bit, in task order
+    # The noisy link's seeds differ; the paper's gust has no randomness in it.
+    paper, noisy = distributions(pooled)
+    assert paper.rms_m[0] == paper.rms_m[2]
+    assert noisy.pwm_step_rms_us[0] != noisy.pwm_step_rms_us[2]
+
+
+def test_a_diverging_gain_set_is_a_failure_with_its_reason_not_a_crash() -> None:
+    soft = {"k3": [0.05, 0.05, 0.05], "k4": [0.05, 0.05, 0.05], "l_att": [1.0, 1.0, 1.0]}
+    (r,) = run([Task(CONFIG, SHORT[0], 0, soft)], workers=1)
+    assert r.failed, r
+    assert any(w in r.failed for w in ("tilted", "off the reference", "non-finite")), r.failed
+    assert r.rms_m != r.rms_m  # NaN: no metric for a failed flight
+
+
+def test_sweep_cli_prints_the_table_and_writes_strict_json(tmp_path: Path) -> None:
+    out = tmp_path / "sweep.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", "sweep", CONFIG, "--scenarios", "paper,latency",
+         "--seeds", "1", "--workers", "2", "--json", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "p50 / p95 / worst per scenario" in proc.stdout
+    assert "flights/s" in proc.stdout
+    rows = json.loads(out.read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
+    assert [r["scenario"] for r in rows] == ["paper", "latency"]
+    # The paper's circle under its gust with the shipped gains: 1.54 cm in process (README);
+    # 1.6 allows for nothing but this machine's floating point being the same.
+    assert rows[0]["rms_m"] < 0.016 and rows[0]["failed"] == ""
+
+    bad = subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", "sweep", CONFIG, "--scenarios", "paper,gale"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "unknown scenario 'gale'" in bad.stderr
+
+
+def test_tune_resumes_from_its_storage_reproduces_by_seed_and_writes_a_loadable_config(
+    tmp_path: Path,
+) -> None:
+    scenarios = (SHORT[0], SHORT[1])
+    db = f"sqlite:///{tmp_path / 'a.db'}"
+    st = tu.tune(CONFIG, 4, db, seed=7, workers=2, batch_size=2, scenarios=scenarios)
+    first = [(t.number, t.params) for t in st.trials]
+    assert len(first) == 4
+    assert first[0][1] == pytest.approx(tu.params_of(load_config(CONFIG).gains))  # the start
+    st = tu.tune(CONFIG, 6, db, seed=7, workers=2, batch_size=2, scenarios=scenarios)
+    assert [(t.number, t.params) for t in st.trials][:4] == first  # resumed, not restarted
+    assert len(st.trials) == 6
+    other = tu.tune(CONFIG, 4, f"sqlite:///{tmp_path / 'b.db'}", seed=7, workers=1,
+                    batch_size=2, scenarios=scenarios)  # fmt: skip
+    assert [(t.number, t.params) for t in other.trials] == first  # same seed, same trials
+    chosen = tu.choose(st, max_rms_m=1.0)
+    path = tu.write_config(CONFIG, load_config(CONFIG).gains, chosen.params, tmp_path / "t.yaml")
+    check = subprocess.run([sys.executable, "-m", "quadctl.cli", "check-config", str(path)],
+                           capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert check.returncode == 0, check.stdout + check.stderr
+    assert load_config(path).gains.k2[0] == pytest.approx(chosen.params["k2_xy"], rel=1e-3)
+
+
+@pytest.fixture
+def ray_head(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
+    """A local Ray head (2 CPUs) with a token of its own, as a cluster's would have."""
+    token = tmp_path / "ray_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
+    ray = str(Path(sys.executable).with_name("ray"))
+    port = free_udp_port()  # a free number; Ray's GCS listens on TCP there
+    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token)}
+    # Ray's Unix sockets live under its temp dir: a pytest path is longer than they may be.
+    temp = tempfile.mkdtemp(prefix="qray", dir="/tmp")
+    started = subprocess.run(
+        [ray, "start", "--head", f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
+         "--disable-usage-stats", f"--temp-dir={temp}"],
+        capture_output=True, text=True, timeout=120, env=env,
+    )  # fmt: skip
+    assert started.returncode == 0, started.stdout + started.stderr
+    try:
+        yield f"127.0.0.1:{port}"
+    finally:
+        subprocess.run([ray, "stop", "--force"], capture_output=True, timeout=120, env=env)
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def test_a_sweep_on_a_ray_cluster_equals_the_local_one(ray_head: str) -> None:
+    tasks = tasks_for(CONFIG, SHORT, seeds=2)
+    on_ray = run(tasks, ray_address=ray_head)
+    local = run(tasks, workers=2)
+    assert [replace(r, cpu_s=0.0) for r in on_ray] == [replace(r, cpu_s=0.0) for r in local]
