@@ -197,7 +197,7 @@ def write_config(config_path: str | Path, base: Gains, params: dict[str, float],
         )
     out.write_text(
         "# quadctl tune: the gains of the chosen trial over "
-        f"{config_path}\n" + yaml.safe_dump(doc, sort_keys=False)
+        f"{config_path}\n" + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
     )
     load_config(out)  # what check-config does: refuse to write what would not load
     return out
