@@ -124,15 +124,20 @@ def test_overrides_from_a_wrong_system_id_are_ignored(sim: int) -> None:
     gcs = connect(sim)
     # The shipped RC_OVERRIDE_TIME (1 s) would expire channels 9, 11, 12 while a busy
     # machine delays the reads below: this test is about who may override, not expiry.
+    # (The sim is shared by this module's tests: the shipped value is put back after.)
     gcs.mav.param_set_send(1, 1, b"RC_OVERRIDE_TIME", 30.0, MAV.MAV_PARAM_TYPE_REAL32)
     assert wait_for(gcs, "PARAM_VALUE", lambda p: p.param_id == "RC_OVERRIDE_TIME") is not None
-    override(gcs, [1100, 1110, 1120, 1130])
-    time.sleep(0.3)
-    assert servo_outputs(gcs) == [1100, 1110, 1120, 1130]
-    override(gcs, [65535, 1200, 65535, 65535])  # UINT16_MAX leaves a channel alone
-    time.sleep(0.3)
-    assert servo_outputs(gcs) == [1100, 1200, 1120, 1130]
-    override(gcs, [1000, 1000, 1000, 1000])
+    try:
+        override(gcs, [1100, 1110, 1120, 1130])
+        time.sleep(0.3)
+        assert servo_outputs(gcs) == [1100, 1110, 1120, 1130]
+        override(gcs, [65535, 1200, 65535, 65535])  # UINT16_MAX leaves a channel alone
+        time.sleep(0.3)
+        assert servo_outputs(gcs) == [1100, 1200, 1120, 1130]
+        override(gcs, [1000, 1000, 1000, 1000])
+    finally:
+        gcs.mav.param_set_send(1, 1, b"RC_OVERRIDE_TIME", 1.0, MAV.MAV_PARAM_TYPE_REAL32)
+        assert wait_for(gcs, "PARAM_VALUE", lambda p: p.param_id == "RC_OVERRIDE_TIME")
 
 
 def test_passthrough_follows_overrides_while_disarmed(sim: int) -> None:

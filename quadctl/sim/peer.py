@@ -235,6 +235,8 @@ class SimulatedAutopilot:
         self._px4_landed = True
         self._px4_land_timer_s = 0.0
         self._px4_armed_s = 0.0
+        self._px4_took_off = False
+        self._last_target: AttitudeTarget | None = None  # what the inner loop flew last
         self.battery_used_mah = (
             1.0 - options.battery_start_fraction
         ) * options.battery_capacity_mah
@@ -417,8 +419,6 @@ class SimulatedAutopilot:
     def _throttle_out(self) -> float:
         return self._last_target.throttle if self._last_target is not None else 0.0
 
-    _last_target: AttitudeTarget | None = None
-
     def _flown_target(self, now: float) -> AttitudeTarget | None:
         """What the autopilot's attitude loop flies now, or None (it does not fly one)."""
         if not self.armed:
@@ -547,8 +547,6 @@ class SimulatedAutopilot:
             self._px4_took_off = True
             self._px4_land_timer_s = 0.0
         return None
-
-    _px4_took_off = False
 
     def battery_voltage_v(self) -> float:
         remaining = max(0.0, 1.0 - self.battery_used_mah / self.options.battery_capacity_mah)
