@@ -175,3 +175,31 @@ def test_daemon_flies_px4_offboard_end_to_end(tmp_path: Path) -> None:
     assert flight.metadata["quadctl"]["profile"] == "px4-offboard"
     # The gains flown are the profile's (attitude_target_gains), and the log says so.
     assert json.loads(flight.metadata["gains"]["k2"]) == [8.0, 8.0, 12.0]
+
+
+def test_daemon_refuses_to_arm_guided_on_an_autopilot_not_set_up_for_it(tmp_path: Path) -> None:
+    """ArduCopter's defaults read the target's thrust as a climb rate: the audit says so."""
+    cfg = write_config(tmp_path, link__profile="ardupilot-guided")
+    with rig(tmp_path, config=cfg, params=None) as r:
+        r.wait_state({"ready"}, 20.0)
+        reply = r.call("arm")
+        assert not reply["ok"]
+        assert "GUID_OPTIONS" in reply["error"] and "climb rate" in reply["error"], reply
+        hb = r.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
+        assert hb is not None and not hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_daemon_flies_ardupilot_guided_end_to_end(tmp_path: Path) -> None:
+    """GUIDED_NOGPS before the arm, take off, hold, land, disarm, on the shipped guided .parm."""
+    cfg = write_config(tmp_path, link__profile="ardupilot-guided")
+    with rig(tmp_path, config=cfg, params=GUIDED_PARM) as r:
+        log = r.fly_to_hold()
+        status = r.call("status")
+        assert status["state"] == "hold"
+        assert abs(status["position_m"][2] - 0.5) < 0.1, status
+        r.ok("land")
+        r.wait_state({"disarmed", "ready", "connected"}, 20.0)
+    flight = read_log(log)
+    texts = [str(e.get("message", "")) for e in flight.topic("/events")]
+    assert any("autopilot in GUIDED_NOGPS" in t for t in texts), texts
+    assert not [e for e in flight.topic("/events") if e.get("kind") == "failsafe"]
