@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from quadctl.core.params import Config
+from quadctl.mavlink import profiles
 
 RCIN1 = 51  # SERVOn_FUNCTION of RCIN1; RCINn = 50 + n, n = 1..16
 RC_PASSTHROUGH_CHANNELS = 16
@@ -56,8 +57,8 @@ class Finding:
 # What core.attitude_target's throttle map and the lead assume of each autopilot.
 GUIDED_THRUST_AS_THRUST = 1 << 3  # GUID_OPTIONS bit 3
 GUIDED_TIMEOUT_MAX_S = 3.0  # ArduPilot's default; longer flies a dead companion's target longer
-ARDUPILOT_SPIN = {"MOT_SPIN_MIN": 0.15, "MOT_SPIN_MAX": 0.95}  # = mavlink.profiles.ARDUPILOT_SPIN
-PX4_ANGLE_P = {"MC_ROLL_P": 6.5, "MC_PITCH_P": 6.5}  # = mavlink.profiles.PX4_ANGLE_P
+ARDUPILOT_SPIN = dict(zip(("MOT_SPIN_MIN", "MOT_SPIN_MAX"), profiles.ARDUPILOT_SPIN, strict=True))
+PX4_ANGLE_P = dict(zip(("MC_ROLL_P", "MC_PITCH_P"), profiles.PX4_ANGLE_P, strict=True))
 OFFBOARD_LOSS_MAX_S = 1.0  # PX4's default COM_OF_LOSS_T
 PX4_RCL_EXCEPT_OFFBOARD = 1 << 2
 PX4_OBL_ACTIONS = {0: "Position", 1: "Altitude", 2: "Manual", 3: "Return", 4: "Land",

@@ -43,6 +43,7 @@ import yaml
 from _bench import REPO, cpu_s, hover_flight
 
 from quadctl.control_socket import request_sync
+from quadctl.demo import AUTOPILOTS
 from quadctl.sim.peer import MAX_STREAM_HZ
 
 PLAIN_LOOP = r"""
@@ -143,21 +144,12 @@ def plain_loop(rate_hz: float, seconds: float, config: Path) -> float:
     return 1e6 * r["cpu_s"] / r["ticks"]
 
 
-# --autopilot → (sim arguments, parameter file, output profile, system id), as `quadctl demo`.
-AUTOPILOTS: dict[str, tuple[list[str], Path | None, str, int]] = {
-    "ardupilot": ([], REPO / "config" / "ardupilot" / "quadctl-passthrough.parm",
-                  "ardupilot-passthrough", 255),
-    "ardupilot-guided": ([], REPO / "config" / "ardupilot" / "quadctl-guided.parm",
-                         "ardupilot-guided", 255),
-    "px4": (["--autopilot", "px4"], None, "px4-offboard", 1),
-}  # fmt: skip
-
-
 def daemon_loop(
     rate_hz: float, seconds: float, tmp: Path, autopilot: str = "ardupilot"
 ) -> dict[str, float]:
     """The daemon's and its writer's CPU per tick (µs) in hold, and its overruns (%)."""
-    sim_args, params, profile, system_id = AUTOPILOTS[autopilot]
+    personality, params, profile, system_id = AUTOPILOTS[autopilot]  # as `quadctl demo`
+    sim_args = ["--autopilot", personality]
     cfg = yaml.safe_load((REPO / "config" / "s500.yaml").read_text())
     cfg["daemon"]["link"]["profile"] = profile
     cfg["daemon"]["link"]["system_id"] = system_id

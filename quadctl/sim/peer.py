@@ -469,8 +469,9 @@ class SimulatedAutopilot:
         target = self._flown_target(now)
         self._last_target = target
         if target is None:
-            self.rules.mixer_pwm_us = None
-            self.inner.reset()
+            if self.rules.mixer_pwm_us is not None:  # the loop stops: start afresh next time
+                self.rules.mixer_pwm_us = None
+                self.inner.reset()
             return
         self._inner_clock_s += dt
         if (
