@@ -150,7 +150,8 @@ def sweep_figure(results: list[Any], out_path: Path) -> Path:
     ):
         data = [[scale * getattr(r, key) for r in results if r.scenario == n and not r.failed]
                 for n in names]  # fmt: skip
-        ax.boxplot(data, labels=names, showfliers=True)
+        ax.boxplot(data, showfliers=True)
+        ax.set_xticks(range(1, len(names) + 1), names)  # (boxplot's labels= moved in 3.9)
         ax.set_ylabel(label)
         ax.tick_params(axis="x", rotation=30)
         ax.grid(alpha=0.3)

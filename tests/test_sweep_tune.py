@@ -50,13 +50,14 @@ def test_a_diverging_gain_set_is_a_failure_with_its_reason_not_a_crash() -> None
 
 
 def test_sweep_cli_prints_the_table_and_writes_strict_json(tmp_path: Path) -> None:
-    out = tmp_path / "sweep.json"
+    out, png = tmp_path / "sweep.json", tmp_path / "sweep.png"
     proc = subprocess.run(
         [sys.executable, "-m", "quadctl.cli", "sweep", CONFIG, "--scenarios", "paper,latency",
-         "--seeds", "1", "--workers", "2", "--json", str(out)],
+         "--seeds", "1", "--workers", "2", "--json", str(out), "--plot", str(png)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "p50 / p95 / worst per scenario" in proc.stdout
     assert "flights/s" in proc.stdout
     rows = json.loads(out.read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
@@ -125,3 +126,16 @@ def test_a_sweep_on_a_ray_cluster_equals_the_local_one(ray_head: str) -> None:
     on_ray = run(tasks, ray_address=ray_head)
     local = run(tasks, workers=2)
     assert [replace(r, cpu_s=0.0) for r in on_ray] == [replace(r, cpu_s=0.0) for r in local]
+
+
+def test_tune_cli_writes_the_front_the_config_and_the_figure(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", "tune", CONFIG, "--trials", "2", "--workers", "2",
+         "--sweep-seeds", "0", "--max-rms-cm", "100", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Pareto front" in proc.stdout and "(the starting gains)" in proc.stdout
+    assert load_config(tmp_path / "tuned.yaml").loop.rate_hz == 250
+    assert (tmp_path / "tune_pareto.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "tune.db").exists()  # the study, for a later run to resume
