@@ -11,6 +11,7 @@ or advice (printed, logged, never refused).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -65,6 +66,19 @@ PX4_OBL_ACTIONS = {0: "Position", 1: "Altitude", 2: "Manual", 3: "Return", 4: "L
                    5: "Hold", 6: "Terminate", 7: "Disarm"}  # fmt: skip
 
 
+def _findings(
+    params: dict[str, float | None],
+) -> tuple[list[Finding], Callable[..., None]]:
+    """A list of findings and ``need(name, needed, why, fix, required=True)``, which adds
+    one with the value the autopilot has for ``name``."""
+    found: list[Finding] = []
+
+    def need(name: str, needed: str, why: str, fix: str, required: bool = True) -> None:
+        found.append(Finding(name, params.get(name), needed, why, fix, required))
+
+    return found, need
+
+
 def _guided_params() -> list[str]:
     return [
         "FRAME_CLASS",
@@ -97,11 +111,8 @@ def _close(a: float | None, b: float) -> bool:
 
 def guided_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
     """ArduPilot GUIDED_NOGPS with SET_ATTITUDE_TARGET (ModeGuided, GCS_MAVLink_Copter)."""
-    found: list[Finding] = []
+    found, need = _findings(params)
     v = config.vehicle
-
-    def need(name: str, needed: str, why: str, fix: str, required: bool = True) -> None:
-        found.append(Finding(name, params.get(name), needed, why, fix, required))
 
     if params.get("FRAME_CLASS") != 1:
         need(
@@ -163,11 +174,8 @@ def guided_audit(config: Config, params: dict[str, float | None]) -> list[Findin
 
 def px4_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
     """PX4 OFFBOARD with SET_ATTITUDE_TARGET (mavlink_receiver, Commander's failsafes)."""
-    found: list[Finding] = []
+    found, need = _findings(params)
     v = config.vehicle
-
-    def need(name: str, needed: str, why: str, fix: str, required: bool = True) -> None:
-        found.append(Finding(name, params.get(name), needed, why, fix, required))
 
     sysid = config.daemon.link.system_id
     if params.get("MAV_SYS_ID") != sysid:
@@ -319,13 +327,10 @@ def audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
         return sorted(px4_audit(config, params), key=lambda f: not f.required)
     if profile != "ardupilot-passthrough":
         return []
-    found: list[Finding] = []
+    found, need = _findings(params)
     channels = [m.output_channel for m in config.vehicle.motors]
     servo = {n: params.get(f"SERVO{n}_FUNCTION") for n in range(1, SERVO_OUTPUTS + 1)}
     functions = {int(v) for v in servo.values() if v is not None}
-
-    def need(name: str, needed: str, why: str, fix: str, required: bool = True) -> None:
-        found.append(Finding(name, params.get(name), needed, why, fix, required))
 
     frame = params.get("FRAME_CLASS")
     if frame != 1:

@@ -158,11 +158,20 @@ def test_guided_timeout_levels_and_holds_altitude() -> None:
         assert max(z for z, _ in tail) - min(z for z, _ in tail) < 0.1, tail
 
 
-def test_daemon_flies_px4_offboard_end_to_end(tmp_path: Path) -> None:
-    """Mode entry (stream, then OFFBOARD), arm, take off, hold, land, disarm; the log says
-    what went out."""
-    cfg = write_config(tmp_path, link__profile="px4-offboard", link__system_id=1)
-    with rig(tmp_path, "--autopilot", "px4", config=cfg, params=None) as r:
+@pytest.mark.parametrize(
+    ("profile", "system_id", "sim_args", "params", "mode"),
+    [
+        ("px4-offboard", 1, ("--autopilot", "px4"), None, "OFFBOARD"),
+        ("ardupilot-guided", 255, (), GUIDED_PARM, "GUIDED_NOGPS"),
+    ],
+)
+def test_daemon_flies_an_attitude_target_profile_end_to_end(  # type: ignore[no-untyped-def]
+    tmp_path: Path, profile, system_id, sim_args, params, mode
+) -> None:
+    """Mode entry (PX4: the stream first, then OFFBOARD), arm, take off, hold, land,
+    disarm; the log says what went out and with which gains."""
+    cfg = write_config(tmp_path, link__profile=profile, link__system_id=system_id)
+    with rig(tmp_path, *sim_args, config=cfg, params=params) as r:
         log = r.fly_to_hold()
         status = r.call("status")
         assert status["state"] == "hold"
@@ -171,10 +180,12 @@ def test_daemon_flies_px4_offboard_end_to_end(tmp_path: Path) -> None:
         r.wait_state({"disarmed", "ready", "connected"}, 20.0)
     flight = read_log(log)
     texts = [str(e.get("message", "")) for e in flight.topic("/events")]
-    assert any("autopilot in OFFBOARD" in t for t in texts), texts
-    assert flight.metadata["quadctl"]["profile"] == "px4-offboard"
+    assert any(f"autopilot in {mode}" in t for t in texts), texts
+    assert not [e for e in flight.topic("/events") if e.get("kind") == "failsafe"]
+    assert flight.metadata["quadctl"]["profile"] == profile
     # The gains flown are the profile's (attitude_target_gains), and the log says so.
-    assert json.loads(flight.metadata["gains"]["k2"]) == [8.0, 8.0, 12.0]
+    k2 = [8.0, 8.0, 12.0] if profile == "px4-offboard" else [12.0, 12.0, 12.0]
+    assert json.loads(flight.metadata["gains"]["k2"]) == k2
 
 
 def test_daemon_refuses_to_arm_guided_on_an_autopilot_not_set_up_for_it(tmp_path: Path) -> None:
@@ -187,19 +198,3 @@ def test_daemon_refuses_to_arm_guided_on_an_autopilot_not_set_up_for_it(tmp_path
         assert "GUID_OPTIONS" in reply["error"] and "climb rate" in reply["error"], reply
         hb = r.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
         assert hb is not None and not hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
-
-
-def test_daemon_flies_ardupilot_guided_end_to_end(tmp_path: Path) -> None:
-    """GUIDED_NOGPS before the arm, take off, hold, land, disarm, on the shipped guided .parm."""
-    cfg = write_config(tmp_path, link__profile="ardupilot-guided")
-    with rig(tmp_path, config=cfg, params=GUIDED_PARM) as r:
-        log = r.fly_to_hold()
-        status = r.call("status")
-        assert status["state"] == "hold"
-        assert abs(status["position_m"][2] - 0.5) < 0.1, status
-        r.ok("land")
-        r.wait_state({"disarmed", "ready", "connected"}, 20.0)
-    flight = read_log(log)
-    texts = [str(e.get("message", "")) for e in flight.topic("/events")]
-    assert any("autopilot in GUIDED_NOGPS" in t for t in texts), texts
-    assert not [e for e in flight.topic("/events") if e.get("kind") == "failsafe"]

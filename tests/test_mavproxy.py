@@ -79,6 +79,26 @@ def test_mavproxy_sees_heartbeat_and_lists_parameters(tmp_path: Path) -> None:
     assert float(params["SERVO1_FUNCTION"]) == 33 and float(params["DISARM_DELAY"]) == 10
 
 
+def param_load(mavproxy: str, port: int, parm: Path, tmp_path: Path) -> str:
+    """MAVProxy's `param load` of ``parm`` into the sim on ``port``; what it printed."""
+    proc = subprocess.Popen(
+        [mavproxy, f"--master=udpout:127.0.0.1:{port}", "--default-modules=param",
+         f"--state-basedir={tmp_path}", "--cmd=param fetch"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        cwd=tmp_path, env=UNBUFFERED,
+    )  # fmt: skip
+    try:
+        assert proc.stdin is not None
+        # `param load` needs the vehicle's list first (else "Unknown parameter").
+        out = read_until(proc, lambda o: re.search(r"Received \d+ parameters", o) is not None, 30)
+        proc.stdin.write(f"param load {parm}\n".encode())
+        proc.stdin.flush()
+        return out + read_until(proc, lambda o: "Loaded" in o, 30)
+    finally:
+        proc.kill()
+        proc.wait()
+
+
 def test_mavproxy_param_load_of_the_shipped_file_sets_the_vehicle_up(tmp_path: Path) -> None:
     """The README's set-up step, with a real ground station: `param load` of
     config/ardupilot/quadctl-passthrough.parm, after which `quadctl preflight` passes."""
@@ -90,24 +110,7 @@ def test_mavproxy_param_load_of_the_shipped_file_sets_the_vehicle_up(tmp_path: P
              f"udpout:127.0.0.1:{port}"], capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert before.returncode == 7, before.stdout + before.stderr
-        proc = subprocess.Popen(
-            [mavproxy, f"--master=udpout:127.0.0.1:{port}", "--default-modules=param",
-             f"--state-basedir={tmp_path}", "--cmd=param fetch"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            cwd=tmp_path, env=UNBUFFERED,
-        )  # fmt: skip
-        try:
-            assert proc.stdin is not None
-            # `param load` needs the vehicle's list first (else "Unknown parameter").
-            out = read_until(
-                proc, lambda o: re.search(r"Received \d+ parameters", o) is not None, 30
-            )
-            proc.stdin.write(f"param load {AUTOPILOT_PARAMS}\n".encode())
-            proc.stdin.flush()
-            out += read_until(proc, lambda o: "Loaded" in o, 30)
-        finally:
-            proc.kill()
-            proc.wait()
+        out = param_load(mavproxy, port, AUTOPILOT_PARAMS, tmp_path)
         assert "changed DISARM_DELAY from 10.000000 to 0.000000" in out, out
         assert "changed SERVO1_FUNCTION from 33.000000 to 59.000000" in out, out
         after = subprocess.run(
@@ -129,25 +132,7 @@ def test_mavproxy_param_load_of_the_guided_file_sets_the_vehicle_up(tmp_path: Pa
         before = subprocess.run(preflight, capture_output=True, text=True, timeout=60)
         assert before.returncode == 7, before.stdout + before.stderr
         assert "GUID_OPTIONS" in before.stdout + before.stderr
-        proc = subprocess.Popen(
-            [mavproxy, f"--master=udpout:127.0.0.1:{port}", "--default-modules=param",
-             f"--state-basedir={tmp_path}", "--cmd=param fetch"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            cwd=tmp_path, env=UNBUFFERED,
-        )  # fmt: skip
-        try:
-            assert proc.stdin is not None
-            out = read_until(
-                proc, lambda o: re.search(r"Received \d+ parameters", o) is not None, 30
-            )
-            proc.stdin.write(
-                f"param load {AUTOPILOT_PARAMS.parent / 'quadctl-guided.parm'}\n".encode()
-            )
-            proc.stdin.flush()
-            out += read_until(proc, lambda o: "Loaded" in o, 30)
-        finally:
-            proc.kill()
-            proc.wait()
+        out = param_load(mavproxy, port, AUTOPILOT_PARAMS.parent / "quadctl-guided.parm", tmp_path)
         assert "changed GUID_OPTIONS from 0.000000 to 8.000000" in out, out
         after = subprocess.run(preflight, capture_output=True, text=True, timeout=60)
         assert after.returncode == 0, after.stdout + after.stderr
