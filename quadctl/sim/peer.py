@@ -421,8 +421,8 @@ class SimulatedAutopilot:
 
     def _flown_target(self, now: float) -> AttitudeTarget | None:
         """What the autopilot's attitude loop flies now, or None (it does not fly one)."""
-        if not self.armed:
-            return None
+        if not self.armed or not (self.px4 or self._guided()):
+            return None  # (ArduPilot outside its guided modes: before any work, every step)
         t = self.plant.truth()
         yaw = euler_from_quat(t.quat)[2]
         if self.px4:
@@ -431,8 +431,6 @@ class SimulatedAutopilot:
             if self.hold is not None:
                 return self.hold.target(t.pos_m, t.vel_m_s, yaw, self._step_s)
             return AttitudeTarget((0.0, 0.0, yaw), (0.0, 0.0, 0.0), 0.0)  # Stabilized, stick down
-        if not self._guided():
-            return None
         last = self.offboard.last_s()
         timeout = self.params["GUID_TIMEOUT"]
         if self.target is None or last is None or now - last > timeout:
