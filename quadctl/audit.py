@@ -68,15 +68,20 @@ PX4_OBL_ACTIONS = {0: "Position", 1: "Altitude", 2: "Manual", 3: "Return", 4: "L
 
 def _findings(
     params: dict[str, float | None],
-) -> tuple[list[Finding], Callable[..., None]]:
-    """A list of findings and ``need(name, needed, why, fix, required=True)``, which adds
-    one with the value the autopilot has for ``name``."""
+) -> tuple[list[Finding], Callable[..., None], Callable[..., None]]:
+    """A list of findings; ``need(name, needed, why, fix, required=True)``, which adds one
+    with the value the autopilot has for ``name``; and ``expect(name, value, why,
+    needed=None)``, which adds one (fix: ``name value``) unless the autopilot has ``value``."""
     found: list[Finding] = []
 
     def need(name: str, needed: str, why: str, fix: str, required: bool = True) -> None:
         found.append(Finding(name, params.get(name), needed, why, fix, required))
 
-    return found, need
+    def expect(name: str, value: float, why: str, needed: str | None = None) -> None:
+        if not _close(params.get(name), value):
+            need(name, needed or f"{value:g}", why, f"{name} {value:g}")
+
+    return found, need, expect
 
 
 def _guided_params() -> list[str]:
@@ -111,7 +116,7 @@ def _close(a: float | None, b: float) -> bool:
 
 def guided_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
     """ArduPilot GUIDED_NOGPS with SET_ATTITUDE_TARGET (ModeGuided, GCS_MAVLink_Copter)."""
-    found, need = _findings(params)
+    found, need, expect = _findings(params)
     v = config.vehicle
 
     if params.get("FRAME_CLASS") != 1:
@@ -128,38 +133,27 @@ def guided_audit(config: Config, params: dict[str, float | None]) -> list[Findin
             "thrust as a climb rate: quadctl's hover thrust (~0.6) would climb at 0.5 m/s",
             f"GUID_OPTIONS {fixed}",
         )
-    if not _close(params.get("ATC_ANGLE_BOOST"), 0.0):
-        need(
-            "ATC_ANGLE_BOOST",
-            "0",
-            "ArduPilot would divide the thrust by cos(tilt): quadctl's "
-            "U1 already is the thrust along the tilted axis",
-            "ATC_ANGLE_BOOST 0",
-        )
-    if not _close(params.get("MOT_THST_EXPO"), 0.0):
-        need(
-            "MOT_THST_EXPO",
-            "0",
-            "quadctl linearizes the thrust with the identified map "
-            "(eq. 82); ArduPilot's curve on top would bend it again",
-            "MOT_THST_EXPO 0",
-        )
+    expect(
+        "ATC_ANGLE_BOOST",
+        0.0,
+        "ArduPilot would divide the thrust by cos(tilt): "
+        "quadctl's U1 already is the thrust along the tilted axis",
+    )
+    expect(
+        "MOT_THST_EXPO",
+        0.0,
+        "quadctl linearizes the thrust with the identified map "
+        "(eq. 82); ArduPilot's curve on top would bend it again",
+    )
     for name, value in ARDUPILOT_SPIN.items():
-        if not _close(params.get(name), value):
-            need(
-                name,
-                f"{value:g}",
-                "quadctl's throttle map assumes ArduCopter's default throttle range",
-                f"{name} {value:g}",
-            )
+        expect(name, value, "quadctl's throttle map assumes ArduCopter's default throttle range")
     for name, value in (("MOT_PWM_MIN", v.pwm_min_us), ("MOT_PWM_MAX", v.pwm_max_us)):
-        if not _close(params.get(name), value):
-            need(
-                name,
-                f"{value:g} (vehicle.{name[4:].lower()}_us)",
-                "the throttle map maps 0..1 onto the vehicle's pulse-width range",
-                f"{name} {value:g}",
-            )
+        expect(
+            name,
+            value,
+            "the throttle map maps 0..1 onto the vehicle's pulse-width range",
+            f"{value:g} (vehicle.{name[4:].lower()}_us)",
+        )
     timeout = params.get("GUID_TIMEOUT")
     if timeout is None or not 0 < timeout <= GUIDED_TIMEOUT_MAX_S:
         need(
@@ -174,7 +168,7 @@ def guided_audit(config: Config, params: dict[str, float | None]) -> list[Findin
 
 def px4_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
     """PX4 OFFBOARD with SET_ATTITUDE_TARGET (mavlink_receiver, Commander's failsafes)."""
-    found, need = _findings(params)
+    found, need, expect = _findings(params)
     v = config.vehicle
 
     sysid = config.daemon.link.system_id
@@ -185,32 +179,22 @@ def px4_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
             "PX4 counts a companion's heartbeat only from its own system id",
             f"daemon.link.system_id: {int(params.get('MAV_SYS_ID') or 1)} in the config",
         )
-    if not _close(params.get("THR_MDL_FAC"), 0.0):
-        need(
-            "THR_MDL_FAC",
-            "0",
-            "quadctl linearizes the thrust with the identified map "
-            "(eq. 82); PX4's thrust model on top would bend it again",
-            "THR_MDL_FAC 0",
-        )
+    expect(
+        "THR_MDL_FAC",
+        0.0,
+        "quadctl linearizes the thrust with the identified map "
+        "(eq. 82); PX4's thrust model on top would bend it again",
+    )
     for name, value in PX4_ANGLE_P.items():
-        if not _close(params.get(name), value):
-            need(
-                name,
-                f"{value:g}",
-                "PX4 drops the roll/pitch rate feed-forward with an "
-                f"attitude; quadctl sends the attitude ahead by rate / {value:g} instead",
-                f"{name} {value:g}",
-            )
+        expect(
+            name,
+            value,
+            "PX4 drops the roll/pitch rate feed-forward with an attitude; "
+            f"quadctl sends the attitude ahead by rate / {value:g} instead",
+        )
     for n in range(1, 5):
         for name, value in ((f"PWM_MAIN_MIN{n}", v.pwm_min_us), (f"PWM_MAIN_MAX{n}", v.pwm_max_us)):
-            if not _close(params.get(name), value):
-                need(
-                    name,
-                    f"{value:g}",
-                    "thrust 0..1 maps onto the vehicle's pulse-width range",
-                    f"{name} {value:g}",
-                )
+            expect(name, value, "thrust 0..1 maps onto the vehicle's pulse-width range")
     loss = params.get("COM_OF_LOSS_T")
     if loss is None or not 0 < loss <= OFFBOARD_LOSS_MAX_S:
         need(
@@ -327,7 +311,7 @@ def audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
         return sorted(px4_audit(config, params), key=lambda f: not f.required)
     if profile != "ardupilot-passthrough":
         return []
-    found, need = _findings(params)
+    found, need, _ = _findings(params)
     channels = [m.output_channel for m in config.vehicle.motors]
     servo = {n: params.get(f"SERVO{n}_FUNCTION") for n in range(1, SERVO_OUTPUTS + 1)}
     functions = {int(v) for v in servo.values() if v is not None}
