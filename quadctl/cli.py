@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -222,9 +223,24 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from quadctl import sitl
     from quadctl.demo import run_demo
 
-    return run_demo(_config_path(args.config), Path(args.out), args.duration, args.autopilot)
+    config = Path(args.config) if args.config else None
+    if args.sitl:
+        personality = "px4" if args.autopilot == "px4" else "ardupilot"
+        if sitl.binary_for(personality) is None:
+            print(f"quadctl demo --sitl: {sitl.missing_reason(personality)}", file=sys.stderr)
+            return 2
+        if not sitl.in_private_netns():
+            # The firmware's fixed ports and its traffic stay in a namespace of their own.
+            try:
+                argv = sitl.netns_command([sys.executable, "-m", "quadctl.cli", *sys.argv[1:]])
+            except sitl.SitlError as exc:
+                print(f"quadctl demo --sitl: {exc}", file=sys.stderr)
+                return 2
+            return subprocess.call(argv)
+    return run_demo(config, Path(args.out), args.duration, args.autopilot, sitl=args.sitl)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -622,6 +638,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="ardupilot",
         help="ardupilot: per-motor passthrough (default); ardupilot-guided: attitude target in "
         "GUIDED_NOGPS; px4: attitude target in OFFBOARD (the sim as PX4)",
+    )
+    demo.add_argument(
+        "--sitl",
+        action="store_true",
+        help="fly the real firmware (ArduCopter SITL, PX4 SIH) instead of the built-in sim, "
+        "in a private network namespace; the build from $QUADCTL_ARDUCOPTER_SITL / "
+        "$QUADCTL_PX4_SITL, the vehicle config from config/sitl/ unless --config",
     )
     demo.add_argument(
         "--duration", type=float, default=40.0, help="seconds on the circle (default 40)"

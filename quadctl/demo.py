@@ -18,7 +18,10 @@ import yaml
 
 from quadctl.client import format_audit
 from quadctl.control_socket import request_sync
+from quadctl.parm import load_param_file
 from quadctl.recorder import read_log
+from quadctl.sitl import Sitl, SitlError, load_params
+from quadctl.sitl import start as start_sitl
 from quadctl.summary import format_summary, summarize
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
@@ -38,6 +41,17 @@ AUTOPILOTS: dict[str, tuple[str, Path | None, str, int]] = {
     "px4": ("px4", None, "px4-offboard", 1),
 }  # fmt: skip
 AUTOPILOT_PARAMS = AUTOPILOTS["ardupilot"][1]
+DEFAULT_CONFIG = CONFIG_DIR / "s500.yaml"
+# The real firmware (quadctl.sitl): a vehicle config made from each simulator's airframe,
+# and PX4's shipped parameter file (the built-in sim's PX4 needs none beyond its defaults).
+SITL_CONFIGS = {
+    "ardupilot": CONFIG_DIR / "sitl" / "arducopter-quad.yaml",
+    "px4": CONFIG_DIR / "sitl" / "px4-sih-quadx.yaml",
+}
+SITL_PARAMS = {"px4": CONFIG_DIR / "px4" / "quadctl-offboard.params"}
+# A ground station's system id for the parameter load (MAVProxy's default).
+GCS_SYSTEM_ID = 255
+READY_TIMEOUT_S = 120.0  # the firmware's EKF: ~40 s after start here, more on a busy machine
 # SCHED_FIFO where this user may (quadctl.sched): the daemon as the systemd unit runs it,
 # the simulated world just below it; the demo's own process and the log writer stay normal.
 SIM_PRIORITY, DAEMON_PRIORITY = "45", "50"
@@ -113,52 +127,93 @@ def daemon_config(config: Path, profile: str, system_id: int, into: Path) -> Pat
     return path
 
 
+def _load_autopilot_params(sitl: Sitl, params: Path | None) -> str:
+    """The profile's shipped parameter file onto the firmware's fresh defaults, as a
+    ground station's ``param load`` does; what was done, for the operator."""
+    if params is None:
+        return f"{sitl.autopilot} defaults"
+    values = load_param_file(params)
+    result = load_params(
+        sitl.gcs_url, values, system_id=GCS_SYSTEM_ID, bytewise=sitl.autopilot == "px4"
+    )
+    if result.unconfirmed:
+        raise DemoError(
+            f"{params.name}: the autopilot did not confirm {', '.join(result.unconfirmed)}"
+        )
+    return f"{params.name} loaded ({len(result.confirmed)} parameters)"
+
+
 def run_demo(
-    config: Path, out: Path, duration_s: float = 40.0, autopilot: str = "ardupilot"
+    config: Path | None,
+    out: Path,
+    duration_s: float = 40.0,
+    autopilot: str = "ardupilot",
+    sitl: bool = False,
 ) -> int:
+    """Fly the paper's circle through the daemon, against the built-in simulator or (with
+    ``sitl``) the real firmware, which needs a private network namespace (the CLI makes
+    one) and the build the environment names (``quadctl.sitl``)."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
-    port = _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="quadctl-demo-"))
     sock = tmp / "control.sock"
     personality, params, profile, system_id = AUTOPILOTS[autopilot]
-    config = daemon_config(config, profile, system_id, tmp)
+    if sitl:
+        params = SITL_PARAMS.get(autopilot, params)
+    base = config or (SITL_CONFIGS[personality] if sitl else DEFAULT_CONFIG)
+    config = daemon_config(base, profile, system_id, tmp)
     py = [sys.executable, "-m", "quadctl.cli"]
-    sim_err = (out / "sim.log").open("wb")
+    world_err = (out / ("sitl.log" if sitl else "sim.log")).open("wb")
     daemon_err = (out / "daemon.log").open("wb")
-    param_args = ["--params", str(params)] if params is not None else []
-    sim = subprocess.Popen(
-        [*py, "sim", "--config", str(config), "--listen", f"udpin:127.0.0.1:{port}",
-         "--gust", "paper", "--autopilot", personality, *param_args,
-         "--realtime", SIM_PRIORITY],
-        stderr=sim_err, stdout=subprocess.DEVNULL, start_new_session=True,
-    )  # fmt: skip
-    # Own sessions: a Ctrl-C reaches only this process, which then stops the daemon first
-    # (it lands) and the simulator last, instead of both at once.
-    daemon = subprocess.Popen(
-        [*py, "run", "--config", str(config), "--link", f"udpout:127.0.0.1:{port}",
-         "--socket", str(sock), "--socket-group", "none", "--log-dir", str(logs),
-         "--realtime", DAEMON_PRIORITY],
-        stderr=daemon_err, stdout=subprocess.DEVNULL, start_new_session=True,
-    )  # fmt: skip
+    firmware: Sitl | None = None
+    sim: subprocess.Popen[bytes] | None = None
+    daemon: subprocess.Popen[bytes] | None = None
     log_path: str | None = None
     try:
-        print(f"sim on udp {port}, daemon socket {sock}; logs in {out}")
-        _wait_state(sock, {"ready"}, 20.0)
+        if sitl:
+            firmware = start_sitl(personality, tmp / "sitl")
+            link = firmware.daemon_url
+            print(f"{personality} SITL started in {firmware.workdir}; daemon on {link}")
+            wind = "calm air"
+        else:
+            port = _free_port()
+            link = f"udpout:127.0.0.1:{port}"
+            param_args = ["--params", str(params)] if params is not None else []
+            sim = subprocess.Popen(
+                [*py, "sim", "--config", str(config), "--listen", f"udpin:127.0.0.1:{port}",
+                 "--gust", "paper", "--autopilot", personality, *param_args,
+                 "--realtime", SIM_PRIORITY],
+                stderr=world_err, stdout=subprocess.DEVNULL, start_new_session=True,
+            )  # fmt: skip
+            setup = f"{params.name} loaded" if params is not None else f"{personality} defaults"
+            wind = "the gust"
+            print(f"sim on udp {port}, daemon socket {sock}; logs in {out}")
+        # Own sessions: a Ctrl-C reaches only this process, which then stops the daemon
+        # first (it lands) and the simulator last, instead of both at once.
+        daemon = subprocess.Popen(
+            [*py, "run", "--config", str(config), "--link", link,
+             "--socket", str(sock), "--socket-group", "none", "--log-dir", str(logs),
+             "--realtime", DAEMON_PRIORITY],
+            stderr=daemon_err, stdout=subprocess.DEVNULL, start_new_session=True,
+        )  # fmt: skip
+        if firmware is not None:
+            # ArduCopter SITL starts its vehicle once a client is on its first port: the
+            # daemon's. The parameters then go in on a ground station's link of their own.
+            setup = _load_autopilot_params(firmware, params)
+        _wait_state(sock, {"ready"}, READY_TIMEOUT_S if sitl else 20.0)
         audit = _call(sock, {"cmd": "preflight"})["audit"]
-        setup = f"{params.name} loaded" if params is not None else f"{personality} defaults"
         print(f"preflight ({profile}, {setup}): " + format_audit(audit).splitlines()[-1])
         doc = yaml.safe_load(TRAJECTORY.read_text())
         doc["trajectory"]["duration_s"] = duration_s
         _call(sock, {"cmd": "upload", "trajectory": doc, "source": TRAJECTORY.name})
-        log_path = _arm(sock)
+        log_path = _arm(sock, READY_TIMEOUT_S if sitl else 15.0)
         print("armed; taking off to 1 m")
         _call(sock, {"cmd": "takeoff", "alt_m": 1.0})
         _wait_state(sock, {"hold"}, 15.0)
         start = _call(sock, {"cmd": "start"})
         print(
             f"tracking the paper's circle for {start['duration_s']:.0f} s "
-            f"(incl. {start['transfer_s']:.1f} s transfer) under the gust"
+            f"(incl. {start['transfer_s']:.1f} s transfer) in {wind}"
         )
         _wait_state(sock, {"hold"}, start["duration_s"] + 10.0)
         print("landing")
@@ -167,17 +222,21 @@ def run_demo(
         print("landed and disarmed")
     except KeyboardInterrupt:
         print("interrupted: stopping the daemon (it lands or stops the motors first)")
-    except DemoError as exc:
+    except (DemoError, SitlError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
         with contextlib.suppress(Exception):
             request_sync(sock, {"cmd": "kill"})
-        _stop(daemon, 30.0)
-        _stop(sim, 5.0)
         return 1
     finally:
-        _stop(daemon, 40.0)
-        _stop(sim, 5.0)
-        sim_err.close()
+        if daemon is not None:
+            _stop(daemon, 40.0)
+        if sim is not None:
+            _stop(sim, 5.0)
+        if firmware is not None:
+            firmware.stop()
+            with contextlib.suppress(OSError):
+                world_err.write(firmware.log_path.read_bytes())
+        world_err.close()
         daemon_err.close()
     if log_path is None:
         return 1

@@ -46,3 +46,60 @@ def load_parm(path: str | Path) -> dict[str, float]:
     except OSError as exc:
         raise ParmError(f"{p}: cannot read: {exc.strerror or exc}") from exc
     return parse_parm(text, str(p))
+
+
+# MAV_PARAM_TYPE (common.xml): what a QGroundControl .params line's last column holds.
+MAV_PARAM_TYPE_REAL32 = 9
+MAV_PARAM_TYPE_INT32 = 6
+QGC_PARAM_TYPES = {1, 2, 3, 4, 5, 6, 7, 8, 9}
+
+
+def parse_qgc_params(text: str, source: str) -> dict[str, tuple[float, int]]:
+    """A QGroundControl parameter file (PX4's ``.params``), which QGC's "Load from file"
+    and MAVProxy's ``param load`` read: ``# comments``, then a line a parameter,
+    tab-separated ``vehicle-id component-id NAME VALUE MAV_PARAM_TYPE``. Values with
+    their types in file order; a malformed line is an error naming file and line."""
+    params: dict[str, tuple[float, int]] = {}
+    for number, raw in enumerate(text.splitlines(), 1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        fields = line.split("\t")
+        if len(fields) != 5 or not NAME.match(fields[2]):
+            raise ParmError(
+                f"{source}:{number}: expected VEHICLE<TAB>COMPONENT<TAB>NAME<TAB>VALUE<TAB>TYPE, "
+                f"got {raw.strip()!r}"
+            )
+        name, value_text, type_text = fields[2], fields[3], fields[4]
+        try:
+            ptype = int(type_text)
+        except ValueError:
+            ptype = -1
+        if ptype not in QGC_PARAM_TYPES:
+            raise ParmError(f"{source}:{number}: {name}: MAV_PARAM_TYPE {type_text!r} not in 1..9")
+        try:
+            value = float(value_text)
+        except ValueError:
+            raise ParmError(f"{source}:{number}: {name}: not a number: {value_text!r}") from None
+        if not math.isfinite(value):
+            raise ParmError(f"{source}:{number}: {name}: must be finite, got {value_text!r}")
+        if ptype != MAV_PARAM_TYPE_REAL32 and value != int(value):
+            raise ParmError(
+                f"{source}:{number}: {name}: type {ptype} is an integer, got {value_text}"
+            )
+        params[name] = (value, ptype)
+    return params
+
+
+def load_param_file(path: str | Path) -> dict[str, tuple[float, int]]:
+    """A ``.parm`` (ArduPilot; every value sent as REAL32, as MAVProxy does: ArduPilot casts
+    it to the parameter's own type) or a ``.params`` (QGroundControl, PX4) file, as
+    name → (value, MAV_PARAM_TYPE)."""
+    p = Path(path)
+    if p.suffix != ".params":
+        return {k: (v, MAV_PARAM_TYPE_REAL32) for k, v in load_parm(p).items()}
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ParmError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+    return parse_qgc_params(text, str(p))

@@ -1,0 +1,313 @@
+"""The real autopilot firmware on this machine: ArduCopter SITL and PX4 SITL with SIH.
+
+What a user with a SITL build does by hand, as code: start the firmware in a scratch
+directory with fresh default parameters, load a parameter file onto it the way a ground
+station does (one PARAM_SET per line, each confirmed by the autopilot's PARAM_VALUE, as
+MAVProxy's ``param load`` and QGroundControl's "Load from file" do), and stop it.
+
+Every SITL runs inside a loopback-only network namespace (``unshare -n``): nothing leaves
+the machine and several instances never collide on their fixed ports. ``in_private_netns``
+tells whether this process already is in one; ``netns_command`` wraps a command line so
+that it runs in a fresh one with its loopback up.
+
+The binaries come from the environment (``QUADCTL_ARDUCOPTER_SITL``: the ``arducopter``
+binary; ``QUADCTL_PX4_SITL``: the PX4 build directory holding ``bin/px4`` and ``etc/``),
+which ``scripts/test`` and ``scripts/demo`` point at ``../shared/sitl/`` when it exists.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import struct
+import subprocess
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+MAV = mavlink2
+ARDUCOPTER_ENV = "QUADCTL_ARDUCOPTER_SITL"
+PX4_ENV = "QUADCTL_PX4_SITL"
+AUTOPILOTS = ("ardupilot", "px4")
+
+# ArduCopter SITL's MAVLink ports (TCP servers): SERIAL0 (it waits for a client here
+# before the vehicle starts), SERIAL1, SERIAL2. Each is a separate GCS link.
+ARDUPILOT_PORTS = (5760, 5762, 5763)
+# PX4 SITL instance 0: the onboard link sends to 14540 and listens on 14580; the GCS link
+# sends to 14550 and listens on 18570 (ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink).
+PX4_ONBOARD_URL = "udpin:0.0.0.0:14540"
+PX4_GCS_PORTS = (14550, 18570)
+# Measured here (shared/sitl/README.md): ArduCopter's EKF is ready ~40 s after start,
+# PX4's estimator ~35 s. Each start gets this long before it counts as failed.
+READY_TIMEOUT_S = 120.0
+
+
+class SitlError(RuntimeError):
+    """The firmware did not start, or did not answer as a running autopilot does."""
+
+
+def binary_for(autopilot: str) -> Path | None:
+    """The SITL build the environment names for ``autopilot``, or None when it names none
+    (or names a path that does not hold one)."""
+    if autopilot == "ardupilot":
+        value = os.environ.get(ARDUCOPTER_ENV)
+        path = Path(value) if value else None
+        return path if path is not None and path.is_file() else None
+    value = os.environ.get(PX4_ENV)
+    path = Path(value) if value else None
+    return path if path is not None and (path / "bin" / "px4").is_file() else None
+
+
+def missing_reason(autopilot: str) -> str:
+    """One line that says how to point quadctl at a build of ``autopilot``."""
+    if autopilot == "ardupilot":
+        return (
+            f"no ArduCopter SITL: set {ARDUCOPTER_ENV} to an `arducopter` binary "
+            "(ArduPilot: `./waf configure --board sitl && ./waf copter`, build/sitl/bin/arducopter)"
+        )
+    return (
+        f"no PX4 SITL: set {PX4_ENV} to a px4_sitl_default build directory holding bin/px4 "
+        "and etc/ (PX4-Autopilot's `make px4_sitl_default`: build/px4_sitl_default)"
+    )
+
+
+# ---- network namespaces -----------------------------------------------------------------
+
+
+def in_private_netns() -> bool:
+    """True when this process's network namespace has no interface but loopback (what
+    ``unshare -n`` makes), so nothing it sends can leave the machine."""
+    try:
+        lines = Path("/proc/self/net/dev").read_text().splitlines()[2:]
+    except OSError:
+        return False
+    return [line.split(":", 1)[0].strip() for line in lines] == ["lo"]
+
+
+def netns_command(argv: list[str]) -> list[str]:
+    """``argv`` run in a fresh loopback-only network namespace (root or a user namespace
+    allowed to make one). Raises SitlError when ``unshare`` or ``ip`` is missing."""
+    unshare, ip = shutil.which("unshare"), shutil.which("ip") or "/usr/sbin/ip"
+    if unshare is None or not Path(ip).exists():
+        raise SitlError("running a SITL needs `unshare` and `ip` (util-linux, iproute2)")
+    return [unshare, "-n", "--", "sh", "-c", f'{ip} link set lo up && exec "$@"', "sh", *argv]
+
+
+# ---- starting and stopping ----------------------------------------------------------------
+
+
+@dataclass
+class Sitl:
+    """A running firmware: its process, scratch directory and console log."""
+
+    autopilot: str
+    proc: subprocess.Popen[bytes]
+    workdir: Path
+    log_path: Path
+    _log: Any = field(repr=False, default=None)
+
+    @property
+    def daemon_url(self) -> str:
+        """Where quadctl's daemon connects (the link a companion computer would have)."""
+        return f"tcp:127.0.0.1:{ARDUPILOT_PORTS[0]}" if self.autopilot == "ardupilot" else (
+            PX4_ONBOARD_URL
+        )  # fmt: skip
+
+    @property
+    def gcs_url(self) -> str:
+        """A second link for a ground station (parameter loads, checks)."""
+        if self.autopilot == "ardupilot":
+            return f"tcp:127.0.0.1:{ARDUPILOT_PORTS[1]}"
+        return f"udpin:127.0.0.1:{PX4_GCS_PORTS[0]}"
+
+    def log_text(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+
+def _wait_tcp(port: int, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SitlError(f"the SITL exited ({proc.returncode}) before it listened on {port}")
+        with socket.socket() as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    raise SitlError(f"the SITL did not listen on TCP {port} within {timeout_s:g} s")
+
+
+def start(autopilot: str, workdir: Path | None = None) -> Sitl:
+    """Start the firmware with fresh default parameters in ``workdir`` (a new temporary
+    directory if None). Must run inside a private network namespace (``netns_command``);
+    raises SitlError when the build is missing or the firmware does not come up."""
+    if autopilot not in AUTOPILOTS:
+        raise SitlError(f"unknown autopilot {autopilot!r}: one of {', '.join(AUTOPILOTS)}")
+    if not in_private_netns():
+        raise SitlError(
+            "refusing to start a SITL in the machine's own network namespace: run it under "
+            "`unshare -n` (quadctl.sitl.netns_command)"
+        )
+    build = binary_for(autopilot)
+    if build is None:
+        raise SitlError(missing_reason(autopilot))
+    work = workdir or Path(tempfile.mkdtemp(prefix=f"quadctl-sitl-{autopilot}-"))
+    work.mkdir(parents=True, exist_ok=True)
+    log_path = work / "sitl.log"
+    log = log_path.open("wb")
+    env = dict(os.environ)
+    if autopilot == "ardupilot":
+        # `--model quad` is the '+' quad; -w wipes stored parameters (fresh defaults);
+        # --defaults is the file sim_vehicle.py loads for this model, beside the binary.
+        argv = [str(build), "--model", "quad", "--speedup", "1", "-I0", "-w"]
+        defaults = build.parent / "copter.parm"
+        if defaults.is_file():
+            argv += ["--defaults", str(defaults)]
+    else:
+        argv = [str(build / "bin" / "px4"), "-d", str(build / "etc")]
+        env |= {
+            "PX4_SYS_AUTOSTART": "10040",
+            "PX4_SIM_MODEL": "sihsim_quadx",
+            "PX4_SIMULATOR": "sihsim",
+        }
+    proc = subprocess.Popen(
+        argv, cwd=work, env=env, stdin=subprocess.DEVNULL, stdout=log,
+        stderr=subprocess.STDOUT, start_new_session=True,
+    )  # fmt: skip
+    sitl = Sitl(autopilot, proc, work, log_path, log)
+    try:
+        if autopilot == "ardupilot":
+            _wait_tcp(ARDUPILOT_PORTS[0], proc, 30.0)
+        else:
+            deadline = time.monotonic() + 30.0
+            while "Startup script returned successfully" not in sitl.log_text():
+                if not sitl.alive() or time.monotonic() > deadline:
+                    raise SitlError(f"PX4 did not start: {sitl.log_text()[-600:]}")
+                time.sleep(0.2)
+    except BaseException:
+        sitl.stop()
+        raise
+    return sitl
+
+
+@contextlib.contextmanager
+def running(autopilot: str, workdir: Path | None = None) -> Iterator[Sitl]:
+    sitl = start(autopilot, workdir)
+    try:
+        yield sitl
+    finally:
+        sitl.stop()
+
+
+# ---- loading a parameter file, as a ground station does -----------------------------------
+
+# MAV_PARAM_TYPE of each PX4 parameter is in the .params file; ArduPilot's .parm has none,
+# and ArduPilot casts whatever type it is sent to its own (a REAL32 PARAM_SET is what
+# MAVProxy sends).
+PARAM_TYPE_INT32 = MAV.MAV_PARAM_TYPE_INT32
+PARAM_TYPE_REAL32 = MAV.MAV_PARAM_TYPE_REAL32
+
+
+def encode_param(value: float, param_type: int, bytewise: bool) -> float:
+    """The float to put in PARAM_SET's ``param_value``: the value itself (ArduPilot casts),
+    or for an integer on an autopilot that encodes bytewise (PX4) the int's four bytes read
+    as a float."""
+    if bytewise and param_type != PARAM_TYPE_REAL32:
+        return float(struct.unpack("<f", struct.pack("<i", round(value)))[0])
+    return float(value)
+
+
+def decode_param(value: float, param_type: int, bytewise: bool) -> float:
+    """A PARAM_VALUE's number, by its type and the autopilot's encoding: PX4 sends integer
+    types as their bytes in the float field (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE),
+    ArduPilot casts them (C-style) to float."""
+    if not bytewise or param_type == PARAM_TYPE_REAL32:
+        return float(value)
+    raw = struct.pack("<f", value)
+    fmt = {
+        MAV.MAV_PARAM_TYPE_UINT8: "<B3x", MAV.MAV_PARAM_TYPE_INT8: "<b3x",
+        MAV.MAV_PARAM_TYPE_UINT16: "<H2x", MAV.MAV_PARAM_TYPE_INT16: "<h2x",
+        MAV.MAV_PARAM_TYPE_UINT32: "<I",
+    }.get(param_type, "<i")  # fmt: skip
+    return float(struct.unpack(fmt, raw)[0])
+
+
+@dataclass
+class LoadResult:
+    """What a parameter load did: each name with the value the autopilot confirmed, and the
+    names it never confirmed (absent on this firmware, or lost)."""
+
+    confirmed: dict[str, float]
+    unconfirmed: list[str]
+
+
+def load_params(
+    url: str,
+    params: dict[str, tuple[float, int]],
+    *,
+    system_id: int = 255,
+    bytewise: bool = False,
+    timeout_s: float = 60.0,
+    retries: int = 5,
+) -> LoadResult:
+    """Send each ``name → (value, MAV_PARAM_TYPE)`` as a PARAM_SET over ``url`` and wait
+    for the autopilot's PARAM_VALUE echo of it, retrying a few times (MAVProxy's
+    ``param load``). Blocking; a ground station's link of its own."""
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(url, source_system=system_id, source_component=190,
+                                      dialect="ardupilotmega")  # fmt: skip
+    try:
+        hb = conn.wait_heartbeat(timeout=timeout_s)
+        if hb is None:
+            raise SitlError(f"no heartbeat on {url} within {timeout_s:g} s")
+        target = conn.target_system
+        confirmed: dict[str, float] = {}
+        pending = dict(params)
+        for _ in range(retries):
+            if not pending:
+                break
+            for name, (value, ptype) in pending.items():
+                conn.mav.param_set_send(target, 1, name.encode(),
+                                        encode_param(value, ptype, bytewise), ptype)  # fmt: skip
+                time.sleep(0.005)  # a burst a serial link and the firmware's queue take
+            deadline = time.monotonic() + 2.0
+            while pending and time.monotonic() < deadline:
+                msg = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+                if msg is None:
+                    continue
+                name = str(msg.param_id).rstrip("\x00")
+                if name in pending:
+                    confirmed[name] = decode_param(msg.param_value, msg.param_type, bytewise)
+                    del pending[name]
+        return LoadResult(confirmed, sorted(pending))
+    finally:
+        conn.close()
