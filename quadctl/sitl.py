@@ -165,6 +165,26 @@ def _wait_tcp(port: int, proc: subprocess.Popen[bytes], timeout_s: float) -> Non
     raise SitlError(f"the SITL did not listen on TCP {port} within {timeout_s:g} s")
 
 
+def _px4_command_links(build: Path, work: Path) -> Path:
+    """PX4's start-up script runs its modules as ``px4-NAME`` commands, each a symlink to
+    the ``px4`` binary found on PATH beside it (PX4 puts its own directory first). A build
+    whose links became plain files (a copy that does not keep symlinks) has none that
+    work, so they are made afresh in the scratch directory, and PX4 runs from there."""
+    bin_dir = work / "bin"
+    bin_dir.mkdir(exist_ok=True)
+    px4 = (build / "bin" / "px4").resolve()
+    for entry in [px4, *sorted((build / "bin").glob("px4-*"))]:
+        if entry.suffix == ".sh":
+            continue
+        link = bin_dir / entry.name
+        if not link.is_symlink():
+            link.symlink_to(px4)
+    alias = build / "bin" / "px4-alias.sh"
+    if alias.is_file() and not (bin_dir / alias.name).exists():
+        (bin_dir / alias.name).symlink_to(alias.resolve())
+    return bin_dir / "px4"
+
+
 def start(autopilot: str, workdir: Path | None = None) -> Sitl:
     """Start the firmware with fresh default parameters in ``workdir`` (a new temporary
     directory if None). Must run inside a private network namespace (``netns_command``);
@@ -192,8 +212,9 @@ def start(autopilot: str, workdir: Path | None = None) -> Sitl:
         if defaults.is_file():
             argv += ["--defaults", str(defaults)]
     else:
-        argv = [str(build / "bin" / "px4"), "-d", str(build / "etc")]
+        argv = [str(_px4_command_links(build, work)), "-d", str(build / "etc")]
         env |= {
+            "PATH": f"{work / 'bin'}:{env.get('PATH', '/usr/bin:/bin')}",
             "PX4_SYS_AUTOSTART": "10040",
             "PX4_SIM_MODEL": "sihsim_quadx",
             "PX4_SIMULATOR": "sihsim",

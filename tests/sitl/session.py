@@ -1,0 +1,314 @@
+"""One real-firmware session: a SITL, the daemon on it and the operator's CLI, all inside
+one loopback-only network namespace (this script is what the tier runs under
+``unshare -n``; ``conftest.py`` starts it and reads its report).
+
+    python tests/sitl/session.py --group ardupilot-passthrough --out DIR
+
+starts the firmware once, loads the profile's shipped parameter file over a ground
+station's link (PARAM_SET by PARAM_SET, as MAVProxy's ``param load``), starts
+``quadctl run`` on the companion's link and then runs the group's steps through the real
+CLI (``quadctl preflight``, ``arm``, ``takeoff``, ``start``, ``land``): the setup mistakes
+first (each set on the firmware, checked, and put back), then one flight of the paper's
+circle. Everything it saw goes to ``DIR/report.json``: each CLI call with its exit code
+and output, the firmware's STATUSTEXTs, the flight log's path. The tests judge it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pymavlink import mavutil
+
+from quadctl import sitl
+from quadctl.parm import load_param_file
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIG = REPO / "config"
+TRAJECTORY = CONFIG / "trajectories" / "paper_circle.yaml"
+CIRCLE_S = 20.0
+STABILIZE = 0  # ArduCopter/mode.h  # half the paper's 40 s circle: the tier's wall time, one full lap at half speed
+
+# group → (autopilot, vehicle config, output profile, daemon system id, parameter file)
+GROUPS: dict[str, tuple[str, Path, str, int, Path | None]] = {
+    "ardupilot-passthrough": (
+        "ardupilot", CONFIG / "sitl" / "arducopter-quad.yaml", "ardupilot-passthrough", 255,
+        CONFIG / "ardupilot" / "quadctl-passthrough.parm",
+    ),
+}  # fmt: skip
+
+# The setup mistakes of issue "Fly a real ArduPilot as documented", each as the parameters
+# that make it on top of the shipped file: (name, {param: value}, the finding preflight
+# must name).
+ARDUPILOT_MISTAKES: list[tuple[str, dict[str, float], str]] = [
+    # The old README: motors on RCIN1..4 (the pilot's sticks), no Motor1..4 outputs.
+    ("old-readme-setup", {"SERVO1_FUNCTION": 51, "SERVO2_FUNCTION": 52, "SERVO3_FUNCTION": 53,
+                          "SERVO4_FUNCTION": 54, "SERVO5_FUNCTION": 0, "SERVO6_FUNCTION": 0,
+                          "SERVO7_FUNCTION": 0, "SERVO8_FUNCTION": 0}, "SERVO1_FUNCTION"),
+    ("disarm-delay-10", {"DISARM_DELAY": 10}, "DISARM_DELAY"),
+    ("stick-on-motor-channel", {"RCMAP_ROLL": 9}, "RCMAP_ROLL"),
+    ("mode-switch-on-motor-channel", {"FLTMODE_CH": 10}, "FLTMODE_CH"),
+    ("gcs-sysid-wrong", {"MAV_GCS_SYSID": 254}, "MAV_GCS_SYSID"),
+]  # fmt: skip
+
+
+class Session:
+    def __init__(self, group: str, out: Path) -> None:
+        self.group = group
+        self.out = out
+        (self.autopilot, base_config, self.profile, self.system_id, self.params_file) = GROUPS[
+            group
+        ]
+        self.report: dict[str, Any] = {"group": group, "steps": [], "statustexts": []}
+        self.sock = out / "control.sock"
+        self.logs = out / "logs"
+        doc = yaml.safe_load(base_config.read_text())
+        doc["daemon"]["link"]["profile"] = self.profile
+        doc["daemon"]["link"]["system_id"] = self.system_id
+        self.config = out / "config.yaml"
+        self.config.write_text(yaml.safe_dump(doc, sort_keys=False))
+        self.firmware: sitl.Sitl | None = None
+        self.daemon: subprocess.Popen[bytes] | None = None
+        self.gcs: Any = None
+
+    # ---- processes -------------------------------------------------------------------
+
+    def start_daemon(self) -> None:
+        self.daemon_err = (self.out / "daemon.log").open("ab")
+        assert self.firmware is not None
+        self.daemon = subprocess.Popen(
+            [sys.executable, "-m", "quadctl.cli", "run", "--config", str(self.config),
+             "--link", self.firmware.daemon_url, "--socket", str(self.sock),
+             "--socket-group", "none", "--log-dir", str(self.logs), "--realtime", "50"],
+            stdout=subprocess.DEVNULL, stderr=self.daemon_err, start_new_session=True,
+        )  # fmt: skip
+
+    def stop_daemon(self) -> int | None:
+        if self.daemon is None:
+            return None
+        if self.daemon.poll() is None:
+            self.daemon.send_signal(signal.SIGTERM)
+            try:
+                self.daemon.wait(40)
+            except subprocess.TimeoutExpired:
+                self.daemon.kill()
+                self.daemon.wait()
+        code = self.daemon.returncode
+        self.daemon_err.close()
+        self.daemon = None
+        return code
+
+    def cli(self, *args: str, timeout_s: float = 60.0) -> dict[str, Any]:
+        """One real ``quadctl`` call on the control socket: its exit code and output."""
+        t0 = time.monotonic()
+        proc = subprocess.run(
+            [sys.executable, "-m", "quadctl.cli", *args, "--socket", str(self.sock)],
+            capture_output=True, text=True, timeout=timeout_s,
+        )  # fmt: skip
+        step = {"cli": list(args), "rc": proc.returncode, "stdout": proc.stdout,
+                "stderr": proc.stderr, "s": round(time.monotonic() - t0, 2)}  # fmt: skip
+        self.report["steps"].append(step)
+        self.save()
+        return step
+
+    def status(self) -> dict[str, Any]:
+        proc = subprocess.run(
+            [sys.executable, "-m", "quadctl.cli", "status", "--json", "--socket", str(self.sock)],
+            capture_output=True, text=True, timeout=20,
+        )  # fmt: skip
+        if proc.returncode != 0 or not proc.stdout.strip():
+            return {}
+        return dict(json.loads(proc.stdout.strip().splitlines()[-1]))
+
+    def wait_state(self, states: set[str], timeout_s: float) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        last: dict[str, Any] = {}
+        while time.monotonic() < deadline:
+            last = self.status() or last
+            if last.get("state") in states:
+                return last
+            self.drain_gcs()
+            time.sleep(0.2)
+        raise TimeoutError(f"no state in {sorted(states)} within {timeout_s:g} s: {last}")
+
+    # ---- the ground station's link ---------------------------------------------------
+
+    def open_gcs(self) -> None:
+        assert self.firmware is not None
+        self.gcs = mavutil.mavlink_connection(
+            self.firmware.gcs_url, source_system=255, source_component=190,
+            dialect="ardupilotmega",
+        )  # fmt: skip
+        if self.gcs.wait_heartbeat(timeout=60) is None:
+            raise sitl.SitlError("no heartbeat on the ground station's link")
+        # SYS_STATUS (its pre-arm health bit) at 2 Hz on this link, whatever its stream rates.
+        self.gcs.mav.command_long_send(
+            self.gcs.target_system, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+            mavutil.mavlink.MAVLINK_MSG_ID_SYS_STATUS, 500_000, 0, 0, 0, 0, 0,
+        )  # fmt: skip
+
+    def drain_gcs(self) -> dict[str, Any]:
+        """Read what the GCS link holds; STATUSTEXTs to the report; the latest SYS_STATUS."""
+        latest: dict[str, Any] = {}
+        while (msg := self.gcs.recv_match(blocking=False)) is not None:
+            kind = msg.get_type()
+            if kind == "STATUSTEXT":
+                self.report["statustexts"].append([round(time.monotonic(), 2), msg.text])
+            elif kind == "SYS_STATUS":
+                latest["sys_status"] = msg
+        return latest
+
+    def set_params(self, values: dict[str, float]) -> dict[str, float]:
+        """PARAM_SETs on the GCS link, each confirmed by the firmware's PARAM_VALUE."""
+        assert self.firmware is not None
+        self.gcs.close()
+        result = sitl.load_params(
+            self.firmware.gcs_url, {k: (float(v), sitl.PARAM_TYPE_REAL32) for k, v in values.items()},
+            bytewise=self.autopilot == "px4",
+        )  # fmt: skip
+        self.open_gcs()
+        if result.unconfirmed:
+            raise sitl.SitlError(f"the firmware did not confirm {result.unconfirmed}")
+        return result.confirmed
+
+    def wait_prearm_ok(self, timeout_s: float) -> float:
+        """Until the firmware reports its pre-arm checks passing (SYS_STATUS health bit
+        MAV_SYS_STATUS_PREARM_CHECK, which ArduPilot and PX4 set): what a pilot waits for
+        before arming. Returns the seconds waited."""
+        bit = mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            msg = self.gcs.recv_match(type=["SYS_STATUS", "STATUSTEXT"], blocking=True, timeout=1)
+            if msg is None:
+                continue
+            if msg.get_type() == "STATUSTEXT":
+                self.report["statustexts"].append([round(time.monotonic(), 2), msg.text])
+            elif (
+                msg.onboard_control_sensors_present & bit
+                and msg.onboard_control_sensors_health & bit
+            ):
+                return time.monotonic() - t0
+        raise TimeoutError(f"pre-arm checks did not pass within {timeout_s:g} s")
+
+    def save(self) -> None:
+        (self.out / "report.json").write_text(json.dumps(self.report, indent=1))
+
+    # ---- the group -------------------------------------------------------------------
+
+    def run(self) -> None:
+        t_start = time.monotonic()
+        self.firmware = sitl.start(self.autopilot, self.out / "firmware")
+        self.report["firmware_log"] = str(self.firmware.log_path)
+        self.start_daemon()  # ArduCopter SITL starts the vehicle once its first port has a client
+        shipped = load_param_file(self.params_file) if self.params_file else {}
+        loaded = sitl.load_params(self.firmware.gcs_url, shipped, bytewise=self.autopilot == "px4")
+        self.report["param_load"] = {
+            "confirmed": loaded.confirmed,
+            "unconfirmed": loaded.unconfirmed,
+        }
+        self.open_gcs()
+        self.wait_state({"ready"}, sitl.READY_TIMEOUT_S)
+        self.report["ready_s"] = round(time.monotonic() - t_start, 1)
+        if self.autopilot == "ardupilot":
+            self.mistakes(ARDUPILOT_MISTAKES, {k: v for k, (v, _) in shipped.items()})
+        self.report["prearm_wait_s"] = round(self.wait_prearm_ok(sitl.READY_TIMEOUT_S), 1)
+        self.fly()
+        self.report["daemon_exit"] = self.stop_daemon()
+        self.report["wall_s"] = round(time.monotonic() - t_start, 1)
+        self.save()
+
+    def mistakes(
+        self, cases: list[tuple[str, dict[str, float], str]], shipped: dict[str, float]
+    ) -> None:
+        results = []
+        for name, bad, finding in cases:
+            before = self.set_params(bad)
+            pre = self.cli("preflight")
+            arm = self.cli("arm")
+            mode = self.mode()
+            restore = {k: shipped.get(k, 0.0) for k in bad}
+            self.set_params(restore)
+            results.append({"name": name, "set": before, "finding": finding,
+                            "preflight": pre, "arm": arm, "mode_after": mode})  # fmt: skip
+            if mode != STABILIZE:  # a mode switch on a motor channel moved it: as a pilot would
+                self.set_mode(STABILIZE)
+        self.report["mistakes"] = results
+        self.save()
+
+    def mode(self) -> int:
+        hb = self.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
+        return int(hb.custom_mode) if hb is not None else -1
+
+    def set_mode(self, mode: int) -> None:
+        self.gcs.mav.command_long_send(self.gcs.target_system, 1,
+                                       mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, mode,
+                                       0, 0, 0, 0, 0)  # fmt: skip
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            if self.mode() == mode:
+                return
+        raise sitl.SitlError(f"the firmware did not enter mode {mode}")
+
+    def fly(self) -> None:
+        doc = yaml.safe_load(TRAJECTORY.read_text())
+        doc["trajectory"]["duration_s"] = CIRCLE_S
+        circle = self.out / "circle.yaml"
+        circle.write_text(yaml.safe_dump(doc, sort_keys=False))
+        flight: dict[str, Any] = {}
+        self.report["flight"] = flight
+        flight["preflight"] = self.cli("preflight")
+        flight["upload"] = self.cli("upload", str(circle))
+        flight["arm"] = self.cli("arm")
+        if flight["arm"]["rc"] != 0:
+            return
+        flight["log"] = json.loads(self.cli("status", "--json")["stdout"].splitlines()[-1]).get(
+            "log"
+        )
+        flight["takeoff"] = self.cli("takeoff", "--alt", "1")
+        self.wait_state({"hold", "failsafe", "disarmed"}, 30)
+        flight["start"] = self.cli("start")
+        self.wait_state({"hold", "failsafe", "disarmed"}, CIRCLE_S + 20)
+        flight["land"] = self.cli("land")
+        flight["end"] = self.wait_state({"disarmed", "ready", "connected"}, 40)
+        self.drain_gcs()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--group", required=True, choices=sorted(GROUPS))
+    parser.add_argument("--out", required=True)
+    args = parser.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not sitl.in_private_netns():
+        print("session.py runs inside `unshare -n` (tests/sitl/conftest.py)", file=sys.stderr)
+        return 2
+    session = Session(args.group, out)
+    try:
+        session.run()
+    except BaseException as exc:
+        session.report["error"] = f"{type(exc).__name__}: {exc}"
+        session.report["traceback"] = traceback.format_exc()
+        session.save()
+        return 1
+    finally:
+        with contextlib.suppress(Exception):
+            session.stop_daemon()
+        if session.firmware is not None:
+            session.firmware.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""ardupilot-passthrough on ArduCopter SITL (4.7.0-dev), set up from the shipped .parm only:
+the README's set-up mistakes named before arming, then the paper's circle end to end.
+
+One firmware start for the whole file (``session_report``): the mistakes are set on the
+running firmware one at a time and put back, then the vehicle flies."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from quadctl.recorder import read_log
+from quadctl.summary import STATE_NAMES, summarize
+from tests.conftest import A_WHOLE_FLIGHT
+from tests.sitl.session import ARDUPILOT_MISTAKES
+
+GROUP = "ardupilot-passthrough"
+EXIT_MISMATCH, EXIT_REFUSED = 7, 5
+
+
+@pytest.fixture(scope="module")
+def report(session_report: Any) -> dict[str, Any]:
+    return dict(session_report(GROUP))
+
+
+@pytest.fixture(scope="module")
+def flight(report: dict[str, Any]) -> Any:
+    return read_log(report["flight"]["log"])
+
+
+def test_the_shipped_parm_loads_onto_the_firmware_defaults(report: dict[str, Any]) -> None:
+    load = report["param_load"]
+    assert load["unconfirmed"] == []
+    assert load["confirmed"]["SERVO1_FUNCTION"] == 59
+    assert load["confirmed"]["DISARM_DELAY"] == 0
+
+
+@pytest.mark.parametrize("name,finding", [(n, f) for n, _, f in ARDUPILOT_MISTAKES])
+def test_each_setup_mistake_is_named_by_preflight_and_refused_before_arming(
+    report: dict[str, Any], name: str, finding: str
+) -> None:
+    case = next(c for c in report["mistakes"] if c["name"] == name)
+    assert case["preflight"]["rc"] == EXIT_MISMATCH, case["preflight"]
+    assert f"{finding}: found" in case["preflight"]["stdout"], case["preflight"]["stdout"]
+    assert case["arm"]["rc"] == EXIT_REFUSED, case["arm"]
+    assert finding in case["arm"]["stderr"] + case["arm"]["stdout"]
+
+
+def test_a_mode_switch_on_a_motor_channel_really_switches_the_firmware_out_of_its_mode(
+    report: dict[str, Any],
+) -> None:
+    # What the audit's FLTMODE_CH rule says would happen: with the mode channel on RC 10, the
+    # stop pulse width the daemon sends there (1000 us) selected another mode on the firmware.
+    case = next(c for c in report["mistakes"] if c["name"] == "mode-switch-on-motor-channel")
+    assert case["mode_after"] not in (0, -1), case
+
+
+def test_preflight_passes_and_the_first_arm_is_accepted(report: dict[str, Any]) -> None:
+    f = report["flight"]
+    assert f["preflight"]["rc"] == 0, f["preflight"]
+    assert "all required settings hold" in f["preflight"]["stdout"]
+    assert f["arm"]["rc"] == 0, f["arm"]
+
+
+def test_the_paper_circle_flies_end_to_end_without_a_failsafe(
+    report: dict[str, Any], flight: Any
+) -> None:
+    s = summarize(flight)
+    assert flight.complete
+    seen = [(t["from"], t["to"]) for t in s.transitions]
+    assert [t for t in seen if t in A_WHOLE_FLIGHT] == A_WHOLE_FLIGHT, seen
+    assert s.failsafes == []
+    assert report["flight"]["end"]["state"] in ("disarmed", "ready")
+    assert report["daemon_exit"] == 0
+
+
+def test_tracking_from_the_autopilot_estimate_is_within_2_cm_rms(flight: Any) -> None:
+    # The issue's bound: 2 cm RMS in calm air. Measured here 1.7-1.8 cm (20 s circle, the
+    # first 10 s of tracking skipped, from the autopilot's own LOCAL_POSITION_NED).
+    s = summarize(flight)
+    assert s.tracking_s > 15.0
+    assert s.rms_err_m <= 0.02, s.rms_err_m
+
+
+def test_touchdown_is_gentle(flight: Any) -> None:
+    # The landing reference descends at 0.4 m/s at its peak and slows to the ground; 0.5 m/s
+    # in the last half second before the landing ends leaves room for the estimate's noise.
+    timing, state = flight.topic("/timing"), flight.topic("/state")
+    n = min(len(timing), len(state))
+    t = np.array([r["t_s"] for r in timing[:n]])
+    code = np.array([r["state"] for r in timing[:n]])
+    vz = np.array([r["vel_m_s"][2] for r in state[:n]])
+    landing = np.flatnonzero(code == STATE_NAMES.index("landing"))
+    assert landing.size, "no landing ticks"
+    window = (t > t[landing[-1]] - 0.5) & (t <= t[landing[-1]])
+    assert np.max(np.abs(vz[window])) <= 0.5, np.max(np.abs(vz[window]))
