@@ -97,6 +97,14 @@ def _guided_params() -> list[str]:
     ]
 
 
+# PX4 ≥ 1.13 assigns outputs by function: PWM_MAIN_FUNCn = 101..108 is Motor1..8
+# (src/lib/mixer_module/output_functions.yaml). Every PX4 build has PWM_MAIN_FUNCn; the
+# PWM range PWM_MAIN_MINn/MAXn exists only where a PWM driver runs (a Pixhawk's outputs,
+# not px4_sitl's simulated ones, nor DShot), so it is read where present.
+PX4_MOTOR1_FUNCTION = 101
+PX4_MAIN_OUTPUTS = 8
+
+
 def _px4_params() -> list[str]:
     return [
         "MAV_SYS_ID",
@@ -105,9 +113,24 @@ def _px4_params() -> list[str]:
         "COM_RCL_EXCEPT",
         "THR_MDL_FAC",
         *PX4_ANGLE_P,
-        *(f"PWM_MAIN_MIN{n}" for n in range(1, 5)),
-        *(f"PWM_MAIN_MAX{n}" for n in range(1, 5)),
+        *(f"PWM_MAIN_FUNC{n}" for n in range(1, PX4_MAIN_OUTPUTS + 1)),
     ]
+
+
+def px4_motor_outputs(params: dict[str, float | None]) -> dict[int, int]:
+    """Motor number (1..4) → the main output that drives it (PWM_MAIN_FUNCn = 100 + motor)."""
+    outputs: dict[int, int] = {}
+    for n in range(1, PX4_MAIN_OUTPUTS + 1):
+        function = params.get(f"PWM_MAIN_FUNC{n}")
+        if function is not None and 1 <= int(function) - PX4_MOTOR1_FUNCTION + 1 <= QUAD_MOTORS:
+            outputs.setdefault(int(function) - PX4_MOTOR1_FUNCTION + 1, n)
+    return outputs
+
+
+def px4_range_params(params: dict[str, float | None]) -> list[str]:
+    """The PWM range parameters of the outputs that drive motors, to read where present."""
+    return [f"PWM_MAIN_{k}{n}" for n in sorted(px4_motor_outputs(params).values())
+            for k in ("MIN", "MAX")]  # fmt: skip
 
 
 def _close(a: float | None, b: float) -> bool:
@@ -192,9 +215,25 @@ def px4_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
             "PX4 drops the roll/pitch rate feed-forward with an attitude; "
             f"quadctl sends the attitude ahead by rate / {value:g} instead",
         )
-    for n in range(1, 5):
+    motors = px4_motor_outputs(params)
+    for k in range(1, QUAD_MOTORS + 1):
+        if k not in motors:
+            need(
+                f"PWM_MAIN_FUNC{k}",
+                f"{PX4_MOTOR1_FUNCTION + k - 1} (Motor{k}) on some main output",
+                f"no PWM_MAIN_FUNCn is Motor{k}: PX4 drives no output with motor {k}'s thrust",
+                f"PWM_MAIN_FUNCn {PX4_MOTOR1_FUNCTION + k - 1} on the output wired to its ESC",
+            )
+            continue
+        n = motors[k]
         for name, value in ((f"PWM_MAIN_MIN{n}", v.pwm_min_us), (f"PWM_MAIN_MAX{n}", v.pwm_max_us)):
-            expect(name, value, "thrust 0..1 maps onto the vehicle's pulse-width range")
+            if params.get(name) is not None:  # a PWM output (absent: simulated or DShot)
+                expect(
+                    name,
+                    value,
+                    f"thrust 0..1 maps onto output {n}'s pulse-width range, which quadctl's "
+                    "thrust map takes for the vehicle's",
+                )
     loss = params.get("COM_OF_LOSS_T")
     if loss is None or not 0 < loss <= OFFBOARD_LOSS_MAX_S:
         need(

@@ -13,6 +13,7 @@ from quadctl.audit import (
     GCS_SYSID_NAMES,
     first_problem,
     full_audit,
+    px4_range_params,
     required_params,
 )
 from quadctl.core.params import Config
@@ -32,6 +33,14 @@ async def read_audit_params(
     are not asked again, since a name not answered costs every retry. Raises NoAnswer."""
     names = [n for n in required_params(config) if n not in absent]
     values = await reader.read(names) if names else {}
+    if config.daemon.link.profile == "px4-offboard":
+        ranges = [n for n in px4_range_params(values) if n not in absent]
+        if ranges:  # a PWM driver's; absent on simulated and DShot outputs
+            got = await reader.read(ranges, retries=ADVICE_RETRIES, require_answer=False)
+            absent.update(n for n, v in got.items() if v is None)
+            values.update(got)
+        values.update({n: None for n in absent if n not in values})
+        return values
     if config.daemon.link.profile != "ardupilot-passthrough":
         return values  # no GCS system id, no safety switch advice: attitude targets
     for name in GCS_SYSID_NAMES:  # the first name this firmware has

@@ -22,7 +22,6 @@ import os
 import shutil
 import signal
 import socket
-import struct
 import subprocess
 import tempfile
 import time
@@ -32,6 +31,8 @@ from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from quadctl.mavlink.params import decode_param, encode_param
 
 MAV = mavlink2
 ARDUCOPTER_ENV = "QUADCTL_ARDUCOPTER_SITL"
@@ -250,35 +251,9 @@ def running(autopilot: str, workdir: Path | None = None) -> Iterator[Sitl]:
 
 # ---- loading a parameter file, as a ground station does -----------------------------------
 
-# MAV_PARAM_TYPE of each PX4 parameter is in the .params file; ArduPilot's .parm has none,
-# and ArduPilot casts whatever type it is sent to its own (a REAL32 PARAM_SET is what
-# MAVProxy sends).
-PARAM_TYPE_INT32 = MAV.MAV_PARAM_TYPE_INT32
+# A .parm has no types: MAVProxy sends REAL32 and ArduPilot casts to its own type. PX4's
+# .params file gives each type.
 PARAM_TYPE_REAL32 = MAV.MAV_PARAM_TYPE_REAL32
-
-
-def encode_param(value: float, param_type: int, bytewise: bool) -> float:
-    """The float to put in PARAM_SET's ``param_value``: the value itself (ArduPilot casts),
-    or for an integer on an autopilot that encodes bytewise (PX4) the int's four bytes read
-    as a float."""
-    if bytewise and param_type != PARAM_TYPE_REAL32:
-        return float(struct.unpack("<f", struct.pack("<i", round(value)))[0])
-    return float(value)
-
-
-def decode_param(value: float, param_type: int, bytewise: bool) -> float:
-    """A PARAM_VALUE's number, by its type and the autopilot's encoding: PX4 sends integer
-    types as their bytes in the float field (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE),
-    ArduPilot casts them (C-style) to float."""
-    if not bytewise or param_type == PARAM_TYPE_REAL32:
-        return float(value)
-    raw = struct.pack("<f", value)
-    fmt = {
-        MAV.MAV_PARAM_TYPE_UINT8: "<B3x", MAV.MAV_PARAM_TYPE_INT8: "<b3x",
-        MAV.MAV_PARAM_TYPE_UINT16: "<H2x", MAV.MAV_PARAM_TYPE_INT16: "<h2x",
-        MAV.MAV_PARAM_TYPE_UINT32: "<I",
-    }.get(param_type, "<i")  # fmt: skip
-    return float(struct.unpack(fmt, raw)[0])
 
 
 @dataclass
@@ -288,6 +263,7 @@ class LoadResult:
 
     confirmed: dict[str, float]
     unconfirmed: list[str]
+    last_seen: dict[str, float] = field(default_factory=dict)  # an unconfirmed name's value
 
 
 def load_params(
@@ -297,38 +273,54 @@ def load_params(
     system_id: int = 255,
     bytewise: bool = False,
     timeout_s: float = 60.0,
-    retries: int = 5,
+    retries: int = 6,
 ) -> LoadResult:
     """Send each ``name → (value, MAV_PARAM_TYPE)`` as a PARAM_SET over ``url`` and wait
-    for the autopilot's PARAM_VALUE echo of it, retrying a few times (MAVProxy's
-    ``param load``). Blocking; a ground station's link of its own."""
+    for the autopilot's PARAM_VALUE with that value (``set_params``), on a ground station's
+    link of its own (MAVProxy's ``param load``). Blocking."""
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(url, source_system=system_id, source_component=190,
                                       dialect="ardupilotmega")  # fmt: skip
     try:
-        hb = conn.wait_heartbeat(timeout=timeout_s)
-        if hb is None:
+        if conn.wait_heartbeat(timeout=timeout_s) is None:
             raise SitlError(f"no heartbeat on {url} within {timeout_s:g} s")
-        target = conn.target_system
-        confirmed: dict[str, float] = {}
-        pending = dict(params)
-        for _ in range(retries):
-            if not pending:
-                break
-            for name, (value, ptype) in pending.items():
-                conn.mav.param_set_send(target, 1, name.encode(),
-                                        encode_param(value, ptype, bytewise), ptype)  # fmt: skip
-                time.sleep(0.005)  # a burst a serial link and the firmware's queue take
-            deadline = time.monotonic() + 2.0
-            while pending and time.monotonic() < deadline:
-                msg = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
-                if msg is None:
-                    continue
-                name = str(msg.param_id).rstrip("\x00")
-                if name in pending:
-                    confirmed[name] = decode_param(msg.param_value, msg.param_type, bytewise)
-                    del pending[name]
-        return LoadResult(confirmed, sorted(pending))
+        return set_params(conn, params, bytewise=bytewise, retries=retries)
     finally:
         conn.close()
+
+
+def set_params(
+    conn: Any, params: dict[str, tuple[float, int]], *, bytewise: bool, retries: int = 6
+) -> LoadResult:
+    """PARAM_SET each ``name → (value, MAV_PARAM_TYPE)`` on a pymavlink connection that has
+    seen the autopilot's heartbeat, and wait for its PARAM_VALUE with that value (its echo,
+    or the answer to a read when the echo was lost), retrying a few times."""
+    target = conn.target_system
+    confirmed: dict[str, float] = {}
+    last_seen: dict[str, float] = {}
+    pending = dict(params)
+    for attempt in range(retries):
+        if not pending:
+            break
+        for name, (value, ptype) in pending.items():
+            if attempt % 2:  # a lost echo, or a set that was lost: read it back
+                conn.mav.param_request_read_send(target, 1, name.encode(), -1)
+            else:
+                conn.mav.param_set_send(target, 1, name.encode(),
+                                        encode_param(value, ptype, bytewise), ptype)  # fmt: skip
+            time.sleep(0.005)  # a burst a serial link and the firmware's queue take
+        deadline = time.monotonic() + 2.0
+        while pending and time.monotonic() < deadline:
+            msg = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            name = str(msg.param_id).rstrip("\x00")
+            got = decode_param(msg.param_value, msg.param_type, bytewise)
+            if name in pending:
+                last_seen[name] = got
+            if name in pending and abs(got - pending[name][0]) <= 1e-6 * max(1.0, abs(got)):
+                confirmed[name] = got
+                del pending[name]
+    return LoadResult(confirmed, sorted(pending), {k: last_seen[k] for k in pending
+                                                     if k in last_seen})  # fmt: skip

@@ -158,6 +158,11 @@ class FlightDaemon:
         self.battery: dict[str, float] = {}
         self.events: list[dict[str, Any]] = []
         self.telemetry_verdict = (False, "no telemetry yet")  # (fresh, why not) at the last tick
+        # The take-off point in the autopilot's local frame (z up): where the vehicle rests,
+        # followed until it arms and held until it disarms. Trajectories, the take-off height
+        # and the geofence are relative to it (a real vehicle seldom arms at its EKF origin:
+        # PX4 SIH's estimate was 2 m off at "ready"), so the daemon's states are too.
+        self.origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.last_pwm_sent: tuple[float, ...] = self.flight.pwm_min
         self._last_tick_t_s: float | None = None
         self._last_link_log = 0.0
@@ -260,7 +265,7 @@ class FlightDaemon:
         if att is None or pos is None:
             fresh, why = False, "no telemetry yet"
         else:
-            state = vehicle_state(att.value, pos.value)
+            state = self._from_takeoff_point(vehicle_state(att.value, pos.value))
             fresh, why = telemetry_verdict(
                 self.config.daemon.failsafe,
                 state,
@@ -283,6 +288,15 @@ class FlightDaemon:
             statustexts=self.statustexts,
             loop_starved=loop_starved if self.flight.state in ARMED_STATES else None,
         )
+
+    def _from_takeoff_point(self, raw: VehicleState) -> VehicleState:
+        """``raw`` (the autopilot's local frame) with its position from the take-off point."""
+        p = raw.pos_m
+        if self.flight.state not in ARMED_STATES and all(map(math.isfinite, p)):
+            self.origin_m = p
+        o = self.origin_m
+        return VehicleState((p[0] - o[0], p[1] - o[1], p[2] - o[2]), raw.vel_m_s,
+                            raw.euler_rad, raw.euler_rate_rad_s)  # fmt: skip
 
     def _sample_times(self, now: float) -> SampleTimes | None:
         """This tick and the measurement times of the telemetry in use, on the flight clock."""
@@ -338,7 +352,8 @@ class FlightDaemon:
             "reason": f.state_reason,
             "not_ready": self.supervisor.not_ready_reason or None,
             "failsafe": f.last_failsafe,
-            "position_m": list(s.pos_m) if s else None,
+            "position_m": list(s.pos_m) if s else None,  # from the take-off point
+            "takeoff_point_m": list(self.origin_m),  # in the autopilot's local frame (z up)
             "euler_deg": [math.degrees(a) for a in s.euler_rad] if s else None,
             "trajectory": {"source": self.uploaded_source, "duration_s": self.uploaded.duration_s}
             if self.uploaded

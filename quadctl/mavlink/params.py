@@ -10,6 +10,7 @@ error of its own (``NoAnswer``).
 from __future__ import annotations
 
 import asyncio
+import struct
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -23,6 +24,41 @@ MAV = mavlink2
 READ_TIMEOUT_S = 0.2
 READ_RETRIES = 15
 IN_FLIGHT = 8  # requests outstanding at once: a burst a serial link and ArduPilot take
+
+
+PARAM_TYPE_REAL32 = MAV.MAV_PARAM_TYPE_REAL32
+# How each integer MAV_PARAM_TYPE sits in the four bytes of a bytewise-encoded float.
+_BYTEWISE_FORMAT = {
+    MAV.MAV_PARAM_TYPE_UINT8: "<B3x", MAV.MAV_PARAM_TYPE_INT8: "<b3x",
+    MAV.MAV_PARAM_TYPE_UINT16: "<H2x", MAV.MAV_PARAM_TYPE_INT16: "<h2x",
+    MAV.MAV_PARAM_TYPE_UINT32: "<I", MAV.MAV_PARAM_TYPE_INT32: "<i",
+}  # fmt: skip
+
+
+def encodes_bytewise(autopilot: int | None) -> bool:
+    """Whether this autopilot (HEARTBEAT ``autopilot``) puts integer parameters into
+    PARAM_VALUE/PARAM_SET's float as their bytes: PX4 does (it announces
+    MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), ArduPilot casts (C-style)."""
+    return bool(autopilot == MAV.MAV_AUTOPILOT_PX4)
+
+
+def decode_param(value: float, param_type: int, bytewise: bool) -> float:
+    """A PARAM_VALUE's number, by its type and the autopilot's encoding. Read as a plain
+    float, PX4's MAV_SYS_ID 1 would be 1.4e-45."""
+    fmt = _BYTEWISE_FORMAT.get(param_type)
+    if not bytewise or fmt is None:
+        return float(value)
+    return float(struct.unpack(fmt, struct.pack("<f", value))[0])
+
+
+def encode_param(value: float, param_type: int, bytewise: bool) -> float:
+    """The float for PARAM_SET's ``param_value``: the value itself (ArduPilot casts it), or
+    for an integer type on an autopilot that encodes bytewise the int's bytes as a float."""
+    fmt = _BYTEWISE_FORMAT.get(param_type)
+    if not bytewise or fmt is None:
+        return float(value)
+    raw = struct.pack(fmt, round(value))
+    return float(struct.unpack("<f", raw)[0])
 
 
 class NoAnswer(RuntimeError):
@@ -49,7 +85,9 @@ class ParamReader:
             return
         fut = self._waiting.get(_param_id(msg))
         if fut is not None and not fut.done():
-            fut.set_result(float(msg.param_value))
+            hb = self.link.autopilot_heartbeat
+            bytewise = encodes_bytewise(int(hb.value.autopilot) if hb is not None else None)
+            fut.set_result(decode_param(msg.param_value, int(msg.param_type), bytewise))
 
     async def _read_one(self, name: str, timeout_s: float, retries: int) -> float | None:
         loop = asyncio.get_running_loop()

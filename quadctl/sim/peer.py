@@ -65,6 +65,7 @@ from quadctl.mavlink.codec import (
     position_fields,
 )
 from quadctl.mavlink.link import reset_parser
+from quadctl.mavlink.params import decode_param, encode_param
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
 from quadctl.parm import load_parm
@@ -336,9 +337,9 @@ class SimulatedAutopilot:
             if n > 4:
                 return 0
             if not self.armed:
-                return int(self.params[f"PWM_MAIN_DIS{n}"])
+                return px4.DISARMED_US
             mix = self.rules.mixer_pwm_us
-            return round(mix[n - 1]) if mix is not None else int(self.params[f"PWM_MAIN_MIN{n}"])
+            return round(mix[n - 1]) if mix is not None else int(px4.OUTPUT_RANGE_US[0])
         us = self.rules.servo_output(n, self.armed)
         if self.options.refuse_disarmed_motors and not self.armed and us:
             return int(self.params["MOT_PWM_MIN"])
@@ -835,6 +836,8 @@ class SimulatedAutopilot:
         )
         if name is None:
             return int(MAV.MAV_RESULT_UNSUPPORTED)
+        if self.px4 and name == "HEARTBEAT":
+            return int(MAV.MAV_RESULT_FAILED)  # PX4 1.15 SITL: its heartbeat stays at 1 Hz
         if interval_us == 0:
             link.intervals_s[name] = 1.0 / DEFAULT_STREAMS_HZ.get(name, 1.0)
         elif interval_us < 0:
@@ -868,16 +871,19 @@ class SimulatedAutopilot:
         if msg.tc1 == 0:
             self._send(link, MAV.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
 
+    def _param_type(self, name: str) -> int:
+        if self.px4 and name in px4.INT32_PARAMS:
+            return int(MAV.MAV_PARAM_TYPE_INT32)
+        return int(MAV.MAV_PARAM_TYPE_REAL32)  # ArduPilot's are cast to float; so are ours
+
     def _param_value(self, link: _Link, name: str) -> None:
         names = list(self.params)
+        ptype = self._param_type(name)
+        value = encode_param(self.params[name], ptype, bytewise=self.px4)
         self._send(
             link,
             MAV.MAVLink_param_value_message(
-                name.encode(),
-                float(self.params[name]),
-                MAV.MAV_PARAM_TYPE_REAL32,
-                len(names),
-                names.index(name),
+                name.encode(), value, ptype, len(names), names.index(name)
             ),
         )
 
@@ -895,15 +901,21 @@ class SimulatedAutopilot:
 
     def _on_param_set(self, link: _Link, msg: Any) -> None:
         pid = msg.param_id.decode() if isinstance(msg.param_id, bytes) else str(msg.param_id)
-        if pid not in self.params or not math.isfinite(msg.param_value):
-            return  # ArduPilot answers nothing for an unknown parameter
-        self.params[pid] = float(msg.param_value)
+        if pid not in self.params:
+            return  # ArduPilot and PX4 answer nothing for an unknown parameter
+        ptype = self._param_type(pid)
+        if self.px4 and int(msg.param_type) != ptype:
+            return  # PX4 ignores a PARAM_SET of another type than the parameter's
+        value = decode_param(msg.param_value, ptype, bytewise=self.px4)
+        if not math.isfinite(value):
+            return
+        self.params[pid] = value
         if pid.startswith("SIM_WIND"):
             self._apply_wind()
-        if pid == "SIM_DISARM" and msg.param_value != 0:
+        if pid == "SIM_DISARM" and value != 0:
             self.params[pid] = 0.0
             self.disarm_now()
-        self._event(f"param {pid} = {msg.param_value:g}", statustext=False)
+        self._event(f"param {pid} = {value:g}", statustext=False)
         self._param_value(link, pid)
 
 

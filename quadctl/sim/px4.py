@@ -20,9 +20,15 @@ PX4's default parameters, so that a companion that fails on a PX4 vehicle fails 
   without the stream); after arming, ``COM_DISARM_PRFLT`` (10 s) without taking off
   disarms; landed for ``COM_DISARM_LAND`` (2 s) disarms. A MAVLink disarm in the air is
   refused unless forced (21196).
-* Outputs: PX4 drives motors 1..4 itself (no passthrough): disarmed ``PWM_MAIN_DISn``
-  (900 µs: below any ESC's start), armed the mixer's (``sim.inner_loop``), with thrust
-  0..1 mapped linearly onto ``PWM_MAIN_MINn``..``PWM_MAIN_MAXn`` (``THR_MDL_FAC`` 0).
+* Outputs: PX4 drives motors 1..4 itself (no passthrough), on the outputs whose
+  ``PWM_MAIN_FUNCn`` is Motor1..4 (101..104): disarmed ``DISARMED_US`` (900 µs, PX4's
+  PWM_MAIN_DISn default: below any ESC's start), armed the mixer's (``sim.inner_loop``),
+  thrust 0..1 mapped linearly onto ``OUTPUT_RANGE_US`` (``THR_MDL_FAC`` 0). Like
+  px4_sitl (whose simulated outputs have no PWM driver), it has no PWM_MAIN_MIN/MAX/DIS
+  parameters: the range is PX4's PWM default, a constant.
+* Parameters as PX4 1.15 SITL answers them (recorded in ``tests/data/firmware/``): integer
+  ones typed INT32 and sent bytewise in PARAM_VALUE's float
+  (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); HEARTBEAT at 1 Hz whatever is asked.
 
 The STATUSTEXT wordings other than the OFFBOARD refusal are approximations.
 """
@@ -76,10 +82,15 @@ DEFAULT_PARAMS: dict[str, float] = {
     "MC_ROLL_P": 6.5,
     "MC_PITCH_P": 6.5,
     "MC_YAW_P": 2.8,
-    **{f"PWM_MAIN_MIN{n}": 1000.0 for n in range(1, 5)},
-    **{f"PWM_MAIN_MAX{n}": 2000.0 for n in range(1, 5)},
-    **{f"PWM_MAIN_DIS{n}": 900.0 for n in range(1, 5)},
+    **{f"PWM_MAIN_FUNC{n}": float(100 + n if n <= 4 else 0) for n in range(1, 9)},
 }
+# PX4 1.15's MAV_PARAM_TYPE of the parameters above that are not REAL32 (PARAM_VALUE).
+INT32_PARAMS = frozenset(
+    {"MAV_SYS_ID", "COM_OBL_RC_ACT", "COM_RCL_EXCEPT", "NAV_RCL_ACT",
+     *(f"PWM_MAIN_FUNC{n}" for n in range(1, 9))}
+)  # fmt: skip
+OUTPUT_RANGE_US = (1000.0, 2000.0)  # PX4's PWM_MAIN_MINn/MAXn defaults, where they exist
+DISARMED_US = 900  # PWM_MAIN_DISn's default
 
 
 @dataclass

@@ -45,7 +45,16 @@ GROUPS: dict[str, tuple[str, Path, str, int, Path | None]] = {
         "ardupilot", CONFIG / "sitl" / "arducopter-quad.yaml", "ardupilot-passthrough", 255,
         CONFIG / "ardupilot" / "quadctl-passthrough.parm",
     ),
+    "px4-offboard": (
+        "px4", CONFIG / "sitl" / "px4-sih-quadx.yaml", "px4-offboard", 1,
+        CONFIG / "px4" / "quadctl-offboard.params",
+    ),
 }  # fmt: skip
+
+# The groups that fly the circle. px4-offboard on PX4 SIH arms but does not fly yet: its
+# attitude is not followed (roll -45 deg asked, 0..7 deg flown, U1 at twice the weight) and
+# it drifts through the fence; until that is understood the group stops at the arm.
+FLYING_GROUPS = {"ardupilot-passthrough"}
 
 # The setup mistakes of issue "Fly a real ArduPilot as documented", each as the parameters
 # that make it on top of the shipped file: (name, {param: value}, the finding preflight
@@ -60,6 +69,14 @@ ARDUPILOT_MISTAKES: list[tuple[str, dict[str, float], str]] = [
     ("mode-switch-on-motor-channel", {"FLTMODE_CH": 10}, "FLTMODE_CH"),
     ("gcs-sysid-wrong", {"MAV_GCS_SYSID": 254}, "MAV_GCS_SYSID"),
 ]  # fmt: skip
+# PX4's: the offboard-loss failsafe too late, or one that stops the motors in the air.
+PX4_MISTAKES: list[tuple[str, dict[str, float], str]] = [
+    ("offboard-loss-time-5s", {"COM_OF_LOSS_T": 5.0}, "COM_OF_LOSS_T"),
+    ("offboard-loss-terminates", {"COM_OBL_RC_ACT": 6}, "COM_OBL_RC_ACT"),
+    ("thrust-model-on", {"THR_MDL_FAC": 0.3}, "THR_MDL_FAC"),
+]
+# MAV_PARAM_TYPE of the PX4 parameters set above (PX4 refuses a PARAM_SET of another type).
+PX4_TYPES = {"COM_OBL_RC_ACT": 6}
 
 
 class Session:
@@ -170,15 +187,13 @@ class Session:
 
     def set_params(self, values: dict[str, float]) -> dict[str, float]:
         """PARAM_SETs on the GCS link, each confirmed by the firmware's PARAM_VALUE."""
-        assert self.firmware is not None
-        self.gcs.close()
-        result = sitl.load_params(
-            self.firmware.gcs_url, {k: (float(v), sitl.PARAM_TYPE_REAL32) for k, v in values.items()},
-            bytewise=self.autopilot == "px4",
-        )  # fmt: skip
-        self.open_gcs()
+        typed = {k: (float(v), PX4_TYPES.get(k, sitl.PARAM_TYPE_REAL32)) for k, v in values.items()}
+        result = sitl.set_params(self.gcs, typed, bytewise=self.autopilot == "px4")
         if result.unconfirmed:
-            raise sitl.SitlError(f"the firmware did not confirm {result.unconfirmed}")
+            raise sitl.SitlError(
+                f"the firmware did not confirm {result.unconfirmed} (it has {result.last_seen}; "
+                f"asked {values})"
+            )
         return result.confirmed
 
     def wait_prearm_ok(self, timeout_s: float) -> float:
@@ -187,6 +202,16 @@ class Session:
         before arming. Returns the seconds waited."""
         bit = mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK
         t0 = time.monotonic()
+        if self.autopilot == "px4":
+            # PX4's pre-arm bit judges the current mode (Position, which wants a stick);
+            # what QGroundControl shows as ready is the commander's "Ready for takeoff!".
+            assert self.firmware is not None
+            while "Ready for takeoff!" not in self.firmware.log_text():
+                if time.monotonic() - t0 > timeout_s:
+                    raise TimeoutError(f"PX4 not ready for take-off within {timeout_s:g} s")
+                self.drain_gcs()
+                time.sleep(0.5)
+            return time.monotonic() - t0
         while time.monotonic() - t0 < timeout_s:
             msg = self.gcs.recv_match(type=["SYS_STATUS", "STATUSTEXT"], blocking=True, timeout=1)
             if msg is None:
@@ -219,10 +244,16 @@ class Session:
         self.open_gcs()
         self.wait_state({"ready"}, sitl.READY_TIMEOUT_S)
         self.report["ready_s"] = round(time.monotonic() - t_start, 1)
+        defaults = {k: v for k, (v, _) in shipped.items()}
         if self.autopilot == "ardupilot":
-            self.mistakes(ARDUPILOT_MISTAKES, {k: v for k, (v, _) in shipped.items()})
+            self.mistakes(ARDUPILOT_MISTAKES, defaults)
+        else:
+            self.mistakes(PX4_MISTAKES, defaults | {"THR_MDL_FAC": 0.0})
         self.report["prearm_wait_s"] = round(self.wait_prearm_ok(sitl.READY_TIMEOUT_S), 1)
-        self.fly()
+        if self.group in FLYING_GROUPS:
+            self.fly()
+        else:
+            self.arm_and_disarm()
         self.report["daemon_exit"] = self.stop_daemon()
         self.report["wall_s"] = round(time.monotonic() - t_start, 1)
         self.save()
@@ -240,7 +271,8 @@ class Session:
             self.set_params(restore)
             results.append({"name": name, "set": before, "finding": finding,
                             "preflight": pre, "arm": arm, "mode_after": mode})  # fmt: skip
-            if mode != STABILIZE:  # a mode switch on a motor channel moved it: as a pilot would
+            if self.autopilot == "ardupilot" and mode != STABILIZE:
+                # a mode switch on a motor channel moved it: back, as a pilot would
                 self.set_mode(STABILIZE)
         self.report["mistakes"] = results
         self.save()
@@ -258,6 +290,18 @@ class Session:
             if self.mode() == mode:
                 return
         raise sitl.SitlError(f"the firmware did not enter mode {mode}")
+
+    def arm_and_disarm(self) -> None:
+        """Preflight, one arm (the profile's mode entered first), then a disarm on the ground:
+        a group whose flight on this firmware is not yet right (see FLYING_GROUPS)."""
+        flight: dict[str, Any] = {}
+        self.report["flight"] = flight
+        flight["preflight"] = self.cli("preflight")
+        flight["arm"] = self.cli("arm")
+        if flight["arm"]["rc"] == 0:
+            flight["armed_status"] = self.status()
+            flight["disarm"] = self.cli("disarm")
+            flight["end"] = self.wait_state({"disarmed", "ready", "connected"}, 20)
 
     def fly(self) -> None:
         doc = yaml.safe_load(TRAJECTORY.read_text())
