@@ -89,8 +89,8 @@ daemon:                             # `quadctl run`
     climb_speed_m_s: 0.5
     descent_speed_m_s: 0.4
     max_speed_m_s: 2.0
-    fence_min_m: [-3.0, -3.0, -0.5] # local z-up box (x east, y north, z up)
-    fence_max_m: [3.0, 3.0, 2.5]
+    fence_min_m: [-3.0, -3.0, -0.5] # z-up box (x east, y north, z up) around the take-off point,
+    fence_max_m: [3.0, 3.0, 2.5]    # as trajectories are: where the vehicle rested when it armed
   socket_path: /run/quadctl/control.sock
   socket_group: quadctl             # members may command the daemon; null = service user only
   log_dir: /var/log/quadctl

@@ -245,8 +245,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from quadctl.client import EXIT_INVALID_FILE, ClientError
-    from quadctl.recorder import read_log, rewrite_complete
-    from quadctl.replay import detail_table, export_csv, rerun, stderr_progress
+    from quadctl.recorder import platform_id, read_log, rewrite_complete
+    from quadctl.replay import (
+        RERUN_TOLERANCE_US,
+        detail_table,
+        export_csv,
+        rerun,
+        stderr_progress,
+    )
     from quadctl.summary import format_summary, summarize
 
     try:
@@ -290,13 +296,22 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 f"{result.logged_pwm_us.min():.0f}..{result.logged_pwm_us.max():.0f}, "
                 f"rerun {result.rerun_pwm_us.min():.0f}..{result.rerun_pwm_us.max():.0f} us"
             )
-        flown_by = log.metadata.get("quadctl", {}).get("version")
-        if not result.exact and flown_by != quadctl.__version__:
-            print(
-                f"  (flown by quadctl {flown_by or 'unknown'}, re-run by {quadctl.__version__}: "
-                "a rerun is exact only with the version that flew)"
+        meta = log.metadata.get("quadctl", {})
+        flown_by, flown_on = meta.get("version"), meta.get("platform")
+        same = flown_by == quadctl.__version__ and flown_on == platform_id()
+        if not result.exact:
+            here = platform_id()
+            verdict = (
+                "the same, so it must be exact"
+                if same
+                else f"the last bits may differ; it must hold within {RERUN_TOLERANCE_US:g} us"
             )
-        if not args.config and not result.exact:
+            print(
+                f"  (flown by quadctl {flown_by or 'unknown'} on "
+                f"{flown_on or 'an unrecorded platform'}, re-run by {quadctl.__version__} on "
+                f"{here}: {verdict})"
+            )
+        if not args.config and not result.holds(same):
             return 1
     if args.csv:
         files = export_csv(log, args.csv, stderr_progress("csv"))
@@ -392,11 +407,14 @@ def cmd_preflight(args: argparse.Namespace) -> int:
         print(f"preflight: profile 'none' sends nothing; nothing to check ({config.source})")
         return 0
     result = None
+    checked = f"{config.daemon.link.profile} for {config.source}"
     if not args.link:  # a running daemon owns the link (a serial port has one owner)
         sock = _socket_path(args)
         try:
             reply = call(sock, {"cmd": "preflight"}, timeout_s=30.0)
             result, via = reply["audit"], f"through the daemon on {sock}"
+            # What the daemon checked: its own profile and config, not this command's.
+            checked = f"{reply.get('profile')} for {reply.get('config')}"
         except ClientError as exc:
             if exc.code != EXIT_NOT_RUNNING or not exc.message.startswith("daemon not running"):
                 if exc.code == EXIT_NOT_RUNNING or "no autopilot" in exc.message:
@@ -413,7 +431,7 @@ def cmd_preflight(args: argparse.Namespace) -> int:
             raise ClientError(
                 EXIT_NO_ANSWER, f"cannot open the MAVLink link {url}: {exc.strerror or exc}"
             ) from exc
-    print(f"preflight: {config.daemon.link.profile} for {config.source}, {via}")
+    print(f"preflight: {checked}, {via}")
     if result.get("error"):
         raise ClientError(EXIT_NO_ANSWER, f"no answer from the autopilot: {result['error']}")
     print(format_audit(result))

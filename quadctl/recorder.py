@@ -578,6 +578,24 @@ def writer_main(path: str) -> int:
 # ---- reader -----------------------------------------------------------------------------
 
 
+def platform_id() -> str:
+    """What decides a re-run's last bits: CPU kind and model, Python, numpy."""
+    import platform
+
+    import numpy as np
+
+    model = ""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("model name", "Model", "CPU part")):
+                model = line.split(":", 1)[1].strip()
+                break
+    return (
+        f"{platform.machine()}; {model or 'cpu unknown'}; "
+        f"{platform.python_implementation()} {platform.python_version()}; numpy {np.__version__}"
+    )
+
+
 @dataclass
 class FlightLog:
     """Everything read back from one MCAP file."""

@@ -48,6 +48,15 @@ def stderr_progress(label: str) -> Progress:
     return show
 
 
+# A re-run is bit for bit only where the flight's arithmetic is repeated exactly: the same
+# quadctl, Python and numpy on the same kind of CPU (numpy dispatches SIMD kernels by CPU
+# feature, and libm's transcendental functions differ between builds). Elsewhere the
+# float64 rounding differs in the last bits, and the observers carry it on: a 0.5 log
+# re-run on another x86 machine differed by at most 5e-12 µs. A change to the law moves a
+# command by far more than this bound (the smallest gain change a tune makes: ~1e-3 µs).
+RERUN_TOLERANCE_US = 1e-6
+
+
 @dataclass(frozen=True)
 class RerunResult:
     ticks: int  # controlled ticks re-run
@@ -60,6 +69,13 @@ class RerunResult:
     @property
     def exact(self) -> bool:
         return self.ticks > 0 and self.identical == self.ticks
+
+    def holds(self, same_platform: bool) -> bool:
+        """Exact where the flight's arithmetic repeats (same version and platform); within
+        RERUN_TOLERANCE_US where it cannot."""
+        if same_platform:
+            return self.exact
+        return self.ticks > 0 and self.max_abs_diff_us <= RERUN_TOLERANCE_US
 
 
 def _state(d: dict[str, Any]) -> VehicleState:

@@ -282,3 +282,30 @@ def test_with_an_attitude_target_profile_every_autopilot_disarm_cuts() -> None:
          "with it", "cut")
     ]  # fmt: skip
     assert ("failsafe", "disarmed") in v.transitions()
+
+
+def test_a_take_off_whose_commands_reach_no_motor_is_not_complete_and_cuts() -> None:
+    # Issue 20 item 9: motor channels wired to nothing. Before 0.8 the daemon drove all four
+    # to the top, logged "take-off complete" at z = 0 and "tracked" for 44 s. Now the phase
+    # ends on the vehicle's height, and a vehicle still on the ground after the climb's
+    # reference and its grace is cut, with a reason that points at the outputs.
+    v = VirtualFlight()
+    v.plant.command_pwm = lambda pwm: None  # type: ignore[method-assign]  # no ESC listens
+    v.arm()
+    v.take_off(1.0)
+    v.run_until(lambda: v.flight.failsafe_action is not None, 15.0)
+    assert ("takeoff", "hold") not in v.transitions()
+    ((reason, action),) = v.failsafes()
+    assert action == "cut"
+    assert reason.startswith("take-off: climbed 0.00 m of 1.00") and "output channels" in reason
+    assert v.flight.state in (State.FAILSAFE, State.DISARMED)
+
+
+def test_a_take_off_completes_on_the_vehicles_height_not_the_references_clock() -> None:
+    v = VirtualFlight()
+    v.arm()
+    v.take_off(1.0)
+    v.run_until(lambda: v.flight.state == State.HOLD, 15.0)
+    # The transition came with the vehicle within TAKEOFF_DONE_M (0.15 m) of the top.
+    assert v.flight.last_state is not None
+    assert v.flight.last_state.pos_m[2] >= 1.0 - 0.15

@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from quadctl.recorder import TICK_LAYOUT, read_log
+from quadctl.replay import RERUN_TOLERANCE_US
 from quadctl.summary import summarize
 from tests.conftest import DEFAULT_CONFIG
 
@@ -153,17 +154,25 @@ def test_every_message_of_a_flight_decodes_with_stock_decoders(flights: dict[str
 OLD_LOG = Path(__file__).parent / "data" / "flight-0.5.mcap"  # 1.7 s of a 0.5 circle flight
 
 
-def test_a_log_of_an_earlier_version_still_replays_and_reruns_bit_for_bit(tmp_path: Path) -> None:
-    """0.5 logged one JSON channel per part; it reads, re-runs exactly, exports, and
-    ``--repair`` writes it anew in this version's format with every float64 value kept
-    exactly and every float32 one to its precision."""
+def test_a_log_of_an_earlier_version_still_replays_and_reruns_within_the_tolerance(
+    tmp_path: Path,
+) -> None:
+    """0.5 logged one JSON channel per part, and not the platform it flew on; it reads,
+    re-runs to within RERUN_TOLERANCE_US (bit for bit only on a machine like the one that
+    flew: on this AMD EPYC 14 of 375 ticks are identical, the rest within 5e-12 us),
+    exports, and ``--repair`` writes it anew in this version's format with every float64
+    value kept exactly and every float32 one to its precision."""
     fixed = tmp_path / "fixed.mcap"
     res = subprocess.run([sys.executable, "-m", "quadctl.cli", "replay", str(OLD_LOG), "--rerun",
                           "--csv", str(tmp_path / "csv"), "--repair", str(fixed)],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert res.returncode == 0, res.stdout + res.stderr
     line = next(ln for ln in res.stdout.splitlines() if ln.startswith("rerun"))
-    assert int(line.split(": ")[1].split()[0]) > 300 and line.endswith("bit for bit"), line
+    assert int(line.split(": ")[1].split()[0]) > 300, line
+    max_diff_us = float(line.split("max |ΔPWM| ")[1].split()[0])
+    assert max_diff_us <= RERUN_TOLERANCE_US, line
+    if not line.endswith("bit for bit"):
+        assert "an unrecorded platform" in res.stdout and "must hold within 1e-06 us" in res.stdout
     assert (tmp_path / "csv" / "state.csv").exists()
     old, new = read_log(OLD_LOG), read_log(fixed)
     for topic, fields in TICK_LAYOUT:
@@ -177,7 +186,10 @@ def test_a_log_of_an_earlier_version_still_replays_and_reruns_bit_for_bit(tmp_pa
     assert [e for _, e in new.messages["/events"]] == [e for _, e in old.messages["/events"]]
     res = subprocess.run([sys.executable, "-m", "quadctl.cli", "replay", str(fixed), "--rerun"],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert res.stdout.rstrip().endswith("bit for bit") or "bit for bit" in res.stdout, res.stdout
+    # The repaired file keeps the flight's metadata (no platform): the same verdict as above.
+    assert res.returncode == 0, res.stdout + res.stderr
+    again = next(ln for ln in res.stdout.splitlines() if ln.startswith("rerun"))
+    assert float(again.split("max |ΔPWM| ")[1].split()[0]) == max_diff_us, again
 
 
 def test_the_3d_panel_frames_follow_the_vehicle_and_the_reference(flights: dict[str, Path]) -> None:

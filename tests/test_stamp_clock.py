@@ -57,6 +57,22 @@ def test_late_reads_are_bounded_by_the_stamp(drift: float) -> None:
     assert err.max() <= lat_min + 0.0025
 
 
+@pytest.mark.parametrize("drift", [-5e-3, 5e-3])
+def test_a_simulators_clock_running_half_a_percent_off_is_followed(drift: float) -> None:
+    """PX4 SITL's lockstep clock ran ~0.4 % slow against ours under load (150 ms behind
+    after 40 s): the samples must still be placed within the stamp's millisecond of the
+    quickest delivery, not taken for ever older (at 1000 ppm allowed they were 150 ms off).
+    The skew is measured over two 2 s windows; from then on (8 s in) every sample is within
+    λ_min + 3.5 ms, a late read (3 ms) at worst left uncorrected: measured 0.30..3.28 ms
+    (slow) and 0.30..2.59 ms (fast), against 150 ms before the skew was tracked."""
+    err, (lat_min, _), clock = _run(drift=drift, late_every=3, n=10000)
+    settled = err[2000 - 100 :]
+    assert settled.min() >= lat_min - 1e-4
+    assert settled.max() <= lat_min + 0.0035
+    assert clock.skew == pytest.approx(-drift, rel=0.05)  # theirs slow: ours runs ahead
+    assert clock.restarts == 0
+
+
 def test_a_reboot_of_the_autopilot_restarts_the_estimate() -> None:
     """time_boot_ms starts again from 0: the offset jumps by the uptime; the samples are
     placed at their arrival from the first one after the reboot."""

@@ -52,7 +52,9 @@ attitude_target_gains:              # the position gains the attitude-target pro
                                     # tuned on the in-process paper scenario with its inner loop
   ardupilot-guided: {}              # ArduCopter's defaults (ATC_ANG_P 4.5, rate FF taken): `gains` as is
   px4-offboard:                     # PX4's defaults (MC_ROLL_P 6.5, roll/pitch rate FF dropped)
-    k2: [8.0, 8.0, 12.0]            # 1/s: 12 horizontally oscillates against its attitude loop
+    k2: [4.0, 4.0, 8.0]             # 1/s: SIH's 50 ms motors under PX4's loops oscillate at 8
+    l_pos: [10.0, 10.0, 10.0]       # 1/s: SIH's EKF velocity is noisy; 50/s passes it into U1
+    cmd_filter_bw_rad_s: 20.0
 
 loop:
   rate_hz: 250                      # paper scenario's control rate
@@ -99,8 +101,8 @@ daemon:                             # `quadctl run`
     climb_speed_m_s: 0.5
     descent_speed_m_s: 0.4
     max_speed_m_s: 2.0
-    fence_min_m: [-3.0, -3.0, -0.5] # local z-up box (x east, y north, z up)
-    fence_max_m: [3.0, 3.0, 2.5]
+    fence_min_m: [-3.0, -3.0, -0.5] # z-up box (x east, y north, z up) around the take-off point,
+    fence_max_m: [3.0, 3.0, 2.5]    # as trajectories are: where the vehicle rested when it armed
   socket_path: /run/quadctl/control.sock
   socket_group: quadctl             # members may command the daemon; null = service user only
   log_dir: /var/log/quadctl

@@ -39,6 +39,13 @@ TOUCHDOWN_HEIGHT_M = 0.05
 TOUCHDOWN_SPEED_M_S = 0.15
 TOUCHDOWN_HOLD_S = 0.3
 LAND_BELOW_GROUND_M = 0.2  # the landing reference ends this far below the ground: a firm touchdown
+# A take-off is complete when the vehicle, not the reference, is near the top. A vehicle that
+# has not climbed this share of the height by the end of the climb's reference plus the grace
+# is not flying on its motors (outputs on the wrong channels, reaching no ESC): ArduPilot's
+# take-off check and thrust-loss check look for the same. Then the motors are cut.
+TAKEOFF_DONE_M = 0.15  # within this of the top height: take-off complete
+TAKEOFF_GRACE_S = 3.0  # after the climb's reference ends
+TAKEOFF_MIN_CLIMB_FRACTION = 0.25
 
 
 class State(StrEnum):
@@ -276,7 +283,7 @@ class Flight:
             return self.pwm_idle, None, None
         ref = self.active.sample(t)
         out = self.controller.step(state, ref, dt_s, times)
-        self._progress(now, t)
+        self._progress(now, t, state)
         return out.pwm_us, out, ref
 
     def _blind(self, now: float) -> Motors:
@@ -291,10 +298,24 @@ class Flight:
         f = fraction * self.config.vehicle.weight_n / 4
         return (self.mixer.pwm.thrust_to_pwm_us(f),) * 4
 
-    def _progress(self, now: float, t: float) -> None:
-        """Finish take-off and trajectory when their time has come."""
+    def _progress(self, now: float, t: float, state: VehicleState) -> None:
+        """Finish take-off (on the vehicle's height) and trajectory (on time)."""
         assert self.active is not None
         if self.state == State.TAKEOFF and t >= self.active.duration_s:
+            top_z = self.active.sample(self.active.duration_s).pos_m[2]
+            climbed = state.pos_m[2] - self.ground_z
+            if state.pos_m[2] < top_z - TAKEOFF_DONE_M:
+                if t >= self.active.duration_s + TAKEOFF_GRACE_S:
+                    height = top_z - self.ground_z
+                    if climbed < TAKEOFF_MIN_CLIMB_FRACTION * height:
+                        self.failsafe(now, "cut", (
+                            f"take-off: climbed {climbed:.2f} m of {height:.2f} in {t:.1f} s: "
+                            "the motor commands are not reaching the motors (check the "
+                            "output channels and the autopilot's servo functions)"))  # fmt: skip
+                    else:
+                        self.failsafe(now, "land", f"take-off: at {climbed:.2f} m of "
+                                      f"{height:.2f} after {t:.1f} s")  # fmt: skip
+                return  # the reference holds at the top meanwhile
             self.transition(State.HOLD, "take-off complete")
             top = self.active.sample(self.active.duration_s)  # where the climb ended, at rest
             self.hold_point, self.hold_yaw = top.pos_m, top.yaw_rad

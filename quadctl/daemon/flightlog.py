@@ -22,7 +22,7 @@ from quadctl.core.params import Config
 from quadctl.core.types import ControlOutput, Reference, VehicleState
 from quadctl.daemon.flight import STATE_INDEX, Motors, State
 from quadctl.mavlink.link import Stamped
-from quadctl.recorder import KIND_LINK, LogWriter
+from quadctl.recorder import KIND_LINK, LogWriter, platform_id
 
 NAN3 = (math.nan,) * 3
 
@@ -68,6 +68,8 @@ class FlightLog:
                 "rate_hz": str(c.loop.rate_hz),
                 "profile": self.profile_name,
                 "dry_run": str(self.dry_run),
+                # what `replay --rerun` needs to know to expect the same bits (replay.py)
+                "platform": platform_id(),
             },
         )
         writer.metadata("vehicle", {k: json.dumps(v) for k, v in asdict(c.vehicle).items()})

@@ -51,9 +51,10 @@ GROUPS: dict[str, tuple[str, Path, str, int, Path | None]] = {
     ),
 }  # fmt: skip
 
-# The groups that fly the circle. px4-offboard on PX4 SIH arms but does not fly yet: its
-# attitude is not followed (roll -45 deg asked, 0..7 deg flown, U1 at twice the weight) and
-# it drifts through the fence; until that is understood the group stops at the arm.
+# The groups that fly the circle. px4-offboard on PX4 SIH arms and, since the stamp clock
+# follows SIH's slow lockstep clock, flies the circle, but at 19 cm RMS (bound 3 cm), and its
+# landing does not complete (the estimate sinks 0.5 m below the take-off point, the fence
+# lands it, the landing timeout cuts): until that is fixed the group stops at the arm.
 FLYING_GROUPS = {"ardupilot-passthrough"}
 
 # The setup mistakes of issue "Fly a real ArduPilot as documented", each as the parameters
@@ -266,7 +267,8 @@ class Session:
             before = self.set_params(bad)
             pre = self.cli("preflight")
             arm = self.cli("arm")
-            mode = self.mode()
+            # ArduPilot reads a moved mode switch after its debounce: give it time to show.
+            mode = self.mode_change(STABILIZE, 3.0) if "mode-switch" in name else self.mode()
             restore = {k: shipped.get(k, 0.0) for k in bad}
             self.set_params(restore)
             results.append({"name": name, "set": before, "finding": finding,
@@ -280,6 +282,14 @@ class Session:
     def mode(self) -> int:
         hb = self.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
         return int(hb.custom_mode) if hb is not None else -1
+
+    def mode_change(self, mode: int, timeout_s: float) -> int:
+        """The first heartbeat mode other than ``mode`` within ``timeout_s`` (else ``mode``)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if (now := self.mode()) != mode:
+                return now
+        return mode
 
     def set_mode(self, mode: int) -> None:
         self.gcs.mav.command_long_send(self.gcs.target_system, 1,

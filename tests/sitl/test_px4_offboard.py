@@ -39,6 +39,9 @@ def test_preflight_on_px4_defaults_finds_no_mismatch_and_names_what_it_checked(
     # Before 0.8 PX4's INT32 parameters were read as floats (MAV_SYS_ID 1.4e-45) and the
     # PWM_MAIN_MIN/MAX that px4_sitl lacks were required: 9 false findings.
     assert "MAV_SYS_ID" not in pre["stdout"] and "PWM_MAIN_MIN" not in pre["stdout"]
+    # The header names what the daemon checked (its profile and config), not the CLI's default.
+    header = pre["stdout"].splitlines()[0]
+    assert header.startswith("preflight: px4-offboard for ") and "config.yaml" in header, header
 
 
 @pytest.mark.parametrize("name,finding", [(n, f) for n, _, f in PX4_MISTAKES])
