@@ -1,6 +1,6 @@
 """Record what the real firmware answers, as fixtures the simulated peer is held against.
 
-    .venv/bin/python scripts/record_firmware.py [--autopilot ardupilot|px4] [--out tests/data/firmware]
+    .venv/bin/python scripts/record_firmware.py [--autopilot ardupilot|px4] [--out DIR]
 
 For each autopilot (its SITL from QUADCTL_ARDUCOPTER_SITL / QUADCTL_PX4_SITL), in a
 loopback-only network namespace of its own: the firmware starts with fresh defaults (the
@@ -57,6 +57,9 @@ def record(autopilot: str, url: str, names: list[str]) -> dict[str, Any]:
     conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=191,
                                       dialect="ardupilotmega")  # fmt: skip
     try:
+        # A companion's heartbeat first: a UDP peer learns where to send from it.
+        conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # fmt: skip
         hb = conn.wait_heartbeat(timeout=60)
         if hb is None:
             raise RuntimeError(f"no heartbeat on {url}")
@@ -70,8 +73,9 @@ def record(autopilot: str, url: str, names: list[str]) -> dict[str, Any]:
                 while msg is not None and str(msg.param_id).rstrip("\x00") != name:
                     msg = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.3)
                 if msg is not None:
-                    got = {"type": int(msg.param_type), "raw": float(msg.param_value),
-                           "value": decode_param(msg.param_value, int(msg.param_type), bytewise)}  # fmt: skip
+                    ptype = int(msg.param_type)
+                    value = decode_param(msg.param_value, ptype, bytewise)
+                    got = {"type": ptype, "raw": float(msg.param_value), "value": value}
                     break
             params[name] = got
         acks: dict[str, int | None] = {}
@@ -113,7 +117,7 @@ def inside(autopilot: str, out: Path) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--autopilot", choices=sitl.AUTOPILOTS, action="append")
-    parser.add_argument("--out", default=str(OUT))
+    parser.add_argument("--out", default=str(OUT), help="default tests/data/firmware")
     parser.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     which = args.autopilot or list(sitl.AUTOPILOTS)

@@ -107,7 +107,8 @@ def test_the_audit_refuses_to_arm_with_disarm_delay_and_arms_once_it_is_fixed(
         res = preflight("--config", str(DEFAULT_CONFIG), "--socket", str(r.socket))
         assert res.returncode == 7, res.stdout + res.stderr
         assert "DISARM_DELAY: found 10, needed 0" in res.stdout
-        assert "1 mismatch, 1 advice: not ready to fly" in res.stdout  # FS_CRASH_CHECK: advice
+        # advice: FS_CRASH_CHECK, and BRD_SAFETY_DEFLT 0 (SITL's board, as the firmware has it)
+        assert "1 mismatch, 2 advice: not ready to fly" in res.stdout
         reply = r.call("arm")
         assert reply["ok"] is False
         assert reply["error"].startswith(

@@ -35,8 +35,10 @@ def problems(config: Config, **changes: float | None) -> list[Finding]:
 
 
 def test_the_shipped_parameter_file_satisfies_the_shipped_config(config: Config) -> None:
-    """One source of truth: what the .parm sets is what the audit asks for."""
-    assert audit(config, vehicle(config)) == []
+    """One source of truth: what the .parm sets is what the audit asks for. What is left
+    is advice about the board (SITL's, like the firmware's, has no safety switch: 0)."""
+    assert [f.param for f in audit(config, vehicle(config))] == ["BRD_SAFETY_DEFLT"]
+    assert audit(config, vehicle(config, BRD_SAFETY_DEFLT=1.0)) == []
 
 
 def test_arducopter_defaults_fail_on_passthrough_and_disarm_delay(config: Config) -> None:
@@ -47,7 +49,7 @@ def test_arducopter_defaults_fail_on_passthrough_and_disarm_delay(config: Config
     assert [f.fix for f in findings][:1] == [
         "SERVO1_FUNCTION 59  (on the output wired to motor 1's ESC)"
     ]
-    assert [f.param for f in findings if not f.required] == ["FS_CRASH_CHECK"]
+    assert [f.param for f in findings if not f.required] == ["FS_CRASH_CHECK", "BRD_SAFETY_DEFLT"]
 
 
 @pytest.mark.parametrize(
@@ -120,4 +122,4 @@ def test_receiver_on_the_motor_channels_must_be_silent_or_a_stop(config: Config)
     (unread,) = receiver_findings(config, None)
     assert unread.param == "RC_CHANNELS" and not unread.required
     both = full_audit(config, vehicle(config, FS_CRASH_CHECK=1.0), quiet | {12: 1600})
-    assert [g.param for g in both] == ["RC12 input", "FS_CRASH_CHECK"]  # required first
+    assert [g.param for g in both] == ["RC12 input", "FS_CRASH_CHECK", "BRD_SAFETY_DEFLT"]

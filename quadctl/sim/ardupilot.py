@@ -120,6 +120,9 @@ DEFAULT_PARAMS: dict[str, float] = {
     "MOT_THST_EXPO": 0.65,  # thrust curve; 0 = linear (the companion linearizes)
     "MOT_SPIN_MIN": 0.15,
     "MOT_SPIN_MAX": 0.95,
+    # SITL's board has this parameter (no safety switch: 0), as ArduCopter 4.7 SITL answered
+    # (tests/data/firmware/ardupilot.json): the audit's advice about it shows here too.
+    "BRD_SAFETY_DEFLT": 0.0,
 }
 GUIDED_THRUST_AS_THRUST = 1 << 3  # GUID_OPTIONS: SetAttitudeTarget_ThrustAsThrust
 # The simulated receiver, settable like SITL's SIM_ parameters.
