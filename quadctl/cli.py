@@ -355,13 +355,20 @@ def cmd_status(args: argparse.Namespace) -> int:
         time.sleep(args.interval)
 
 
+ARM_WAIT_S = 40.0
+
+
 def cmd_simple(args: argparse.Namespace) -> int:
     from quadctl.client import call
 
     payload: dict[str, Any] = {"cmd": args.command}
     if args.command == "takeoff" and args.alt is not None:
         payload["alt_m"] = args.alt
-    reply = call(_socket_path(args), payload)
+    # An arm audits the autopilot first (up to ~15 s when it answers no parameter reads)
+    # and waits for its heartbeat. If we give up, we hang up, and the daemon cancels it.
+    reply = call(
+        _socket_path(args), payload, timeout_s=ARM_WAIT_S if args.command == "arm" else 10.0
+    )
     print(f"{args.command}: ok ({reply.get('state', '')})")
     return 0
 

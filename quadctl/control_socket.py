@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 MAX_LINE = 256 * 1024  # an uploaded trajectory fits; a runaway client does not
+ABANDON_POLL_S = 0.05  # how often a running command looks whether its client is still there
 IDLE_TIMEOUT_S = 60.0
 MAX_CLIENTS = 32  # beyond this the longest-idle client is dropped for the new one
 
@@ -192,8 +193,27 @@ class ControlServer:
                     writer, {"ok": False, "error": 'a request is an object with a "cmd" string'}
                 )
                 continue
-            await self._reply(writer, await self.handler(request))
+            reply = await self._handle_unless_abandoned(reader, request)
+            if reply is None:
+                return  # the client hung up: it gave up on this request
+            await self._reply(writer, reply)
             self._idle_since[task] = time.monotonic()
+
+    async def _handle_unless_abandoned(
+        self, reader: asyncio.StreamReader, request: dict[str, Any]
+    ) -> dict[str, Any] | None:
+        """The handler's reply; None, with the handler cancelled, if the client hangs up
+        first. A client that gave up was told the command failed, so it must not happen
+        later (an arm that finishes after ``quadctl arm`` reported a timeout)."""
+        work = asyncio.ensure_future(self.handler(request))
+        while not work.done():
+            await asyncio.wait({work}, timeout=ABANDON_POLL_S)
+            if not work.done() and reader.at_eof():
+                work.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await work
+                return None
+        return work.result()
 
 
 async def request(

@@ -217,3 +217,41 @@ def test_many_stalled_clients_cannot_lock_out_the_operator(sock_dir: Path) -> No
         for s in stalled:
             s.close()
         srv.stop()
+
+
+def test_a_command_whose_client_hangs_up_is_cancelled_not_finished_later(sock_dir: Path) -> None:
+    """Issue 20 item 8: `quadctl arm` gave up after 10 s while the daemon's audit went on,
+    and the vehicle armed 2.5 s later. A client that hangs up has been told the command
+    failed: the daemon cancels it (the arm's own cleanup then disarms)."""
+    path = sock_dir / "control.sock"
+    loop = asyncio.new_event_loop()
+    started, ended, outcome = threading.Event(), threading.Event(), []
+
+    async def handler(req: dict[str, Any]) -> dict[str, Any]:
+        started.set()
+        try:
+            await asyncio.sleep(30.0)  # an audit against an autopilot that answers nothing
+        except asyncio.CancelledError:
+            outcome.append("cancelled")
+            ended.set()
+            raise
+        outcome.append("finished")
+        ended.set()
+        return {"ok": True}
+
+    server = ControlServer(path, None, handler)
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    try:
+        asyncio.run_coroutine_threadsafe(server.start(), loop).result(5)
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+            s.connect(str(path))
+            s.sendall(b'{"cmd": "arm"}\n')
+            assert started.wait(5)
+        # The client is gone: the handler ends (cancelled) long before its 30 s are up.
+        assert ended.wait(5)
+        assert outcome == ["cancelled"]
+    finally:
+        asyncio.run_coroutine_threadsafe(server.close(), loop).result(5)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(5)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -19,6 +20,11 @@ from quadctl.daemon.output import OutputStage
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.params import NoAnswer, ParamReader
 from quadctl.preflight import read_audit_params, read_rc_inputs
+
+# What an audit read is reused for this long (`preflight`, then `arm`), unless a
+# PARAM_VALUE nobody asked for came in between (a parameter changed): an autopilot that
+# answers nothing costs its retries (~3 s, 12 s with the advice) once, not per command.
+READ_REUSE_S = 10.0
 
 
 class AutopilotAudit:
@@ -39,10 +45,14 @@ class AutopilotAudit:
         self.result: dict[str, Any] | None = None
         self.absent: set[str] = set()  # names this autopilot has not (read_audit_params)
         self._lock = asyncio.Lock()
+        # The last read: (monotonic time, the reader's unsolicited count then, values or
+        # the NoAnswer it raised).
+        self._last_read: tuple[float, int, dict[str, float | None] | NoAnswer] | None = None
 
     def forget(self) -> None:
         """The autopilot went away: a new one (or the same, rebooted) is read afresh."""
         self.result = None
+        self._last_read = None
         self.output.receiver_read = False  # a rebooted autopilot holds none of our overrides
 
     def connected(self) -> None:
@@ -63,7 +73,7 @@ class AutopilotAudit:
                         self.output.receiver_rc_us = await read_rc_inputs(self.link)
                     finally:
                         self.output.receiver_read = True  # overrides may go out now
-                values = await read_audit_params(self.reader, self.config, self.absent)
+                values = await self._read()
             except NoAnswer as exc:
                 result: dict[str, Any] = {"ok": False, "t_s": t, "error": str(exc), "findings": []}
             else:
@@ -74,6 +84,27 @@ class AutopilotAudit:
         self.result = result
         self._emit("audit", ok=result["ok"], error=result["error"], findings=result["findings"])
         return result
+
+    async def _read(self) -> dict[str, float | None]:
+        """The audited parameters: a read of the last READ_REUSE_S again, if nothing has
+        changed since (raises its NoAnswer again), else afresh."""
+        last = self._last_read
+        now = time.monotonic()
+        if (
+            last is not None
+            and now - last[0] <= READ_REUSE_S
+            and last[1] == self.reader.unsolicited
+        ):
+            if isinstance(last[2], NoAnswer):
+                raise last[2]
+            return last[2]
+        try:
+            values = await read_audit_params(self.reader, self.config, self.absent)
+        except NoAnswer as exc:
+            self._last_read = (time.monotonic(), self.reader.unsolicited, exc)
+            raise
+        self._last_read = (time.monotonic(), self.reader.unsolicited, values)
+        return values
 
     async def run_quietly(self) -> None:
         with contextlib.suppress(Exception):  # logged as the audit event; arm audits again

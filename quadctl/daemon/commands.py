@@ -50,6 +50,9 @@ class Commands:
             return {"ok": False, "error": f"unknown command {cmd!r}"}
         try:
             reply: dict[str, Any] = await handler(req)
+        except asyncio.CancelledError:  # its client hung up (control_socket): not done, ever
+            self.d.event("command", cmd=cmd, ok=False, error="abandoned by its client")
+            raise
         except Exception as exc:  # a bug in a handler must not take the daemon down
             log.exception("command %s failed", cmd)
             reply = {"ok": False, "error": f"internal error: {exc}"}
@@ -92,6 +95,13 @@ class Commands:
         self.flight.arming = True
         try:
             return await self._arm(t_ask)
+        except asyncio.CancelledError:
+            # The client hung up (control_socket): it was told the arm failed, so undo what
+            # the arm got to. The disarm goes out directly (not as the flight's pending
+            # disarm): if the autopilot never armed, it is a no-op.
+            d.close_log()
+            self.flight.on_disarm(False)
+            raise
         finally:
             self.flight.arming = False
 

@@ -78,12 +78,17 @@ class ParamReader:
     def __init__(self, link: MavlinkLink) -> None:
         self.link = link
         self._waiting: dict[str, asyncio.Future[float]] = {}
+        # PARAM_VALUEs nobody here asked for: a parameter changed (an autopilot announces a
+        # set on every link) or another station reads. Either may mean what was read is old.
+        self.unsolicited = 0
         link.subscribe(self._on_message)
 
     def _on_message(self, msg: Any) -> None:
         if msg.get_type() != "PARAM_VALUE":
             return
         fut = self._waiting.get(_param_id(msg))
+        if fut is None:
+            self.unsolicited += 1
         if fut is not None and not fut.done():
             hb = self.link.autopilot_heartbeat
             bytewise = encodes_bytewise(int(hb.value.autopilot) if hb is not None else None)
