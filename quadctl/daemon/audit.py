@@ -58,8 +58,9 @@ class AutopilotAudit:
     def connected(self) -> None:
         self.absent.clear()
 
-    async def run(self) -> dict[str, Any]:
-        """Read the autopilot's parameters and check them against the profile.
+    async def run(self, fresh: bool = False) -> dict[str, Any]:
+        """Read the autopilot's parameters and check them against the profile (``fresh``:
+        read them now, never reuse a recent read: what `preflight` asks for).
 
         The result (also in ``status`` and, as an ``audit`` event, in the flight log):
         ``ok`` when nothing required is wrong, ``error`` when the parameters could not be
@@ -73,7 +74,7 @@ class AutopilotAudit:
                         self.output.receiver_rc_us = await read_rc_inputs(self.link)
                     finally:
                         self.output.receiver_read = True  # overrides may go out now
-                values = await self._read()
+                values = await self._read(fresh)
             except NoAnswer as exc:
                 result: dict[str, Any] = {"ok": False, "t_s": t, "error": str(exc), "findings": []}
             else:
@@ -85,14 +86,15 @@ class AutopilotAudit:
         self._emit("audit", ok=result["ok"], error=result["error"], findings=result["findings"])
         return result
 
-    async def _read(self) -> dict[str, float | None]:
+    async def _read(self, fresh: bool) -> dict[str, float | None]:
         """The audited parameters: a read of the last READ_REUSE_S again, if nothing has
-        changed since (raises its NoAnswer again), else afresh."""
+        changed since (raises its NoAnswer again) and ``fresh`` is false, else afresh.
+        Not every autopilot announces a change on every link, so an explicit check reads."""
         last = self._last_read
-        now = time.monotonic()
         if (
-            last is not None
-            and now - last[0] <= READ_REUSE_S
+            not fresh
+            and last is not None
+            and time.monotonic() - last[0] <= READ_REUSE_S
             and last[1] == self.reader.unsolicited
         ):
             if isinstance(last[2], NoAnswer):

@@ -70,7 +70,8 @@ class Commands:
     async def _cmd_preflight(self, req: dict[str, Any]) -> dict[str, Any]:
         if self.flight.state == State.DISCONNECTED:
             return _refuse(f"no autopilot: {self.d.supervisor.not_ready_reason}")
-        return {"ok": True, "audit": await self.d.audit.run(), "profile": self.d.profile.name,
+        return {"ok": True, "audit": await self.d.audit.run(fresh=True),
+                "profile": self.d.profile.name,
                 "config": str(self.d.config.source)}  # fmt: skip
 
     async def _cmd_arm(self, req: dict[str, Any]) -> dict[str, Any]:

@@ -916,7 +916,10 @@ class SimulatedAutopilot:
             self.params[pid] = 0.0
             self.disarm_now()
         self._event(f"param {pid} = {value:g}", statustext=False)
-        self._param_value(link, pid)
+        # ArduPilot announces an accepted set on every link (GCS::send_parameter_value), so
+        # a companion on another port sees a station's change.
+        for each in self.links:
+            self._param_value(each, pid)
 
 
 async def run_peer(config: Config, options: PeerOptions, duration_s: float | None = None) -> None:

@@ -49,7 +49,14 @@ GROUPS: dict[str, tuple[str, Path, str, int, Path | None]] = {
         "px4", CONFIG / "sitl" / "px4-sih-quadx.yaml", "px4-offboard", 1,
         CONFIG / "px4" / "quadctl-offboard.params",
     ),
+    "ardupilot-guided": (
+        "ardupilot", CONFIG / "sitl" / "arducopter-quad.yaml", "ardupilot-guided", 255,
+        CONFIG / "ardupilot" / "quadctl-guided.parm",
+    ),
 }  # fmt: skip
+# What a user sets on top of the shipped file because preflight asks for it (the vehicle's
+# own PWM range: SITL's motors reach full thrust at 1950 us).
+EXTRA_PARAMS: dict[str, dict[str, float]] = {"ardupilot-guided": {"MOT_PWM_MAX": 1950.0}}
 
 # The groups that fly the circle. px4-offboard on PX4 SIH arms and, since the stamp clock
 # follows SIH's slow lockstep clock, flies the circle, but at 19 cm RMS (bound 3 cm), and its
@@ -237,6 +244,9 @@ class Session:
         self.report["firmware_log"] = str(self.firmware.log_path)
         self.start_daemon()  # ArduCopter SITL starts the vehicle once its first port has a client
         shipped = load_param_file(self.params_file) if self.params_file else {}
+        shipped |= {
+            k: (v, sitl.PARAM_TYPE_REAL32) for k, v in EXTRA_PARAMS.get(self.group, {}).items()
+        }
         loaded = sitl.load_params(self.firmware.gcs_url, shipped, bytewise=self.autopilot == "px4")
         self.report["param_load"] = {
             "confirmed": loaded.confirmed,
@@ -246,9 +256,9 @@ class Session:
         self.wait_state({"ready"}, sitl.READY_TIMEOUT_S)
         self.report["ready_s"] = round(time.monotonic() - t_start, 1)
         defaults = {k: v for k, (v, _) in shipped.items()}
-        if self.autopilot == "ardupilot":
+        if self.group == "ardupilot-passthrough":
             self.mistakes(ARDUPILOT_MISTAKES, defaults)
-        else:
+        elif self.autopilot == "px4":
             self.mistakes(PX4_MISTAKES, defaults | {"THR_MDL_FAC": 0.0})
         self.report["prearm_wait_s"] = round(self.wait_prearm_ok(sitl.READY_TIMEOUT_S), 1)
         if self.group in FLYING_GROUPS:
