@@ -14,10 +14,10 @@ import pytest
 from quadctl.recorder import read_log
 from quadctl.summary import STATE_NAMES, summarize
 from tests.conftest import A_WHOLE_FLIGHT
+from tests.sitl.checks import assert_mistake_named_and_refused
 from tests.sitl.session import ARDUPILOT_MISTAKES
 
 GROUP = "ardupilot-passthrough"
-EXIT_MISMATCH, EXIT_REFUSED = 7, 5
 
 
 @pytest.fixture(scope="module")
@@ -41,11 +41,7 @@ def test_the_shipped_parm_loads_onto_the_firmware_defaults(report: dict[str, Any
 def test_each_setup_mistake_is_named_by_preflight_and_refused_before_arming(
     report: dict[str, Any], name: str, finding: str
 ) -> None:
-    case = next(c for c in report["mistakes"] if c["name"] == name)
-    assert case["preflight"]["rc"] == EXIT_MISMATCH, case["preflight"]
-    assert f"{finding}: found" in case["preflight"]["stdout"], case["preflight"]["stdout"]
-    assert case["arm"]["rc"] == EXIT_REFUSED, case["arm"]
-    assert finding in case["arm"]["stderr"] + case["arm"]["stdout"]
+    assert_mistake_named_and_refused(report, name, finding)
 
 
 def test_a_mode_switch_on_a_motor_channel_really_switches_the_firmware_out_of_its_mode(

@@ -10,10 +10,10 @@ from typing import Any
 
 import pytest
 
+from tests.sitl.checks import assert_mistake_named_and_refused
 from tests.sitl.session import PX4_MISTAKES
 
 GROUP = "px4-offboard"
-EXIT_MISMATCH, EXIT_REFUSED = 7, 5
 OFFBOARD = 6 << 16  # HEARTBEAT custom_mode of PX4's OFFBOARD (main mode 6)
 
 
@@ -48,11 +48,7 @@ def test_preflight_on_px4_defaults_finds_no_mismatch_and_names_what_it_checked(
 def test_each_px4_setup_mistake_is_named_by_preflight_and_refused_before_arming(
     report: dict[str, Any], name: str, finding: str
 ) -> None:
-    case = next(c for c in report["mistakes"] if c["name"] == name)
-    assert case["preflight"]["rc"] == EXIT_MISMATCH, case["preflight"]
-    assert f"{finding}: found" in case["preflight"]["stdout"], case["preflight"]["stdout"]
-    assert case["arm"]["rc"] == EXIT_REFUSED, case["arm"]
-    assert finding in case["arm"]["stderr"]
+    assert_mistake_named_and_refused(report, name, finding)
 
 
 def test_the_first_arm_enters_offboard_and_is_accepted(report: dict[str, Any]) -> None:
