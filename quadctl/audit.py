@@ -90,6 +90,7 @@ def _guided_params() -> list[str]:
         "GUID_OPTIONS",
         "GUID_TIMEOUT",
         "ATC_ANGLE_BOOST",
+        "ATC_INPUT_TC",
         "MOT_THST_EXPO",
         *ARDUPILOT_SPIN,
         "MOT_PWM_MIN",
@@ -161,6 +162,13 @@ def guided_audit(config: Config, params: dict[str, float | None]) -> list[Findin
         0.0,
         "ArduPilot would divide the thrust by cos(tilt): "
         "quadctl's U1 already is the thrust along the tilted axis",
+    )
+    expect(
+        "ATC_INPUT_TC",
+        0.0,
+        "ArduPilot's input shaping lags quadctl's target (smooth already, with its rate "
+        "feed-forward) by its time constant: on ArduCopter SITL the position loop then "
+        "oscillated and tipped the vehicle over",
     )
     expect(
         "MOT_THST_EXPO",

@@ -157,10 +157,10 @@ def test_px4_with_the_passthrough_gains_oscillates_against_its_attitude_loop(
 def test_guided_audit_asks_for_thrust_as_thrust_and_passes_the_shipped_parm(config: Config) -> None:
     cfg = _with_profile(config, "ardupilot-guided")
     defaults = {k: DEFAULT_PARAMS.get(k) for k in
-                ("FRAME_CLASS", "GUID_OPTIONS", "GUID_TIMEOUT", "ATC_ANGLE_BOOST",
+                ("FRAME_CLASS", "GUID_OPTIONS", "GUID_TIMEOUT", "ATC_ANGLE_BOOST", "ATC_INPUT_TC",
                  "MOT_THST_EXPO", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_PWM_MIN", "MOT_PWM_MAX")}  # fmt: skip
     required = {f.param for f in audit(cfg, defaults) if f.required}
-    assert required == {"GUID_OPTIONS", "ATC_ANGLE_BOOST", "MOT_THST_EXPO"}
+    assert required == {"GUID_OPTIONS", "ATC_ANGLE_BOOST", "ATC_INPUT_TC", "MOT_THST_EXPO"}
     loaded = {**defaults, **load_parm(GUIDED_PARM)}
     assert [f for f in audit(cfg, loaded) if f.required] == []
 

@@ -117,6 +117,7 @@ DEFAULT_PARAMS: dict[str, float] = {
     "WPNAV_SPEED_UP": 250.0,  # cm/s: a climb-rate "thrust" of 1
     "WPNAV_SPEED_DN": 150.0,
     "ATC_ANGLE_BOOST": 1.0,  # throttle / cos(tilt) on top of the target's thrust
+    "ATC_INPUT_TC": 0.15,  # s: input shaping of the attitude target (not modelled: inner_loop)
     "MOT_THST_EXPO": 0.65,  # thrust curve; 0 = linear (the companion linearizes)
     "MOT_SPIN_MIN": 0.15,
     "MOT_SPIN_MAX": 0.95,

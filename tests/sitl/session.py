@@ -62,7 +62,7 @@ EXTRA_PARAMS: dict[str, dict[str, float]] = {"ardupilot-guided": {"MOT_PWM_MAX":
 # follows SIH's slow lockstep clock, flies the circle, but at 19 cm RMS (bound 3 cm), and its
 # landing does not complete (the estimate sinks 0.5 m below the take-off point, the fence
 # lands it, the landing timeout cuts): until that is fixed the group stops at the arm.
-FLYING_GROUPS = {"ardupilot-passthrough"}
+FLYING_GROUPS = {"ardupilot-passthrough", "ardupilot-guided"}
 
 # The setup mistakes of issue "Fly a real ArduPilot as documented", each as the parameters
 # that make it on top of the shipped file: (name, {param: value}, the finding preflight
