@@ -17,10 +17,11 @@ from typing import Any
 import yaml
 
 from quadctl.client import format_audit
+from quadctl.config import load_config
 from quadctl.control_socket import request_sync
 from quadctl.parm import load_param_file
 from quadctl.recorder import read_log
-from quadctl.sitl import Sitl, SitlError, load_params
+from quadctl.sitl import PARAM_TYPE_REAL32, Sitl, SitlError, load_params
 from quadctl.sitl import start as start_sitl
 from quadctl.summary import format_summary, summarize
 
@@ -127,12 +128,15 @@ def daemon_config(config: Path, profile: str, system_id: int, into: Path) -> Pat
     return path
 
 
-def _load_autopilot_params(sitl: Sitl, params: Path | None) -> str:
+def _load_autopilot_params(
+    sitl: Sitl, params: Path | None, extra: dict[str, float] | None = None
+) -> str:
     """The profile's shipped parameter file onto the firmware's fresh defaults, as a
-    ground station's ``param load`` does; what was done, for the operator."""
+    ground station's ``param load`` does, then ``extra`` (what preflight asks of this
+    vehicle beyond the file); what was done, for the operator."""
     if params is None:
         return f"{sitl.autopilot} defaults"
-    values = load_param_file(params)
+    values = load_param_file(params) | {k: (v, PARAM_TYPE_REAL32) for k, v in (extra or {}).items()}
     result = load_params(
         sitl.gcs_url, values, system_id=GCS_SYSTEM_ID, bytewise=sitl.autopilot == "px4"
     )
@@ -199,7 +203,13 @@ def run_demo(
         if firmware is not None:
             # ArduCopter SITL starts its vehicle once a client is on its first port: the
             # daemon's. The parameters then go in on a ground station's link of their own.
-            setup = _load_autopilot_params(firmware, params)
+            # GUIDED_NOGPS: ArduPilot's MOT_PWM_MIN/MAX must be the vehicle's range (the
+            # throttle map's), which preflight asks for; the shipped file has the defaults.
+            v = load_config(config).vehicle
+            extra = {"MOT_PWM_MIN": v.pwm_min_us, "MOT_PWM_MAX": v.pwm_max_us}
+            setup = _load_autopilot_params(
+                firmware, params, extra if profile == "ardupilot-guided" else None
+            )
         _wait_state(sock, {"ready"}, READY_TIMEOUT_S if sitl else 20.0)
         audit = _call(sock, {"cmd": "preflight"})["audit"]
         print(f"preflight ({profile}, {setup}): " + format_audit(audit).splitlines()[-1])
