@@ -123,8 +123,9 @@ def px4_motor_outputs(params: dict[str, float | None]) -> dict[int, int]:
     outputs: dict[int, int] = {}
     for n in range(1, PX4_MAIN_OUTPUTS + 1):
         function = params.get(f"PWM_MAIN_FUNC{n}")
-        if function is not None and 1 <= int(function) - PX4_MOTOR1_FUNCTION + 1 <= QUAD_MOTORS:
-            outputs.setdefault(int(function) - PX4_MOTOR1_FUNCTION + 1, n)
+        motor = int(function) - PX4_MOTOR1_FUNCTION + 1 if function is not None else 0
+        if 1 <= motor <= QUAD_MOTORS:
+            outputs.setdefault(motor, n)
     return outputs
 
 

@@ -205,11 +205,11 @@ def run_demo(
             # daemon's. The parameters then go in on a ground station's link of their own.
             # GUIDED_NOGPS: ArduPilot's MOT_PWM_MIN/MAX must be the vehicle's range (the
             # throttle map's), which preflight asks for; the shipped file has the defaults.
-            v = load_config(config).vehicle
-            extra = {"MOT_PWM_MIN": v.pwm_min_us, "MOT_PWM_MAX": v.pwm_max_us}
-            setup = _load_autopilot_params(
-                firmware, params, extra if profile == "ardupilot-guided" else None
-            )
+            extra = None
+            if profile == "ardupilot-guided":
+                v = load_config(config).vehicle
+                extra = {"MOT_PWM_MIN": v.pwm_min_us, "MOT_PWM_MAX": v.pwm_max_us}
+            setup = _load_autopilot_params(firmware, params, extra)
         _wait_state(sock, {"ready"}, READY_TIMEOUT_S if sitl else 20.0)
         audit = _call(sock, {"cmd": "preflight"})["audit"]
         print(f"preflight ({profile}, {setup}): " + format_audit(audit).splitlines()[-1])

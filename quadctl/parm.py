@@ -39,13 +39,16 @@ def parse_parm(text: str, source: str) -> dict[str, float]:
     return params
 
 
-def load_parm(path: str | Path) -> dict[str, float]:
-    p = Path(path)
+def _read(p: Path) -> str:
     try:
-        text = p.read_text(encoding="utf-8")
+        return p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ParmError(f"{p}: cannot read: {exc.strerror or exc}") from exc
-    return parse_parm(text, str(p))
+
+
+def load_parm(path: str | Path) -> dict[str, float]:
+    p = Path(path)
+    return parse_parm(_read(p), str(p))
 
 
 # MAV_PARAM_TYPE (common.xml): what a QGroundControl .params line's last column holds.
@@ -98,8 +101,4 @@ def load_param_file(path: str | Path) -> dict[str, tuple[float, int]]:
     p = Path(path)
     if p.suffix != ".params":
         return {k: (v, MAV_PARAM_TYPE_REAL32) for k, v in load_parm(p).items()}
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ParmError(f"{p}: cannot read: {exc.strerror or exc}") from exc
-    return parse_qgc_params(text, str(p))
+    return parse_qgc_params(_read(p), str(p))

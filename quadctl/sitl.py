@@ -58,13 +58,12 @@ class SitlError(RuntimeError):
 def binary_for(autopilot: str) -> Path | None:
     """The SITL build the environment names for ``autopilot``, or None when it names none
     (or names a path that does not hold one)."""
-    if autopilot == "ardupilot":
-        value = os.environ.get(ARDUCOPTER_ENV)
-        path = Path(value) if value else None
-        return path if path is not None and path.is_file() else None
-    value = os.environ.get(PX4_ENV)
-    path = Path(value) if value else None
-    return path if path is not None and (path / "bin" / "px4").is_file() else None
+    value = os.environ.get(ARDUCOPTER_ENV if autopilot == "ardupilot" else PX4_ENV)
+    if not value:
+        return None
+    path = Path(value)
+    binary = path if autopilot == "ardupilot" else path / "bin" / "px4"
+    return path if binary.is_file() else None
 
 
 def missing_reason(autopilot: str) -> str:

@@ -100,9 +100,7 @@ def record(autopilot: str, url: str, names: list[str]) -> dict[str, Any]:
 def inside(autopilot: str, out: Path) -> None:
     firmware = sitl.start(autopilot)
     try:
-        url = firmware.daemon_url
-        if autopilot == "ardupilot":
-            url = "tcp:127.0.0.1:5760"
+        url = firmware.daemon_url  # the companion's link (ArduCopter starts on its first client)
         time.sleep(5.0)  # the parameters are there from the start; let the link settle
         data = record(autopilot, url, audited_names(autopilot))
         data["firmware"] = str(sitl.binary_for(autopilot))
