@@ -40,7 +40,10 @@ gains:                              # placeholders (Table 2 lost): tuned on the 
 attitude_target_gains:              # the position gains the attitude-target profiles fly with, over
                                     # `gains` (their autopilot's attitude loop is slower than the SMC);
                                     # tuned on the in-process paper scenario with its inner loop
-  ardupilot-guided: {}              # ArduCopter's defaults (ATC_ANG_P 4.5, rate FF taken): `gains` as is
+  ardupilot-guided:                 # ArduCopter's defaults (ATC_ANG_P 4.5, rate FF taken), ATC_INPUT_TC 0
+    k2: [6.0, 6.0, 12.0]            # 1/s: at 12 the horizontal velocity loop met ArduPilot's attitude loop
+                                    # on ArduCopter SITL: a 2 Hz oscillation, 2 of 5 flights tipped over;
+                                    # 10 flew with twice the attitude jitter of 5-8; 6 keeps a factor 2
   px4-offboard:                     # PX4's defaults (MC_ROLL_P 6.5, roll/pitch rate FF dropped)
     k2: [8.0, 8.0, 12.0]            # 1/s: 12 horizontally oscillates against its attitude loop
 
@@ -70,6 +73,9 @@ daemon:                             # `quadctl run`
     on_telemetry_loss: land         # hold | land | cut  (blind: land descends on fixed thrust)
     on_heartbeat_loss: land
     on_geofence: land
+    fence_cut_margin_m: null       # beyond the fence by more than this (m): cut (a hard fence).
+                                    # null: a vehicle drifting while it lands keeps landing, where it is;
+                                    # land_timeout_s is the backstop
     on_tilt: cut
     on_autopilot_mode_change: land
     on_stop_request: land           # SIGTERM/SIGINT while flying

@@ -184,7 +184,7 @@ def test_daemon_flies_an_attitude_target_profile_end_to_end(  # type: ignore[no-
     assert not [e for e in flight.topic("/events") if e.get("kind") == "failsafe"]
     assert flight.metadata["quadctl"]["profile"] == profile
     # The gains flown are the profile's (attitude_target_gains), and the log says so.
-    k2 = [8.0, 8.0, 12.0] if profile == "px4-offboard" else [12.0, 12.0, 12.0]
+    k2 = [8.0, 8.0, 12.0] if profile == "px4-offboard" else [6.0, 6.0, 12.0]
     assert json.loads(flight.metadata["gains"]["k2"]) == k2
 
 

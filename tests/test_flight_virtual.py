@@ -129,6 +129,29 @@ def test_a_position_jump_out_of_the_fence_lands() -> None:
     assert v.failsafes() == [("geofence: x = 4.00 m outside [-3, 3]", "land")]
 
 
+def test_a_vehicle_drifting_while_it_lands_keeps_landing_unless_a_hard_fence_is_set() -> None:
+    # Default (fence_cut_margin_m null): out of the fence it lands where it is, and drifting
+    # further while it lands (the estimate walks, or the wind) changes nothing: a cut in the
+    # air would drop it from height. With a hard fence of 1 m it is cut once 1 m beyond.
+    for margin, expected in ((None, "land"), (1.0, "cut")):
+        v = VirtualFlight(config=config_with(fence_cut_margin_m=margin))
+        v.fly_to_hold()
+        v.pos_offset_m = (3.5, 0.0, 0.0)
+        v.run(0.1)
+        assert v.failsafes() == [("geofence: x = 3.50 m outside [-3, 3]", "land")]
+        v.pos_offset_m = (4.2, 0.0, 0.0)  # 1.2 m beyond, while landing
+        v.run(0.1)
+        assert v.failsafes()[-1][1] == expected, (margin, v.failsafes())
+        if margin is not None:
+            assert v.failsafes()[-1][0] == (
+                "geofence: x = 4.20 m outside [-3, 3], more than 1 m beyond (fence_cut_margin_m)"
+            )
+            v.run(0.1)
+            assert not v.autopilot_armed and ("failsafe", "disarmed") in v.transitions()
+        else:
+            assert len(v.failsafes()) == 1 and v.flight.landing()
+
+
 def test_heartbeat_loss_lands() -> None:
     v = VirtualFlight()
     v.fly_to_hold()

@@ -228,7 +228,7 @@ class VirtualFlight:
     def arm(self) -> None:
         self.run_until(lambda: self.flight.state == State.READY, 2.0)
         self.autopilot_armed = True
-        self.flight.confirm_armed(self.autopilot_mode)
+        self.flight.confirm_armed(self.autopilot_mode, self.now)
 
     def take_off(self, alt_m: float = 1.0) -> None:
         assert self.flight.last_state is not None

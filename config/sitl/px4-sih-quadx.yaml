@@ -82,6 +82,9 @@ daemon:                             # `quadctl run`
     on_telemetry_loss: land         # hold | land | cut  (blind: land descends on fixed thrust)
     on_heartbeat_loss: land
     on_geofence: land
+    fence_cut_margin_m: null       # beyond the fence by more than this (m): cut (a hard fence).
+                                    # null: a vehicle drifting while it lands keeps landing, where it is;
+                                    # land_timeout_s is the backstop
     on_tilt: cut
     on_autopilot_mode_change: land
     on_stop_request: land           # SIGTERM/SIGINT while flying

@@ -114,6 +114,9 @@ class FailsafeParams:
     on_telemetry_loss: str  # each: hold | land | cut
     on_heartbeat_loss: str
     on_geofence: str
+    # Beyond the fence by more than this (m) on any axis: cut, whatever on_geofence did
+    # (a hard fence for a site where a fly-away is worse than a drop); None = never.
+    fence_cut_margin_m: float | None
     on_tilt: str
     on_autopilot_mode_change: str
     on_stop_request: str

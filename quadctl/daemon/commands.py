@@ -183,7 +183,7 @@ class Commands:
             return _refuse(f"not ready any more ({why}); disarming")
         hb = link.autopilot_heartbeat
         assert hb is not None
-        self.flight.confirm_armed(int(hb.value.custom_mode))
+        self.flight.confirm_armed(int(hb.value.custom_mode), hb.received_s)
         return {"ok": True, "state": self.flight.state.value, "log": str(d.log.path)}
 
     async def _cmd_disarm(self, req: dict[str, Any]) -> dict[str, Any]:
@@ -210,6 +210,16 @@ class Commands:
             or alt <= 0
         ):
             return _refuse(f"alt_m must be a positive number, got {alt!r}")
+        # Until the autopilot passes thrust to the motors, a climb's reference would only
+        # wind the position loop up against the ground: wait for it.
+        delay_s = self.d.profile.motor_start_delay_s
+        wait_s = f.armed_at_s + delay_s - time.monotonic()
+        if wait_s > 0:
+            self.d.event("link", message=f"take-off in {wait_s:.1f} s: the autopilot starts "
+                                         f"its motors {delay_s:g} s after the arm")  # fmt: skip
+            await asyncio.sleep(wait_s)
+            if self._state() != State.ARMED:  # changed while we waited
+                return _refuse(f"take-off needs state armed, not {f.state.value}")
         state = f.last_state
         if state is None:
             return _refuse("no telemetry")
@@ -217,7 +227,8 @@ class Commands:
         if not limits.fence_min_m[2] <= top_z <= limits.fence_max_m[2]:
             return _refuse(f"take-off to z = {top_z:.2f} m would leave the geofence")
         duration = f.begin_takeoff(time.monotonic(), state, float(alt))
-        return {"ok": True, "state": f.state.value, "duration_s": duration}
+        return {"ok": True, "state": f.state.value, "duration_s": duration,
+                "waited_s": round(max(wait_s, 0.0), 3)}  # fmt: skip
 
     async def _cmd_upload(self, req: dict[str, Any]) -> dict[str, Any]:
         d = self.d

@@ -125,6 +125,7 @@ class Flight:
         self.kill_requested = False
         self.armed_confirmed = False
         self.armed_mode: int | None = None
+        self.armed_at_s = 0.0
         self.disarm_pending = False
         self.landing_after_autopilot_disarm = False  # its failsafe disarmed it in the air
         self.arming = False  # an arm request owns the state until the autopilot answers
@@ -166,9 +167,11 @@ class Flight:
         self.disarm_pending = True
         self.on_disarm(force)
 
-    def confirm_armed(self, mode: int) -> None:
-        """The autopilot's heartbeat shows armed, in ``mode``: idle on the ground."""
+    def confirm_armed(self, mode: int, at_s: float) -> None:
+        """The autopilot's heartbeat shows armed, in ``mode``, since ``at_s`` (the flight
+        clock): idle on the ground."""
         self.armed_mode = mode
+        self.armed_at_s = at_s
         self.armed_confirmed = True
         self.transition(State.ARMED, "armed by request")
 

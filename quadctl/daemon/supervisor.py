@@ -120,12 +120,18 @@ def tilt_rule(fs: FailsafeParams, state: VehicleState) -> Verdict | None:
 
 
 def geofence_rule(fs: FailsafeParams, limits: Limits, state: VehicleState) -> Verdict | None:
+    """Outside the box: ``on_geofence`` (land where it is, by default). Further out than
+    ``fence_cut_margin_m`` (if set): cut, the hard fence."""
     lo, hi = limits.fence_min_m, limits.fence_max_m
     for i, axis in enumerate("xyz"):
-        if not lo[i] <= state.pos_m[i] <= hi[i]:
-            return fs.on_geofence, (
-                f"geofence: {axis} = {state.pos_m[i]:.2f} m outside [{lo[i]:g}, {hi[i]:g}]"
-            )
+        p = state.pos_m[i]
+        if not lo[i] <= p <= hi[i]:
+            where = f"geofence: {axis} = {p:.2f} m outside [{lo[i]:g}, {hi[i]:g}]"
+            beyond_m = max(lo[i] - p, p - hi[i])
+            margin = fs.fence_cut_margin_m
+            if margin is not None and beyond_m > margin:
+                return "cut", f"{where}, more than {margin:g} m beyond (fence_cut_margin_m)"
+            return fs.on_geofence, where
     return None
 
 

@@ -49,6 +49,12 @@ PX4_SPIN = (0.0, 1.0)
 # PX4's MC_ROLL_P / MC_PITCH_P defaults: with an attitude it drops the roll/pitch rate
 # feed-forward, so the attitude is sent ahead by Θ̇_r / P (core.attitude_target).
 PX4_ANGLE_P = (6.5, 6.5)
+# ArduCopter keeps its motors at MOT_SPIN_ARM for ARMING_DELAY_SEC (2 s, ArduCopter/config.h;
+# Copter::motors_output holds the interlock off), then spools up over MOT_SPOOL_TIME
+# (0.5 s default) before a guided thrust reaches them (ModeGuided::angle_control_run). Seen
+# on ArduCopter SITL: a take-off sent 0.7 s after the arm got no thrust for 1.7 s, the
+# position loop wound U1 up to 125 N on a 3 kg vehicle and it leapt off the ground.
+ARDUCOPTER_MOTOR_START_S = 2.0 + 0.5
 
 
 class OutputProfile(Protocol):
@@ -64,6 +70,12 @@ class OutputProfile(Protocol):
     @property
     def system_id(self) -> int:
         """The system id the link must send as, for this autopilot to listen."""
+        ...
+
+    @property
+    def motor_start_delay_s(self) -> float:
+        """Seconds after the arm before the autopilot passes thrust to the motors: a
+        take-off waits that long (0: at once)."""
         ...
 
     def motor_messages(
@@ -93,6 +105,7 @@ class ArduPilotPassthrough:
     system_id: int = 255
     name: str = "ardupilot-passthrough"
     flight_mode: int | None = None
+    motor_start_delay_s: float = 0.0  # RCIN passthrough is not held by the motor interlock
 
     def __post_init__(self) -> None:
         if len(set(self.channels)) != len(self.channels) or not all(
@@ -131,6 +144,7 @@ class NoOutput:
     system_id: int = 255
     name: str = "none"
     flight_mode: int | None = None
+    motor_start_delay_s: float = 0.0
 
     def motor_messages(
         self,
@@ -162,6 +176,7 @@ class AttitudeTargetProfile:
     throttle_map: ThrottleMap
     pwm_map: PwmMap
     lead_s: Vec3 = (0.0, 0.0, 0.0)
+    motor_start_delay_s: float = 0.0
 
     def target(
         self, pwm_us: tuple[float, ...], out: ControlOutput | None, yaw_rad: float
@@ -196,6 +211,7 @@ def ardupilot_guided(pwm_min_us: float, pwm_max_us: float, pwm_map: PwmMap, syst
     return AttitudeTargetProfile(
         "ardupilot-guided", system_id, ARDUPILOT_GUIDED_NOGPS,
         ThrottleMap(pwm_min_us, pwm_max_us, *ARDUPILOT_SPIN), pwm_map,
+        motor_start_delay_s=ARDUCOPTER_MOTOR_START_S,
     )  # fmt: skip
 
 

@@ -74,6 +74,7 @@ RECEIVER_AT_REST_US = (1500, 1500, 1000, 1500, 1000, 1000, 1000, 1000)
 LAND_DETECTOR_TRIGGER_S = 1.0
 LAND_DETECTOR_ACCEL_MAX_M_S2 = 1.0
 LAND_DETECTOR_DESCENT_MAX_M_S = 1.0
+ARMING_DELAY_S = 2.0  # ARMING_DELAY_SEC (ArduCopter/config.h): motors at spin-arm after the arm
 CRASH_CHECK_TRIGGER_S = 2.0
 CRASH_CHECK_ANGLE_DEVIATION_DEG = 30.0
 CRASH_CHECK_ACCEL_MAX_M_S2 = 3.0
@@ -118,6 +119,7 @@ DEFAULT_PARAMS: dict[str, float] = {
     "WPNAV_SPEED_DN": 150.0,
     "ATC_ANGLE_BOOST": 1.0,  # throttle / cos(tilt) on top of the target's thrust
     "ATC_INPUT_TC": 0.15,  # s: input shaping of the attitude target (not modelled: inner_loop)
+    "MOT_SPOOL_TIME": 0.5,  # s: spool-up from ground idle once the interlock is on
     "MOT_THST_EXPO": 0.65,  # thrust curve; 0 = linear (the companion linearizes)
     "MOT_SPIN_MIN": 0.15,
     "MOT_SPIN_MAX": 0.95,

@@ -71,6 +71,7 @@ from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
 from quadctl.parm import load_parm
 from quadctl.sim import px4
 from quadctl.sim.ardupilot import (
+    ARMING_DELAY_S,
     DEFAULT_PARAMS,
     GUIDED_THRUST_AS_THRUST,
     MODE_NAMES,
@@ -236,6 +237,9 @@ class SimulatedAutopilot:
         self._px4_landed = True
         self._px4_land_timer_s = 0.0
         self._px4_armed_s = 0.0
+        self._armed_s = 0.0
+        self._spool_from_s: float | None = None  # ArduCopter: its spool-up began (guided)
+        self._spooled = False
         self._px4_took_off = False
         self._last_target: AttitudeTarget | None = None  # what the inner loop flew last
         self.battery_used_mah = (
@@ -453,11 +457,26 @@ class SimulatedAutopilot:
             target = AttitudeTarget(target.euler_rad, target.body_rate_rad_s, z.throttle)
         else:
             self._climb = None
+        if not self._motors_started(now, target.throttle):
+            return AttitudeTarget(target.euler_rad, target.body_rate_rad_s, 0.0)
         if self.params["ATC_ANGLE_BOOST"] != 0:  # get_throttle_boosted: 1/cos(tilt)
             cos_tilt = math.cos(target.euler_rad[0]) * math.cos(target.euler_rad[1])
             boosted = target.throttle / min(max(cos_tilt, 0.1), 1.0)
             target = AttitudeTarget(target.euler_rad, target.body_rate_rad_s, boosted)
         return target
+
+    def _motors_started(self, now: float, throttle: float) -> bool:
+        """ArduCopter passes a guided thrust to the motors only ARMING_DELAY_SEC (2 s) after
+        the arm (Copter::motors_output: interlock off) and then after a spool-up of
+        MOT_SPOOL_TIME that a positive thrust starts (ModeGuided::angle_control_run, landed)."""
+        if self._spooled:
+            return True
+        if now - self._armed_s < ARMING_DELAY_S or throttle <= 0.0:
+            return False
+        if self._spool_from_s is None:
+            self._spool_from_s = now
+        self._spooled = now - self._spool_from_s >= self.params["MOT_SPOOL_TIME"]
+        return self._spooled
 
     def _hold_here(self, horizontal: bool, land_speed_m_s: float = 0.0) -> HoldStandIn:
         v = self.config.vehicle
@@ -806,6 +825,7 @@ class SimulatedAutopilot:
             self.armed = True
             self.rules.on_armed()
             self._px4_armed_s, self._px4_took_off, self._px4_landed = time.monotonic(), False, True
+            self._armed_s, self._spool_from_s, self._spooled = time.monotonic(), None, False
             self._event("Arming motors" + (" (forced)" if force else ""))
             return int(MAV.MAV_RESULT_ACCEPTED)
         if not self.armed:

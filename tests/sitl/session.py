@@ -58,15 +58,11 @@ GROUPS: dict[str, tuple[str, Path, str, int, Path | None]] = {
 # own PWM range: SITL's motors reach full thrust at 1950 us).
 EXTRA_PARAMS: dict[str, dict[str, float]] = {"ardupilot-guided": {"MOT_PWM_MAX": 1950.0}}
 
-# The groups that fly the circle. ardupilot-guided on ArduCopter SITL (with ATC_INPUT_TC 0)
-# flew it at 1.76-1.77 cm RMS twice, and once tipped over (tilt cut) as the landing began:
-# the same ~2 Hz oscillation against ArduPilot's attitude loop, so its position loop is only
-# marginally stable there; until its gains hold, the group stops at the arm. px4-offboard
-# on PX4 SIH arms and, since the stamp clock
+# The groups that fly the circle. px4-offboard on PX4 SIH arms and, since the stamp clock
 # follows SIH's slow lockstep clock, flies the circle, but at 19 cm RMS (bound 3 cm), and its
 # landing does not complete (the estimate sinks 0.5 m below the take-off point, the fence
 # lands it, the landing timeout cuts): until that is fixed the group stops at the arm.
-FLYING_GROUPS = {"ardupilot-passthrough"}
+FLYING_GROUPS = {"ardupilot-passthrough", "ardupilot-guided"}
 
 # The setup mistakes of issue "Fly a real ArduPilot as documented", each as the parameters
 # that make it on top of the shipped file: (name, {param: value}, the finding preflight

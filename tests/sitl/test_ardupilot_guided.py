@@ -1,26 +1,40 @@
 """ardupilot-guided on ArduCopter SITL (4.7.0-dev), GUIDED_NOGPS with SET_ATTITUDE_TARGET, set
 up from the shipped quadctl-guided.parm plus the one line preflight asks of this vehicle
 (MOT_PWM_MAX 1950: SITL's motors are at full thrust there): preflight clean, the first arm
-accepted, then a disarm on the ground.
+accepted, the paper's circle end to end.
 
-The circle itself is not flown by the tier yet (tests/sitl/session.py FLYING_GROUPS): with
-ATC_INPUT_TC 0 it flew at 1.76-1.77 cm RMS twice and tipped over once as the landing began.
-Before ATC_INPUT_TC 0 joined the file it tipped over (tilt 61 deg, cut) 1.5 s into the
-circle, here as in the issue's report: ArduPilot's input shaping lagged the target, which
-the built-in sim's inner loop does not model."""
+What the firmware taught this profile (each was a tip-over or a leap on SITL first):
+ATC_INPUT_TC 0 in the shipped file (ArduPilot's input shaping lagged the target); the
+position loop's k2 at 6 for this vehicle (at 12 it oscillated against ArduPilot's attitude
+loop at 2 Hz); and a take-off that waits for ArduCopter's motors, which start 2 s after the
+arm plus a 0.5 s spool-up (before, U1 wound up to 125-150 N on the ground)."""
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import pytest
 
+from quadctl.config import load_config
+from quadctl.core.allocation import PwmMap
+from quadctl.recorder import read_log
+from quadctl.summary import STATE_NAMES, summarize
+from tests.sitl.checks import assert_flew_end_to_end, touchdown_speed_m_s
+from tests.sitl.session import GROUPS
+
 GROUP = "ardupilot-guided"
+CONFIG = GROUPS[GROUP][1]
 
 
 @pytest.fixture(scope="module")
 def report(session_report: Any) -> dict[str, Any]:
     return dict(session_report(GROUP))
+
+
+@pytest.fixture(scope="module")
+def flight(report: dict[str, Any]) -> Any:
+    return read_log(report["flight"]["log"])
 
 
 def test_preflight_passes_and_the_first_arm_enters_guided_nogps(report: dict[str, Any]) -> None:
@@ -31,9 +45,40 @@ def test_preflight_passes_and_the_first_arm_enters_guided_nogps(report: dict[str
     assert flight["arm"]["rc"] == 0, flight["arm"]
 
 
-def test_the_arm_is_undone_by_a_disarm_on_the_ground(report: dict[str, Any]) -> None:
-    flight = report["flight"]
-    assert flight["armed_status"]["state"] == "armed"
-    assert flight["disarm"]["rc"] == 0, flight["disarm"]
-    assert flight["end"]["state"] in ("disarmed", "ready")
-    assert report["daemon_exit"] == 0
+def test_the_paper_circle_flies_end_to_end_without_a_failsafe(
+    report: dict[str, Any], flight: Any
+) -> None:
+    assert_flew_end_to_end(report, flight)
+
+
+def test_tracking_from_the_autopilot_estimate_is_within_3_cm_rms(flight: Any) -> None:
+    # The issue's bound for the attitude-target profiles: 3 cm RMS in calm air. Measured
+    # 1.93 cm (k2 6; 1.8-2.0 cm for k2 5-10; 20 s circle, the first 10 s skipped,
+    # ArduPilot's own estimate).
+    s = summarize(flight)
+    assert s.tracking_s > 15.0
+    assert s.rms_err_m <= 0.03, s.rms_err_m
+
+
+def test_the_take_off_waits_for_the_motors_and_does_not_wind_up(
+    report: dict[str, Any], flight: Any
+) -> None:
+    # `quadctl takeoff` returned after the daemon waited out ArduCopter's motor start.
+    takeoff = report["flight"]["takeoff"]
+    assert takeoff["rc"] == 0, takeoff
+    # Without the wait the thrust command sat at 125-150 N on the ground (a 3 kg vehicle,
+    # 75 N of motors); with it, it peaked at 36 N while climbing. Bound: the motors' full
+    # thrust (4 x 18.86 N), i.e. no tick of the take-off asked for more than they have.
+    vehicle = load_config(CONFIG).vehicle
+    full_n = 4.0 * PwmMap(vehicle.pwm).pwm_to_thrust_n(vehicle.pwm_max_us)
+    wrench, timing = flight.topic("/wrench"), flight.topic("/timing")
+    takeoff = STATE_NAMES.index("takeoff")
+    takeoff_u1 = [w["thrust_cmd_n"] for w, t in zip(wrench, timing, strict=False)
+                  if t["state"] == takeoff and np.isfinite(w["thrust_cmd_n"])]  # fmt: skip
+    assert takeoff_u1, "no take-off ticks"
+    assert max(takeoff_u1) < full_n, (max(takeoff_u1), full_n)
+
+
+def test_touchdown_is_gentle(flight: Any) -> None:
+    # As the passthrough flight's bound: the landing reference peaks at 0.4 m/s.
+    assert touchdown_speed_m_s(flight) <= 0.5

@@ -8,13 +8,15 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import pytest
 
 from quadctl.recorder import read_log
-from quadctl.summary import STATE_NAMES, summarize
-from tests.conftest import A_WHOLE_FLIGHT
-from tests.sitl.checks import assert_mistake_named_and_refused
+from quadctl.summary import summarize
+from tests.sitl.checks import (
+    assert_flew_end_to_end,
+    assert_mistake_named_and_refused,
+    touchdown_speed_m_s,
+)
 from tests.sitl.session import ARDUPILOT_MISTAKES
 
 GROUP = "ardupilot-passthrough"
@@ -63,13 +65,7 @@ def test_preflight_passes_and_the_first_arm_is_accepted(report: dict[str, Any]) 
 def test_the_paper_circle_flies_end_to_end_without_a_failsafe(
     report: dict[str, Any], flight: Any
 ) -> None:
-    s = summarize(flight)
-    assert flight.complete
-    seen = [(t["from"], t["to"]) for t in s.transitions]
-    assert [t for t in seen if t in A_WHOLE_FLIGHT] == A_WHOLE_FLIGHT, seen
-    assert s.failsafes == []
-    assert report["flight"]["end"]["state"] in ("disarmed", "ready")
-    assert report["daemon_exit"] == 0
+    assert_flew_end_to_end(report, flight)
 
 
 def test_tracking_from_the_autopilot_estimate_is_within_2_cm_rms(flight: Any) -> None:
@@ -83,12 +79,4 @@ def test_tracking_from_the_autopilot_estimate_is_within_2_cm_rms(flight: Any) ->
 def test_touchdown_is_gentle(flight: Any) -> None:
     # The landing reference descends at 0.4 m/s at its peak and slows to the ground; 0.5 m/s
     # in the last half second before the landing ends leaves room for the estimate's noise.
-    timing, state = flight.topic("/timing"), flight.topic("/state")
-    n = min(len(timing), len(state))
-    t = np.array([r["t_s"] for r in timing[:n]])
-    code = np.array([r["state"] for r in timing[:n]])
-    vz = np.array([r["vel_m_s"][2] for r in state[:n]])
-    landing = np.flatnonzero(code == STATE_NAMES.index("landing"))
-    assert landing.size, "no landing ticks"
-    window = (t > t[landing[-1]] - 0.5) & (t <= t[landing[-1]])
-    assert np.max(np.abs(vz[window])) <= 0.5, np.max(np.abs(vz[window]))
+    assert touchdown_speed_m_s(flight) <= 0.5
