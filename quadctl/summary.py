@@ -150,6 +150,22 @@ def summarize(log: FlightLog, skip_tracking_s: float = 10.0) -> Summary:
     )
 
 
+def touchdown_speed_m_s(log: FlightLog, window_s: float = 0.5) -> float:
+    """The largest vertical speed (the autopilot's estimate) in the last ``window_s`` of the
+    landing: how hard it came down."""
+    timing, state = log.topic("/timing"), log.topic("/state")
+    n = min(len(timing), len(state))
+    t = _arr(timing[:n], "t_s")
+    code = _arr(timing[:n], "state").astype(int)
+    vz = np.array([r["vel_m_s"][2] for r in state[:n]], dtype=float)
+    landing = np.flatnonzero(code == STATE_NAMES.index("landing"))
+    if landing.size == 0:
+        return math.nan
+    end = t[landing[-1]]
+    window = (t > end - window_s) & (t <= end)
+    return float(np.max(np.abs(vz[window])))
+
+
 def _pwm_lines(s: Summary) -> list[str]:
     return [
         f"PWM sent {s.pwm_min_us:.0f} .. {s.pwm_max_us:.0f} us; mixer saturated on "

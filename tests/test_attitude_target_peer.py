@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
+from quadctl.mavlink.profiles import ARDUCOPTER_MOTOR_START_S
 from quadctl.recorder import read_log
 from quadctl.sim import px4
 from tests.conftest import AUTOPILOT_PARAMS
@@ -172,7 +173,15 @@ def test_daemon_flies_an_attitude_target_profile_end_to_end(  # type: ignore[no-
     disarm; the log says what went out and with which gains."""
     cfg = write_config(tmp_path, link__profile=profile, link__system_id=system_id)
     with rig(tmp_path, *sim_args, config=cfg, params=params) as r:
-        log = r.fly_to_hold()
+        log = str(r.arm()["log"])
+        takeoff = r.ok("takeoff", alt_m=0.5)
+        r.wait_state({"hold"}, 15.0)
+        if profile == "ardupilot-guided":
+            # ArduCopter (and the sim as it) starts its motors 2.5 s after the arm: a take-off
+            # asked at once waits for them, so the climb is not wound up against the ground.
+            assert 1.0 < takeoff["waited_s"] <= ARDUCOPTER_MOTOR_START_S, takeoff
+        else:
+            assert takeoff["waited_s"] == 0.0, takeoff
         status = r.call("status")
         assert status["state"] == "hold"
         assert abs(status["position_m"][2] - 0.5) < 0.1, status

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from quadctl.client import EXIT_MISMATCH, EXIT_REFUSED
-from quadctl.summary import STATE_NAMES, summarize
+from quadctl.summary import summarize
 from tests.conftest import A_WHOLE_FLIGHT
 
 
@@ -31,16 +29,3 @@ def assert_flew_end_to_end(report: dict[str, Any], flight: Any) -> None:
     assert s.failsafes == []
     assert report["flight"]["end"]["state"] in ("disarmed", "ready")
     assert report["daemon_exit"] == 0
-
-
-def touchdown_speed_m_s(flight: Any) -> float:
-    """The largest vertical speed (estimate) in the last half second of the landing."""
-    timing, state = flight.topic("/timing"), flight.topic("/state")
-    n = min(len(timing), len(state))
-    t = np.array([r["t_s"] for r in timing[:n]])
-    code = np.array([r["state"] for r in timing[:n]])
-    vz = np.array([r["vel_m_s"][2] for r in state[:n]])
-    landing = np.flatnonzero(code == STATE_NAMES.index("landing"))
-    assert landing.size, "no landing ticks"
-    window = (t > t[landing[-1]] - 0.5) & (t <= t[landing[-1]])
-    return float(np.max(np.abs(vz[window])))

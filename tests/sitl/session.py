@@ -87,14 +87,30 @@ PX4_MISTAKES: list[tuple[str, dict[str, float], str]] = [
 PX4_TYPES = {"COM_OBL_RC_ACT": 6}
 
 
+# SERVO_OUTPUT_RAW on the ground station's link with --outputs: what the firmware itself
+# sent its motors (the attitude-target profiles' pulse widths are not in the daemon's log).
+OUTPUTS_INTERVAL_US = 20_000  # 50 Hz
+
+
 class Session:
-    def __init__(self, group: str, out: Path) -> None:
+    def __init__(
+        self,
+        group: str,
+        out: Path,
+        extra: dict[str, float] | None = None,
+        mistakes: bool = True,
+        outputs: bool = False,
+    ) -> None:
         self.group = group
         self.out = out
+        self.extra = extra or {}  # firmware parameters set after the shipped file (--set)
+        self.with_mistakes = mistakes
+        self.outputs = outputs
         (self.autopilot, base_config, self.profile, self.system_id, self.params_file) = GROUPS[
             group
         ]
-        self.report: dict[str, Any] = {"group": group, "steps": [], "statustexts": []}
+        self.report: dict[str, Any] = {"group": group, "steps": [], "statustexts": [],
+                                       "set": self.extra, "outputs": []}  # fmt: skip
         self.sock = out / "control.sock"
         self.logs = out / "logs"
         doc = yaml.safe_load(base_config.read_text())
@@ -181,6 +197,11 @@ class Session:
             self.gcs.target_system, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
             mavutil.mavlink.MAVLINK_MSG_ID_SYS_STATUS, 500_000, 0, 0, 0, 0, 0,
         )  # fmt: skip
+        if self.outputs:
+            self.gcs.mav.command_long_send(
+                self.gcs.target_system, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                mavutil.mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, OUTPUTS_INTERVAL_US, 0, 0, 0, 0, 0,
+            )  # fmt: skip
 
     def drain_gcs(self) -> dict[str, Any]:
         """Read what the GCS link holds; STATUSTEXTs to the report; the latest SYS_STATUS."""
@@ -191,6 +212,9 @@ class Session:
                 self.report["statustexts"].append([round(time.monotonic(), 2), msg.text])
             elif kind == "SYS_STATUS":
                 latest["sys_status"] = msg
+            elif kind == "SERVO_OUTPUT_RAW" and self.outputs:
+                self.report["outputs"].append([msg.time_usec, msg.servo1_raw, msg.servo2_raw,
+                                               msg.servo3_raw, msg.servo4_raw])  # fmt: skip
         return latest
 
     def set_params(self, values: dict[str, float]) -> dict[str, float]:
@@ -245,7 +269,8 @@ class Session:
         self.start_daemon()  # ArduCopter SITL starts the vehicle once its first port has a client
         shipped = load_param_file(self.params_file) if self.params_file else {}
         shipped |= {
-            k: (v, sitl.PARAM_TYPE_REAL32) for k, v in EXTRA_PARAMS.get(self.group, {}).items()
+            k: (v, sitl.PARAM_TYPE_REAL32)
+            for k, v in (EXTRA_PARAMS.get(self.group, {}) | self.extra).items()
         }
         loaded = sitl.load_params(self.firmware.gcs_url, shipped, bytewise=self.autopilot == "px4")
         self.report["param_load"] = {
@@ -256,7 +281,9 @@ class Session:
         self.wait_state({"ready"}, sitl.READY_TIMEOUT_S)
         self.report["ready_s"] = round(time.monotonic() - t_start, 1)
         defaults = {k: v for k, (v, _) in shipped.items()}
-        if self.group == "ardupilot-passthrough":
+        if not self.with_mistakes:
+            pass
+        elif self.group == "ardupilot-passthrough":
             self.mistakes(ARDUPILOT_MISTAKES, defaults)
         elif self.autopilot == "px4":
             self.mistakes(PX4_MISTAKES, defaults | {"THR_MDL_FAC": 0.0})
@@ -351,13 +378,32 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--group", required=True, choices=sorted(GROUPS))
     parser.add_argument("--out", required=True)
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a firmware parameter set after the shipped file (e.g. SIM_WIND_SPD=3)",
+    )
+    parser.add_argument("--no-mistakes", action="store_true", help="skip the set-up mistakes")
+    parser.add_argument(
+        "--outputs",
+        action="store_true",
+        help="record the firmware's SERVO_OUTPUT_RAW in the report",
+    )
     args = parser.parse_args()
+    extra = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set {item!r}: expected NAME=VALUE")
+        extra[name.strip()] = float(value)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if not sitl.in_private_netns():
         print("session.py runs inside `unshare -n` (tests/sitl/conftest.py)", file=sys.stderr)
         return 2
-    session = Session(args.group, out)
+    session = Session(args.group, out, extra, not args.no_mistakes, args.outputs)
     try:
         session.run()
     except BaseException as exc:

@@ -19,8 +19,8 @@ import pytest
 from quadctl.config import load_config
 from quadctl.core.allocation import PwmMap
 from quadctl.recorder import read_log
-from quadctl.summary import STATE_NAMES, summarize
-from tests.sitl.checks import assert_flew_end_to_end, touchdown_speed_m_s
+from quadctl.summary import STATE_NAMES, summarize, touchdown_speed_m_s
+from tests.sitl.checks import assert_flew_end_to_end
 from tests.sitl.session import GROUPS
 
 GROUP = "ardupilot-guided"

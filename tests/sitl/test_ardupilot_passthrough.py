@@ -11,11 +11,10 @@ from typing import Any
 import pytest
 
 from quadctl.recorder import read_log
-from quadctl.summary import summarize
+from quadctl.summary import summarize, touchdown_speed_m_s
 from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_mistake_named_and_refused,
-    touchdown_speed_m_s,
 )
 from tests.sitl.session import ARDUPILOT_MISTAKES
 
