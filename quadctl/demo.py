@@ -21,7 +21,14 @@ from quadctl.config import load_config
 from quadctl.control_socket import request_sync
 from quadctl.parm import load_param_file
 from quadctl.recorder import read_log
-from quadctl.sitl import PARAM_TYPE_REAL32, Sitl, SitlError, load_params
+from quadctl.sitl import (
+    PARAM_TYPE_REAL32,
+    PX4_MOCAP_PARAMS,
+    MocapBridge,
+    Sitl,
+    SitlError,
+    load_params,
+)
 from quadctl.sitl import start as start_sitl
 from quadctl.summary import format_summary, summarize
 
@@ -129,14 +136,14 @@ def daemon_config(config: Path, profile: str, system_id: int, into: Path) -> Pat
 
 
 def _load_autopilot_params(
-    sitl: Sitl, params: Path | None, extra: dict[str, float] | None = None
+    sitl: Sitl, params: Path | None, extra: dict[str, tuple[float, int]] | None = None
 ) -> str:
     """The profile's shipped parameter file onto the firmware's fresh defaults, as a
-    ground station's ``param load`` does, then ``extra`` (what preflight asks of this
-    vehicle beyond the file); what was done, for the operator."""
+    ground station's ``param load`` does, then ``extra`` (name → (value, MAV_PARAM_TYPE):
+    what this vehicle needs beyond the file); what was done, for the operator."""
     if params is None:
         return f"{sitl.autopilot} defaults"
-    values = load_param_file(params) | {k: (v, PARAM_TYPE_REAL32) for k, v in (extra or {}).items()}
+    values = load_param_file(params) | (extra or {})
     result = load_params(
         sitl.gcs_url, values, system_id=GCS_SYSTEM_ID, bytewise=sitl.autopilot == "px4"
     )
@@ -170,12 +177,18 @@ def run_demo(
     world_err = (out / ("sitl.log" if sitl else "sim.log")).open("wb")
     daemon_err = (out / "daemon.log").open("wb")
     firmware: Sitl | None = None
+    mocap: MocapBridge | None = None
     sim: subprocess.Popen[bytes] | None = None
     daemon: subprocess.Popen[bytes] | None = None
     log_path: str | None = None
     try:
         if sitl:
-            firmware = start_sitl(personality, tmp / "sitl")
+            if personality == "px4":
+                # SIH's GPS and baro let PX4's estimate wander by a metre at rest: the
+                # vehicle flies on motion capture (SIH's truth as ODOMETRY), as in a lab.
+                mocap = MocapBridge()
+                mocap.start()
+            firmware = start_sitl(personality, tmp / "sitl", PX4_MOCAP_PARAMS if mocap else None)
             link = firmware.daemon_url
             print(f"{personality} SITL started in {firmware.workdir}; daemon on {link}")
             wind = "calm air"
@@ -205,11 +218,14 @@ def run_demo(
             # daemon's. The parameters then go in on a ground station's link of their own.
             # GUIDED_NOGPS: ArduPilot's MOT_PWM_MIN/MAX must be the vehicle's range (the
             # throttle map's), which preflight asks for; the shipped file has the defaults.
-            extra = None
+            extra: dict[str, tuple[float, int]] = {}
             if profile == "ardupilot-guided":
                 v = load_config(config).vehicle
-                extra = {"MOT_PWM_MIN": v.pwm_min_us, "MOT_PWM_MAX": v.pwm_max_us}
+                extra = {"MOT_PWM_MIN": (v.pwm_min_us, PARAM_TYPE_REAL32),
+                         "MOT_PWM_MAX": (v.pwm_max_us, PARAM_TYPE_REAL32)}  # fmt: skip
             setup = _load_autopilot_params(firmware, params, extra)
+            if mocap is not None:
+                setup += ", motion capture from SIH's truth"
         _wait_state(sock, {"ready"}, READY_TIMEOUT_S if sitl else 20.0)
         audit = _call(sock, {"cmd": "preflight"})["audit"]
         print(f"preflight ({profile}, {setup}): " + format_audit(audit).splitlines()[-1])
@@ -242,6 +258,8 @@ def run_demo(
             _stop(daemon, 40.0)
         if sim is not None:
             _stop(sim, 5.0)
+        if mocap is not None:
+            mocap.stop()
         if firmware is not None:
             firmware.stop()
             with contextlib.suppress(OSError):

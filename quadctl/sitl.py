@@ -18,12 +18,14 @@ which ``scripts/test`` and ``scripts/demo`` point at ``../shared/sitl/`` when it
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -185,10 +187,19 @@ def _px4_command_links(build: Path, work: Path) -> Path:
     return bin_dir / "px4"
 
 
-def start(autopilot: str, workdir: Path | None = None) -> Sitl:
+def start(
+    autopilot: str,
+    workdir: Path | None = None,
+    preset: dict[str, tuple[float, int]] | None = None,
+) -> Sitl:
     """Start the firmware with fresh default parameters in ``workdir`` (a new temporary
     directory if None). Must run inside a private network namespace (``netns_command``);
-    raises SitlError when the build is missing or the firmware does not come up."""
+    raises SitlError when the build is missing or the firmware does not come up.
+
+    ``preset`` (PX4): parameters the firmware must boot with (name → (value,
+    MAV_PARAM_TYPE)), as on a vehicle set up once and power-cycled: set over the ground
+    station's link, saved by PX4, then a second boot. EKF2 switched to external vision
+    while it ran sometimes stayed at "vertical velocity unstable" for minutes."""
     if autopilot not in AUTOPILOTS:
         raise SitlError(f"unknown autopilot {autopilot!r}: one of {', '.join(AUTOPILOTS)}")
     if not in_private_netns():
@@ -202,7 +213,7 @@ def start(autopilot: str, workdir: Path | None = None) -> Sitl:
     work = workdir or Path(tempfile.mkdtemp(prefix=f"quadctl-sitl-{autopilot}-"))
     work.mkdir(parents=True, exist_ok=True)
     log_path = work / "sitl.log"
-    log = log_path.open("wb")
+    log = log_path.open("ab" if preset is None and log_path.exists() else "wb")
     env = dict(os.environ)
     if autopilot == "ardupilot":
         # `--model quad` is the '+' quad; -w wipes stored parameters (fresh defaults);
@@ -236,7 +247,29 @@ def start(autopilot: str, workdir: Path | None = None) -> Sitl:
     except BaseException:
         sitl.stop()
         raise
+    if preset and autopilot == "px4":
+        try:
+            _set_and_save(preset)
+        finally:
+            sitl.stop()
+        return start(autopilot, work)
     return sitl
+
+
+def _set_and_save(preset: dict[str, tuple[float, int]]) -> None:
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{PX4_GCS_PORTS[0]}", source_system=255,
+                                      source_component=190, dialect="ardupilotmega")  # fmt: skip
+    try:
+        if conn.wait_heartbeat(timeout=30) is None:
+            raise SitlError("PX4 sent no heartbeat to set its boot parameters")
+        result = set_params(conn, preset, bytewise=True)
+        if result.unconfirmed:
+            raise SitlError(f"PX4 did not confirm {result.unconfirmed}")
+        time.sleep(1.0)  # PX4 writes parameters.bson shortly after a change
+    finally:
+        conn.close()
 
 
 @contextlib.contextmanager
@@ -323,3 +356,108 @@ def set_params(
                 del pending[name]
     return LoadResult(confirmed, sorted(pending), {k: last_seen[k] for k in pending
                                                      if k in last_seen})  # fmt: skip
+
+
+# ---- motion capture for PX4 SIH ---------------------------------------------------------
+
+# SIH's display link (px4-rc.mavlink, PX4_SIMULATOR=sihsim): PX4 listens on 19450 and sends
+# HIL_STATE_QUATERNION, the simulator's ground truth, to 19410.
+PX4_SIH_DISPLAY_URL = "udpin:127.0.0.1:19410"
+MOCAP_RATE_HZ = 100.0  # a motion-capture system's usual rate to the autopilot (100-250 Hz)
+EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial; over a few metres, flat earth is exact enough
+# PX4's EKF2 set up for external vision as with motion capture (PX4 user guide, "Using
+# Vision or Motion Capture Systems"): position and yaw from vision, height from vision,
+# GPS, baro and magnetometer not fused. Name → (value, MAV_PARAM_TYPE).
+PX4_MOCAP_PARAMS: dict[str, tuple[float, int]] = {
+    "EKF2_EV_CTRL": (15.0, MAV.MAV_PARAM_TYPE_INT32),  # hor. pos, vert. pos, velocity, yaw
+    "EKF2_HGT_REF": (3.0, MAV.MAV_PARAM_TYPE_INT32),  # 3 = vision
+    "EKF2_GPS_CTRL": (0.0, MAV.MAV_PARAM_TYPE_INT32),
+    "EKF2_BARO_CTRL": (0.0, MAV.MAV_PARAM_TYPE_INT32),
+    "EKF2_MAG_TYPE": (5.0, MAV.MAV_PARAM_TYPE_INT32),  # 5 = none: yaw from vision
+    "EKF2_EV_NOISE_MD": (1.0, MAV.MAV_PARAM_TYPE_INT32),  # the noise below, not the message's
+    "EKF2_EVP_NOISE": (0.01, PARAM_TYPE_REAL32),  # m
+    "EKF2_EVV_NOISE": (0.05, PARAM_TYPE_REAL32),  # m/s: without velocity, EKF2's velocity
+    # sometimes diverged before the first vision fix and every position was then rejected
+    "EKF2_EVA_NOISE": (0.02, PARAM_TYPE_REAL32),  # rad
+    "EKF2_EV_DELAY": (5.0, PARAM_TYPE_REAL32),  # ms: the bridge's latency (loopback, no queue)
+}
+
+
+class MocapBridge:
+    """A motion-capture system for PX4 SIH, as in a lab: the simulator's ground truth
+    (HIL_STATE_QUATERNION on SIH's display link) sent back to PX4 as
+    VISION_POSITION_ESTIMATE at ``MOCAP_RATE_HZ``, in a local NED frame whose origin is the
+    first truth sample. PX4's EKF2 fuses it with ``PX4_MOCAP_PARAMS``; SIH's own GPS and
+    baro wander by a metre at rest, a motion-capture estimate by millimetres.
+
+    ``truth`` keeps (monotonic s, north, east, down) of every sample, for an independent
+    measure of the flight. A thread; ``start``/``stop``."""
+
+    def __init__(self, url: str = PX4_SIH_DISPLAY_URL) -> None:
+        self.url = url
+        self.truth: list[tuple[float, float, float, float]] = []
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._origin: tuple[float, float, float] | None = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="mocap", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+
+    def ned_m(self, lat_e7: int, lon_e7: int, alt_mm: int) -> tuple[float, float, float]:
+        lat, lon, alt = lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3
+        if self._origin is None:
+            self._origin = (lat, lon, alt)
+        lat0, lon0, alt0 = self._origin
+        north = math.radians(lat - lat0) * EARTH_RADIUS_M
+        east = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        return north, east, alt0 - alt
+
+    def _run(self) -> None:
+        from pymavlink import mavutil
+
+        from quadctl.core.frames import rotation_from_quat
+
+        conn = mavutil.mavlink_connection(self.url, source_system=255, source_component=197,
+                                          dialect="ardupilotmega")  # fmt: skip
+        try:
+            period_s, last_sent, last_asked = 1.0 / MOCAP_RATE_HZ, 0.0, -math.inf
+            while not self._stop.is_set():
+                msg = conn.recv_match(type="HIL_STATE_QUATERNION", blocking=True, timeout=0.5)
+                if msg is None:
+                    continue
+                now = time.monotonic()
+                if now - last_asked > 2.0:  # truth at twice the mocap rate (SIH sends 25 Hz
+                    last_asked = now  # unless asked; asked again in case PX4 restarted)
+                    conn.mav.command_long_send(
+                        msg.get_srcSystem(), 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                        MAV.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, int(0.5e6 * period_s),
+                        0, 0, 0, 0, 0,
+                    )  # fmt: skip
+                north, east, down = self.ned_m(msg.lat, msg.lon, msg.alt)
+                self.truth.append((now, north, east, down))
+                if now - last_sent < 0.9 * period_s:
+                    continue
+                last_sent = now
+                # PX4 takes the velocity of an ODOMETRY in the body frame only, and feeds
+                # EKF2 from the VISION estimator type (MOCAP goes to another topic that
+                # EKF2 does not read): mavlink_receiver.cpp handle_message_odometry.
+                q = tuple(float(c) for c in msg.attitude_quaternion)  # body FRD → NED
+                v_ned = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)  # cm/s
+                r = rotation_from_quat(q)  # type: ignore[arg-type]
+                v_body = [sum(r[j][i] * v_ned[j] for j in range(3)) for i in range(3)]  # Rᵀ v
+                nan = float("nan")
+                conn.mav.odometry_send(
+                    msg.time_usec, MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_BODY_FRD,
+                    north, east, down, list(q), *v_body, nan, nan, nan,
+                    [nan] * 21, [nan] * 21, 0, MAV.MAV_ESTIMATOR_TYPE_VISION, 100,
+                )  # fmt: skip
+                self.sent += 1
+        finally:
+            conn.close()

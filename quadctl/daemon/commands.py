@@ -27,6 +27,9 @@ log = logging.getLogger("quadctl.daemon")
 MAV = mavlink2
 
 
+PREARM_WAIT_S = 2.0  # a new mode's pre-arm verdict (PX4 re-runs its checks at ~2 Hz)
+
+
 def mode_name(profile: Any) -> str:
     return {"ardupilot-guided": "GUIDED_NOGPS (20)", "px4-offboard": "OFFBOARD (main mode 6)"}.get(
         profile.name, str(profile.flight_mode)
@@ -132,9 +135,24 @@ class Commands:
             hb = d.link.autopilot_heartbeat
             if hb is not None and hb.received_s > t_ask and int(hb.value.custom_mode) == mode:
                 d.event("link", message=f"autopilot in {mode_name(d.profile)}")
+                await self._prearm_in_mode(time.monotonic())
                 return None
             await asyncio.sleep(0.02)
         return f"the autopilot accepted {mode_name(d.profile)} but its heartbeat does not show it"
+
+    async def _prearm_in_mode(self, since_s: float) -> None:
+        """After a mode change, until the autopilot's pre-arm verdict for the new mode is
+        in (a SYS_STATUS after it, pre-arm bit healthy), at most PREARM_WAIT_S. PX4 judges
+        its checks per mode, a few times a second: an arm sent right after OFFBOARD was
+        granted met "Resolve system health failures first" on PX4 SIH (1 time in 4), the
+        checks passing 0.1 s later. Past the wait, the arm goes and the autopilot decides."""
+        d = self.d
+        deadline = since_s + PREARM_WAIT_S
+        while time.monotonic() < deadline:
+            seen = d.prearm
+            if seen is None or (seen[0] > since_s and seen[1] is not False):
+                return  # no verdict reported at all, or a passing (or absent) one since
+            await asyncio.sleep(0.02)
 
     async def _arm(self, t_ask: float) -> dict[str, Any]:
         d = self.d

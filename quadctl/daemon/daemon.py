@@ -156,6 +156,9 @@ class FlightDaemon:
         self.exit_event = asyncio.Event()
         self.statustexts: list[tuple[float, str]] = []
         self.battery: dict[str, float] = {}
+        # The autopilot's own pre-arm verdict (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK):
+        # (received s, True = passing; None = it does not report one).
+        self.prearm: tuple[float, bool | None] | None = None
         self.events: list[dict[str, Any]] = []
         self.telemetry_verdict = (False, "no telemetry yet")  # (fresh, why not) at the last tick
         # The take-off point in the autopilot's local frame (z up): where the vehicle rests,
@@ -198,6 +201,10 @@ class FlightDaemon:
             del self.statustexts[:-STATUSTEXT_KEEP]
             self.event("autopilot", text=text)
         elif mtype == "SYS_STATUS":
+            bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+            passing = bool(msg.onboard_control_sensors_health & bit)
+            reported = bool(msg.onboard_control_sensors_present & bit)
+            self.prearm = (time.monotonic(), passing if reported else None)
             self.battery = {
                 "voltage_v": msg.voltage_battery / 1000.0,
                 "current_a": msg.current_battery / 100.0,

@@ -58,11 +58,9 @@ GROUPS: dict[str, tuple[str, Path, str, int, Path | None]] = {
 # own PWM range: SITL's motors reach full thrust at 1950 us).
 EXTRA_PARAMS: dict[str, dict[str, float]] = {"ardupilot-guided": {"MOT_PWM_MAX": 1950.0}}
 
-# The groups that fly the circle. px4-offboard on PX4 SIH arms and, since the stamp clock
-# follows SIH's slow lockstep clock, flies the circle, but at 19 cm RMS (bound 3 cm), and its
-# landing does not complete (the estimate sinks 0.5 m below the take-off point, the fence
-# lands it, the landing timeout cuts): until that is fixed the group stops at the arm.
-FLYING_GROUPS = {"ardupilot-passthrough", "ardupilot-guided"}
+# The groups that fly the circle: all three. (px4-offboard flies on motion capture:
+# sitl.MocapBridge; on SIH's own GPS and baro its estimate wanders by a metre at rest.)
+FLYING_GROUPS = {"ardupilot-passthrough", "ardupilot-guided", "px4-offboard"}
 
 # The setup mistakes of issue "Fly a real ArduPilot as documented", each as the parameters
 # that make it on top of the shipped file: (name, {param: value}, the finding preflight
@@ -119,6 +117,7 @@ class Session:
         self.config = out / "config.yaml"
         self.config.write_text(yaml.safe_dump(doc, sort_keys=False))
         self.firmware: sitl.Sitl | None = None
+        self.mocap: sitl.MocapBridge | None = None
         self.daemon: subprocess.Popen[bytes] | None = None
         self.gcs: Any = None
 
@@ -212,6 +211,11 @@ class Session:
                 self.report["statustexts"].append([round(time.monotonic(), 2), msg.text])
             elif kind == "SYS_STATUS":
                 latest["sys_status"] = msg
+            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                status = int(msg.system_status)
+                seen = self.report.setdefault("system_status", [])
+                if not seen or seen[-1][1] != status:  # MAV_STATE changes, with when
+                    seen.append([round(time.monotonic(), 2), status])
             elif kind == "SERVO_OUTPUT_RAW" and self.outputs:
                 self.report["outputs"].append([msg.time_usec, msg.servo1_raw, msg.servo2_raw,
                                                msg.servo3_raw, msg.servo4_raw])  # fmt: skip
@@ -264,7 +268,14 @@ class Session:
 
     def run(self) -> None:
         t_start = time.monotonic()
-        self.firmware = sitl.start(self.autopilot, self.out / "firmware")
+        preset = None
+        if self.autopilot == "px4":
+            # The vehicle's estimator as in a motion-capture lab (sitl.MocapBridge), set
+            # before the boot: SIH's own GPS and baro let PX4's estimate wander by a metre.
+            self.mocap = sitl.MocapBridge()
+            self.mocap.start()
+            preset = sitl.PX4_MOCAP_PARAMS
+        self.firmware = sitl.start(self.autopilot, self.out / "firmware", preset)
         self.report["firmware_log"] = str(self.firmware.log_path)
         self.start_daemon()  # ArduCopter SITL starts the vehicle once its first port has a client
         shipped = load_param_file(self.params_file) if self.params_file else {}
@@ -293,6 +304,11 @@ class Session:
         else:
             self.arm_and_disarm()
         self.report["daemon_exit"] = self.stop_daemon()
+        if self.mocap is not None:
+            self.mocap.stop()
+            # ground truth (monotonic s, north, east, down), for an independent measure
+            self.report["truth"] = self.mocap.truth[::4]
+            self.report["mocap_sent"] = self.mocap.sent
         self.report["wall_s"] = round(time.monotonic() - t_start, 1)
         self.save()
 
@@ -365,6 +381,7 @@ class Session:
         flight["log"] = json.loads(self.cli("status", "--json")["stdout"].splitlines()[-1]).get(
             "log"
         )
+        flight["armed_status"] = self.status()
         flight["takeoff"] = self.cli("takeoff", "--alt", "1")
         self.wait_state({"hold", "failsafe", "disarmed"}, 30)
         flight["start"] = self.cli("start")
@@ -414,6 +431,8 @@ def main() -> int:
     finally:
         with contextlib.suppress(Exception):
             session.stop_daemon()
+        if session.mocap is not None:
+            session.mocap.stop()
         if session.firmware is not None:
             session.firmware.stop()
     return 0
