@@ -369,10 +369,10 @@ def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
         on_telemetry_loss=fs.choice("on_telemetry_loss", FAILSAFE_ACTIONS),
         on_heartbeat_loss=fs.choice("on_heartbeat_loss", FAILSAFE_ACTIONS),
         on_geofence=fs.choice("on_geofence", FAILSAFE_ACTIONS),
-        fence_cut_margin_m=(
-            None
-            if fs.raw("fence_cut_margin_m") is None
-            else fs.number("fence_cut_margin_m", gt=0.0, le=100.0)
+        fence_cut_margin_m=(  # optional: configs (and logs) from before 0.8 have none
+            fs.number("fence_cut_margin_m", gt=0.0, le=100.0)
+            if fs.has("fence_cut_margin_m") and fs.raw("fence_cut_margin_m") is not None
+            else None
         ),
         on_tilt=fs.choice("on_tilt", FAILSAFE_ACTIONS),
         on_autopilot_mode_change=fs.choice("on_autopilot_mode_change", FAILSAFE_ACTIONS),
