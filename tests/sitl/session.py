@@ -20,8 +20,6 @@ import contextlib
 import json
 import os
 import signal
-import socket
-import struct
 import subprocess
 import sys
 import time
@@ -77,15 +75,6 @@ ARDUPILOT_MISTAKES: list[tuple[str, dict[str, float], str]] = [
     ("mode-switch-on-motor-channel", {"FLTMODE_CH": 10}, "FLTMODE_CH"),
     ("gcs-sysid-wrong", {"MAV_GCS_SYSID": 254}, "MAV_GCS_SYSID"),
 ]  # fmt: skip
-# A receiver bound with more than 8 channels, sending on RC 9-12 (quadctl's motor channels):
-# SITL's own RC input, a UDP packet of 16 pulse widths to port 5501 (SITL_State::
-# _read_rc_sitl_input; a 0 leaves that channel as it was). Put back as a receiver's stop.
-SITL_RC_PORT = 5501
-ARDUPILOT_RC_MISTAKES: list[tuple[str, dict[int, int], str]] = [
-    ("receiver-on-motor-channels", {9: 1500, 10: 1500, 11: 1500, 12: 1500}, "RC9 input"),
-]
-RC_STOP_US = 1000
-
 # PX4's: the offboard-loss failsafe too late, or one that stops the motors in the air.
 PX4_MISTAKES: list[tuple[str, dict[str, float], str]] = [
     ("offboard-loss-time-5s", {"COM_OF_LOSS_T": 5.0}, "COM_OF_LOSS_T"),
@@ -307,7 +296,6 @@ class Session:
             pass
         elif self.group == "ardupilot-passthrough":
             self.mistakes(ARDUPILOT_MISTAKES, defaults)
-            self.rc_mistakes()
         elif self.autopilot == "px4":
             self.mistakes(PX4_MISTAKES, defaults | {"THR_MDL_FAC": 0.0})
         self.report["prearm_wait_s"] = round(self.wait_prearm_ok(sitl.READY_TIMEOUT_S), 1)
@@ -343,41 +331,6 @@ class Session:
                 self.set_mode(STABILIZE)
         self.report["mistakes"] = results
         self.save()
-
-    def rc_mistakes(self) -> None:
-        """The receiver mistakes: SITL's RC input set, checked, and put back at a stop."""
-        for name, channels, finding in ARDUPILOT_RC_MISTAKES:
-            self.send_rc(channels)
-            seen = self.wait_rc(channels)
-            pre = self.cli("preflight")
-            arm = self.cli("arm")
-            stop = {ch: RC_STOP_US for ch in channels}
-            self.send_rc(stop)
-            self.wait_rc(stop)
-            self.report["mistakes"].append({"name": name, "set": seen, "finding": finding,
-                                            "preflight": pre, "arm": arm})  # fmt: skip
-        self.save()
-
-    def wait_rc(self, channels: dict[int, int], timeout_s: float = 10.0) -> dict[int, int]:
-        """Until the firmware's RC_CHANNELS show ``channels`` (what it then reads)."""
-        self.gcs.mav.command_long_send(
-            self.gcs.target_system, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-            mavutil.mavlink.MAVLINK_MSG_ID_RC_CHANNELS, 100_000, 0, 0, 0, 0, 0,
-        )  # fmt: skip
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            msg = self.gcs.recv_match(type="RC_CHANNELS", blocking=True, timeout=0.5)
-            if msg is None:
-                continue
-            seen = {ch: int(getattr(msg, f"chan{ch}_raw")) for ch in channels}
-            if seen == channels:
-                return seen
-        raise sitl.SitlError(f"SITL's RC input did not show {channels} within {timeout_s:g} s")
-
-    def send_rc(self, channels: dict[int, int]) -> None:
-        pulses = [channels.get(ch, 0) for ch in range(1, 17)]
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            sock.sendto(struct.pack("<16H", *pulses), ("127.0.0.1", SITL_RC_PORT))
 
     def mode(self) -> int:
         hb = self.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)

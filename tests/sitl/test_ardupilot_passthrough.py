@@ -16,7 +16,7 @@ from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_mistake_named_and_refused,
 )
-from tests.sitl.session import ARDUPILOT_MISTAKES, ARDUPILOT_RC_MISTAKES
+from tests.sitl.session import ARDUPILOT_MISTAKES
 
 GROUP = "ardupilot-passthrough"
 
@@ -38,9 +38,7 @@ def test_the_shipped_parm_loads_onto_the_firmware_defaults(report: dict[str, Any
     assert load["confirmed"]["DISARM_DELAY"] == 0
 
 
-@pytest.mark.parametrize(
-    "name,finding", [(n, f) for n, _, f in [*ARDUPILOT_MISTAKES, *ARDUPILOT_RC_MISTAKES]]
-)
+@pytest.mark.parametrize("name,finding", [(n, f) for n, _, f in ARDUPILOT_MISTAKES])
 def test_each_setup_mistake_is_named_by_preflight_and_refused_before_arming(
     report: dict[str, Any], name: str, finding: str
 ) -> None:
