@@ -41,6 +41,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import gc
 import heapq
 import json
 import logging
@@ -942,9 +943,32 @@ class SimulatedAutopilot:
             self._param_value(each, pid)
 
 
+GC_REPORT_S = 0.02  # a garbage collection this long in the sim is logged (a stream gap)
+
+
+def _watch_gc() -> None:
+    """Everything allocated at start lives as long as the sim: out of every collection's
+    scan (gc.freeze), as the daemon does; a collection that still takes GC_REPORT_S or more
+    is logged, since it stops every stream for that long (the daemon's telemetry timeout
+    is 0.1 s: a full-suite flight saw a 0.12 s gap on the sim's side)."""
+    gc.collect()
+    gc.freeze()
+    started: list[float] = []
+
+    def callback(phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            started[:] = [time.monotonic()]
+        elif started and (took := time.monotonic() - started[0]) >= GC_REPORT_S:
+            log.warning("sim: garbage collection (generation %d) took %.0f ms",
+                        info["generation"], took * 1e3)  # fmt: skip
+
+    gc.callbacks.append(callback)
+
+
 async def run_peer(config: Config, options: PeerOptions, duration_s: float | None = None) -> None:
     peer = SimulatedAutopilot(config, options)
     await peer.start()
+    _watch_gc()
     try:
         await peer.run(duration_s)
     finally:
