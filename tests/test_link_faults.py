@@ -105,24 +105,28 @@ def test_arming_with_every_ack_lost_follows_the_heartbeat(tmp_path: Path) -> Non
 
 
 def test_a_pause_of_the_whole_machine_is_not_a_link_loss(tmp_path: Path) -> None:
-    """The machine stops for a quarter second, daemon and simulated autopilot with it (a VM
+    """The machine stops for a fifth of a second, daemon and simulated autopilot with it (a VM
     descheduled, as CI's was: a 124 ms stall landed a test flight). The daemon wakes first
     and hears nothing yet; that time it was not listening is left out of the telemetry
     ages, so it flies on. A link that really stays silent is still found within the
     timeout of listening after the pause."""
     timeout_s = 0.1  # config/s500.yaml daemon.failsafe.telemetry_timeout_s
+    # 0.2 s: twice the telemetry timeout, and 0.1 s short of the stall that the loop's own
+    # starvation rule lands on (70 % of the ticks of a second: 0.3 s). At 0.25 s a clean
+    # clone's run counted 170 Hz of 250 and landed: 50 ms of margin was this VM's noise.
+    pause_s = 0.2
     with rig(tmp_path) as r:
         log_path = r.fly_to_hold()
         for proc in (r.sim, r.daemon):
             proc.send_signal(signal.SIGSTOP)
-        time.sleep(0.25)
+        time.sleep(pause_s)
         r.daemon.send_signal(signal.SIGCONT)
         time.sleep(0.03)  # the autopilot comes back a moment later: nothing reaches us meanwhile
         r.sim.send_signal(signal.SIGCONT)
         time.sleep(1.0)
         st = r.call("status")
         assert st["state"] == "hold" and st["failsafe"] is None, st["failsafe"]
-        assert st["loop"]["paused_s"] > 0.2, st["loop"]  # 0.25 s, less a period, less noise
+        assert st["loop"]["paused_s"] > pause_s - 0.05, st["loop"]  # less a period, less noise
 
         # Paused again, and this time the autopilot stays silent after the daemon wakes.
         for proc in (r.sim, r.daemon):
