@@ -257,19 +257,11 @@ def start(
 
 
 def _set_and_save(preset: dict[str, tuple[float, int]]) -> None:
-    from pymavlink import mavutil
-
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{PX4_GCS_PORTS[0]}", source_system=255,
-                                      source_component=190, dialect="ardupilotmega")  # fmt: skip
-    try:
-        if conn.wait_heartbeat(timeout=30) is None:
-            raise SitlError("PX4 sent no heartbeat to set its boot parameters")
-        result = set_params(conn, preset, bytewise=True)
-        if result.unconfirmed:
-            raise SitlError(f"PX4 did not confirm {result.unconfirmed}")
-        time.sleep(1.0)  # PX4 writes parameters.bson shortly after a change
-    finally:
-        conn.close()
+    url = f"udpin:127.0.0.1:{PX4_GCS_PORTS[0]}"
+    result = load_params(url, preset, bytewise=True, timeout_s=30.0)
+    if result.unconfirmed:
+        raise SitlError(f"PX4 did not confirm {result.unconfirmed}")
+    time.sleep(1.0)  # PX4 writes parameters.bson shortly after a change
 
 
 @contextlib.contextmanager

@@ -29,3 +29,11 @@ def assert_flew_end_to_end(report: dict[str, Any], flight: Any) -> None:
     assert s.failsafes == []
     assert report["flight"]["end"]["state"] in ("disarmed", "ready")
     assert report["daemon_exit"] == 0
+
+
+def assert_tracks_within(flight: Any, rms_max_m: float) -> None:
+    """The circle was tracked (over 15 s of it) within ``rms_max_m`` RMS, from the
+    autopilot's own estimate, the first 10 s of tracking skipped (``summarize``)."""
+    s = summarize(flight)
+    assert s.tracking_s > 15.0
+    assert s.rms_err_m <= rms_max_m, s.rms_err_m

@@ -19,8 +19,8 @@ import pytest
 from quadctl.config import load_config
 from quadctl.core.allocation import PwmMap
 from quadctl.recorder import read_log
-from quadctl.summary import STATE_NAMES, summarize, touchdown_speed_m_s
-from tests.sitl.checks import assert_flew_end_to_end
+from quadctl.summary import STATE_NAMES, touchdown_speed_m_s
+from tests.sitl.checks import assert_flew_end_to_end, assert_tracks_within
 from tests.sitl.session import GROUPS
 
 GROUP = "ardupilot-guided"
@@ -55,9 +55,7 @@ def test_tracking_from_the_autopilot_estimate_is_within_3_cm_rms(flight: Any) ->
     # The bound for the attitude-target profiles: 3 cm RMS in calm air. Measured
     # 1.93 cm (k2 6; 1.8-2.0 cm for k2 5-10; 20 s circle, the first 10 s skipped,
     # ArduPilot's own estimate).
-    s = summarize(flight)
-    assert s.tracking_s > 15.0
-    assert s.rms_err_m <= 0.03, s.rms_err_m
+    assert_tracks_within(flight, 0.03)
 
 
 def test_the_take_off_waits_for_the_motors_and_does_not_wind_up(

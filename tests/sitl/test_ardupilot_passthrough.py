@@ -11,10 +11,11 @@ from typing import Any
 import pytest
 
 from quadctl.recorder import read_log
-from quadctl.summary import summarize, touchdown_speed_m_s
+from quadctl.summary import touchdown_speed_m_s
 from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_mistake_named_and_refused,
+    assert_tracks_within,
 )
 from tests.sitl.session import ARDUPILOT_MISTAKES
 
@@ -70,9 +71,7 @@ def test_the_paper_circle_flies_end_to_end_without_a_failsafe(
 def test_tracking_from_the_autopilot_estimate_is_within_2_cm_rms(flight: Any) -> None:
     # The bound: 2 cm RMS in calm air. Measured here 1.7-1.8 cm (20 s circle, the
     # first 10 s of tracking skipped, from the autopilot's own LOCAL_POSITION_NED).
-    s = summarize(flight)
-    assert s.tracking_s > 15.0
-    assert s.rms_err_m <= 0.02, s.rms_err_m
+    assert_tracks_within(flight, 0.02)
 
 
 def test_touchdown_is_gentle(flight: Any) -> None:

@@ -15,8 +15,12 @@ from typing import Any
 import pytest
 
 from quadctl.recorder import read_log
-from quadctl.summary import summarize, touchdown_speed_m_s
-from tests.sitl.checks import assert_flew_end_to_end, assert_mistake_named_and_refused
+from quadctl.summary import touchdown_speed_m_s
+from tests.sitl.checks import (
+    assert_flew_end_to_end,
+    assert_mistake_named_and_refused,
+    assert_tracks_within,
+)
 from tests.sitl.session import PX4_MISTAKES
 
 GROUP = "px4-offboard"
@@ -80,9 +84,7 @@ def test_tracking_from_the_autopilot_estimate_is_within_10_cm_rms(flight: Any) -
     # estimate on this motion capture still moves 2-4 cm and 3-9 cm/s at rest (SIH's IMU
     # noise through EKF2), and the roll axis carries 2-3x the pitch axis's jitter; 10 cm
     # catches a return of the metre-scale wander or a loop that stops converging.
-    s = summarize(flight)
-    assert s.tracking_s > 15.0
-    assert s.rms_err_m <= 0.10, s.rms_err_m
+    assert_tracks_within(flight, 0.10)
 
 
 def test_touchdown_is_seen_and_gentle(flight: Any) -> None:
