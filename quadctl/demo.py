@@ -99,14 +99,14 @@ def _wait_state(sock: Path, states: set[str], timeout_s: float) -> dict[str, Any
 
 def _arm(sock: Path, patience_s: float = 15.0) -> str:
     """Arm, retrying while the autopilot's pre-arm checks still fail (its EKF settling:
-    ArduPilot's "PreArm: …", PX4's "Preflight Fail: …")."""
+    ArduPilot's "PreArm: …", PX4's "Arming denied: Resolve system health failures first")."""
     deadline = time.monotonic() + patience_s
     while True:
         reply = request_sync(sock, {"cmd": "arm"}, timeout_s=10.0)
         if reply.get("ok"):
             return str(reply["log"])
         error = str(reply.get("error"))
-        settling = "PreArm" in error or "Preflight Fail" in error
+        settling = "PreArm" in error or "Resolve system health failures" in error
         if not settling or time.monotonic() > deadline:
             raise DemoError(f"arm: {error}")
         print(f"waiting for the autopilot: {error}")

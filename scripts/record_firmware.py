@@ -12,7 +12,11 @@ the companion's link it records
   the firmware does not have it);
 * the COMMAND_ACK results of SET_MESSAGE_INTERVAL for HEARTBEAT (4 Hz), ATTITUDE and
   LOCAL_POSITION_NED (250 Hz), as the daemon asks them;
-* the HEARTBEAT's autopilot and type fields.
+* the HEARTBEAT's autopilot and type fields, and the rates HEARTBEAT, ATTITUDE and
+  LOCAL_POSITION_NED then come at;
+* once its pre-arm checks pass (SYS_STATUS), the COMMAND_ACK result and the STATUSTEXTs of
+  the refusals the daemon can meet: a mode the autopilot does not have, an arm in a mode
+  that may not arm, and for PX4 OFFBOARD without a setpoint stream.
 
 ``tests/test_firmware_fixtures.py`` asks the built-in sim the same and compares.
 """
@@ -34,6 +38,8 @@ sys.path.insert(0, str(REPO))
 from quadctl import sitl  # noqa: E402
 from quadctl.audit import _guided_params, _px4_params, required_params  # noqa: E402
 from quadctl.config import load_config  # noqa: E402
+from quadctl.mavlink import px4_events  # noqa: E402
+from quadctl.mavlink.link import REREQUEST_FRACTION  # noqa: E402
 from quadctl.mavlink.params import decode_param, encodes_bytewise  # noqa: E402
 
 OUT = REPO / "tests" / "data" / "firmware"
@@ -78,23 +84,158 @@ def record(autopilot: str, url: str, names: list[str]) -> dict[str, Any]:
                     got = {"type": ptype, "raw": float(msg.param_value), "value": value}
                     break
             params[name] = got
-        acks: dict[str, int | None] = {}
-        for name, hz in INTERVALS:
-            msg_id = getattr(mavutil.mavlink, f"MAVLINK_MSG_ID_{name}")
-            result = None
-            for _ in range(5):
-                conn.mav.command_long_send(conn.target_system, 1,
-                                           mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                           msg_id, 1e6 / hz, 0, 0, 0, 0, 0)  # fmt: skip
-                ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
-                if ack is not None and ack.command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-                    result = int(ack.result)
-                    break
-            acks[name] = result
+        acks = ask_intervals(conn)
         return {"heartbeat": {"autopilot": int(hb.autopilot), "type": int(hb.type)},
-                "params": params, "set_message_interval": acks}  # fmt: skip
+                "params": params, "set_message_interval": acks,
+                "refusals": refusals(conn, autopilot), "rates_hz": rates(conn)}  # fmt: skip
     finally:
         conn.close()
+
+
+RATE_WINDOW_S = 4.0
+RATE_SETTLE_S = 20.0
+REFUSAL_WAIT_S = 1.5  # both autopilots answer a command within a few ms; texts follow it
+
+
+def ask_intervals(conn: Any, only: list[str] | None = None) -> dict[str, int | None]:
+    """SET_MESSAGE_INTERVAL for each of the daemon's streams, as it asks: the ACK results."""
+    from pymavlink import mavutil
+
+    acks: dict[str, int | None] = {}
+    for name, hz in INTERVALS:
+        if only is not None and name not in only:
+            continue
+        msg_id = getattr(mavutil.mavlink, f"MAVLINK_MSG_ID_{name}")
+        result = None
+        for _ in range(5):
+            conn.mav.command_long_send(conn.target_system, 1,
+                                       mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                       msg_id, 1e6 / hz, 0, 0, 0, 0, 0)  # fmt: skip
+            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
+            if ack is not None and ack.command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                result = int(ack.result)
+                break
+        acks[name] = result
+    return acks
+
+
+def _count(conn: Any, seconds: float) -> dict[str, float]:
+    """Each stream's rate over ``seconds`` of reading (every message read as it comes: a
+    pause in reading would count the socket's backlog as rate)."""
+    names = [name for name, _ in INTERVALS]
+    counts = dict.fromkeys(names, 0)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        msg = conn.recv_match(type=names, blocking=True, timeout=0.05)
+        if msg is not None and msg.get_srcComponent() == 1:
+            counts[msg.get_type()] += 1
+    return {name: n / seconds for name, n in counts.items()}
+
+
+def rates(conn: Any) -> dict[str, float]:
+    """How often each of the daemon's streams comes once the estimator is up, asked as the
+    daemon asks: every second, a stream under REREQUEST_FRACTION of its rate is asked again
+    (ArduCopter has no LOCAL_POSITION_NED before its EKF origin is set). Up to
+    RATE_SETTLE_S of that, then RATE_WINDOW_S counted."""
+    wanted = dict(INTERVALS)
+    end = time.monotonic() + RATE_SETTLE_S
+    while time.monotonic() < end:
+        short = [n for n, hz in _count(conn, 1.0).items() if hz < REREQUEST_FRACTION * wanted[n]]
+        if not [n for n in short if n != "HEARTBEAT"]:  # PX4's stays at 1 Hz, asked or not
+            break
+        ask_intervals(conn, short)
+    return {name: round(hz, 1) for name, hz in _count(conn, RATE_WINDOW_S).items()}
+
+
+def _answer(conn: Any, command: int, *params: float) -> dict[str, Any]:
+    """One COMMAND_LONG: its ACK result, the STATUSTEXTs and PX4 EVENTs that came with it
+    (each EVENT as its metadata words it, its raw frame kept for the decoder's test) and
+    the mode the heartbeat then shows."""
+    while conn.recv_match(blocking=False) is not None:
+        pass  # what came before is not this command's answer
+    conn.mav.command_long_send(conn.target_system, 1, command, 0,
+                               *params, *([0.0] * (7 - len(params))))  # fmt: skip
+    result, texts, events, mode = None, [], [], None
+    end = time.monotonic() + REFUSAL_WAIT_S
+    while time.monotonic() < end:
+        msg = conn.recv_match(blocking=True, timeout=0.1)
+        if msg is None:
+            continue
+        mtype = msg.get_type()
+        if mtype == "STATUSTEXT" and msg.get_srcComponent() == 1:
+            texts.append(str(msg.text).rstrip("\x00"))
+        elif mtype == "COMMAND_ACK" and msg.command == command and result is None:
+            result = int(msg.result)
+        elif mtype == "HEARTBEAT" and result is not None and msg.get_srcComponent() == 1:
+            mode = int(msg.custom_mode)
+        elif mtype == f"UNKNOWN_{px4_events.EVENT_MSG_ID}":
+            event = px4_events.parse_frame(bytes(msg.data))
+            if event is not None and event.component_id == 1:
+                events.append({"text": px4_events.describe(event), "level": event.level,
+                               "frame": bytes(msg.data).hex()})  # fmt: skip
+    return {"ack": result, "texts": texts, "events": events, "mode_after": mode}
+
+
+def _mode(conn: Any) -> int | None:
+    """The custom mode the autopilot's next heartbeat shows."""
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        msg = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        if msg is not None and msg.get_srcComponent() == 1:
+            return int(msg.custom_mode)
+    return None
+
+
+def _wait_prearm(conn: Any, timeout_s: float = 90.0) -> None:
+    from pymavlink import mavutil
+
+    mav = mavutil.mavlink
+    bit = mav.MAV_SYS_STATUS_PREARM_CHECK
+    conn.mav.command_long_send(conn.target_system, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                               mav.MAVLINK_MSG_ID_SYS_STATUS, 5e5, 0, 0, 0, 0, 0)  # fmt: skip
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        msg = conn.recv_match(type="SYS_STATUS", blocking=True, timeout=1.0)
+        if msg is not None and msg.onboard_control_sensors_health & bit:
+            return
+    raise RuntimeError(f"the pre-arm checks did not pass within {timeout_s:.0f} s")
+
+
+def refusals(conn: Any, autopilot: str) -> dict[str, dict[str, Any]]:
+    """The refusals the daemon meets, each from the autopilot's boot mode, disarmed."""
+    from pymavlink import mavutil
+
+    from quadctl.sim import ardupilot, px4
+
+    mav = mavutil.mavlink
+    custom = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+    def set_mode(mode: int) -> dict[str, Any]:
+        if autopilot == "px4":  # DO_SET_MODE(base, main, sub), as the daemon sends it
+            return _answer(conn, mav.MAV_CMD_DO_SET_MODE, custom, (mode >> 16) & 0xFF, mode >> 24)
+        return _answer(conn, mav.MAV_CMD_DO_SET_MODE, custom, mode)
+
+    def arm() -> dict[str, Any]:
+        return _answer(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    _wait_prearm(conn)
+    out: dict[str, dict[str, Any]] = {"ready": {"mode_after": _mode(conn)}}
+    if autopilot == "px4":
+        boot = px4.POSCTL
+        out["mode_unknown"] = set_mode(px4.custom_mode(15))
+        out["offboard_without_a_stream"] = set_mode(px4.OFFBOARD)
+        out["arm_in_offboard_without_a_stream"] = arm()
+        set_mode(px4.LAND)
+        out["arm_in_land"] = arm()
+    else:
+        boot = 0  # STABILIZE
+        out["mode_unknown"] = set_mode(99)
+        set_mode(ardupilot.LAND_MODE)
+        out["arm_in_land"] = arm()
+    if any(c["ack"] == mav.MAV_RESULT_ACCEPTED for k, c in out.items() if k.startswith("arm")):
+        _answer(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)  # not a refusal after all
+    out["arm_in_land"]["mode_change"] = set_mode(boot)["ack"]
+    return out
 
 
 def inside(autopilot: str, out: Path) -> None:

@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
+from quadctl.mavlink import px4_events
 from quadctl.mavlink.profiles import ARDUCOPTER_MOTOR_START_S
 from quadctl.recorder import read_log
 from quadctl.sim import px4
@@ -72,29 +73,61 @@ def px4_sim() -> Iterator[int]:
         yield port
 
 
-def test_px4_heartbeat_says_px4_in_position_mode(px4_sim: int) -> None:
+def test_px4_heartbeat_says_px4_in_hold_as_px4_sih_boots_without_rc(px4_sim: int) -> None:
     m = connect(px4_sim, 1)
     hb = wait_for(m, "HEARTBEAT", lambda h: h.get_srcSystem() == 1)
     assert hb.autopilot == MAV.MAV_AUTOPILOT_PX4
-    assert hb.custom_mode == px4.POSCTL == 3 << 16
+    assert hb.custom_mode == px4.HOLD == 4 << 16 | 3 << 24
 
 
-def test_offboard_is_refused_without_a_setpoint_stream_and_granted_with_one(px4_sim: int) -> None:
+def _event_texts(m: Any, timeout: float = 1.0, keep=None) -> list[str]:  # type: ignore[no-untyped-def]
+    """The PX4 EVENTs (pymavlink's UNKNOWN_410) that come within ``timeout``, as text."""
+    texts = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        msg = wait_for(m, "UNKNOWN_410", timeout=deadline - time.monotonic(), keep=keep)
+        event = None if msg is None else px4_events.parse_frame(bytes(msg.data))
+        if event is not None:
+            texts.append(px4_events.describe(event))
+    return texts
+
+
+def test_offboard_without_a_stream_is_granted_disarmed_and_the_arm_refused_as_px4_does(
+    px4_sim: int,
+) -> None:
+    """PX4 1.15 (tests/data/firmware/px4.json): disarmed, OFFBOARD is granted with no
+    setpoint stream; the arm is then refused TEMPORARILY_REJECTED, with PX4's EVENT
+    and no STATUSTEXT. Setpoints for another vehicle are not this one's stream; a stream
+    of our own is, and the arm goes."""
     m = connect(px4_sim, 1)
     m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
-    text = wait_for(m, "STATUSTEXT", lambda t: "Offboard" in t.text)  # PX4 says why, then ACKs
-    assert text is not None and "not available" in text.text
-    assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_TEMPORARILY_REJECTED
-    # Setpoints for another vehicle are not this one's stream.
-    wait_for(m, "HEARTBEAT", timeout=0.4, keep=lambda: setpoint(m, 0.0, target_system=7))
-    m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
-    assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_TEMPORARILY_REJECTED
-    # A stream of our own (every read, ~50 Hz) for 0.4 s: granted.
+    assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_ACCEPTED
+    assert wait_for(m, "HEARTBEAT", lambda h: h.custom_mode == px4.OFFBOARD)
+    other = lambda: setpoint(m, 0.0, target_system=7)  # noqa: E731
+    wait_for(m, "HEARTBEAT", timeout=1.2, keep=other)  # past the sim's EKF settling (1 s)
+    m.mav.command_long_send(1, 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert ack(m, MAV.MAV_CMD_COMPONENT_ARM_DISARM, keep=other) == (
+        MAV.MAV_RESULT_TEMPORARILY_REJECTED
+    )
+    assert "Arming denied: Resolve system health failures first" in _event_texts(m, keep=other)
+    assert wait_for(m, "STATUSTEXT", timeout=0.3) is None
+    # A stream of our own (every read, ~50 Hz) for 0.4 s: the arm is accepted.
     stream = lambda: setpoint(m, 0.0)  # noqa: E731
     wait_for(m, "HEARTBEAT", timeout=0.4, keep=stream)
+    assert arm(m, keep=stream) == MAV.MAV_RESULT_ACCEPTED
+
+
+def test_armed_offboard_needs_the_stream(px4_sim: int) -> None:
+    """Armed (in POSCTL), OFFBOARD without a stream is refused with PX4's EVENT."""
+    m = connect(px4_sim, 1)
+    m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0)
+    assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_ACCEPTED
+    assert arm(m) == MAV.MAV_RESULT_ACCEPTED
     m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
-    assert ack(m, MAV.MAV_CMD_DO_SET_MODE, keep=stream) == MAV.MAV_RESULT_ACCEPTED
-    assert wait_for(m, "HEARTBEAT", lambda h: h.custom_mode == px4.OFFBOARD, keep=stream)
+    assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_TEMPORARILY_REJECTED
+    assert "Switching to mode 'Offboard' is currently not possible" in _event_texts(m)
+    m.mav.command_long_send(1, 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)
+    assert ack(m, MAV.MAV_CMD_COMPONENT_ARM_DISARM) == MAV.MAV_RESULT_ACCEPTED
 
 
 def test_setpoint_loss_in_offboard_starts_px4s_own_failsafe(px4_sim: int) -> None:
@@ -207,3 +240,21 @@ def test_daemon_refuses_to_arm_guided_on_an_autopilot_not_set_up_for_it(tmp_path
         assert "GUID_OPTIONS" in reply["error"] and "climb rate" in reply["error"], reply
         hb = r.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
         assert hb is not None and not hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_a_px4_refusal_reaches_the_operator_in_px4s_own_words(tmp_path: Path) -> None:
+    """PX4 says why it will not arm in an EVENT, not a STATUSTEXT (px4_events): the daemon
+    decodes it, and `arm`'s refusal carries it (here the battery below PX4's arming
+    voltage, which the sim's PX4 checks)."""
+    cfg = write_config(tmp_path, link__profile="px4-offboard", link__system_id=1)
+    with rig(tmp_path, "--autopilot", "px4", "--battery", "0.01", config=cfg, params=None) as r:
+        r.wait_state({"ready"}, 20.0)
+        time.sleep(1.0)  # past the sim's EKF settling: the battery is then the one reason
+        reply = r.call("arm")
+        assert not reply["ok"]
+        assert reply["error"] == (
+            "autopilot refused to arm (MAV_RESULT 1): "
+            "Arming denied: Resolve system health failures first"
+        ), reply
+        status = r.call("status")
+        assert status["state"] == "ready" and status["link"]["counters"]["unknown"] == 0, status

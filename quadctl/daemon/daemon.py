@@ -48,6 +48,7 @@ from quadctl.daemon.loop import (
 )
 from quadctl.daemon.output import OutputStage, gate, profile_for
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
+from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import vehicle_state
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.signing import load_key
@@ -56,7 +57,8 @@ from quadctl.trajectory_file import Limits
 
 log = logging.getLogger("quadctl.daemon")
 MAV = mavlink2
-STATUSTEXT_KEEP = 10
+STATUSTEXT_KEEP = 10  # the autopilot's latest texts (STATUSTEXT, PX4's EVENTs)
+EVENT_LEVELS_KEPT = ("emergency", "alert", "critical", "error", "warning")
 EVENTS_KEEP = 200
 TELEMETRY_STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED")  # the events before an arm go into its log
 
@@ -197,9 +199,9 @@ class FlightDaemon:
         mtype = msg.get_type()
         if mtype == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            self.statustexts.append((time.monotonic(), text))
-            del self.statustexts[:-STATUSTEXT_KEEP]
-            self.event("autopilot", text=text)
+            self._autopilot_says(text)
+        elif mtype == "EVENT":
+            self._on_px4_event(msg.event)
         elif mtype == "SYS_STATUS":
             bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
             passing = bool(msg.onboard_control_sensors_health & bit)
@@ -210,6 +212,24 @@ class FlightDaemon:
                 "current_a": msg.current_battery / 100.0,
                 "remaining_pct": float(msg.battery_remaining),
             }
+
+    def _autopilot_says(self, text: str, **fields: Any) -> None:
+        self.statustexts.append((time.monotonic(), text))
+        del self.statustexts[:-STATUSTEXT_KEEP]
+        self.event("autopilot", text=text, **fields)
+
+    def _on_px4_event(self, event: px4_events.Event) -> None:
+        """PX4's reports (px4_events): a refusal's reasons come this way, not as STATUSTEXT.
+        Kept, as a STATUSTEXT is, when PX4 ranks it warning or worse for a ground station;
+        its check summaries (bitfields for QGC's panel) and the info-level per-mode checks
+        (which list what every other mode would lack) are not what a pilot reads."""
+        if event.system_id != self.link.target_system or event.level not in EVENT_LEVELS_KEPT:
+            return
+        name = px4_events.event_name(event)
+        if name is not None and name.endswith("_summary"):
+            return
+        self._autopilot_says(px4_events.describe(event), px4_event=name or str(event.id),
+                             level=event.level)  # fmt: skip
 
     # ---- the tick --------------------------------------------------------------------
 

@@ -25,6 +25,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.mavlink import px4_events
 from quadctl.mavlink.clock import StampClock
 from quadctl.mavlink.codec import (
     Attitude,
@@ -293,7 +294,15 @@ class MavlinkLink:
         if mtype == "BAD_DATA":
             self._classify_bad(msg)
             return
-        if mtype.startswith("UNKNOWN_"):
+        if mtype == f"UNKNOWN_{px4_events.EVENT_MSG_ID}":
+            # PX4's EVENT, which pymavlink lacks: checked (CRC) and decoded here.
+            event = px4_events.parse_frame(bytes(msg.data))
+            if event is None:
+                self.counters.bad_crc += 1
+                return
+            msg = px4_events.EventMessage(event)
+            mtype = "EVENT"
+        elif mtype.startswith("UNKNOWN_"):
             self.counters.unknown += 1
             return
         self.counters.received += 1

@@ -40,12 +40,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import functools
 import gc
 import heapq
 import json
 import logging
 import math
+import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,6 +61,7 @@ from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
 from quadctl.core.frames import euler_from_quat
 from quadctl.core.params import Config
 from quadctl.core.vec import Vec3
+from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import (
     attitude_fields,
     attitude_target_from_fields,
@@ -125,6 +128,18 @@ class PeerOptions:
     param_file: Path | None = None  # a .parm loaded over ArduCopter's defaults at start
     esc_outputs: tuple[int, ...] = (1, 2, 3, 4)  # servo output wired to motor 1..4's ESC
     autopilot: str = "ardupilot"  # personality: "ardupilot" (ArduCopter) or "px4"
+
+
+@dataclass(frozen=True)
+class _RawFrame:
+    """A message pymavlink lacks (PX4's EVENT), packed as a pymavlink message packs."""
+
+    event: px4_events.Event
+
+    def pack(self, mav: Any) -> bytes:
+        event = dataclasses.replace(self.event, system_id=mav.srcSystem,
+                                    component_id=mav.srcComponent)  # fmt: skip
+        return px4_events.encode_frame(mav.seq, event)
 
 
 @dataclass
@@ -217,7 +232,7 @@ class SimulatedAutopilot:
         self.plant.reset(pos_m=options.start_pos_m)
         self.links: list[_Link] = []
         self.armed = False
-        self.mode = px4.POSCTL if self.px4 else MODES["STABILIZE"]
+        self.mode = px4.BOOT_MODE if self.px4 else MODES["STABILIZE"]
         # The autopilot's own attitude and rate loops, for SET_ATTITUDE_TARGET (and the
         # holds of its failsafes), on the same plant.
         v = config.vehicle
@@ -251,6 +266,8 @@ class SimulatedAutopilot:
         self._skipped_s = 0.0  # wall time the plant skipped (dropped backlogs)
         self._delayed: list[tuple[float, int, int, bytes]] = []
         self._seq = 0
+        self._px4_event_seq = 0
+        self._events_after_ack: list[_RawFrame] = []
         self._truth = _TruthLog(options.truth_mcap) if options.truth_mcap else None
         self._next_truth_s = 0.0
         self.events: list[str] = []  # what the log also says, for tests in process
@@ -620,9 +637,12 @@ class SimulatedAutopilot:
             )
         if name == "SYS_STATUS":
             remaining = max(0.0, 1.0 - self.battery_used_mah / self.options.battery_capacity_mah)
-            sensors = 0x3F
+            # Both autopilots report their pre-arm verdict as a sensor bit, present and
+            # enabled always, healthy while an arm in the current mode would pass.
+            sensors = 0x3F | MAV.MAV_SYS_STATUS_PREARM_CHECK
+            healthy = sensors if self.armed or not self.arming_failures() else 0x3F
             return MAV.MAVLink_sys_status_message(
-                sensors, sensors, sensors, 100, int(self.battery_voltage_v() * 1000),
+                sensors, sensors, healthy, 100, int(self.battery_voltage_v() * 1000),
                 int(self.current_a * 100), int(remaining * 100), 0, 0, 0, 0, 0, 0,
             )  # fmt: skip
         if name == "SERVO_OUTPUT_RAW":
@@ -664,6 +684,20 @@ class SimulatedAutopilot:
             )
         else:
             link.transport.write(buf)
+
+    def _px4_event(self, name: str, level: int, arguments: bytes = b"") -> None:
+        """A PX4 EVENT (``mavlink.px4_events``): how PX4 1.15 reports its refusals."""
+        self._px4_event_seq = (self._px4_event_seq + 1) % 65536
+        event = px4_events.Event(px4_events.event_id(name), self._time_boot_ms(),
+                                 self._px4_event_seq, level << 4 | level,
+                                 arguments.ljust(40, b"\0"))  # fmt: skip
+        self._events_after_ack.append(_RawFrame(event))
+
+    def _send_events(self) -> None:
+        """PX4 answers a command with its COMMAND_ACK first and the EVENTs after it."""
+        frames, self._events_after_ack = self._events_after_ack, []
+        for frame in frames:
+            self._broadcast(frame)
 
     def _broadcast(self, msg: Any) -> None:
         for link in self.links:
@@ -739,6 +773,7 @@ class SimulatedAutopilot:
             self._ack(link, cmd, MAV.MAV_RESULT_ACCEPTED, msg)
         else:
             self._ack(link, cmd, MAV.MAV_RESULT_UNSUPPORTED, msg)
+        self._send_events()
 
     def _rc_channels(self) -> Any:
         count = int(self.params["SIM_RC_CHANCOUNT"]) if self.rules.has_receiver() else 0
@@ -748,12 +783,13 @@ class SimulatedAutopilot:
 
     def _on_set_mode(self, link: _Link, msg: Any) -> None:
         self._ack(link, MAV.MAVLINK_MSG_ID_SET_MODE, self._set_mode(int(msg.custom_mode)), msg)
+        self._send_events()
 
     def _set_mode(self, mode: int) -> int:
         if self.px4:
             return self._px4_set_mode(mode)
         if mode not in MODES.values():
-            self._event(f"Mode change to {mode} failed: unknown mode", MAV.MAV_SEVERITY_WARNING)
+            self._event(f"No such mode {mode}", MAV.MAV_SEVERITY_WARNING)  # Copter::set_mode
             return int(MAV.MAV_RESULT_FAILED)
         if mode != self.mode:
             self.mode = mode
@@ -764,14 +800,17 @@ class SimulatedAutopilot:
 
     def _px4_set_mode(self, mode: int) -> int:
         name = px4.MODE_NAMES.get(mode)
-        if name is None:
-            self._event(f"Mode change to {mode:#x} failed: unknown mode", MAV.MAV_SEVERITY_WARNING)
-            return int(MAV.MAV_RESULT_FAILED)
-        if mode == px4.OFFBOARD and not self.offboard.streaming(
-            time.monotonic(), self.params["COM_OF_LOSS_T"]
+        if name is None:  # PX4 1.15 SITL: accepted, and nothing changes
+            self._event(f"mode {mode:#x} is not a mode: ignored", statustext=False)
+            return int(MAV.MAV_RESULT_ACCEPTED)
+        if (
+            mode == px4.OFFBOARD
+            and self.armed  # disarmed, PX4 grants any mode (its arm checks then refuse)
+            and not self.offboard.streaming(time.monotonic(), self.params["COM_OF_LOSS_T"])
         ):
-            self._event("Switching to Offboard is currently not available",
-                        MAV.MAV_SEVERITY_CRITICAL)  # fmt: skip
+            self._event("Switching to Offboard is currently not possible", statustext=False)
+            self._px4_event("commander_modeswitch_not_avail", px4.EVENT_CRITICAL,
+                            struct.pack("<IB", 0, px4.NAV_STATE_OFFBOARD))  # fmt: skip
             return int(MAV.MAV_RESULT_TEMPORARILY_REJECTED)
         if mode != self.mode:
             self.mode = mode
@@ -811,7 +850,9 @@ class SimulatedAutopilot:
         if self.mode == px4.OFFBOARD and not self.offboard.streaming(
             time.monotonic(), self.params["COM_OF_LOSS_T"]
         ):
-            failures.append("Arming denied: offboard signal lost")
+            failures.append("No offboard signal")
+        if self.mode == px4.LAND:
+            failures.append("Mode not suitable for arming")
         return failures
 
     def _arm_disarm(self, arm: bool, force: bool) -> int:
@@ -819,6 +860,12 @@ class SimulatedAutopilot:
             if self.armed:
                 return int(MAV.MAV_RESULT_ACCEPTED)
             reasons = [] if force else self.arming_failures()
+            if reasons and self.px4:
+                # PX4 1.15 says it in one EVENT and no STATUSTEXT (tests/data/firmware).
+                for reason in reasons:
+                    self._event(reason, statustext=False)
+                self._px4_event("commander_arm_denied_resolve_failures", px4.EVENT_CRITICAL)
+                return int(MAV.MAV_RESULT_TEMPORARILY_REJECTED)
             for reason in reasons:
                 self._event(reason, MAV.MAV_SEVERITY_CRITICAL)
             if reasons:
@@ -867,6 +914,8 @@ class SimulatedAutopilot:
             return int(MAV.MAV_RESULT_DENIED)
         else:
             link.intervals_s[name] = interval_us / 1e6
+        if self.px4 and name in px4.PUBLISH_HZ:
+            link.intervals_s[name] = max(link.intervals_s[name], 1.0 / px4.PUBLISH_HZ[name])
         link.next_due_s[name] = time.monotonic()
         return int(MAV.MAV_RESULT_ACCEPTED)
 

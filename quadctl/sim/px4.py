@@ -6,9 +6,12 @@ PX4's default parameters, so that a companion that fails on a PX4 vehicle fails 
 * Modes (``px4_custom_mode.h``): HEARTBEAT custom_mode = main << 16 | sub << 24; main
   modes MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4 (sub LOITER 3, LAND 6), ACRO 5, OFFBOARD 6,
   STABILIZED 7. Set by MAV_CMD_DO_SET_MODE(1, main, sub) or SET_MODE.
-* OFFBOARD (``Commander``, ``offboard_control_mode`` checks): entered only while a
-  setpoint stream runs (a setpoint in the last ``COM_OF_LOSS_T`` and at ≥ 2 Hz); refused
-  otherwise ("Switching to Offboard is currently not available", TEMPORARILY_REJECTED).
+* OFFBOARD (``Commander``, ``offboard_control_mode`` checks): disarmed, PX4 1.15 grants
+  any mode it has (recorded: OFFBOARD without a setpoint stream ACCEPTED, a main mode it
+  lacks ACCEPTED and ignored); its arm checks then refuse. Armed, OFFBOARD is entered only
+  while a setpoint stream runs (a setpoint in the last ``COM_OF_LOSS_T`` and at ≥ 2 Hz),
+  else TEMPORARILY_REJECTED and the EVENT "Switching to mode 'Offboard' is currently not
+  possible" (from PX4's event metadata; not recorded on the firmware).
   SET_ATTITUDE_TARGET is taken from any system id when addressed to PX4's own id or 0
   (``mavlink_receiver``), and is the stream's proof of life.
 * Offboard loss: no setpoint for ``COM_OF_LOSS_T`` (default 1 s) in OFFBOARD → the
@@ -17,7 +20,9 @@ PX4's default parameters, so that a companion that fails on a PX4 vehicle fails 
 * RC loss (``SIM_RC_FAIL``) in OFFBOARD is ignored when ``COM_RCL_EXCEPT`` bit 2 is set,
   else ``NAV_RCL_ACT`` (default 2: Return, here Land).
 * Arming (``HealthAndArmingChecks``): refused in a mode that needs what it lacks (OFFBOARD
-  without the stream); after arming, ``COM_DISARM_PRFLT`` (10 s) without taking off
+  without the stream) or may not arm in (LAND), answered TEMPORARILY_REJECTED with one
+  EVENT, "Arming denied: Resolve system health failures first", and no STATUSTEXT
+  (recorded; ``mavlink.px4_events``); after arming, ``COM_DISARM_PRFLT`` (10 s) without taking off
   disarms; landed for ``COM_DISARM_LAND`` (2 s) disarms. A MAVLink disarm in the air is
   refused unless forced (21196).
 * Outputs: PX4 drives motors 1..4 itself (no passthrough), on the outputs whose
@@ -30,7 +35,7 @@ PX4's default parameters, so that a companion that fails on a PX4 vehicle fails 
   ones typed INT32 and sent bytewise in PARAM_VALUE's float
   (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); HEARTBEAT at 1 Hz whatever is asked.
 
-The STATUSTEXT wordings other than the OFFBOARD refusal are approximations.
+The STATUSTEXTs the sim sends for PX4's failsafes are approximations of its wording.
 """
 
 from __future__ import annotations
@@ -58,11 +63,21 @@ MODE_NAMES = {
     custom_mode(MAIN_STABILIZED): "Stabilized",
 }
 OFFBOARD = custom_mode(MAIN_OFFBOARD)
+# PX4 1.15 SIH with no RC, ready: its heartbeat shows Hold (AUTO.LOITER), the nav state
+# its no-manual-control failsafe gives the Position mode it starts in (recorded).
 POSCTL = custom_mode(MAIN_POSCTL)
 ALTCTL = custom_mode(MAIN_ALTCTL)
 LAND = custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
 HOLD = custom_mode(MAIN_AUTO, SUB_AUTO_LOITER)
 STABILIZED = custom_mode(MAIN_STABILIZED)
+BOOT_MODE = HOLD
+# The fastest PX4 SIH sends what the daemon streams, whatever interval is asked (ACK
+# ACCEPTED): ATTITUDE per IMU sample (SIH's 250 Hz), LOCAL_POSITION_NED per EKF2 update
+# (every second sample: EKF2_PREDICT_US 10 ms rounded to the IMU's 4 ms grid). Recorded
+# 219-260 and 122-136 Hz (tests/data/firmware/px4.json, the tier's status: 227-238, 124).
+PUBLISH_HZ = {"ATTITUDE": 250.0, "LOCAL_POSITION_NED": 125.0}
+NAV_STATE_OFFBOARD = 7  # vehicle_status nav_state (events' navigation_mode_t)
+EVENT_CRITICAL = 2  # an EVENT's log level (events::Log::Critical)
 OFFBOARD_MIN_RATE_HZ = 2.0
 RCL_EXCEPT_OFFBOARD = 1 << 2
 
