@@ -579,21 +579,42 @@ def writer_main(path: str) -> int:
 
 
 def platform_id() -> str:
-    """What decides a re-run's last bits: CPU kind and model, Python, numpy."""
+    """What decides a re-run's last bits: CPU kind and model, the C library's maths (which
+    build of sin, cos, exp it runs), Python, numpy."""
     import platform
 
     import numpy as np
 
-    model = ""
+    model, flags = "", ""
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith(("model name", "Model", "CPU part")):
+            if not model and line.startswith(("model name", "Model", "CPU part")):
                 model = line.split(":", 1)[1].strip()
-                break
+            elif not flags and line.startswith(("flags", "Features")):
+                flags = line.split(":", 1)[1]
     return (
-        f"{platform.machine()}; {model or 'cpu unknown'}; "
+        f"{platform.machine()}; {model or 'cpu unknown'}; {_libm(platform.machine(), flags)}; "
         f"{platform.python_implementation()} {platform.python_version()}; numpy {np.__version__}"
     )
+
+
+def _libm(machine: str, cpu_flags: str) -> str:
+    """The C library and, on x86-64, whether its maths runs the FMA builds. glibc picks
+    them at load time on a CPU with FMA, and their last bits differ from the plain ones:
+    the same flight re-run with GLIBC_TUNABLES=glibc.cpu.hwcaps=-FMA (a CPU without FMA,
+    on this one) kept 331 of 7935 ticks identical, max |ΔPWM| 1.7e-11 µs. numpy's kernels
+    (NPY_DISABLE_CPU_FEATURES) and OpenBLAS's (OPENBLAS_CORETYPE) changed no bit: the tick
+    runs on Python floats, and numpy only inverts the mixer matrix once."""
+    import platform
+
+    lib, version = platform.libc_ver()
+    name = f"{lib or 'libc'} {version}".strip()
+    if machine not in ("x86_64", "AMD64"):
+        return name  # aarch64 and armhf glibc have one build of their maths
+    hwcaps = [t.split("=", 1)[1] for t in os.environ.get("GLIBC_TUNABLES", "").split(":")
+              if t.startswith("glibc.cpu.hwcaps=")]  # fmt: skip
+    masked = any("-FMA" in h.split(",") for h in hwcaps)
+    return f"{name} {'fma' if 'fma' in cpu_flags.split() and not masked else 'no-fma'}"
 
 
 @dataclass

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,7 +18,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from quadctl.recorder import TICK_LAYOUT, read_log
+from quadctl.recorder import TICK_LAYOUT, platform_id, read_log
 from quadctl.replay import RERUN_TOLERANCE_US
 from quadctl.summary import summarize
 from tests.conftest import DEFAULT_CONFIG
@@ -66,6 +67,29 @@ def test_rerun_with_the_flights_config_is_bit_for_bit(flights: dict[str, Path]) 
     line = next(ln for ln in res.stdout.splitlines() if ln.startswith("rerun"))
     n = int(line.split(": ")[1].split()[0])
     assert n > 2000 and f"{n} identical" in line and line.endswith("bit for bit")
+
+
+NO_FMA = "glibc.cpu.hwcaps=-FMA"  # glibc's maths as on a CPU without FMA (recorder._libm)
+
+
+def test_a_rerun_on_a_cpu_without_fma_differs_in_the_last_bits_and_holds_the_tolerance(
+    flights: dict[str, Path],
+) -> None:
+    """Another CPU, reproduced on this one: glibc told to run its non-FMA maths. The re-run
+    knows it is another platform, differs (the proof the reproduction took effect) and
+    holds within RERUN_TOLERANCE_US; measured 1.7e-11 us, the bound 6e4 times that."""
+    here = platform_id()
+    if not here.startswith("x86_64;") or "; glibc " not in here or " fma;" not in here:
+        pytest.skip(f"needs glibc's FMA maths on x86-64 to turn off; this is {here}")
+    env = {**os.environ, "GLIBC_TUNABLES": NO_FMA}
+    res = subprocess.run([sys.executable, "-m", "quadctl.cli", "replay", str(flights["complete"]), "--rerun"],
+                         capture_output=True, text=True, timeout=120, env=env)  # fmt: skip
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "no-fma" in res.stdout and f"must hold within {RERUN_TOLERANCE_US:g} us" in res.stdout
+    line = next(ln for ln in res.stdout.splitlines() if ln.startswith("rerun"))
+    ticks, identical = int(line.split(": ")[1].split()[0]), int(line.split(", ")[1].split()[0])
+    diff_us = float(line.split("max |ΔPWM| ")[1].split()[0])
+    assert identical < ticks and 0.0 < diff_us <= RERUN_TOLERANCE_US, line
 
 
 def test_rerun_with_other_gains_shows_the_difference(flights: dict[str, Path]) -> None:

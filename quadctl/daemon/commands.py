@@ -28,6 +28,7 @@ MAV = mavlink2
 
 
 PREARM_WAIT_S = 2.0  # a new mode's pre-arm verdict (PX4 re-runs its checks at ~2 Hz)
+ARM_RETRY_S = 0.25  # between arms PX4 answered TEMPORARILY_REJECTED, for PREARM_WAIT_S
 
 
 def mode_name(profile: Any) -> str:
@@ -161,17 +162,27 @@ class Commands:
         if problem is not None:
             d.close_log()
             return _refuse(problem)
-        try:
-            result: int | None = await link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        except TimeoutError:
-            # Every ACK may be lost while the command itself got through: the autopilot can be
-            # armed now. Its heartbeat says which; never leave it armed with nobody flying it.
-            result = None
+        retry_until = time.monotonic() + PREARM_WAIT_S
+        while True:
+            try:
+                result: int | None = await link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            except TimeoutError:
+                # Every ACK may be lost while the command itself got through: the autopilot
+                # can be armed now. Its heartbeat says which; never leave it armed with
+                # nobody flying it.
+                result = None
+            # TEMPORARILY_REJECTED is MAVLink's "valid, retry later": PX4's answer while its
+            # checks for a mode just entered are not re-run yet. On PX4 SIH the SYS_STATUS
+            # after OFFBOARD said ready and the arm 0.2 s later was still refused (2 of 4
+            # tier runs); its checks pass within a second. A refusal it keeps is final.
+            if result != MAV.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() > retry_until:
+                break
+            await asyncio.sleep(ARM_RETRY_S)
         if result is not None and result != MAV.MAV_RESULT_ACCEPTED:
             d.close_log()
-            # ArduPilot reports every failing check, one STATUSTEXT each.
+            # ArduPilot reports every failing check, one STATUSTEXT each; PX4 in EVENTs.
             texts = [t for ts, t in d.statustexts if ts >= t_ask - 0.1]
-            detail = f": {'; '.join(texts)}" if texts else ""
+            detail = f": {'; '.join(dict.fromkeys(texts))}" if texts else ""
             return _refuse(f"autopilot refused to arm (MAV_RESULT {result}){detail}")
         # Heartbeats may come at 1 Hz: allow for a few lost on a bad link (as heartbeat_timeout_s).
         deadline = time.monotonic() + d.config.daemon.failsafe.heartbeat_timeout_s

@@ -57,7 +57,7 @@ from quadctl.trajectory_file import Limits
 
 log = logging.getLogger("quadctl.daemon")
 MAV = mavlink2
-STATUSTEXT_KEEP = 10  # the autopilot's latest texts (STATUSTEXT, PX4's EVENTs)
+STATUSTEXT_KEEP = 32  # the autopilot's latest texts (STATUSTEXT, PX4's EVENTs)
 EVENT_LEVELS_KEPT = ("emergency", "alert", "critical", "error", "warning")
 EVENTS_KEEP = 200
 TELEMETRY_STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED")  # the events before an arm go into its log
@@ -220,13 +220,19 @@ class FlightDaemon:
 
     def _on_px4_event(self, event: px4_events.Event) -> None:
         """PX4's reports (px4_events): a refusal's reasons come this way, not as STATUSTEXT.
-        Kept, as a STATUSTEXT is, when PX4 ranks it warning or worse for a ground station;
-        its check summaries (bitfields for QGC's panel) and the info-level per-mode checks
-        (which list what every other mode would lack) are not what a pilot reads."""
+        Kept, as a STATUSTEXT is, when PX4 ranks it warning or worse for a ground station
+        and, for a per-mode check, when it concerns the mode the daemon flies in; its check
+        summaries (bitfields for QGC's panel), info-level reports and other modes' checks
+        are not what a pilot reads."""
         if event.system_id != self.link.target_system or event.level not in EVENT_LEVELS_KEPT:
             return
         name = px4_events.event_name(event)
         if name is not None and name.endswith("_summary"):
+            return
+        # A per-mode check counts for the mode we fly in (OFFBOARD), else the one PX4 is in.
+        hb = self.link.autopilot_heartbeat
+        mode = self.profile.flight_mode or (None if hb is None else int(hb.value.custom_mode))
+        if mode is not None and not px4_events.concerns(event, mode):
             return
         self._autopilot_says(px4_events.describe(event), px4_event=name or str(event.id),
                              level=event.level)  # fmt: skip

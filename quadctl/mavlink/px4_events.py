@@ -137,6 +137,28 @@ def event_id(name: str) -> int:
     return int(table()["by_name"][name])
 
 
+# PX4's nav_state for a HEARTBEAT custom mode's (main, sub): a check's "modes" argument
+# (navigation_mode_group_t) has bit nav_state set for each mode it concerns (the metadata:
+# "we directly map group == mode"). commander/px4_custom_mode.h, vehicle_status.msg.
+_NAV_STATE = {(1, 0): 0, (2, 0): 1, (3, 0): 2, (4, 4): 3, (4, 3): 4, (4, 5): 5, (5, 0): 10,
+              (6, 0): 14, (7, 0): 15, (4, 2): 17, (4, 6): 18}  # fmt: skip
+_MODE_GROUP = ("navigation_mode_group_t", "px4::navigation_mode_group_t")
+
+
+def concerns(event: Event, custom_mode: int) -> bool:
+    """Whether a per-mode check's event concerns the mode ``custom_mode`` (PX4 reports every
+    mode's failing checks at each change: "No valid global position estimate" for Mission
+    and Hold while OFFBOARD on motion capture needs none). Other events concern any mode."""
+    spec = table()["events"].get(str(event.id))
+    if spec is None or not spec.get("args") or spec["args"][0] not in _MODE_GROUP:
+        return True
+    nav = _NAV_STATE.get(((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF))
+    if nav is None:
+        return True
+    (modes,) = struct.unpack_from("<I", event.arguments, 0)
+    return bool(modes >> nav & 1)
+
+
 def event_name(event: Event) -> str | None:
     spec = table()["events"].get(str(event.id))
     return None if spec is None else str(spec["name"])

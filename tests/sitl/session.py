@@ -36,8 +36,8 @@ from quadctl.parm import load_param_file
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "config"
 TRAJECTORY = CONFIG / "trajectories" / "paper_circle.yaml"
-CIRCLE_S = 20.0
-STABILIZE = 0  # ArduCopter/mode.h  # half the paper's 40 s circle: the tier's wall time, one full lap at half speed
+CIRCLE_S = 20.0  # half the paper's 40 s circle: the tier's wall time, one full lap at half speed
+STABILIZE = 0  # ArduCopter/mode.h
 
 # group → (autopilot, vehicle config, output profile, daemon system id, parameter file)
 GROUPS: dict[str, tuple[str, Path, str, int, Path | None]] = {
