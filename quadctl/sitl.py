@@ -379,8 +379,9 @@ class MocapBridge:
     """A motion-capture system for PX4 SIH, as in a lab: the simulator's ground truth
     (HIL_STATE_QUATERNION on SIH's display link, asked at twice the mocap rate; PX4 gives
     ~120 Hz) sent back to PX4 as ODOMETRY (estimator type VISION) at ``MOCAP_RATE_HZ``, in
-    a local NED frame whose origin is the first truth sample. PX4's EKF2 fuses it with ``PX4_MOCAP_PARAMS``; SIH's own GPS and
-    baro wander by a metre at rest, a motion-capture estimate by millimetres.
+    a local NED frame whose origin is the first truth sample. PX4's EKF2 fuses it with
+    ``PX4_MOCAP_PARAMS``; SIH's own GPS and baro wander by a metre at rest, a
+    motion-capture estimate by millimetres.
 
     ``truth`` keeps (monotonic s, north, east, down) of every sample, for an independent
     measure of the flight. A thread; ``start``/``stop``."""

@@ -38,14 +38,14 @@ MUTATIONS = (
         "quadctl/daemon/output.py",
         "        or not flight.armed_confirmed\n",
         "",
-        ("tests/test_flight_virtual.py", "tests/test_daemon_failsafes.py"),
+        ("tests/test_gate.py", "tests/test_flight_virtual.py", "tests/test_daemon_failsafes.py"),
     ),
     Mutation(
         "gate: no idle cap while armed on the ground",
         "quadctl/daemon/output.py",
         "        hi = config.daemon.flight.idle_pwm_us\n",
         "        pass\n",
-        ("tests/test_flight_virtual.py", "tests/test_control_socket.py"),
+        ("tests/test_gate.py", "tests/test_flight_virtual.py", "tests/test_control_socket.py"),
     ),
     Mutation(
         "telemetry timeout ten times too long",
@@ -71,24 +71,21 @@ MUTATIONS = (
     ),
     Mutation(
         "tick order: the gate skipped (commands sent as computed)",
-        "quadctl/daemon/daemon.py",
-        "        pwm = gate(self.config, self.flight, pwm_cmd, obs.autopilot_armed)\n",
-        "        pwm = pwm_cmd\n",
-        ("tests/test_flight_virtual.py", "tests/test_daemon_failsafes.py"),
+        "quadctl/daemon/decide.py",
+        "    return Decision(pwm_cmd, gate(config, flight, pwm_cmd, obs.autopilot_armed)"
+        ", out, ref)\n",
+        "    return Decision(pwm_cmd, pwm_cmd, out, ref)\n",
+        ("tests/test_gate.py", "tests/test_flight_virtual.py"),
     ),
     Mutation(
         "tick order: failsafes judged after the command is made (one tick late)",
-        "quadctl/daemon/daemon.py",
-        "        self.supervisor.step(obs, self.flight)\n"
-        '        stages.lap("supervise")\n'
-        "        pwm_cmd, out, ref = self.flight.command(\n"
-        "            now, obs.state, obs.fresh, dt_s, self._sample_times(now)\n"
-        "        )\n",
-        '        stages.lap("supervise")\n'
-        "        pwm_cmd, out, ref = self.flight.command(\n"
-        "            now, obs.state, obs.fresh, dt_s, self._sample_times(now)\n"
-        "        )\n"
-        "        self.supervisor.step(obs, self.flight)\n",
+        "quadctl/daemon/decide.py",
+        "    supervisor.step(obs, flight)\n"
+        '    lap("supervise")\n'
+        "    pwm_cmd, out, ref = flight.command(obs.now_s, obs.state, obs.fresh, dt_s, times)\n",
+        '    lap("supervise")\n'
+        "    pwm_cmd, out, ref = flight.command(obs.now_s, obs.state, obs.fresh, dt_s, times)\n"
+        "    supervisor.step(obs, flight)\n",
         ("tests/test_flight_virtual.py", "tests/test_daemon_failsafes.py"),
     ),
 )

@@ -41,9 +41,10 @@ def test_sim_does_not_import_mavlink_or_daemon_into_core_paths() -> None:
 
 
 def test_the_daemons_flight_and_rules_are_pure() -> None:
-    """flight.py and supervisor.py step with the times they are given: no clock, no socket,
-    no event loop, no MAVLink. That is what lets tests/virtual.py run them in virtual time."""
-    for name in ("flight.py", "supervisor.py"):
+    """flight.py, supervisor.py and decide.py (their order in a tick) step with the times
+    they are given: no clock, no socket, no event loop, no MAVLink. That is what lets
+    tests/virtual.py run them in virtual time."""
+    for name in ("flight.py", "supervisor.py", "decide.py"):
         path = PKG / "daemon" / name
         for imported in _imports(path):
             top = imported.split(".")[0]

@@ -174,6 +174,24 @@ def test_a_tilt_beyond_the_limit_cuts() -> None:
     assert v.failsafes()[0][1] == "cut" and v.failsafes()[0][0].startswith("tilt 7")
 
 
+def test_a_cut_reaches_the_motors_on_the_tick_whose_telemetry_shows_the_cause() -> None:
+    """The rules judge a tick's observation before the flight commands: the first tick whose
+    telemetry shows the tilt beyond the limit already sends the motors' minimum (judged
+    after the command, it would send one more controlled command)."""
+    v = VirtualFlight()
+    v.fly_to_hold()
+    x = list(v.plant._x)
+    half = math.radians(70.0) / 2
+    x[6:10] = [math.cos(half), math.sin(half), 0.0, 0.0]
+    v.plant._x = tuple(x)  # type: ignore[assignment]
+    before = len(v.ticks)
+    v.run(0.1)
+    limit = v.config.daemon.failsafe.tilt_max_rad
+    first = next(t for t in v.ticks[before:] if t.seen_tilt_rad and t.seen_tilt_rad > limit)
+    assert first.state == State.FAILSAFE and first.pwm_us == v.flight.pwm_min, first
+    assert all(t.controlled for t in v.ticks[before:] if t.t_s < first.t_s)
+
+
 def test_an_unexplained_autopilot_disarm_cuts_and_a_named_failsafe_disarm_lands() -> None:
     v = VirtualFlight()
     v.fly_to_hold()

@@ -1,8 +1,8 @@
 """The daemon's flight logic in virtual time, much faster than real time, without sockets.
 
-The parts the daemon ticks (``Flight``, ``Supervisor``, ``gate``, ``LoopHealth``,
-``PausedTime``, ``telemetry_verdict``), in the daemon's order, against the in-process
-plant. Telemetry reaches them as a MAVLink link delivers it (``LinkTiming``: sampled on
+The parts the daemon ticks (``LoopHealth``, ``PausedTime``, ``telemetry_verdict`` and the
+daemon's own ``decide``: ``Supervisor``, ``Flight``, ``gate`` in its order), against the
+in-process plant. Telemetry reaches them as a MAVLink link delivers it (``LinkTiming``: sampled on
 the autopilot's clock, late, out of step with the loop); the autopilot arms, beats at
 4 Hz, and disarms a round trip after it is asked. The loop keeps absolute deadlines and
 skips the periods it overran, as ``FixedRateLoop`` does; ``stalls`` are stretches of
@@ -29,9 +29,9 @@ from quadctl.core.params import Config
 from quadctl.core.trajectory import Quintic, Trajectory, TrajectorySequence
 from quadctl.core.types import SampleTimes, VehicleState
 from quadctl.daemon.daemon import trajectory_limits
+from quadctl.daemon.decide import decide
 from quadctl.daemon.flight import ARMED_STATES, Flight, State, tilt_rad
 from quadctl.daemon.loop import LoopHealth, PausedTime, tick_interval_s
-from quadctl.daemon.output import gate
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.sim.disturbance import Disturbance, NoDisturbance, PaperGust
 from quadctl.sim.plant import Plant
@@ -50,6 +50,7 @@ class Tick:
     state: State
     pos_m: tuple[float, float, float]  # the plant's truth
     tilt_rad: float
+    seen_tilt_rad: float | None  # in the fresh telemetry the tick used (None: not fresh)
     pwm_us: tuple[float, ...]
     controlled: bool
 
@@ -176,21 +177,19 @@ class VirtualFlight:
         )
 
     def _tick(self, now: float, lateness_s: float) -> None:
-        """``FlightDaemon._tick``, with the plant in place of the link."""
+        """``FlightDaemon._tick``, with the plant in place of the link: the same
+        ``decide`` (rules, flight, gate, in that order) on this harness's observation."""
         t_s = now - T0_S
         dt_s = tick_interval_s(self._last_tick_t_s, t_s, self.period_s)
         self._last_tick_t_s = t_s
         self.paused.tick(now)
         obs = self._observe(now, self.health.tick(now, lateness_s))
-        f = self.flight
-        f.observe(obs.state, obs.fresh)
-        self.supervisor.step(obs, f)
-        pwm_cmd, out, _ = f.command(now, obs.state, obs.fresh, dt_s, self._times)
-        self.pwm_us = gate(self.config, f, pwm_cmd, obs.autopilot_armed)
+        decision = decide(self.config, self.flight, self.supervisor, obs, dt_s, self._times)
+        self.pwm_us = decision.pwm_us
         truth = self.plant.measure()
-        self.ticks.append(
-            Tick(t_s, f.state, truth.pos_m, tilt_rad(truth), self.pwm_us, out is not None)
-        )
+        seen = tilt_rad(obs.state) if obs.fresh and obs.state is not None else None
+        self.ticks.append(Tick(t_s, self.flight.state, truth.pos_m, tilt_rad(truth), seen,
+                               self.pwm_us, decision.out is not None))  # fmt: skip
 
     def run(self, duration_s: float) -> None:
         self.run_until(lambda: False, duration_s, must=False)

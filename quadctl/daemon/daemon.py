@@ -4,11 +4,12 @@ the log and the control socket together. One asyncio process.
 A tick, in order (``_tick``)::
 
     link (drained before the tick) → observation (telemetry verdict, heartbeat)
-    → supervisor (failsafe rules) → flight (phase, reference, controller)
-    → output (gate, profile) → link;  everything → the flight log
+    → ``decide``: supervisor (failsafe rules) → flight (phase, reference, controller)
+      → gate → output (profile) → link;  everything → the flight log
 
 Each part lives in its own module of this package: ``loop`` (the clock), ``supervisor``
-(the rules), ``flight`` (states and phases), ``output`` (gating), ``commands`` (the
+(the rules), ``flight`` (states and phases), ``decide`` (their order in a tick, shared
+with the virtual-time tests), ``output`` (gating), ``commands`` (the
 control socket), ``audit`` (the autopilot's setup), ``flightlog`` (the MCAP's lifecycle).
 """
 
@@ -37,6 +38,7 @@ from quadctl.core.trajectory import Trajectory
 from quadctl.core.types import SampleTimes, VehicleState
 from quadctl.daemon.audit import AutopilotAudit
 from quadctl.daemon.commands import Commands
+from quadctl.daemon.decide import decide
 from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
 from quadctl.daemon.flightlog import FlightLog
 from quadctl.daemon.loop import (
@@ -46,7 +48,7 @@ from quadctl.daemon.loop import (
     StageClock,
     tick_interval_s,
 )
-from quadctl.daemon.output import OutputStage, gate, profile_for
+from quadctl.daemon.output import OutputStage, profile_for
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import vehicle_state
@@ -249,17 +251,11 @@ class FlightDaemon:
         self._last_tick_t_s = t_s
         self._note_pause(self.paused.tick(now))
         obs = self._observe(now, self.health.tick(now, lateness_s))
-        self.flight.observe(obs.state, obs.fresh)
-        stages.lap("observe")
-        if self.flight.state == State.DISARMED:
-            self.close_log()
-        self.supervisor.step(obs, self.flight)
-        stages.lap("supervise")
-        pwm_cmd, out, ref = self.flight.command(
-            now, obs.state, obs.fresh, dt_s, self._sample_times(now)
-        )
-        stages.lap("flight")
-        pwm = gate(self.config, self.flight, pwm_cmd, obs.autopilot_armed)
+        decision = decide(
+            self.config, self.flight, self.supervisor, obs, dt_s, self._sample_times(now),
+            stages.lap, self._close_log_if_disarmed,
+        )  # fmt: skip
+        pwm_cmd, pwm, out, ref = decision.pwm_cmd_us, decision.pwm_us, decision.out, decision.ref
         self.output.send(
             pwm, self.flight.state, out, obs.state.euler_rad[2] if obs.state is not None else 0.0
         )
@@ -282,6 +278,10 @@ class FlightDaemon:
                 pwm,
             )
         stages.lap("log")
+
+    def _close_log_if_disarmed(self) -> None:
+        if self.flight.state == State.DISARMED:
+            self.close_log()
 
     def _note_pause(self, paused_s: float) -> None:
         if paused_s > self.config.daemon.failsafe.telemetry_timeout_s / 4:
