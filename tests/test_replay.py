@@ -18,7 +18,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from quadctl.recorder import TICK_LAYOUT, platform_id, read_log
+from quadctl.recorder import TICK_LAYOUT, foxglove_log, platform_id, read_log
 from quadctl.replay import RERUN_TOLERANCE_US
 from quadctl.summary import summarize
 from tests.conftest import DEFAULT_CONFIG
@@ -254,6 +254,22 @@ def test_the_3d_panel_frames_follow_the_vehicle_and_the_reference(flights: dict[
         assert [tr["x"], tr["y"], tr["z"]] == ticks[t][1]["pos_m"]
 
 
+@pytest.mark.parametrize(
+    ("event", "level"),
+    [
+        ({"kind": "failsafe", "reason": "telemetry stale", "action": "land"}, 3),
+        ({"kind": "command", "cmd": "arm", "ok": False, "error": "autopilot refused"}, 4),
+        ({"kind": "log", "message": "ERROR writing: ENOSPC"}, 4),
+        ({"kind": "transition", "from": "ready", "to": "armed", "reason": "armed"}, 2),
+        ({"kind": "command", "cmd": "arm", "ok": True, "error": None}, 2),
+    ],
+)
+def test_each_kind_of_event_has_its_log_panel_level(event: dict[str, Any], level: int) -> None:
+    """foxglove.Log levels: a failsafe is a warning, an error an error, the rest info (the
+    shared flights have no failsafe and no error line, so this is where those are seen)."""
+    assert foxglove_log({**event, "t_s": 1.0}, 0)["level"] == level
+
+
 def test_every_event_is_a_line_of_the_log_panel(flights: dict[str, Path]) -> None:
     """/log holds each /events record as foxglove.Log, at its time, failsafes as warnings."""
     log = read_log(flights["complete"])
@@ -262,8 +278,9 @@ def test_every_event_is_a_line_of_the_log_panel(flights: dict[str, Path]) -> Non
     for (t, event), (t_line, line) in zip(events, lines, strict=True):
         assert t_line == t and line["timestamp"]["sec"] * 10**9 + line["timestamp"]["nsec"] == t
         assert line["message"].startswith(f"{event['kind']}: ") and line["name"] == "quadctl"
-        assert line["level"] == (3 if event["kind"] == "failsafe" else line["level"])
-        assert line["level"] in (2, 3, 4)
+        # foxglove.Log levels: 4 error (an event with an error), 3 warning (a failsafe), 2 info
+        error = bool(event.get("error")) or str(event.get("message", "")).startswith("ERROR")
+        assert line["level"] == (4 if error else 3 if event["kind"] == "failsafe" else 2), event
     assert any(line["message"].startswith("transition: ") for _, line in lines)
 
 
