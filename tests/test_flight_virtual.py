@@ -162,14 +162,19 @@ def test_heartbeat_loss_lands() -> None:
     assert v.failsafes() == [(f"autopilot heartbeat lost ({timeout:.1f} s)", "land")]
 
 
-def test_a_tilt_beyond_the_limit_cuts() -> None:
+def _knocked_over_in_hold(roll_deg: float = 70.0) -> VirtualFlight:
+    """A vehicle in hold, then knocked over to ``roll_deg`` of roll (the plant's state)."""
     v = VirtualFlight()
     v.fly_to_hold()
-    # Knock the vehicle over: 70° of roll.
     x = list(v.plant._x)
-    half = math.radians(70.0) / 2
+    half = math.radians(roll_deg) / 2
     x[6:10] = [math.cos(half), math.sin(half), 0.0, 0.0]
     v.plant._x = tuple(x)  # type: ignore[assignment]
+    return v
+
+
+def test_a_tilt_beyond_the_limit_cuts() -> None:
+    v = _knocked_over_in_hold()
     v.run(0.1)
     assert v.failsafes()[0][1] == "cut" and v.failsafes()[0][0].startswith("tilt 7")
 
@@ -178,12 +183,7 @@ def test_a_cut_reaches_the_motors_on_the_tick_whose_telemetry_shows_the_cause() 
     """The rules judge a tick's observation before the flight commands: the first tick whose
     telemetry shows the tilt beyond the limit already sends the motors' minimum (judged
     after the command, it would send one more controlled command)."""
-    v = VirtualFlight()
-    v.fly_to_hold()
-    x = list(v.plant._x)
-    half = math.radians(70.0) / 2
-    x[6:10] = [math.cos(half), math.sin(half), 0.0, 0.0]
-    v.plant._x = tuple(x)  # type: ignore[assignment]
+    v = _knocked_over_in_hold()
     before = len(v.ticks)
     v.run(0.1)
     limit = v.config.daemon.failsafe.tilt_max_rad
