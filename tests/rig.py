@@ -45,6 +45,7 @@ class Rig:
     sim_port: int = 0
     sim_cmd: list[str] | None = None
     _gcs: Any = None
+    daemon_killed: bool = False  # by the test, on purpose: its exit is not judged
 
     def restart_sim(self) -> None:
         """Kill the simulated autopilot and start it again on the same ports (a reboot)."""
@@ -131,6 +132,13 @@ class Rig:
         for pid in [*map(int, children.split()), self.daemon.pid]:
             os.kill(pid, signal.SIGKILL)
         self.daemon.wait()
+        self.daemon_killed = True
+
+    def kill_daemon(self) -> None:
+        """SIGKILL the daemon alone (its log writer lives on and finishes the file)."""
+        os.kill(self.daemon.pid, signal.SIGKILL)
+        self.daemon.wait()
+        self.daemon_killed = True
 
     def upload(self, path_or_doc: Path | dict[str, Any], source: str = "test") -> dict[str, Any]:
         doc = (
@@ -202,6 +210,10 @@ def rig(
             assert daemon.poll() is None, (tmp / "daemon.log").read_text()
             time.sleep(0.05)
         yield r
+        body_passed = True
+    except BaseException:
+        body_passed = False
+        raise
     finally:
         for proc in (daemon, r.sim):
             if proc.poll() is None:
@@ -214,3 +226,9 @@ def rig(
                 proc.wait()
         if proxy is not None:
             proxy.close()
+    if body_passed and not r.daemon_killed:
+        # A test that passed with a daemon that crashed or exited badly has not passed.
+        text = (tmp / "daemon.log").read_text(errors="replace")
+        assert daemon.returncode == 0 and "Traceback" not in text, (
+            f"daemon exit {daemon.returncode}:\n{text[-3000:]}"
+        )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -114,8 +113,7 @@ def test_sigkill_mid_flight_leaves_a_log_with_ticks_to_the_end(tmp_path: Path) -
         log_path = r.fly_to_hold()
         time.sleep(1.0)
         t_kill = time.time_ns()
-        os.kill(r.daemon.pid, signal.SIGKILL)
-        r.daemon.wait()
+        r.kill_daemon()
         time.sleep(1.0)  # the writer process sees end-of-file and finishes the file
     log = read_log(log_path)
     assert log.complete  # opened by the seeking reader: summary and footer are there

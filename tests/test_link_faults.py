@@ -128,10 +128,12 @@ def test_a_pause_of_the_whole_machine_is_not_a_link_loss(tmp_path: Path) -> None
         assert st["state"] == "hold" and st["failsafe"] is None, st["failsafe"]
         assert st["loop"]["paused_s"] > pause_s - 0.05, st["loop"]  # less a period, less noise
 
-        # Paused again, and this time the autopilot stays silent after the daemon wakes.
+        # Paused again, and this time the autopilot stays silent after the daemon wakes. The
+        # same 0.2 s: at 0.25 s a full run's loop counted 167 Hz of 250 (the pause and this
+        # VM's noise) and the starvation rule landed before the telemetry rule could.
         for proc in (r.sim, r.daemon):
             proc.send_signal(signal.SIGSTOP)
-        time.sleep(0.25)
+        time.sleep(pause_s)
         t_resumed_ns = time.time_ns()
         r.daemon.send_signal(signal.SIGCONT)
         time.sleep(0.5)

@@ -71,7 +71,6 @@ def test_sigkill_at_random_moments_always_leaves_a_readable_log(tmp_path: Path) 
     """Three flights, each killed at a random (seeded) moment of take-off or hold, the daemon
     alone or with its writer: every MCAP opens and holds ticks to about a second before."""
     import random
-    import signal
 
     rng = random.Random(6)
     for i in range(3):
@@ -85,8 +84,7 @@ def test_sigkill_at_random_moments_always_leaves_a_readable_log(tmp_path: Path) 
             if i % 2:
                 r.kill_daemon_and_writer()
             else:
-                os.kill(r.daemon.pid, signal.SIGKILL)
-                r.daemon.wait()
+                r.kill_daemon()
                 time.sleep(1.0)  # the writer finishes the file
         log = read_log(reply["log"])
         assert log.complete == (i % 2 == 0)
