@@ -14,9 +14,10 @@ the companion's link it records
   LOCAL_POSITION_NED (250 Hz), as the daemon asks them;
 * the HEARTBEAT's autopilot and type fields, and the rates HEARTBEAT, ATTITUDE and
   LOCAL_POSITION_NED then come at;
-* once its pre-arm checks pass (SYS_STATUS), the COMMAND_ACK result and the STATUSTEXTs of
-  the refusals the daemon can meet: a mode the autopilot does not have, an arm in a mode
-  that may not arm, and for PX4 OFFBOARD without a setpoint stream.
+* once its pre-arm checks pass (SYS_STATUS), the mode it shows, and the COMMAND_ACK result,
+  STATUSTEXTs, PX4 EVENTs and resulting mode of the refusals the daemon can meet: a mode
+  the autopilot does not have, an arm in a mode that may not arm, and for PX4 OFFBOARD and
+  an arm without a setpoint stream.
 
 ``tests/test_firmware_fixtures.py`` asks the built-in sim the same and compares.
 """
@@ -202,7 +203,8 @@ def _wait_prearm(conn: Any, timeout_s: float = 90.0) -> None:
 
 
 def refusals(conn: Any, autopilot: str) -> dict[str, dict[str, Any]]:
-    """The refusals the daemon meets, each from the autopilot's boot mode, disarmed."""
+    """The refusals the daemon meets, disarmed, once the pre-arm checks pass; then back to
+    the pilot's everyday mode (Position, STABILIZE), whose ACK is ``mode_change``."""
     from pymavlink import mavutil
 
     from quadctl.sim import ardupilot, px4
@@ -221,20 +223,20 @@ def refusals(conn: Any, autopilot: str) -> dict[str, dict[str, Any]]:
     _wait_prearm(conn)
     out: dict[str, dict[str, Any]] = {"ready": {"mode_after": _mode(conn)}}
     if autopilot == "px4":
-        boot = px4.POSCTL
+        everyday = px4.POSCTL
         out["mode_unknown"] = set_mode(px4.custom_mode(15))
         out["offboard_without_a_stream"] = set_mode(px4.OFFBOARD)
         out["arm_in_offboard_without_a_stream"] = arm()
         set_mode(px4.LAND)
         out["arm_in_land"] = arm()
     else:
-        boot = 0  # STABILIZE
+        everyday = 0  # STABILIZE
         out["mode_unknown"] = set_mode(99)
         set_mode(ardupilot.LAND_MODE)
         out["arm_in_land"] = arm()
     if any(c["ack"] == mav.MAV_RESULT_ACCEPTED for k, c in out.items() if k.startswith("arm")):
         _answer(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)  # not a refusal after all
-    out["arm_in_land"]["mode_change"] = set_mode(boot)["ack"]
+    out["arm_in_land"]["mode_change"] = set_mode(everyday)["ack"]
     return out
 
 

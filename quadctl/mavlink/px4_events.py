@@ -132,6 +132,12 @@ def table() -> dict[str, Any]:
     return dict(json.loads(TABLE.read_text()))
 
 
+def _spec(event: Event) -> dict[str, Any] | None:
+    """The metadata of ``event``'s id: name, message, argument types (None: not in the table)."""
+    spec = table()["events"].get(str(event.id))
+    return None if spec is None else dict(spec)
+
+
 def event_id(name: str) -> int:
     """The 32-bit id of the PX4 event called ``name`` (component << 24 | sub id)."""
     return int(table()["by_name"][name])
@@ -149,7 +155,7 @@ def concerns(event: Event, custom_mode: int) -> bool:
     """Whether a per-mode check's event concerns the mode ``custom_mode`` (PX4 reports every
     mode's failing checks at each change: "No valid global position estimate" for Mission
     and Hold while OFFBOARD on motion capture needs none). Other events concern any mode."""
-    spec = table()["events"].get(str(event.id))
+    spec = _spec(event)
     if spec is None or not spec.get("args") or spec["args"][0] not in _MODE_GROUP:
         return True
     nav = _NAV_STATE.get(((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF))
@@ -160,14 +166,14 @@ def concerns(event: Event, custom_mode: int) -> bool:
 
 
 def event_name(event: Event) -> str | None:
-    spec = table()["events"].get(str(event.id))
+    spec = _spec(event)
     return None if spec is None else str(spec["name"])
 
 
 def describe(event: Event) -> str:
     """The event as PX4's metadata words it, its arguments filled in; an id the metadata
     does not have is named by its number (the firmware is newer than the table)."""
-    spec = table()["events"].get(str(event.id))
+    spec = _spec(event)
     if spec is None:
         return f"PX4 event {event.id >> 24}:{event.id & 0xFFFFFF}"
     values = _arguments(spec.get("args", []), event.arguments)

@@ -704,6 +704,7 @@ class SimulatedAutopilot:
             self._send(link, msg)
 
     def _service(self, now: float) -> None:
+        self._send_events()  # one raised outside a command's answer goes out now, not later
         for link in self.links:
             if not link.transport.connected:
                 continue
@@ -810,7 +811,7 @@ class SimulatedAutopilot:
         ):
             self._event("Switching to Offboard is currently not possible", statustext=False)
             self._px4_event("commander_modeswitch_not_avail", px4.EVENT_CRITICAL,
-                            struct.pack("<IB", 0, px4.NAV_STATE_OFFBOARD))  # fmt: skip
+                            struct.pack("<IB", 0, px4.EVENT_MODE_OFFBOARD))  # fmt: skip
             return int(MAV.MAV_RESULT_TEMPORARILY_REJECTED)
         if mode != self.mode:
             self.mode = mode

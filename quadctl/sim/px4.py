@@ -63,20 +63,22 @@ MODE_NAMES = {
     custom_mode(MAIN_STABILIZED): "Stabilized",
 }
 OFFBOARD = custom_mode(MAIN_OFFBOARD)
-# PX4 1.15 SIH with no RC, ready: its heartbeat shows Hold (AUTO.LOITER), the nav state
-# its no-manual-control failsafe gives the Position mode it starts in (recorded).
 POSCTL = custom_mode(MAIN_POSCTL)
 ALTCTL = custom_mode(MAIN_ALTCTL)
 LAND = custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
 HOLD = custom_mode(MAIN_AUTO, SUB_AUTO_LOITER)
 STABILIZED = custom_mode(MAIN_STABILIZED)
+# PX4 1.15 SIH with no RC, ready: its heartbeat shows Hold (AUTO.LOITER), the nav state
+# its no-manual-control failsafe gives the Position mode it starts in (recorded).
 BOOT_MODE = HOLD
 # The fastest PX4 SIH sends what the daemon streams, whatever interval is asked (ACK
 # ACCEPTED): ATTITUDE per IMU sample (SIH's 250 Hz), LOCAL_POSITION_NED per EKF2 update
 # (every second sample: EKF2_PREDICT_US 10 ms rounded to the IMU's 4 ms grid). Recorded
 # 219-260 and 122-136 Hz (tests/data/firmware/px4.json, the tier's status: 227-238, 124).
 PUBLISH_HZ = {"ATTITUDE": 250.0, "LOCAL_POSITION_NED": 125.0}
-NAV_STATE_OFFBOARD = 7  # vehicle_status nav_state (events' navigation_mode_t)
+# Offboard in the events' navigation_mode_t (an EVENT argument; vehicle_status's nav_state
+# for it is 14, the bit px4_events.concerns reads).
+EVENT_MODE_OFFBOARD = 7
 EVENT_CRITICAL = 2  # an EVENT's log level (events::Log::Critical)
 OFFBOARD_MIN_RATE_HZ = 2.0
 RCL_EXCEPT_OFFBOARD = 1 << 2
