@@ -21,7 +21,7 @@ import yaml
 from pymavlink import mavutil
 
 from quadctl.control_socket import request_sync
-from tests.conftest import AUTOPILOT_PARAMS, DEFAULT_CONFIG
+from tests.conftest import AUTOPILOT_PARAMS, DEFAULT_CONFIG, RIG_TELEMETRY_TIMEOUT_S
 from tests.simproc import free_udp_port
 
 MAV = mavutil.mavlink
@@ -172,11 +172,14 @@ def rig(
     faults: Any = None,
     params: Path | None = AUTOPILOT_PARAMS,
     realtime: bool = True,
+    telemetry_timeout_s: float | None = RIG_TELEMETRY_TIMEOUT_S,
 ) -> Iterator[Rig]:
     """Sim and daemon as processes; ``faults`` (tests.faultproxy.Faults) puts a
     fault-injecting proxy on the daemon's link. The sim starts with ArduCopter's defaults
     and ``params`` loaded over them (the shipped .parm; None: the defaults alone);
-    ``realtime=False`` runs the daemon at normal priority."""
+    ``realtime=False`` runs the daemon at normal priority. The daemon's telemetry timeout
+    is ``telemetry_timeout_s`` (why: tests.conftest.RIG_TELEMETRY_TIMEOUT_S); None keeps
+    the config's own."""
     port, gcs_port = free_udp_port(), free_udp_port()
     proxy = None
     link_port = port
@@ -188,6 +191,11 @@ def rig(
     sock = tmp / "run" / "control.sock"
     log_dir = tmp / "logs"
     cfg = config or DEFAULT_CONFIG
+    if telemetry_timeout_s is not None:
+        doc = yaml.safe_load(cfg.read_text())
+        doc["daemon"]["failsafe"]["telemetry_timeout_s"] = telemetry_timeout_s
+        cfg = tmp / "rig-config.yaml"
+        cfg.write_text(yaml.safe_dump(doc, sort_keys=False))
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     py = [sys.executable, "-m", "quadctl.cli"]
     sim_cmd = [*py, "sim", "--config", str(cfg), "--listen", f"udpin:127.0.0.1:{port}",

@@ -3,7 +3,9 @@
 Thresholds (config/s500.yaml, daemon.failsafe): telemetry older than 100 ms or a stream
 below 50 Hz is a loss. 100 ms is 25 ticks at 250 Hz: gaps shorter than that ride through
 on the last state; a tenth of a second of blind flight at hover moves the vehicle by a
-few millimetres, longer gaps do not, and so the daemon lands.
+few millimetres, longer gaps do not, and so the daemon lands. The rig flies with 0.3 s
+(tests.conftest.RIG_TELEMETRY_TIMEOUT_S: a loaded VM's host stalls); the pause test,
+which is about the timeout, flies the shipped 0.1 s.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ def test_loss_jitter_duplication_and_reordering_ride_through(tmp_path: Path) -> 
 def test_short_outage_rides_through_and_long_outage_lands(tmp_path: Path) -> None:
     with rig(tmp_path, faults=Faults()) as r:
         log_path = r.fly_to_hold()
-        r.proxy.outage(0.05)  # 50 ms: under the 100 ms limit
+        r.proxy.outage(0.05)  # 50 ms: under the limit (0.1 s shipped, 0.3 s in the rig)
         time.sleep(1.0)
         assert r.call("status")["failsafe"] is None
         r.proxy.outage(1.0)  # 1 s: the daemon lands (blind), then under control once back
@@ -110,12 +112,12 @@ def test_a_pause_of_the_whole_machine_is_not_a_link_loss(tmp_path: Path) -> None
     and hears nothing yet; that time it was not listening is left out of the telemetry
     ages, so it flies on. A link that really stays silent is still found within the
     timeout of listening after the pause."""
-    timeout_s = 0.1  # config/s500.yaml daemon.failsafe.telemetry_timeout_s
+    timeout_s = 0.1  # config/s500.yaml daemon.failsafe.telemetry_timeout_s, flown as shipped
     # 0.2 s: twice the telemetry timeout, and 0.1 s short of the stall that the loop's own
     # starvation rule lands on (70 % of the ticks of a second: 0.3 s). At 0.25 s a clean
     # clone's run counted 170 Hz of 250 and landed: 50 ms of margin was this VM's noise.
     pause_s = 0.2
-    with rig(tmp_path) as r:
+    with rig(tmp_path, telemetry_timeout_s=None) as r:
         log_path = r.fly_to_hold()
         for proc in (r.sim, r.daemon):
             proc.send_signal(signal.SIGSTOP)

@@ -19,6 +19,7 @@ from typing import Any
 import pytest
 
 from quadctl import sitl
+from tests.conftest import RIG_TELEMETRY_TIMEOUT_S
 from tests.sitl.session import GROUPS
 
 SESSION = Path(__file__).with_name("session.py")
@@ -42,7 +43,10 @@ def _run_group(group: str, out: Path) -> dict[str, Any]:
         if os.environ.get("QUADCTL_REQUIRE_SITL") == "1":
             pytest.fail(f"QUADCTL_REQUIRE_SITL=1 but {reason}")
         pytest.skip(reason)
-    argv = sitl.netns_command([sys.executable, str(SESSION), "--group", group, "--out", str(out)])
+    argv = sitl.netns_command(
+        [sys.executable, str(SESSION), "--group", group, "--out", str(out),
+         "--telemetry-timeout", str(RIG_TELEMETRY_TIMEOUT_S)]
+    )  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=SESSION_TIMEOUT_S)
     report_path = out / "report.json"

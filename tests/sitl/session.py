@@ -98,6 +98,7 @@ class Session:
         extra: dict[str, float] | None = None,
         mistakes: bool = True,
         outputs: bool = False,
+        telemetry_timeout_s: float | None = None,
     ) -> None:
         self.group = group
         self.out = out
@@ -114,6 +115,8 @@ class Session:
         doc = yaml.safe_load(base_config.read_text())
         doc["daemon"]["link"]["profile"] = self.profile
         doc["daemon"]["link"]["system_id"] = self.system_id
+        if telemetry_timeout_s is not None:  # the tier's: tests.conftest.RIG_TELEMETRY_TIMEOUT_S
+            doc["daemon"]["failsafe"]["telemetry_timeout_s"] = telemetry_timeout_s
         self.config = out / "config.yaml"
         self.config.write_text(yaml.safe_dump(doc, sort_keys=False))
         self.firmware: sitl.Sitl | None = None
@@ -404,6 +407,13 @@ def main() -> int:
     )
     parser.add_argument("--no-mistakes", action="store_true", help="skip the set-up mistakes")
     parser.add_argument(
+        "--telemetry-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="the daemon's failsafe.telemetry_timeout_s (default: the vehicle config's)",
+    )
+    parser.add_argument(
         "--outputs",
         action="store_true",
         help="record the firmware's SERVO_OUTPUT_RAW in the report",
@@ -420,7 +430,9 @@ def main() -> int:
     if not sitl.in_private_netns():
         print("session.py runs inside `unshare -n` (tests/sitl/conftest.py)", file=sys.stderr)
         return 2
-    session = Session(args.group, out, extra, not args.no_mistakes, args.outputs)
+    session = Session(
+        args.group, out, extra, not args.no_mistakes, args.outputs, args.telemetry_timeout
+    )
     try:
         session.run()
     except BaseException as exc:
