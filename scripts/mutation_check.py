@@ -88,6 +88,20 @@ MUTATIONS = (
         "    supervisor.step(obs, flight)\n",
         ("tests/test_flight_virtual.py", "tests/test_daemon_failsafes.py"),
     ),
+    Mutation(
+        "observation: the autopilot's heartbeat never ages",
+        "quadctl/daemon/daemon.py",
+        "            heartbeat_age_s=link.heartbeat_age_s(),\n",
+        "            heartbeat_age_s=0.0,\n",
+        ("tests/test_flight_virtual.py",),
+    ),
+    Mutation(
+        "observation: the autopilot's armed flag not read (always armed)",
+        "quadctl/daemon/daemon.py",
+        "            and bool(hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED),\n",
+        "            and True,\n",
+        ("tests/test_flight_virtual.py",),
+    ),
 )
 
 

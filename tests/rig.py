@@ -124,21 +124,30 @@ class Rig:
 
     def kill_daemon_and_writer(self) -> None:
         """SIGKILL the daemon and its log writer at once, like systemd's final kill of the cgroup."""
-        children = subprocess.run(
-            ["pgrep", "-P", str(self.daemon.pid)], capture_output=True, text=True
-        ).stdout
         # The writer first: killed second, it could see the daemon's end-of-file and finish
         # the file in between (seen on a loaded machine), which is not what systemd does.
-        for pid in [*map(int, children.split()), self.daemon.pid]:
+        for pid in [*self._children(), self.daemon.pid]:
             os.kill(pid, signal.SIGKILL)
         self.daemon.wait()
         self.daemon_killed = True
 
-    def kill_daemon(self) -> None:
-        """SIGKILL the daemon alone (its log writer lives on and finishes the file)."""
+    def kill_daemon(self, writer_timeout_s: float = 20.0) -> None:
+        """SIGKILL the daemon alone, and wait until its log writer, which lives on, has
+        finished the file and exited."""
+        writers = self._children()
         os.kill(self.daemon.pid, signal.SIGKILL)
         self.daemon.wait()
         self.daemon_killed = True
+        deadline = time.monotonic() + writer_timeout_s
+        while any(_running(pid) for pid in writers):
+            assert time.monotonic() < deadline, f"log writer {writers} still running"
+            time.sleep(0.02)
+
+    def _children(self) -> list[int]:
+        out = subprocess.run(
+            ["pgrep", "-P", str(self.daemon.pid)], capture_output=True, text=True
+        ).stdout
+        return [int(pid) for pid in out.split()]
 
     def upload(self, path_or_doc: Path | dict[str, Any], source: str = "test") -> dict[str, Any]:
         doc = (
@@ -147,6 +156,15 @@ class Rig:
             else path_or_doc
         )
         return self.call("upload", trajectory=doc, source=source)
+
+
+def _running(pid: int) -> bool:
+    """The process exists and is not a zombie (an orphan waits for init to reap it)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 def write_config(tmp: Path, **daemon_overrides: Any) -> Path:

@@ -127,6 +127,10 @@ def test_every_command_against_a_running_daemon(tmp_path: Path) -> None:
             res.returncode == 5
             and "vehicle is flying (hold): use land, or kill in an emergency" in res.stderr
         )
+        res = q("arm", *sock)  # arm while flying
+        assert res.returncode == 5 and "cannot arm in state hold" in res.stderr, res.stderr
+        res = q("takeoff", *sock)
+        assert res.returncode == 5 and "take-off needs state armed, not hold" in res.stderr
         assert q("start", *sock).returncode == 0
         time.sleep(1.0)
         assert q("hold", *sock).stdout.strip() == "hold: ok (hold)"

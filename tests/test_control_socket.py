@@ -204,7 +204,11 @@ def test_many_stalled_clients_cannot_lock_out_the_operator(sock_dir: Path) -> No
             stalled.append(s)
         import time
 
-        time.sleep(0.3)
+        # Every one accepted (the server hangs up on the 8 idlest past its limit), then:
+        deadline = time.monotonic() + 10
+        while srv.server.evicted < 8 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert srv.server.evicted == 8, srv.server.evicted
         # The operator still gets in (e.g. to kill): the longest-idle clients make room.
         assert _exchange(sock_dir / "c.sock", [b'{"cmd": "kill"}\n']) == [
             {"ok": True, "echo": "kill"}

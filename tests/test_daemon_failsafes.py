@@ -75,6 +75,11 @@ def test_kill_sends_motor_minimum_at_the_next_tick(tmp_path: Path) -> None:
     assert fs["reason"] == "kill requested"
     assert np.all(pwm[times > t_fs] == MIN_PWM)
     assert len(after) > 0
+    # How soon: the request crosses the socket, the next tick sends the minimum. A few ms
+    # when idle; the bound is a tick and a socket round trip plus one host stall of the
+    # ~0.1 s measured on this VM under load (tests.conftest.RIG_TELEMETRY_TIMEOUT_S).
+    first_min_s = (times[(times > t_kill) & (pwm == MIN_PWM).all(axis=1)][0] - t_kill) / 1e9
+    assert first_min_s < 0.15, first_min_s
 
 
 def test_sigterm_in_flight_lands_and_leaves_a_readable_log(tmp_path: Path) -> None:
@@ -113,8 +118,7 @@ def test_sigkill_mid_flight_leaves_a_log_with_ticks_to_the_end(tmp_path: Path) -
         log_path = r.fly_to_hold()
         time.sleep(1.0)
         t_kill = time.time_ns()
-        r.kill_daemon()
-        time.sleep(1.0)  # the writer process sees end-of-file and finishes the file
+        r.kill_daemon()  # and waits for the writer, which sees end-of-file and finishes the file
     log = read_log(log_path)
     assert log.complete  # opened by the seeking reader: summary and footer are there
     times, _ = _ticks(log)

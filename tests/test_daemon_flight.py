@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
+from quadctl.config import load_config
+from quadctl.daemon.flight import STATE_INDEX, State
 from quadctl.recorder import read_log
 from quadctl.summary import summarize
-from tests.conftest import A_WHOLE_FLIGHT
+from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG
 
 EXPECTED_TRANSITIONS = A_WHOLE_FLIGHT
 
@@ -24,7 +26,9 @@ def test_paper_circle_under_gust_end_to_end(circle_flights: dict[str, Path]) -> 
     assert log.complete
     s = summarize(log, skip_tracking_s=10.0)
     assert s.tracking_s >= 20.0
-    assert s.rms_err_m <= 0.05, s
+    # Measured 1.54–1.55 cm, idle and with a busy loop per core; 2.5 cm leaves real-time
+    # scheduling 60 % and fails a controller or tick that tracks much worse.
+    assert s.rms_err_m <= 0.025, s
     # Every tick is in the log, numbered without a gap (how many a second is a benchmark's
     # business: scripts/bench_loop.py).
     ticks = [t["tick"] for t in log.topic("/timing")]
@@ -36,12 +40,21 @@ def test_paper_circle_under_gust_end_to_end(circle_flights: dict[str, Path]) -> 
         seen.index(p) for p in EXPECTED_TRANSITIONS
     )
     assert s.failsafes == []
-    # Every tick before arming and after disarming sent the motor minimum.
+    # The motors' safety rules, tick by tick: never above idle on the ground before the
+    # take-off, and the minimum once disarmed. Each state must be in the log for the check to
+    # mean anything (the log ends a few ticks after the disarm).
     motors = log.topic("/motors")
     timing = log.topic("/timing")
-    states = np.array([t["state"] for t in timing[: len(motors)]])
-    pwm = np.array([m["pwm_sent_us"] for m in motors[: len(states)]])
-    disarmed_idx = 9  # State.DISARMED's index in the log
-    assert np.all(pwm[states == disarmed_idx] == 1000.0)
+    n = min(len(motors), len(timing))
+    states = np.array([t["state"] for t in timing[:n]])
+    pwm = np.array([m["pwm_sent_us"] for m in motors[:n]])
+    on_ground, disarmed = (
+        pwm[states == STATE_INDEX[State.ARMED]],
+        pwm[states == STATE_INDEX[State.DISARMED]],
+    )
+    assert len(on_ground) >= 1 and len(disarmed) >= 1, (len(on_ground), len(disarmed))
+    idle_us = load_config(DEFAULT_CONFIG).daemon.flight.idle_pwm_us
+    assert np.all(on_ground <= idle_us), on_ground.max()
+    assert np.all(disarmed == 1000.0), disarmed
     assert log.metadata["quadctl"]["profile"] == "ardupilot-passthrough"
     assert "config.yaml" in log.attachments

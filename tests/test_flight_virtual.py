@@ -1,5 +1,6 @@
-"""The flight and every failsafe rule, in virtual time (tests/virtual.py): the daemon's own
-parts against the in-process plant, its telemetry timed as a MAVLink link delivers it."""
+"""The flight and every failsafe rule, in virtual time (tests/virtual.py): the daemon itself
+(its tick, link, commands and log) against the simulated autopilot, MAVLink bytes between
+them, on one virtual clock."""
 
 from __future__ import annotations
 
@@ -15,10 +16,17 @@ from quadctl.core.params import Config
 from quadctl.core.trajectory import Circle
 from quadctl.daemon.flight import BLIND_LIMIT_S, State
 from quadctl.daemon.loop import HEALTH_WINDOW_S, LoopHealth
-from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG
-from tests.virtual import T0_S, VirtualFlight
+from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG, REPO
+from tests.virtual import T0_S, VirtualFlight, close_all
 
 PERIOD_S = 0.004
+HEARTBEAT_PERIOD_S = 0.25  # daemon.link.heartbeat_rate_hz = 4, asked of the sim
+
+
+@pytest.fixture(autouse=True)
+def _close_flights() -> Any:
+    yield
+    close_all()  # each flight's log writer finishes, its temporary directory goes
 
 
 def config_with(**failsafe: Any) -> Config:
@@ -28,6 +36,12 @@ def config_with(**failsafe: Any) -> Config:
 
 def circle(duration_s: float) -> Circle:
     return Circle((0.0, 0.0, 1.0), 0.5, 40.0, duration_s=duration_s)
+
+
+def circle_file(duration_s: float) -> dict[str, Any]:
+    """``circle(duration_s)`` as a trajectory file says it (what the daemon is uploaded)."""
+    return {"type": "circle", "center_m": [0.0, 0.0, 1.0], "radius_m": 0.5, "period_s": 40.0,
+            "duration_s": duration_s}  # fmt: skip
 
 
 def stalls(
@@ -41,22 +55,23 @@ def stalls(
 def test_a_whole_flight_goes_through_every_phase_tracks_the_circle_and_lands() -> None:
     v = VirtualFlight(gust=True)
     v.fly_to_hold()
-    v.track(circle(12.0))
+    transfer_s = v.track(circle_file(12.0))
     start_s = v.now - T0_S
     v.run_until(lambda: v.flight.state == State.HOLD, 20.0)
     v.land()
     v.run_until(v.on_ground_disarmed, 10.0)
     assert v.transitions()[2:] == A_WHOLE_FLIGHT
     assert v.failsafes() == []
-    # Tracking error after the 2 s transfer and 4 s of settling, against the circle itself:
-    # the paper's controller holds it to a few cm under the gust (5 cm, the e2e test's bound).
+    # Tracking error after the transfer and 4 s of settling, against the circle itself:
+    # the paper's controller holds it to a couple of cm under the gust.
     ref = circle(12.0)
     errors = [
-        math.dist(t.pos_m, ref.sample(t.t_s - start_s - 2.0).pos_m)
+        math.dist(t.pos_m, ref.sample(t.t_s - start_s - transfer_s).pos_m)
         for t in v.ticks
-        if start_s + 6.0 <= t.t_s <= start_s + 14.0
+        if start_s + transfer_s + 4.0 <= t.t_s <= start_s + transfer_s + 12.0
     ]
-    assert float(np.sqrt(np.mean(np.square(errors)))) < 0.05
+    # Measured 1.54 cm (seeded: the same every run); 2 cm fails a 30 % regression.
+    assert float(np.sqrt(np.mean(np.square(errors)))) < 0.02
     # Every tick after the landing was confirmed sent the motor minimum.
     landed = next(e["t_s"] for e in v.events if e["kind"] == "landed")
     assert all(t.pwm_us == v.flight.pwm_min for t in v.ticks if t.t_s > landed + PERIOD_S)
@@ -124,7 +139,7 @@ def test_blind_for_longer_than_the_limit_cuts() -> None:
 def test_a_position_jump_out_of_the_fence_lands() -> None:
     v = VirtualFlight()
     v.fly_to_hold()
-    v.pos_offset_m = (4.0, 0.0, 0.0)  # the EKF's x jumps 4 m (fence at ±3 m)
+    v.sim.params["SIM_POS_OFS_X"] = 4.0  # the EKF's x jumps 4 m (fence at ±3 m)
     v.run(0.1)
     assert v.failsafes() == [("geofence: x = 4.00 m outside [-3, 3]", "land")]
 
@@ -136,10 +151,10 @@ def test_a_vehicle_drifting_while_it_lands_keeps_landing_unless_a_hard_fence_is_
     for margin, expected in ((None, "land"), (1.0, "cut")):
         v = VirtualFlight(config=config_with(fence_cut_margin_m=margin))
         v.fly_to_hold()
-        v.pos_offset_m = (3.5, 0.0, 0.0)
+        v.sim.params["SIM_POS_OFS_X"] = 3.5
         v.run(0.1)
         assert v.failsafes() == [("geofence: x = 3.50 m outside [-3, 3]", "land")]
-        v.pos_offset_m = (4.2, 0.0, 0.0)  # 1.2 m beyond, while landing
+        v.sim.params["SIM_POS_OFS_X"] = 4.2  # 1.2 m beyond, while landing
         v.run(0.1)
         assert v.failsafes()[-1][1] == expected, (margin, v.failsafes())
         if margin is not None:
@@ -195,16 +210,17 @@ def test_a_cut_reaches_the_motors_on_the_tick_whose_telemetry_shows_the_cause() 
 def test_an_unexplained_autopilot_disarm_cuts_and_a_named_failsafe_disarm_lands() -> None:
     v = VirtualFlight()
     v.fly_to_hold()
-    v.autopilot_armed = False
-    v.run(0.1)
-    assert [a for _, a in v.failsafes()] == ["cut"]
+    v.autopilot_disarms()
+    # Seen in its next heartbeat (4 Hz, as the daemon asks), acted on at that tick.
+    took_s = v.run_until(lambda: bool(v.failsafes()), HEARTBEAT_PERIOD_S + 2 * PERIOD_S)
+    v.run(0.05)
+    assert [a for _, a in v.failsafes()] == ["cut"], took_s
     assert ("failsafe", "disarmed") in v.transitions()
     assert v.ticks[-1].pwm_us == v.flight.pwm_min
 
     v = VirtualFlight()
     v.fly_to_hold()
-    v.statustexts.append((v.now, "Radio Failsafe - Disarming"))
-    v.autopilot_armed = False
+    v.autopilot_disarms("Radio Failsafe - Disarming")
     v.run_until(v.on_ground_disarmed, 10.0)
     assert v.failsafes() == [
         ("autopilot disarmed itself in flight: Radio Failsafe - Disarming", "land")
@@ -261,7 +277,7 @@ def test_a_starved_loop_lands_instead_of_flipping() -> None:
     tick takes 5 ms (125 Hz) from 2 s into the circle until the end."""
     v = VirtualFlight(gust=True)
     v.fly_to_hold()
-    v.track(circle(20.0))
+    v.track(circle_file(20.0))
     t = v.now - T0_S
     v.slow_ticks = [(t + 2.0, t + 60.0, 0.005)]
     v.run_until(v.on_ground_disarmed, 30.0)
@@ -283,7 +299,7 @@ def test_late_ticks_keep_the_laws_stable() -> None:
     cut, measured with this test before 0.5)."""
     v = VirtualFlight(config=config_with(loop_min_rate_fraction=0.0), gust=True)
     v.fly_to_hold()
-    v.track(circle(20.0))
+    transfer_s = v.track(circle_file(20.0))
     t = v.now - T0_S
     v.slow_ticks = [(t + 2.0, t + 60.0, 0.011)]
     v.run(20.0)
@@ -291,7 +307,9 @@ def test_late_ticks_keep_the_laws_stable() -> None:
     assert v.max_tilt_deg() < 45.0
     ref = circle(20.0)
     errors = [
-        math.dist(k.pos_m, ref.sample(k.t_s - t - 2.0).pos_m) for k in v.ticks if k.t_s > t + 6.0
+        math.dist(k.pos_m, ref.sample(k.t_s - t - transfer_s).pos_m)
+        for k in v.ticks
+        if k.t_s > t + transfer_s + 4.0
     ]
     assert max(errors) < 0.15
 
@@ -311,13 +329,16 @@ def test_a_60ms_stall_every_second_rides_through() -> None:
 def test_with_an_attitude_target_profile_every_autopilot_disarm_cuts() -> None:
     """The autopilot drives the motors there: a named failsafe disarm stops them too, so
     the daemon does not pretend to land."""
-    base = VirtualFlight().config
+    base = load_config(DEFAULT_CONFIG)
     link = replace(base.daemon.link, profile="ardupilot-guided")
-    v = VirtualFlight(config=replace(base, daemon=replace(base.daemon, link=link)))
+    v = VirtualFlight(
+        config=replace(base, daemon=replace(base.daemon, link=link)),
+        param_file=REPO / "config" / "ardupilot" / "quadctl-guided.parm",
+    )
     v.fly_to_hold()
-    v.statustexts.append((v.now, "Radio Failsafe - Disarming"))
-    v.autopilot_armed = False
-    v.run(0.1)
+    v.autopilot_disarms("Radio Failsafe - Disarming")
+    v.run_until(lambda: bool(v.failsafes()), HEARTBEAT_PERIOD_S + 2 * PERIOD_S)
+    v.run(0.05)
     assert v.failsafes() == [
         ("autopilot disarmed itself in flight: Radio Failsafe - Disarming; its motors stopped "
          "with it", "cut")
@@ -330,8 +351,7 @@ def test_a_take_off_whose_commands_reach_no_motor_is_not_complete_and_cuts() -> 
     # to the top, logged "take-off complete" at z = 0 and "tracked" for 44 s. Now the phase
     # ends on the vehicle's height, and a vehicle still on the ground after the climb's
     # reference and its grace is cut, with a reason that points at the outputs.
-    v = VirtualFlight()
-    v.plant.command_pwm = lambda pwm: None  # type: ignore[method-assign]  # no ESC listens
+    v = VirtualFlight(esc_outputs=(5, 6, 7, 8))  # the ESCs on outputs our channels do not drive
     v.arm()
     v.take_off(1.0)
     v.run_until(lambda: v.flight.failsafe_action is not None, 15.0)

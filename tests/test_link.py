@@ -214,6 +214,14 @@ def test_tcp_client_transport_reconnects_to_a_tcp_peer() -> None:
     assert link.target_system == 1
 
 
+async def _taken_in(link: MavlinkLink, messages: int, timeout_s: float = 5.0) -> None:
+    """Until the link has parsed ``messages`` in all (a busy machine reads late)."""
+    deadline = time.monotonic() + timeout_s
+    while link.counters.received < messages:
+        assert time.monotonic() < deadline, f"{link.counters.received} of {messages} taken in"
+        await asyncio.sleep(0.001)
+
+
 def test_samples_get_measurement_times_and_reordered_or_repeated_ones_no_new_time() -> None:
     """Real datagrams: each ATTITUDE gets a measurement time on our clock from its
     time_boot_ms (spaced as the stamps are); a duplicate keeps the first one's time (no
@@ -240,7 +248,8 @@ def test_samples_get_measurement_times_and_reordered_or_repeated_ones_no_new_tim
                 (5, 0.4),
             ]:
                 sock.sendto(att(ms, roll), ("127.0.0.1", port))
-                await asyncio.sleep(0.004)
+                await asyncio.sleep(0.004)  # the stamps' spacing, at least
+                await _taken_in(link, len(times) + 1)
                 assert link.attitude is not None
                 times.append(link.attitude.measured_s)
                 stamps.append(link.attitude.value.time_boot_ms)
@@ -271,7 +280,8 @@ def test_an_autopilot_that_does_not_advance_its_stamps_is_timed_by_arrival() -> 
             for k in range(5):
                 msg = MAV.MAVLink_attitude_message(0, 0.01 * k, 0, 0, 0, 0, 0).pack(peer)
                 sock.sendto(bytes(msg), ("127.0.0.1", port))
-                await asyncio.sleep(0.01)
+                await asyncio.sleep(0.01)  # arrivals at least 10 ms apart
+                await _taken_in(link, k + 1)
                 assert link.attitude is not None
                 times.append(link.attitude.measured_s)
             sock.close()

@@ -71,13 +71,19 @@ def test_peer_restarted_mid_flight_ends_safe(tmp_path: Path) -> None:
         log_path = r.fly_to_hold()
         r.restart_sim()
         r.wait_state({"ready", "disarmed", "connected"}, 30)
-        st = r.call("status")
-        assert st["pwm_us"] == [1000.0] * 4
-    reasons = [f["reason"] for f in _failsafes(log_path)]
+    log = read_log(log_path)
+    failsafes = [(t, e) for t, e in log.messages["/events"] if e.get("kind") == "failsafe"]
+    reasons = [e["reason"] for _, e in failsafes]
     assert reasons[0].startswith("telemetry stale") or reasons[0].startswith(
         "autopilot heartbeat lost"
     )
-    assert any(r.startswith("autopilot disarmed under us") for r in reasons), reasons
+    cuts = [(t, e) for t, e in failsafes if e["reason"].startswith("autopilot disarmed under us")]
+    assert cuts and cuts[0][1]["action"] == "cut", reasons
+    # From the tick of the cut on, every command is the motors' minimum (the rebooted
+    # autopilot would pass a stale override straight through to the motors).
+    t_cut_ns = cuts[0][0]
+    after = [m["pwm_sent_us"] for t, m in log.messages["/motors"] if t >= t_cut_ns]
+    assert after and all(pwm == [1000.0] * 4 for pwm in after), after[:3]
 
 
 def test_arming_with_every_ack_lost_follows_the_heartbeat(tmp_path: Path) -> None:
@@ -94,16 +100,35 @@ def test_arming_with_every_ack_lost_follows_the_heartbeat(tmp_path: Path) -> Non
         r.set_sim_param("BATT_ARM_VOLT", 20.0)
         reply = r.call("arm")
         assert not reply["ok"] and "did not answer" in reply["error"], reply
-        assert r.wait_state({"ready"}, 5.0)["pwm_us"] == [1000.0] * 4
+        r.wait_state({"ready"}, 5.0)
+        assert not _sim_armed(r), "refused here, armed there"
         r.set_sim_param("BATT_ARM_VOLT", 10.5)
-        reply = r.call("arm")
+        reply = r.call("arm")  # the retry, a moment after the refusal
         assert reply["ok"] and reply["state"] == "armed", reply
+        assert _sim_armed(r)
         log_path = reply["log"]
         r.ok("disarm")  # its ACK is lost too: the heartbeat shows the disarm
         r.wait_state({"ready", "disarmed"}, 10.0)
     events = read_log(log_path).topic("/events")
     assert any("no COMMAND_ACK" in str(e.get("message")) for e in events)
     assert _failsafes(log_path) == []
+    # The refused arm had opened a log (it is opened before the command goes out) and the
+    # retry its own: two files, both read back whole (before 0.3.1 the retry overwrote the
+    # first when both fell in the same second).
+    logs = sorted(r.log_dir.glob("*.mcap"))
+    assert len(logs) == 2 and Path(log_path) in logs, logs
+    assert all(read_log(p).complete for p in logs)
+
+
+def _sim_armed(r: Any) -> bool:
+    """The simulated autopilot's own word (its next heartbeat to the ground station)."""
+    while r.gcs.recv_match(blocking=False) is not None:
+        pass  # what waited in the socket is old
+    while True:
+        hb = r.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
+        assert hb is not None, "no heartbeat from the sim"
+        if hb.get_srcSystem() == 1:
+            return bool(hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
 def test_a_pause_of_the_whole_machine_is_not_a_link_loss(tmp_path: Path) -> None:
@@ -147,7 +172,7 @@ def test_a_pause_of_the_whole_machine_is_not_a_link_loss(tmp_path: Path) -> None
     ((t_fs_ns, fs),) = [(t, e) for t, e in events if e.get("kind") == "failsafe"]
     assert fs["reason"].startswith("telemetry stale") and fs["action"] == "land", fs
     # Found after a timeout of listening (less the last sample's age when the pause came,
-    # under a tick and a send), not at once on waking; the upper bound leaves this VM's
-    # scheduling noise.
+    # under a tick and a send), not at once on waking; the upper bound is a few ticks plus
+    # one host stall of the ~0.1 s measured on this VM under load.
     found_after_s = (t_fs_ns - t_resumed_ns) / 1e9
-    assert timeout_s - 0.02 < found_after_s < timeout_s + 0.3, found_after_s
+    assert timeout_s - 0.02 < found_after_s < timeout_s + 0.12, found_after_s

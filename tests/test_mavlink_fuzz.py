@@ -37,8 +37,14 @@ def _attitude(peer: object, values: dict[str, float]) -> bytes:
 def test_random_bytes_never_raise_and_never_become_telemetry(chunks: list[bytes]) -> None:
     link = _link()
     for chunk in chunks:
+        before = sum(link.counters.as_dict().values())
         link._on_bytes(chunk)
-    assert (link.attitude is None and link.position is None) or link.counters.received > 0
+        # Every non-empty datagram leaves a trace in some counter (bad data, bad CRC, an
+        # unknown id or, for a frame that happens to check out, a received message).
+        assert not chunk or sum(link.counters.as_dict().values()) > before, chunk.hex()
+    # A random frame that passes its CRC (~1 in 65536 candidates) is still ~1 in 65536 to be
+    # an ATTITUDE or LOCAL_POSITION_NED from system 1: never seen in this many examples.
+    assert link.attitude is None and link.position is None
 
 
 @settings(max_examples=200, deadline=None)
@@ -85,22 +91,44 @@ def test_bad_position_fields_are_dropped(field: str, value: float) -> None:
     assert link.position is None and link.counters.invalid_telemetry == 1
 
 
-@settings(max_examples=100, deadline=None)
-@given(st.integers(min_value=2, max_value=254), st.integers(min_value=2, max_value=254))
+# Ours (255, and 0 = broadcast) as often as another system's; our component (191) and
+# broadcast as often as another component: each branch of the target check is reached.
+SYSIDS = st.one_of(st.sampled_from([0, 255]), st.integers(min_value=1, max_value=254))
+COMPIDS = st.one_of(st.sampled_from([0, 191]), st.integers(min_value=1, max_value=255))
+
+
+@settings(max_examples=200, deadline=None)
+@given(SYSIDS, COMPIDS)
 def test_messages_for_other_systems_or_components_are_ignored(sysid: int, compid: int) -> None:
     link = _link()
+    assert link.component_id == 191
     peer = _peer()
     cmd = MAV.MAVLink_command_ack_message(400, 0, 0, 0, sysid, compid)
     link._on_bytes(bytes(cmd.pack(peer)))
-    wrong = sysid != 255 or compid not in (0, link.component_id)
+    wrong = sysid not in (0, 255) or compid not in (0, link.component_id)
     assert link.counters.wrong_target == (1 if wrong else 0)
+    assert link.counters.received == 1
 
 
-def test_telemetry_from_another_vehicle_is_not_ours() -> None:
-    link = _link()
-    other = MAV.MAVLink(None, srcSystem=7, srcComponent=1)
+def test_telemetry_from_another_vehicle_is_not_ours_and_counted() -> None:
+    """Built as the daemon builds it (the autopilot learned from its first heartbeat): a
+    second vehicle on the same link (a shared radio, a swarm's router) is dropped and
+    counted, the autopilot's own telemetry taken."""
+    link = MavlinkLink("udpin:127.0.0.1:0", system_id=255)
+    ours, other = _peer(), MAV.MAVLink(None, srcSystem=7, srcComponent=1)
+    heartbeat = MAV.MAVLink_heartbeat_message(
+        MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, MAV.MAV_STATE_STANDBY, 3
+    )
+    link._on_bytes(bytes(heartbeat.pack(ours)))
+    assert link.target_system == 1
+    link._on_bytes(bytes(heartbeat.pack(other)))  # its heartbeat does not take the link over
     link._on_bytes(_attitude(other, {"roll": 0.2}))
-    assert link.attitude is None
+    position = MAV.MAVLink_local_position_ned_message(1, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0)
+    link._on_bytes(bytes(position.pack(other)))
+    assert link.target_system == 1 and link.attitude is None and link.position is None
+    assert link.counters.other_vehicle == 3
+    link._on_bytes(_attitude(ours, {"roll": 0.1}))
+    assert link.attitude is not None and link.counters.other_vehicle == 3
 
 
 def test_replayed_signed_packet_is_rejected_and_counted() -> None:

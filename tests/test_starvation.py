@@ -61,25 +61,55 @@ def test_a_daemon_stopped_in_bursts_lands_instead_of_flipping(tmp_path: Path) ->
     with truth.open("rb") as f:
         records = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages()]
     tilts = [_tilt_deg(rec["quat_wxyz"]) for rec in records]
-    # The gust alone tilts the vehicle ~37°; the starved demo reached 76°.
-    assert max(tilts) < 50.0, max(tilts)
+    # The gust alone tilts the vehicle ~37° (37.5° measured here, starved); the starved demo
+    # reached 76°. 45° is a starved loop flying measurably worse than a healthy one.
+    assert max(tilts) < 45.0, max(tilts)
     assert records[-1]["on_ground"] and not records[-1]["armed"]
 
 
-CPU_CGROUP = Path("/sys/fs/cgroup/cpu")  # cgroup v1's cpu controller
 QUOTA_US, PERIOD_US = 2_000, 25_000  # 8 % of one CPU (quotas start at 1 ms); it needs ~14 %
+
+
+def _cgroup_mounts() -> list[tuple[str, Path]]:
+    """(type, mount point) of each cgroup hierarchy with the cpu controller: cgroup v1's
+    ``cpu`` (``cpu.cfs_quota_us``) or a cgroup2 whose root offers ``cpu`` (``cpu.max``)."""
+    found = []
+    for line in Path("/proc/self/mounts").read_text().splitlines():
+        _, where, fstype, options, *_ = line.split()
+        if fstype == "cgroup" and "cpu" in options.split(","):
+            found.append(("v1", Path(where)))
+        elif fstype == "cgroup2":
+            controllers = Path(where) / "cgroup.controllers"
+            with contextlib.suppress(OSError):
+                if "cpu" in controllers.read_text().split():
+                    found.append(("v2", Path(where)))
+    return found
 
 
 @contextlib.contextmanager
 def cpu_quota(name: str) -> Iterator[Path]:
-    group = CPU_CGROUP / name
+    """A cgroup (its directory) that holds what is moved into it to QUOTA_US of every
+    PERIOD_US; its parent is the root group. Skips (saying why) where no cgroup hierarchy with the cpu controller
+    is writable: no root, or a container without one."""
+    mounts = _cgroup_mounts()
+    if not mounts:
+        pytest.skip("no cgroup v1 cpu controller and no cgroup2 offering cpu is mounted here")
+    kind, root = mounts[0]
+    group = root / name
     try:
         group.mkdir()
     except OSError as exc:
-        pytest.skip(f"no writable cgroup v1 cpu controller here: {exc}")
+        pytest.skip(f"cannot create a cgroup ({kind}) under {root}: {exc}")
     try:
-        (group / "cpu.cfs_period_us").write_text(str(PERIOD_US))
-        (group / "cpu.cfs_quota_us").write_text(str(QUOTA_US))
+        if kind == "v1":
+            (group / "cpu.cfs_period_us").write_text(str(PERIOD_US))
+            (group / "cpu.cfs_quota_us").write_text(str(QUOTA_US))
+        else:
+            # The controller must be enabled for the root's children (systemd usually has it).
+            subtree = root / "cgroup.subtree_control"
+            if "cpu" not in subtree.read_text().split():
+                subtree.write_text("+cpu")
+            (group / "cpu.max").write_text(f"{QUOTA_US} {PERIOD_US}")
     except OSError:
         group.rmdir()
         raise
@@ -88,19 +118,19 @@ def cpu_quota(name: str) -> Iterator[Path]:
     finally:
         for pid in (group / "cgroup.procs").read_text().split():  # back to the root group
             with contextlib.suppress(OSError):
-                (CPU_CGROUP / "cgroup.procs").write_text(pid)
+                (root / "cgroup.procs").write_text(pid)
         group.rmdir()
 
 
 def test_a_daemon_held_to_a_cpu_quota_lands(tmp_path: Path) -> None:
     """A machine too slow for the loop, for real: the daemon (at normal priority: the kernel
-    keeps real-time tasks out of a CFS quota) moved into a cgroup that lets it 8 % of a CPU
-    in hold. It lands, saying why."""
+    keeps real-time tasks out of a CFS quota) moved into a cgroup (v1 or v2) that lets it
+    8 % of a CPU in hold. It lands, saying why."""
     with cpu_quota(f"quadctl-test-{os.getpid()}") as group, rig(tmp_path, realtime=False) as r:
         log_path = r.fly_to_hold()
         (group / "cgroup.procs").write_text(str(r.daemon.pid))
         r.wait_state({"ready", "disarmed"}, 40.0)
-        (CPU_CGROUP / "cgroup.procs").write_text(str(r.daemon.pid))
+        (group.parent / "cgroup.procs").write_text(str(r.daemon.pid))  # its full CPU to stop
     failsafes = [e for e in read_log(log_path).topic("/events") if e["kind"] == "failsafe"]
     assert failsafes and failsafes[0]["reason"].startswith("control loop starved"), failsafes
     assert failsafes[0]["action"] == "land"

@@ -39,14 +39,18 @@ def test_full_disk_mid_flight_degrades_logging_not_the_loop(tmp_path: Path, tiny
         assert "log write failed" in daemon_log.read_text()  # the first failure is an event
         assert "ENOSPC" in daemon_log.read_text()
         assert status["state"] == "hold" and status["failsafe"] is None  # flying on, unharmed
+        ticks_full, t_full = status["loop"]["ticks"], time.monotonic()
+        assert ticks_full > ticks_before
         time.sleep(2.0)
         # Still flying, and the loop kept its rate meanwhile: its own check (LoopHealth)
         # lands the vehicle when a second holds fewer than 70 % of the ticks, and a tick
-        # that waited on the full disk would lose far more. The rate itself is measured
-        # by scripts/bench_faults.py, not here: on a busy machine a test is no benchmark.
+        # that waited on the full disk would lose far more. Over the 2 s with the disk full
+        # at least half the ticks of 250 Hz (the rate itself is measured by
+        # scripts/bench_faults.py: on a busy machine a test is no benchmark).
         status = r.call("status")
         assert status["state"] == "hold" and status["failsafe"] is None, status["failsafe"]
-        assert status["loop"]["ticks"] > ticks_before + 250
+        ticks = status["loop"]["ticks"] - ticks_full
+        assert ticks >= 0.5 * 250 * (time.monotonic() - t_full), ticks
         r.ok("land")
         r.wait_state({"ready", "disarmed"}, 30)
     log = read_log(log_path)  # what was written before the disk filled still reads
@@ -84,8 +88,7 @@ def test_sigkill_at_random_moments_always_leaves_a_readable_log(tmp_path: Path) 
             if i % 2:
                 r.kill_daemon_and_writer()
             else:
-                r.kill_daemon()
-                time.sleep(1.0)  # the writer finishes the file
+                r.kill_daemon()  # and waits for the writer to finish the file
         log = read_log(reply["log"])
         assert log.complete == (i % 2 == 0)
         times = [t for t, _ in log.messages["/motors"]]

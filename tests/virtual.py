@@ -1,47 +1,136 @@
-"""The daemon's flight logic in virtual time, much faster than real time, without sockets.
+"""The daemon and the simulated autopilot in virtual time, much faster than real time.
 
-The parts the daemon ticks (``LoopHealth``, ``PausedTime``, ``telemetry_verdict`` and the
-daemon's own ``decide``: ``Supervisor``, ``Flight``, ``gate`` in its order), against the
-in-process plant. Telemetry reaches them as a MAVLink link delivers it (``LinkTiming``: sampled on
-the autopilot's clock, late, out of step with the loop); the autopilot arms, beats at
-4 Hz, and disarms a round trip after it is asked. The loop keeps absolute deadlines and
-skips the periods it overran, as ``FixedRateLoop`` does; ``stalls`` are stretches of
-virtual time in which the daemon does not run (a stopped process) and ``slow_ticks``
-ticks that take long (a starved one), while the plant flies on with the last command held.
+Both are the production classes: a ``FlightDaemon`` (its ``_tick``, ``_observe``, the link's
+parser, the output profile, the commands of its control socket, the flight log) and a
+``SimulatedAutopilot`` (its protocol, its ArduCopter rules and its plant), each on the same
+virtual clock, joined by an in-memory datagram link that carries real MAVLink bytes. What
+the harness itself does:
 
-What this leaves to the real-time tests: the link (parsing, sequence, signing), the
-socket, the log writer, processes and their signals.
+* the clock, and an asyncio event loop on it (``VirtualLoop``): a command's timeouts, the
+  link's heartbeat and a disarm's retries run in virtual seconds;
+* the daemon's schedule, as ``FixedRateLoop`` keeps it (absolute deadlines, overrun periods
+  skipped, never a burst), with ``stalls`` (stretches in which the daemon does not run: a
+  stopped process; what the autopilot sends meanwhile waits in the link) and ``slow_ticks``
+  (ticks that take long, their commands out when they end: a starved process);
+* the autopilot's side as the rig drives it: its physics steps, and its fault parameters
+  (``SIM_TELEM_OFF``, ``SIM_HB_OFF``) over the spans in ``telemetry_off``/``heartbeat_off``.
+
+What this leaves to the real-time tests: sockets and their timing, processes and signals,
+``FixedRateLoop`` itself (tests/test_loop.py, tests/test_paused_time.py).
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import math
+import selectors
+import shutil
+import tempfile
+import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from quadctl.config import load_config
-from quadctl.core.allocation import Mixer
-from quadctl.core.control.controller import ndo_controller
 from quadctl.core.params import Config
-from quadctl.core.trajectory import Quintic, Trajectory, TrajectorySequence
-from quadctl.core.types import SampleTimes, VehicleState
-from quadctl.daemon.daemon import trajectory_limits
-from quadctl.daemon.decide import decide
-from quadctl.daemon.flight import ARMED_STATES, Flight, State, tilt_rad
-from quadctl.daemon.loop import LoopHealth, PausedTime, tick_interval_s
-from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
-from quadctl.sim.disturbance import Disturbance, NoDisturbance, PaperGust
-from quadctl.sim.plant import Plant
-from quadctl.sim.scenario import LinkTiming, TelemetryStream
-from tests.conftest import DEFAULT_CONFIG
+from quadctl.daemon import FlightDaemon
+from quadctl.daemon.flight import Flight, State, tilt_rad
+from quadctl.daemon.supervisor import Observation
+from quadctl.mavlink.transport import Transport
+from quadctl.sim.ardupilot import Disarm
+from quadctl.sim.peer import PeerOptions, SimulatedAutopilot
+from tests.conftest import AUTOPILOT_PARAMS, DEFAULT_CONFIG
 
 T0_S = 100.0  # the virtual monotonic clock at the start (the daemon's t0 is never zero)
-HEARTBEAT_PERIOD_S = 0.25  # daemon.link.heartbeat_rate_hz = 4
-COMMAND_ROUND_TRIP_S = 0.02  # a disarm command and its effect
-STABILIZE = 0
+EKF_SETTLE_S = 0.5  # as the rig starts its sim
+
+
+class VirtualClock:
+    def __init__(self, t_s: float) -> None:
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+class _NoWaitSelector(selectors.DefaultSelector):
+    def select(self, timeout: float | None = None) -> list[Any]:
+        return super().select(0)  # time passes only when the harness moves the clock
+
+
+class VirtualLoop(asyncio.SelectorEventLoop):
+    """An event loop whose time is the virtual clock: a timer fires once the harness has
+    moved the clock past it; the selector never waits (threads, e.g. the log's, still wake it)."""
+
+    def __init__(self, clock: VirtualClock) -> None:
+        super().__init__(_NoWaitSelector())
+        self._virtual = clock
+
+    def time(self) -> float:
+        return self._virtual()
+
+
+class MemoryTransport(Transport):
+    """One end of an in-memory datagram link: what the other end writes arrives here at the
+    virtual time it was written (plus ``send_delay_s`` of the writer: a tick still running),
+    and is taken in by ``poll``, as the daemon's UDP transport takes its datagrams at a tick."""
+
+    datagrams = True
+
+    def __init__(self, clock: VirtualClock) -> None:
+        self.clock = clock
+        self.inbox: deque[tuple[float, bytes]] = deque()
+        self.peer: MemoryTransport | None = None
+        self.on_bytes: Callable[[bytes], None] | None = None
+        self.send_delay_s = 0.0
+
+    @staticmethod
+    def pair(clock: VirtualClock) -> tuple[MemoryTransport, MemoryTransport]:
+        a, b = MemoryTransport(clock), MemoryTransport(clock)
+        a.peer, b.peer = b, a
+        return a, b
+
+    async def open(self, on_bytes: Callable[[bytes], None]) -> None:
+        self.on_bytes = on_bytes
+
+    def write(self, data: bytes) -> None:
+        assert self.peer is not None
+        self.peer.inbox.append((self.clock() + self.send_delay_s, bytes(data)))
+
+    def poll(self) -> None:
+        now = self.clock()
+        while self.inbox and self.inbox[0][0] <= now and self.on_bytes is not None:
+            self.arrival_s, data = self.inbox.popleft()
+            self.on_bytes(data)
+        self.arrival_s = None
+
+    @property
+    def connected(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        self.on_bytes = None
+
+
+class _Daemon(FlightDaemon):
+    """The daemon as it runs, with every event kept (it keeps its last 200 only)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.all_events: list[dict[str, Any]] = []
+        self.last_observation: Observation | None = None
+        super().__init__(*args, **kwargs)
+
+    def event(self, kind: str, **fields: Any) -> None:
+        super().event(kind, **fields)
+        self.all_events.append(self.events[-1])
+
+    def _observe(self, now: float, loop_starved: str | None) -> Observation:
+        obs = super()._observe(now, loop_starved)
+        self.last_observation = obs
+        return obs
 
 
 @dataclass
@@ -51,145 +140,148 @@ class Tick:
     pos_m: tuple[float, float, float]  # the plant's truth
     tilt_rad: float
     seen_tilt_rad: float | None  # in the fresh telemetry the tick used (None: not fresh)
-    pwm_us: tuple[float, ...]
-    controlled: bool
+    pwm_us: tuple[float, ...]  # what the tick sent
+    controlled: bool  # the controller flew this tick
+
+
+_open: list[VirtualFlight] = []  # closed by close_all (tests/test_flight_virtual.py's fixture)
 
 
 @dataclass
 class VirtualFlight:
     config: Config = field(default_factory=lambda: load_config(DEFAULT_CONFIG))
-    timing: LinkTiming = field(default_factory=LinkTiming)
     gust: bool = False
+    esc_outputs: tuple[int, ...] = (1, 2, 3, 4)  # the sim's servo outputs wired to the ESCs
+    param_file: Path = AUTOPILOT_PARAMS  # loaded onto the sim's ArduCopter defaults
+    seed: int = 0
     # (from, to) seconds since T0_S: the daemon does not run (its ticks wait)
     stalls: list[tuple[float, float]] = field(default_factory=list)
-    # (from, to): the autopilot sends no ATTITUDE / LOCAL_POSITION_NED, no heartbeat
+    # (from, to): the autopilot sends no ATTITUDE / LOCAL_POSITION_NED (SIM_TELEM_OFF) / no
+    # heartbeat (SIM_HB_OFF)
     telemetry_off: list[tuple[float, float]] = field(default_factory=list)
     heartbeat_off: list[tuple[float, float]] = field(default_factory=list)
     # (from, to, s): each tick in the span takes this long (a process that gets a fraction
-    # of a CPU); its command reaches the plant when it ends, and it may overrun
+    # of a CPU); its command leaves when it ends, and it may overrun
     slow_ticks: list[tuple[float, float, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        c = self.config
-        self.period_s = 1.0 / c.loop.rate_hz
-        self.mixer = Mixer(c.vehicle)
-        self.events: list[dict[str, Any]] = []
-        self.flight = Flight(
-            c,
-            ndo_controller(c.vehicle, c.gains, self.mixer),
-            self.mixer,
-            t0_s=T0_S,
-            emit=self._emit,
-            on_disarm=self._on_disarm,
-        )
-        self.supervisor = Supervisor(c, trajectory_limits(c))
-        self.health = LoopHealth(self.period_s, c.daemon.failsafe.loop_min_rate_fraction)
-        self.paused = PausedTime(self.period_s)
-        disturbance: Disturbance = PaperGust() if self.gust else NoDisturbance()
-        self.plant = Plant(c.vehicle, c.sim, disturbance, self.mixer)
-        self.plant.reset(pos_m=(0.0, 0.0, 0.0))
-        rng = np.random.default_rng(self.timing.seed)
-        rate = self.timing.rate_hz
-        self.pos_stream = TelemetryStream(self.timing, 0.5 / rate, rng)
-        self.att_stream = TelemetryStream(self.timing, 0.0, rng)
-        for s in (self.pos_stream, self.att_stream):
-            s.sample(0.0, self.plant.measure(), delay=False)
-        self.pos_offset_m = (0.0, 0.0, 0.0)  # added to the reported position (an EKF jump)
-        self.autopilot_armed = False
-        self.autopilot_mode = STABILIZE
-        self.statustexts: list[tuple[float, str]] = []
-        self._disarm_at: float | None = None
-        self.pwm_us: tuple[float, ...] = self.flight.pwm_min
+        self.clock = VirtualClock(T0_S)
+        self.loop = VirtualLoop(self.clock)
+        self.tmp = Path(tempfile.mkdtemp(prefix="quadctl-virtual-"))
+        options = PeerOptions(
+            endpoints=[], ekf_settle_s=EKF_SETTLE_S, paper_gust=self.gust, seed=self.seed,
+            param_file=self.param_file, esc_outputs=self.esc_outputs,
+        )  # fmt: skip
+        self.sim = SimulatedAutopilot(self.config, options, clock=self.clock)
+        self.daemon = _Daemon(
+            self.config, socket_path=str(self.tmp / "control.sock"), socket_group=None,
+            log_dir=str(self.tmp / "logs"), clock=self.clock,
+        )  # fmt: skip
+        self.link_daemon, self.link_sim = MemoryTransport.pair(self.clock)
+        self.daemon.link.transport = self.link_daemon
+        self.loop.run_until_complete(self._connect())
+        self.period_s = self.daemon.period_s
+        self.sim_step_s = 1.0 / self.config.sim.rate_hz
         self.ticks: list[Tick] = []
         self.deadline_s = T0_S + self.period_s
-        self._last_tick_t_s: float | None = None
         self.overruns = 0
+        _open.append(self)
 
-    # ---- the world -------------------------------------------------------------------
+    async def _connect(self) -> None:
+        await self.sim.attach(self.link_sim)
+        await self.daemon.link.start()
+
+    def close(self) -> None:
+        """Close the flight's log and wait (in real time) for its writer to finish the file;
+        whatever else the daemon still had running is cancelled."""
+        with contextlib.suppress(Exception):
+            self.loop.run_until_complete(self._finish())
+        self.loop.close()
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+    async def _finish(self) -> None:
+        d = self.daemon
+        for task in d._tasks:
+            task.cancel()
+        d.close_log()  # its writer's finish is a task of its own
+        deadline = time.monotonic() + 30.0
+        while any(not t.done() for t in d._tasks) and time.monotonic() < deadline:
+            await asyncio.sleep(0)
+            time.sleep(0.002)  # the writer, in a thread, in real time
+        await d.link.close()
+
+    # ---- what the parts are ----------------------------------------------------------
 
     @property
     def now(self) -> float:
-        return T0_S + self.plant.t_s
+        return self.clock()
 
-    def _emit(self, kind: str, **fields: Any) -> dict[str, Any]:
-        record = {"kind": kind, "t_s": round(self.now - T0_S, 4), **fields}
-        self.events.append(record)
-        return record
+    @property
+    def flight(self) -> Flight:
+        return self.daemon.flight
 
-    def _on_disarm(self, force: bool) -> None:
-        # ArduPilot refuses a plain disarm in the air; the daemon then insists with force.
-        self._disarm_at = self.now + (COMMAND_ROUND_TRIP_S if force else 2 * COMMAND_ROUND_TRIP_S)
+    @property
+    def plant(self) -> Any:
+        return self.sim.plant
+
+    @property
+    def mixer(self) -> Any:
+        return self.daemon.mixer
+
+    @property
+    def events(self) -> list[dict[str, Any]]:
+        return self.daemon.all_events
+
+    @property
+    def autopilot_armed(self) -> bool:
+        return self.sim.armed
+
+    # ---- time ------------------------------------------------------------------------
 
     @staticmethod
     def _inside(t: float, spans: list[tuple[float, float]]) -> bool:
         return any(a <= t < b for a, b in spans)
 
     def _advance_to(self, t_abs: float) -> None:
-        """Fly the plant to ``t_abs`` with the last pulse widths held (1 kHz steps)."""
-        step = self.plant.step_s
-        while self.now + 0.5 * step < t_abs:
-            self.plant.command_pwm(self.pwm_us)  # type: ignore[arg-type]
-            self.plant.advance(step)
-            t = self.plant.t_s
-            if self._disarm_at is not None and self.now >= self._disarm_at:
-                self.autopilot_armed = False
-                self._disarm_at = None
-            if not self._inside(t, self.telemetry_off):
-                for s in (self.pos_stream, self.att_stream):
-                    if s.due(t):
-                        s.sample(t, self.plant.measure())
+        """The autopilot flies to ``t_abs`` (its physics steps, each followed by what it
+        reads and sends), while the daemon's tasks run at their own virtual times."""
+        sim = self.sim
+        while self.now + 0.5 * self.sim_step_s < t_abs:
+            self.clock.t_s += self.sim_step_s
+            t = self.now - T0_S
+            sim.params["SIM_TELEM_OFF"] = float(self._inside(t, self.telemetry_off))
+            sim.params["SIM_HB_OFF"] = float(self._inside(t, self.heartbeat_off))
+            self.link_sim.poll()
+            sim._physics_step(self.sim_step_s)
+            sim._service(self.now)
 
-    # ---- the daemon ------------------------------------------------------------------
-
-    def _observe(self, now: float, loop_starved: str | None) -> Observation:
-        t = now - T0_S
-        t_pos, pos = self.pos_stream.receive(t)
-        t_att, att = self.att_stream.receive(t)
-        off = self.pos_offset_m
-        shown = tuple(p + o for p, o in zip(pos.pos_m, off, strict=True))
-        state = VehicleState(shown, pos.vel_m_s, att.euler_rad, att.euler_rate_rad_s)  # type: ignore[arg-type]
-        fresh, why = telemetry_verdict(
-            self.config.daemon.failsafe,
-            state,
-            self.paused.age_s("ATTITUDE", T0_S + self.att_stream.latest_read_s, now),
-            self.paused.age_s("LOCAL_POSITION_NED", T0_S + self.pos_stream.latest_read_s, now),
-            [
-                ("ATTITUDE", float(len(self.att_stream.reads_s))),
-                ("LOCAL_POSITION_NED", float(len(self.pos_stream.reads_s))),
-            ],
-            0,
-        )
-        self._times = SampleTimes(t, t_pos, t_att)
-        hb_off = [span for span in self.heartbeat_off if span[0] <= t]
-        hb_age = t % HEARTBEAT_PERIOD_S
-        if hb_off and t < hb_off[-1][1]:
-            hb_age = t - hb_off[-1][0]
-        return Observation(
-            now_s=now,
-            state=state,
-            fresh=fresh,
-            why_not_fresh=why,
-            heartbeat_age_s=hb_age,
-            autopilot_armed=self.autopilot_armed,
-            autopilot_mode=self.autopilot_mode,
-            statustexts=self.statustexts,
-            loop_starved=loop_starved if self.flight.state in ARMED_STATES else None,
-        )
-
-    def _tick(self, now: float, lateness_s: float) -> None:
-        """``FlightDaemon._tick``, with the plant in place of the link: the same
-        ``decide`` (rules, flight, gate, in that order) on this harness's observation."""
+    def _tick(self, lateness_s: float) -> None:
+        d = self.daemon
+        now = self.now
         t_s = now - T0_S
-        dt_s = tick_interval_s(self._last_tick_t_s, t_s, self.period_s)
-        self._last_tick_t_s = t_s
-        self.paused.tick(now)
-        obs = self._observe(now, self.health.tick(now, lateness_s))
-        decision = decide(self.config, self.flight, self.supervisor, obs, dt_s, self._times)
-        self.pwm_us = decision.pwm_us
+        cost = sum(c for a, b, c in self.slow_ticks if a <= t_s < b)
+        self.link_daemon.send_delay_s = cost  # what the tick sends leaves when it ends
+        self.loop.run_until_complete(self._in_loop(now, lateness_s))
+        self.link_daemon.send_delay_s = 0.0
+        obs = d.last_observation
+        assert obs is not None
         truth = self.plant.measure()
         seen = tilt_rad(obs.state) if obs.fresh and obs.state is not None else None
-        self.ticks.append(Tick(t_s, self.flight.state, truth.pos_m, tilt_rad(truth), seen,
-                               self.pwm_us, decision.out is not None))  # fmt: skip
+        self.ticks.append(Tick(t_s, d.flight.state, truth.pos_m, tilt_rad(truth), seen,
+                               d.last_pwm_sent, d.last_decision is not None and d.last_decision.out is not None))  # fmt: skip
+        if cost > 0:
+            self._advance_to(now + cost)
+
+    async def _in_loop(self, now: float, lateness_s: float) -> None:
+        """A tick inside the event loop, as ``FixedRateLoop`` runs it, then the daemon's other
+        work until the next one (commands, the link's heartbeat, a disarm's retries): what
+        is ready now, and what that makes ready in turn."""
+        self.daemon._tick(now, lateness_s)
+        self.daemon._each_second(now)
+        for _ in range(100):
+            await asyncio.sleep(0)
+            if not self.loop._ready:  # type: ignore[attr-defined]
+                break
 
     def run(self, duration_s: float) -> None:
         self.run_until(lambda: False, duration_s, must=False)
@@ -208,13 +300,7 @@ class VirtualFlight:
                 if a <= t - T0_S < b:
                     t = T0_S + b
             self._advance_to(t)
-            held = self.pwm_us
-            self._tick(self.now, self.now - self.deadline_s)
-            cost = sum(c for a, b, c in self.slow_ticks if a <= self.now - T0_S < b)
-            if cost > 0:
-                sent, self.pwm_us = self.pwm_us, held
-                self._advance_to(self.now + cost)
-                self.pwm_us = sent
+            self._tick(self.now - self.deadline_s)
             self.deadline_s += self.period_s
             if self.now > self.deadline_s:  # overran into the next period: skip, never burst
                 self.overruns += 1
@@ -222,16 +308,26 @@ class VirtualFlight:
                 self.deadline_s += skipped * self.period_s
         return self.now - start
 
-    # ---- what an operator does (the checks of ``commands`` are theirs to test) --------
+    # ---- what an operator does: the control socket's commands ------------------------
+
+    def request(self, cmd: str, timeout_s: float = 20.0, **args: Any) -> dict[str, Any]:
+        """A command as the control socket hands it to the daemon; ticks until answered."""
+        task = self.loop.create_task(self.daemon.handle_request({"cmd": cmd, **args}))
+        self.run_until(task.done, timeout_s)
+        return task.result()
+
+    def ok(self, cmd: str, **args: Any) -> dict[str, Any]:
+        reply = self.request(cmd, **args)
+        assert reply.get("ok"), f"{cmd}: {reply}"
+        return reply
 
     def arm(self) -> None:
-        self.run_until(lambda: self.flight.state == State.READY, 2.0)
-        self.autopilot_armed = True
-        self.flight.confirm_armed(self.autopilot_mode, self.now)
+        self.run_until(lambda: self.flight.state == State.READY, 5.0)
+        self.run_until(lambda: self.now - T0_S > EKF_SETTLE_S, 5.0)  # the sim's pre-arm
+        self.ok("arm")
 
     def take_off(self, alt_m: float = 1.0) -> None:
-        assert self.flight.last_state is not None
-        self.flight.begin_takeoff(self.now, self.flight.last_state, alt_m)
+        self.ok("takeoff", alt_m=alt_m)
 
     def fly_to_hold(self, alt_m: float = 1.0) -> None:
         self.arm()
@@ -239,18 +335,24 @@ class VirtualFlight:
         self.take_off(alt_m)
         self.run_until(lambda: self.flight.state == State.HOLD, 10.0)
 
-    def track(self, trajectory: Trajectory) -> None:
-        here, yaw = self.flight.here()
-        first = trajectory.sample(0.0)
-        transfer = Quintic(
-            here, first.pos_m, first.vel_m_s, first.acc_m_s2, 2.0, yaw, first.yaw_rad
-        )
-        plan = TrajectorySequence([transfer, trajectory])
-        self.flight.begin_tracking(self.now, plan, "start (virtual)")
+    def track(self, trajectory: dict[str, Any]) -> float:
+        """Upload ``trajectory`` (a trajectory file's ``trajectory`` mapping) and start it;
+        returns the transfer's duration (s) before it."""
+        self.ok("upload", trajectory={"trajectory": trajectory}, source="virtual")
+        return float(self.ok("start")["transfer_s"])
 
     def land(self) -> None:
-        self.flight.begin_landing(self.now)
-        self.flight.transition(State.LANDING, "land by request")
+        self.ok("land")
+
+    # ---- what the autopilot does on its own ------------------------------------------
+
+    def autopilot_disarms(self, statustext: str | None = None) -> None:
+        """The autopilot disarms in flight: unexplained (a pilot's switch, another ground
+        station), or with the STATUSTEXT of one of its failsafes."""
+        if statustext is None:
+            self.sim.disarm_now()
+        else:
+            self.sim._disarm(Disarm(statustext, "failsafe"))
 
     # ---- what happened ---------------------------------------------------------------
 
@@ -266,6 +368,11 @@ class VirtualFlight:
     def on_ground_disarmed(self) -> bool:
         return (
             self.flight.state in (State.DISARMED, State.READY, State.CONNECTED)
-            and not self.autopilot_armed
+            and not self.sim.armed
             and self.plant.on_ground
         )
+
+
+def close_all() -> None:
+    while _open:
+        _open.pop().close()

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -94,7 +93,7 @@ class AutopilotAudit:
         if (
             not fresh
             and last is not None
-            and time.monotonic() - last[0] <= READ_REUSE_S
+            and self.link.clock() - last[0] <= READ_REUSE_S
             and last[1] == self.reader.unsolicited
         ):
             if isinstance(last[2], NoAnswer):
@@ -103,9 +102,9 @@ class AutopilotAudit:
         try:
             values = await read_audit_params(self.reader, self.config, self.absent)
         except NoAnswer as exc:
-            self._last_read = (time.monotonic(), self.reader.unsolicited, exc)
+            self._last_read = (self.link.clock(), self.reader.unsolicited, exc)
             raise
-        self._last_read = (time.monotonic(), self.reader.unsolicited, values)
+        self._last_read = (self.link.clock(), self.reader.unsolicited, values)
         return values
 
     async def run_quietly(self) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import time
 from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -96,7 +95,7 @@ class Commands:
             if d.config.daemon.log_required:
                 return _refuse(f"{problem} (log_required is true)")
             d.event("log", message=f"flying without a log: {problem}")
-        t_ask = time.monotonic()
+        t_ask = self.d.clock()
         self.flight.arming = True
         try:
             return await self._arm(t_ask)
@@ -131,12 +130,12 @@ class Commands:
             texts = [t for ts, t in d.statustexts if ts >= t_ask - 0.1]
             detail = f": {'; '.join(texts)}" if texts else ""
             return f"the autopilot refused {mode_name(d.profile)} (MAV_RESULT {result}){detail}"
-        deadline = time.monotonic() + d.config.daemon.failsafe.heartbeat_timeout_s
-        while time.monotonic() < deadline:  # arm only once the heartbeat shows the mode
+        deadline = self.d.clock() + d.config.daemon.failsafe.heartbeat_timeout_s
+        while self.d.clock() < deadline:  # arm only once the heartbeat shows the mode
             hb = d.link.autopilot_heartbeat
             if hb is not None and hb.received_s > t_ask and int(hb.value.custom_mode) == mode:
                 d.event("link", message=f"autopilot in {mode_name(d.profile)}")
-                await self._prearm_in_mode(time.monotonic())
+                await self._prearm_in_mode(self.d.clock())
                 return None
             await asyncio.sleep(0.02)
         return f"the autopilot accepted {mode_name(d.profile)} but its heartbeat does not show it"
@@ -149,7 +148,7 @@ class Commands:
         checks passing 0.1 s later. Past the wait, the arm goes and the autopilot decides."""
         d = self.d
         deadline = since_s + PREARM_WAIT_S
-        while time.monotonic() < deadline:
+        while self.d.clock() < deadline:
             seen = d.prearm
             if seen is None or (seen[0] > since_s and seen[1] is not False):
                 return  # no verdict reported at all, or a passing (or absent) one since
@@ -162,7 +161,7 @@ class Commands:
         if problem is not None:
             d.close_log()
             return _refuse(problem)
-        retry_until = time.monotonic() + PREARM_WAIT_S
+        retry_until = self.d.clock() + PREARM_WAIT_S
         while True:
             try:
                 result: int | None = await link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -175,7 +174,7 @@ class Commands:
             # checks for a mode just entered are not re-run yet. On PX4 SIH the SYS_STATUS
             # after OFFBOARD said ready and the arm 0.2 s later was still refused (2 of 4
             # tier runs); its checks pass within a second. A refusal it keeps is final.
-            if result != MAV.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() > retry_until:
+            if result != MAV.MAV_RESULT_TEMPORARILY_REJECTED or self.d.clock() > retry_until:
                 break
             await asyncio.sleep(ARM_RETRY_S)
         if result is not None and result != MAV.MAV_RESULT_ACCEPTED:
@@ -185,8 +184,8 @@ class Commands:
             detail = f": {'; '.join(dict.fromkeys(texts))}" if texts else ""
             return _refuse(f"autopilot refused to arm (MAV_RESULT {result}){detail}")
         # Heartbeats may come at 1 Hz: allow for a few lost on a bad link (as heartbeat_timeout_s).
-        deadline = time.monotonic() + d.config.daemon.failsafe.heartbeat_timeout_s
-        while time.monotonic() < deadline:
+        deadline = self.d.clock() + d.config.daemon.failsafe.heartbeat_timeout_s
+        while self.d.clock() < deadline:
             hb = link.autopilot_heartbeat
             if hb is not None and hb.received_s > t_ask:
                 if hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED:
@@ -242,7 +241,7 @@ class Commands:
         # Until the autopilot passes thrust to the motors, a climb's reference would only
         # wind the position loop up against the ground: wait for it.
         delay_s = self.d.profile.motor_start_delay_s
-        wait_s = f.armed_at_s + delay_s - time.monotonic()
+        wait_s = f.armed_at_s + delay_s - self.d.clock()
         if wait_s > 0:
             self.d.event("link", message=f"take-off in {wait_s:.1f} s: the autopilot starts "
                                          f"its motors {delay_s:g} s after the arm")  # fmt: skip
@@ -255,7 +254,7 @@ class Commands:
         top_z = state.pos_m[2] + float(alt)
         if not limits.fence_min_m[2] <= top_z <= limits.fence_max_m[2]:
             return _refuse(f"take-off to z = {top_z:.2f} m would leave the geofence")
-        duration = f.begin_takeoff(time.monotonic(), state, float(alt))
+        duration = f.begin_takeoff(self.d.clock(), state, float(alt))
         return {"ok": True, "state": f.state.value, "duration_s": duration,
                 "waited_s": round(max(wait_s, 0.0), 3)}  # fmt: skip
 
@@ -300,7 +299,7 @@ class Commands:
             return _refuse(f"state changed to {f.state.value} during the check")
         plan = TrajectorySequence([transfer, d.uploaded])
         f.begin_tracking(
-            time.monotonic(), plan, f"start {d.uploaded_source} ({duration:.1f} s transfer)"
+            self.d.clock(), plan, f"start {d.uploaded_source} ({duration:.1f} s transfer)"
         )
         return {
             "ok": True,
@@ -313,7 +312,7 @@ class Commands:
         f = self.flight
         if f.state not in (State.TAKEOFF, State.TRACKING, State.LANDING, State.HOLD):
             return _refuse(f"hold needs a flying state, not {f.state.value}")
-        f.begin_hold(time.monotonic())
+        f.begin_hold(self.d.clock())
         f.transition(State.HOLD, "hold by request")
         return {"ok": True, "state": f.state.value}
 
@@ -326,7 +325,7 @@ class Commands:
             return {"ok": True, "state": f.state.value}
         if not allowed:
             return _refuse(f"land needs a flying state, not {f.state.value}")
-        f.begin_landing(time.monotonic())
+        f.begin_landing(self.d.clock())
         if f.state == State.FAILSAFE:
             f.failsafe_action = "land"
             self.d.event("failsafe", reason="land by request", action="land")
@@ -338,5 +337,5 @@ class Commands:
         f = self.flight
         f.kill_requested = True  # the very next tick sends the minimum
         if f.state in ARMED_STATES:
-            f.failsafe(time.monotonic(), "cut", "kill requested")
+            f.failsafe(self.d.clock(), "cut", "kill requested")
         return {"ok": True, "state": f.state.value}

@@ -23,7 +23,7 @@ import logging
 import math
 import signal
 import time
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,7 @@ from quadctl.core.trajectory import Trajectory
 from quadctl.core.types import SampleTimes, VehicleState
 from quadctl.daemon.audit import AutopilotAudit
 from quadctl.daemon.commands import Commands
-from quadctl.daemon.decide import decide
+from quadctl.daemon.decide import Decision, decide
 from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
 from quadctl.daemon.flightlog import FlightLog
 from quadctl.daemon.loop import (
@@ -94,14 +94,18 @@ class FlightDaemon:
         log_dir: str | None = None,
         socket_group: str | None = "",
         dry_run: bool = False,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """Keyword arguments override the config's daemon section (``socket_group=None``:
-        service user only; the default ``""`` keeps the configured group)."""
+        service user only; the default ``""`` keeps the configured group). ``clock``: the
+        monotonic seconds every part of the daemon reads (tests/virtual.py runs it on a
+        virtual one)."""
         self.config = config
+        self.clock = clock
         d = config.daemon
         self.period_s = 1.0 / config.loop.rate_hz
         self.dry_run = dry_run
-        self.t0 = time.monotonic()  # the flight clock's zero: event and log times count from it
+        self.t0 = clock()  # the flight clock's zero: event and log times count from it
         key = load_key(d.link.signing_key_file) if d.link.signing_key_file else None
         rate = d.link.telemetry_rate_hz
         # Heartbeats carry armed state and mode. At the autopilot's default 1 Hz, 30 % loss
@@ -115,6 +119,7 @@ class FlightDaemon:
             component_id=d.link.component_id,
             streams=streams,
             signing_key=key,
+            clock=clock,
         )
         self.link.subscribe(self._on_message)
         self.profile = profile_for(config, dry_run)
@@ -171,6 +176,7 @@ class FlightDaemon:
         # PX4 SIH's estimate was 2 m off at "ready"), so the daemon's states are too.
         self.origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.last_pwm_sent: tuple[float, ...] = self.flight.pwm_min
+        self.last_decision: Decision | None = None  # the latest tick's
         self._last_tick_t_s: float | None = None
         self._last_link_log = 0.0
         self._tasks: list[asyncio.Task[Any]] = []
@@ -178,7 +184,7 @@ class FlightDaemon:
     # ---- events ----------------------------------------------------------------------
 
     def _t(self) -> float:
-        return time.monotonic() - self.t0
+        return self.clock() - self.t0
 
     def event(self, kind: str, **fields: Any) -> None:
         record = {"kind": kind, "t_s": round(self._t(), 4), **fields}
@@ -208,7 +214,7 @@ class FlightDaemon:
             bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
             passing = bool(msg.onboard_control_sensors_health & bit)
             reported = bool(msg.onboard_control_sensors_present & bit)
-            self.prearm = (time.monotonic(), passing if reported else None)
+            self.prearm = (self.clock(), passing if reported else None)
             self.battery = {
                 "voltage_v": msg.voltage_battery / 1000.0,
                 "current_a": msg.current_battery / 100.0,
@@ -216,7 +222,7 @@ class FlightDaemon:
             }
 
     def _autopilot_says(self, text: str, **fields: Any) -> None:
-        self.statustexts.append((time.monotonic(), text))
+        self.statustexts.append((self.clock(), text))
         del self.statustexts[:-STATUSTEXT_KEEP]
         self.event("autopilot", text=text, **fields)
 
@@ -255,6 +261,7 @@ class FlightDaemon:
             self.config, self.flight, self.supervisor, obs, dt_s, self._sample_times(now),
             stages.lap, self._close_log_if_disarmed,
         )  # fmt: skip
+        self.last_decision = decision
         pwm_cmd, pwm, out, ref = decision.pwm_cmd_us, decision.pwm_us, decision.out, decision.ref
         self.output.send(
             pwm, self.flight.state, out, obs.state.euler_rad[2] if obs.state is not None else 0.0
@@ -420,7 +427,7 @@ class FlightDaemon:
         self._stop_event.set()
         self.event("stop", signal=signame)
         self.notifier.stopping()
-        f, now = self.flight, time.monotonic()
+        f, now = self.flight, self.clock()
         if f.state in FLYING_STATES or f.state == State.FAILSAFE:
             action = self.config.daemon.failsafe.on_stop_request
             f.failsafe(now, action, f"stop requested ({signame})")
@@ -431,10 +438,9 @@ class FlightDaemon:
         """Exit once a stop was asked and the motors are safe (disarmed) or time ran out."""
         fs = self.config.daemon.failsafe
         await self._stop_event.wait()
-        started = time.monotonic()
+        started = self.clock()
         while (
-            self.flight.state in ARMED_STATES
-            and time.monotonic() - started < fs.land_timeout_s + 5.0
+            self.flight.state in ARMED_STATES and self.clock() - started < fs.land_timeout_s + 5.0
         ):
             await asyncio.sleep(0.05)
         # a few more ticks of minimum PWM, so the last thing the autopilot heard is a stop

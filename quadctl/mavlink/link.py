@@ -94,6 +94,7 @@ class LinkCounters:
     unsigned_rejected: int = 0  # unsigned packet while signing is required
     bad_signature: int = 0  # signed with another key, or a replayed (stale) timestamp
     wrong_target: int = 0  # addressed to another system/component
+    other_vehicle: int = 0  # telemetry or an autopilot heartbeat from another system: dropped
     invalid_telemetry: int = 0  # NaN/Inf or impossible values in ATTITUDE/LOCAL_POSITION_NED
     reordered_telemetry: int = 0  # older than the latest sample: dropped
     unstamped_telemetry: int = 0  # a new sample under the last one's stamp: timed by arrival
@@ -317,10 +318,11 @@ class MavlinkLink:
         src = msg.get_srcSystem()
         stream = self.streams.get(mtype)
         if mtype == "HEARTBEAT":
-            if msg.autopilot == MAV.MAV_AUTOPILOT_INVALID or (
-                self.target_system is not None and src != self.target_system
-            ):
-                stream = None  # a GCS's or another vehicle's: not the autopilot's stream
+            if msg.autopilot == MAV.MAV_AUTOPILOT_INVALID:
+                stream = None  # a GCS's: not the autopilot's stream
+            elif self.target_system is not None and src != self.target_system:
+                stream = None  # another vehicle's
+                self.counters.other_vehicle += 1
             else:
                 first = self.autopilot_heartbeat is None
                 self.target_system = src
@@ -337,7 +339,8 @@ class MavlinkLink:
                 fut.set_result(msg)
         elif mtype in ("ATTITUDE", "LOCAL_POSITION_NED"):
             if self.target_system is not None and src != self.target_system:
-                return  # telemetry of another vehicle on a shared link
+                self.counters.other_vehicle += 1  # another vehicle on a shared link
+                return
             try:
                 value = decode_attitude(msg) if mtype == "ATTITUDE" else decode_position(msg)
             except TelemetryError as exc:
@@ -390,7 +393,7 @@ class MavlinkLink:
     def _on_timesync(self, msg: Message, now: float) -> None:
         if msg.tc1 == 0:
             # A request: echo ts1, put our clock in tc1 (ns).
-            self.send(MAV.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
+            self.send(MAV.MAVLink_timesync_message(round(self.clock() * 1e9), msg.ts1))
             return
         sent = self._timesync_sent.pop(int(msg.ts1), None)
         if sent is not None:
@@ -414,7 +417,7 @@ class MavlinkLink:
                 for name, stats in self.streams.items():
                     if stats.rate_hz(now) < REREQUEST_FRACTION * stats.wanted_hz:
                         self.request_stream(name, stats.wanted_hz)
-            ts1 = time.monotonic_ns()
+            ts1 = round(self.clock() * 1e9)
             self._timesync_sent = {k: v for k, v in self._timesync_sent.items() if now - v < 5.0}
             self._timesync_sent[ts1] = now
             self.send(MAV.MAVLink_timesync_message(0, ts1))

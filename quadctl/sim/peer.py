@@ -49,6 +49,7 @@ import logging
 import math
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -182,8 +183,15 @@ class _TruthLog:
 
 
 class SimulatedAutopilot:
-    def __init__(self, config: Config, options: PeerOptions) -> None:
+    def __init__(
+        self,
+        config: Config,
+        options: PeerOptions,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """``clock``: monotonic seconds (a virtual clock in tests/virtual.py)."""
         self.config = config
+        self.clock = clock
         self.options = options
         self.mixer = Mixer(config.vehicle)
         self.rng = np.random.default_rng(options.seed)
@@ -262,7 +270,7 @@ class SimulatedAutopilot:
             1.0 - options.battery_start_fraction
         ) * options.battery_capacity_mah
         self.current_a = 0.0
-        self.boot_s = time.monotonic()
+        self.boot_s = self.clock()
         self._skipped_s = 0.0  # wall time the plant skipped (dropped backlogs)
         self._delayed: list[tuple[float, int, int, bytes]] = []
         self._seq = 0
@@ -300,20 +308,8 @@ class SimulatedAutopilot:
 
     async def start(self) -> None:
         for url in self.options.endpoints:
-            transport = make_transport(parse_endpoint(url))
-            mav = MAV.MAVLink(
-                None, srcSystem=self.options.system_id, srcComponent=self.options.component_id
-            )
-            mav.robust_parsing = True
-            if self.options.signing_key is not None:
-                enable_signing(mav, self.options.signing_key)
-            link = _Link(transport, mav, dict.fromkeys(DEFAULT_STREAMS_HZ, 0.0))
-            for name, hz in DEFAULT_STREAMS_HZ.items():
-                link.intervals_s[name] = 1.0 / hz
-            link.intervals_s["HEARTBEAT"] = 1.0
-            await transport.open(functools.partial(self._on_bytes, link))
-            self.links.append(link)
-        self.boot_s = time.monotonic()
+            await self.attach(make_transport(parse_endpoint(url)))
+        self.boot_s = self.clock()
         self._event(
             f"sim: ArduCopter peer up on {', '.join(self.options.endpoints)}"
             + (f", parameters from {self.options.param_file}" if self.options.param_file else "")
@@ -327,6 +323,21 @@ class SimulatedAutopilot:
                 statustext=False,
             )
 
+    async def attach(self, transport: Transport) -> None:
+        """Serve one more endpoint on ``transport`` (``start`` attaches the options' URLs)."""
+        mav = MAV.MAVLink(
+            None, srcSystem=self.options.system_id, srcComponent=self.options.component_id
+        )
+        mav.robust_parsing = True
+        if self.options.signing_key is not None:
+            enable_signing(mav, self.options.signing_key)
+        link = _Link(transport, mav, dict.fromkeys(DEFAULT_STREAMS_HZ, 0.0))
+        for name, hz in DEFAULT_STREAMS_HZ.items():
+            link.intervals_s[name] = 1.0 / hz
+        link.intervals_s["HEARTBEAT"] = 1.0
+        await transport.open(functools.partial(self._on_bytes, link))
+        self.links.append(link)
+
     def close(self) -> None:
         for link in self.links:
             link.transport.close()
@@ -337,10 +348,10 @@ class SimulatedAutopilot:
     async def run(self, duration_s: float | None = None) -> None:
         """Fly in real time until cancelled or ``duration_s`` passes."""
         step = 1.0 / self.config.sim.rate_hz
-        start = time.monotonic()
+        start = self.clock()
         next_t = start
-        while duration_s is None or time.monotonic() - start < duration_s:
-            now = time.monotonic()
+        while duration_s is None or self.clock() - start < duration_s:
+            now = self.clock()
             steps = 0
             while next_t <= now and steps < 100:
                 self._physics_step(step)
@@ -350,7 +361,7 @@ class SimulatedAutopilot:
                 self._skipped_s += now + step - next_t
                 next_t = now + step
             self._service(now)
-            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+            await asyncio.sleep(max(0.0, next_t - self.clock()))
 
     # ---- physics ---------------------------------------------------------------------
 
@@ -389,7 +400,7 @@ class SimulatedAutopilot:
             )
 
     def _physics_step(self, dt: float) -> None:
-        now = time.monotonic()
+        now = self.clock()
         self._expire_overrides(now)
         self._fly_inner(dt, now)
         # Only the outputs wired to ESCs every step; all sixteen when reported (servo_out_us).
@@ -524,7 +535,7 @@ class SimulatedAutopilot:
         self._inner_clock_s = 0.0
 
     def _on_set_attitude_target(self, link: _Link, msg: Any) -> None:
-        now = time.monotonic()
+        now = self.clock()
         q = tuple(float(v) for v in msg.q)
         values = (*q, msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust)
         if not all(math.isfinite(v) for v in values) or abs(sum(c * c for c in q) - 1.0) > 1e-3:
@@ -592,7 +603,7 @@ class SimulatedAutopilot:
     # ---- telemetry -------------------------------------------------------------------
 
     def _time_boot_ms(self) -> int:
-        return int((time.monotonic() - self.boot_s) * 1000) & 0xFFFFFFFF
+        return int((self.clock() - self.boot_s) * 1000) & 0xFFFFFFFF
 
     def _sample_ms(self) -> int:
         """time_boot_ms of the plant's present state: when it was "measured".
@@ -647,7 +658,7 @@ class SimulatedAutopilot:
             )  # fmt: skip
         if name == "SERVO_OUTPUT_RAW":
             return MAV.MAVLink_servo_output_raw_message(
-                int((time.monotonic() - self.boot_s) * 1e6) & 0xFFFFFFFF, 0, *self.servo_out_us
+                int((self.clock() - self.boot_s) * 1e6) & 0xFFFFFFFF, 0, *self.servo_out_us
             )
         if name == "HEARTBEAT":
             base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -680,7 +691,7 @@ class SimulatedAutopilot:
             self._seq += 1
             heapq.heappush(
                 self._delayed,
-                (time.monotonic() + self.options.latency_s, self._seq, self.links.index(link), buf),
+                (self.clock() + self.options.latency_s, self._seq, self.links.index(link), buf),
             )
         else:
             link.transport.write(buf)
@@ -807,7 +818,7 @@ class SimulatedAutopilot:
         if (
             mode == px4.OFFBOARD
             and self.armed  # disarmed, PX4 grants any mode (its arm checks then refuse)
-            and not self.offboard.streaming(time.monotonic(), self.params["COM_OF_LOSS_T"])
+            and not self.offboard.streaming(self.clock(), self.params["COM_OF_LOSS_T"])
         ):
             self._event("Switching to Offboard is currently not possible", statustext=False)
             self._px4_event("commander_modeswitch_not_avail", px4.EVENT_CRITICAL,
@@ -831,7 +842,7 @@ class SimulatedAutopilot:
         if self.px4:
             return self._px4_arming_failures()
         failures = []
-        if time.monotonic() - self.boot_s < self.options.ekf_settle_s:
+        if self.clock() - self.boot_s < self.options.ekf_settle_s:
             failures.append("PreArm: EKF attitude is bad")
         if self.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
             failures.append("PreArm: Battery below minimum arming voltage")
@@ -844,12 +855,12 @@ class SimulatedAutopilot:
 
     def _px4_arming_failures(self) -> list[str]:
         failures = []
-        if time.monotonic() - self.boot_s < self.options.ekf_settle_s:
+        if self.clock() - self.boot_s < self.options.ekf_settle_s:
             failures.append("Preflight Fail: ekf2 not ready")
         if self.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
             failures.append("Preflight Fail: low battery")
         if self.mode == px4.OFFBOARD and not self.offboard.streaming(
-            time.monotonic(), self.params["COM_OF_LOSS_T"]
+            self.clock(), self.params["COM_OF_LOSS_T"]
         ):
             failures.append("No offboard signal")
         if self.mode == px4.LAND:
@@ -873,8 +884,8 @@ class SimulatedAutopilot:
                 return int(MAV.MAV_RESULT_FAILED)
             self.armed = True
             self.rules.on_armed()
-            self._px4_armed_s, self._px4_took_off, self._px4_landed = time.monotonic(), False, True
-            self._armed_s, self._spool_from_s, self._spooled = time.monotonic(), None, False
+            self._px4_armed_s, self._px4_took_off, self._px4_landed = self.clock(), False, True
+            self._armed_s, self._spool_from_s, self._spooled = self.clock(), None, False
             self._event("Arming motors" + (" (forced)" if force else ""))
             return int(MAV.MAV_RESULT_ACCEPTED)
         if not self.armed:
@@ -917,7 +928,7 @@ class SimulatedAutopilot:
             link.intervals_s[name] = interval_us / 1e6
         if self.px4 and name in px4.PUBLISH_HZ:
             link.intervals_s[name] = max(link.intervals_s[name], 1.0 / px4.PUBLISH_HZ[name])
-        link.next_due_s[name] = time.monotonic()
+        link.next_due_s[name] = self.clock()
         return int(MAV.MAV_RESULT_ACCEPTED)
 
     def _on_rc_channels_override(self, link: _Link, msg: Any) -> None:
@@ -927,7 +938,7 @@ class SimulatedAutopilot:
             return  # ArduPilot ignores overrides from anyone but its GCS, silently
         if self.params["RC_OVERRIDE_TIME"] == 0:
             return  # overrides disabled
-        now = time.monotonic()
+        now = self.clock()
         for ch in range(1, 19):
             value = int(getattr(msg, f"chan{ch}_raw"))
             if value == UINT16_MAX or (ch > 8 and value == 0):
@@ -940,7 +951,7 @@ class SimulatedAutopilot:
 
     def _on_timesync(self, link: _Link, msg: Any) -> None:
         if msg.tc1 == 0:
-            self._send(link, MAV.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
+            self._send(link, MAV.MAVLink_timesync_message(round(self.clock() * 1e9), msg.ts1))
 
     def _param_type(self, name: str) -> int:
         if self.px4 and name in px4.INT32_PARAMS:
