@@ -449,6 +449,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     import json
 
     from quadctl.sweep import (
+        ENVELOPE,
         SCENARIOS,
         as_dicts,
         distributions,
@@ -460,13 +461,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     path = _config_path(args.config)
     load_config(path)  # a bad config is named here, not in every worker
-    names = args.scenarios.split(",") if args.scenarios else list(SCENARIOS)
-    unknown = [n for n in names if n not in SCENARIOS]
+    known = {**SCENARIOS, **ENVELOPE}
+    default = ENVELOPE if args.envelope else SCENARIOS
+    names = args.scenarios.split(",") if args.scenarios else list(default)
+    unknown = [n for n in names if n not in known]
     if unknown:
-        print(f"quadctl sweep: unknown scenario {unknown[0]!r}; one of {', '.join(SCENARIOS)}",
+        print(f"quadctl sweep: unknown scenario {unknown[0]!r}; one of {', '.join(known)}",
               file=sys.stderr)  # fmt: skip
         return 2
-    tasks = tasks_for(path, [SCENARIOS[n] for n in names], args.seeds)
+    tasks = tasks_for(path, [known[n] for n in names], args.seeds)
     where = f"Ray at {args.ray}" if args.ray else f"{args.workers or os.cpu_count()} processes"
     print(f"sweep of {path}: {len(names)} scenarios x {args.seeds} seeds on {where}")
     t0 = time.monotonic()
@@ -487,17 +490,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from quadctl import tune as tu
-    from quadctl.sweep import SCENARIOS, eta_progress, run, tasks_for
+    from quadctl.sweep import ENVELOPE, SCENARIOS, eta_progress, run, tasks_for
 
     path = _config_path(args.config)
     config = load_config(path)
+    flights = tu.ENVELOPE_FLIGHTS if args.envelope else (tu.TRACKING, tu.SMOOTHNESS)
+    tracked = "worst envelope RMS" if args.envelope else "paper RMS"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     storage = args.storage or f"sqlite:///{out / 'tune.db'}"
     print(f"tune {path}: study {args.study!r} in {storage}, {args.trials} trials, seed {args.seed}")
     try:
         st = tu.tune(path, args.trials, storage, args.study, args.seed, args.workers, args.ray,
-                     progress=eta_progress("trials"))  # fmt: skip
+                     progress=eta_progress("trials"), scenarios=flights)  # fmt: skip
         chosen = tu.choose(st, args.max_rms_cm / 100)
     except RuntimeError as exc:
         print(f"quadctl tune: {exc}", file=sys.stderr)
@@ -505,7 +510,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     start = st.trials[0]
     print("Pareto front (feasible, non-dominated):")
     print(tu.format_front(tu.pareto(st), start))
-    print(f"chosen: trial {chosen.number}: paper RMS {100 * chosen.values[0]:.2f} cm, "
+    print(f"chosen: trial {chosen.number}: {tracked} {100 * chosen.values[0]:.2f} cm, "
           f"PWM step RMS {chosen.values[1]:.1f} us (start: {100 * start.values[0]:.2f} cm, "
           f"{start.values[1]:.1f} us)")  # fmt: skip
     written = tu.write_config(path, config.gains, chosen.params, out / "tuned.yaml")
@@ -517,7 +522,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     except RuntimeError:
         pass
     if args.sweep_seeds:
-        scenarios = list(SCENARIOS.values())
+        scenarios = list((ENVELOPE if args.envelope else SCENARIOS).values())
         before = run(tasks_for(path, scenarios, args.sweep_seeds), args.workers, args.ray,
                      eta_progress("sweep, start"))  # fmt: skip
         after = run(tasks_for(written, scenarios, args.sweep_seeds), args.workers, args.ray,
@@ -743,6 +748,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.add_argument("config", nargs="?", help=f"config file (default {DEFAULT_CONFIG})")
     sw.add_argument("--scenarios", help="comma-separated (default: all of quadctl.sweep.SCENARIOS)")
+    sw.add_argument(
+        "--envelope", action="store_true",
+        help="the realistic envelope instead (quadctl.sweep.ENVELOPE: motor lag, latency, "
+        "EKF noise, mass, wind, each at its extreme and together)",
+    )  # fmt: skip
     sw.add_argument("--seeds", type=int, default=3, help="flights per scenario (default 3)")
     sw.add_argument("--workers", type=int, help="local processes (default: every core)")
     sw.add_argument("--ray", metavar="ADDRESS", help="run on this Ray cluster (quadctl[cluster])")
@@ -760,6 +770,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the chosen point's paper RMS at most this (default 2)")  # fmt: skip
     tn.add_argument("--workers", type=int, help="local processes (default: every core)")
     tn.add_argument("--ray", metavar="ADDRESS", help="run on this Ray cluster (quadctl[cluster])")
+    tn.add_argument(
+        "--envelope", action="store_true",
+        help="track the paper and every corner of quadctl.sweep.ENVELOPE (the worst RMS counts), "
+        "smooth in its 'quiet' flight",
+    )  # fmt: skip
     tn.add_argument("--out", default="out/tune", help="directory for tuned.yaml and figures")
     tn.add_argument(
         "--sweep-seeds", type=int, default=2,

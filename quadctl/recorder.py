@@ -257,7 +257,9 @@ def foxglove_log(event: dict[str, Any], log_time_ns: int) -> dict[str, Any]:
     rest = {k: v for k, v in event.items() if k not in ("kind", "t_s")}
     text = " ".join(f"{k}={v}" for k, v in rest.items())
     error = bool(rest.get("error")) or str(rest.get("message", "")).startswith("ERROR")
-    level = LOG_ERROR if error else LOG_WARNING if kind == "failsafe" else LOG_INFO
+    # A failsafe, and motors that chatter (daemon.motors), are what a pilot must see.
+    warning = kind == "failsafe" or (kind == "motors" and rest.get("chattering") is True)
+    level = LOG_ERROR if error else LOG_WARNING if warning else LOG_INFO
     return {"timestamp": _stamp(log_time_ns), "level": level, "message": f"{kind}: {text}",
             "name": "quadctl", "file": "", "line": 0}  # fmt: skip
 

@@ -72,6 +72,42 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
+# The realistic envelope (issue 22): what a real S500 has, each dimension at its extreme and
+# then together. Motor lag 20–50 ms (ESC and rotor spin-up), 2–10 ms of UART and stream
+# latency, an EKF with millimetres of position noise under motion capture and centimetres on
+# GPS, ±30 % mass and inertia against the model, wind with turbulence. "quiet" is the
+# smoothness goal's vehicle: a quiet EKF (1 mm, 0.5 mrad) on a real link with real motors.
+QUIET_EKF = (0.001, 0.0005, 0.003)
+NOISY_EKF = (0.005, 0.001, 0.005)  # position m, angle rad, rate rad/s
+GPS_EKF = (0.02, 0.001, 0.005)
+
+
+def _on_real_hardware(name: str, noise: tuple[float, float, float], **kw: Any) -> Scenario:
+    """A real link (5 ms of latency) and real motors (30 ms of lag)."""
+    return Scenario(name, link=True, latency_s=0.005, motor_tau_s=0.03, noise=noise, **kw)
+
+
+ENVELOPE: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        _on_real_hardware("quiet", QUIET_EKF),
+        Scenario("lag-50ms", paper_gust=True, motor_tau_s=0.05),
+        Scenario("latency-10ms", paper_gust=True, link=True, latency_s=0.010),
+        Scenario("ekf-5mm", link=True, noise=NOISY_EKF),
+        Scenario("ekf-gps", link=True, noise=GPS_EKF),
+        Scenario("mass+30%", paper_gust=True, mass_factor=1.3, inertia_factor=1.3),
+        Scenario("mass-30%", paper_gust=True, mass_factor=0.7, inertia_factor=0.7),
+        _on_real_hardware("turbulence", QUIET_EKF, wind_m_s=3.0, turbulence_m_s=1.0),
+        Scenario("worst-heavy", wind_m_s=3.0, turbulence_m_s=1.0, link=True, latency_s=0.010,
+                 motor_tau_s=0.05, noise=NOISY_EKF, mass_factor=1.3, inertia_factor=1.3),
+        Scenario("worst-light", wind_m_s=3.0, turbulence_m_s=1.0, link=True, latency_s=0.010,
+                 motor_tau_s=0.05, noise=NOISY_EKF, mass_factor=0.7, inertia_factor=0.7),
+        Scenario("worst-gps", wind_m_s=3.0, turbulence_m_s=1.0, link=True, latency_s=0.010,
+                 motor_tau_s=0.05, noise=GPS_EKF),
+    )
+}  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Task:
     """One flight to make: plain data, so it pickles to a process or a Ray worker."""
@@ -318,12 +354,12 @@ def format_table(dists: list[Distribution], label: str = "") -> str:
     def trio(v: tuple[float, float, float], scale: float, fmt: str) -> str:
         return " / ".join(format(x * scale, fmt) for x in v)
 
-    head = (f"{'scenario':<11} {'flights':>7} {'failed':>6}  {'RMS cm':^20}  {'max cm':^20}  "
+    head = (f"{'scenario':<12} {'flights':>7} {'failed':>6}  {'RMS cm':^20}  {'max cm':^20}  "
             f"{'PWM step RMS us':^20}  {'spikes/s':^17}  {'at limit %':^17}")  # fmt: skip
     lines = [f"{label}p50 / p95 / worst per scenario", head]
     for d in dists:
         lines.append(
-            f"{d.scenario:<11} {d.flights:>7} {d.failures:>6}  {trio(d.rms_m, 100, '6.2f'):^20}  "
+            f"{d.scenario:<12} {d.flights:>7} {d.failures:>6}  {trio(d.rms_m, 100, '6.2f'):^20}  "
             f"{trio(d.max_m, 100, '6.2f'):^20}  {trio(d.pwm_step_rms_us, 1, '6.1f'):^20}  "
             f"{trio(d.spikes_per_s, 1, '5.2f'):^17}  "
             f"{trio(d.motor_limit_fraction, 100, '5.1f'):^17}"

@@ -3,14 +3,16 @@
 Two objectives, both from in-process flights (``sweep``): the tracking RMS of the paper's
 scenario (the circle under the Sec. VII gust, which wants stiff gains) and the PWM step RMS
 under a real link's timing with a quiet EKF's noise (``noisy-link``, which wants soft
-ones). A trial that fails either flight (``sweep.fly_task``'s rules) is infeasible
-(optuna's constraints). NSGA-II, seeded: the same seed and batch size give the same
-trials. The study lives in optuna's storage (SQLite by default) and resumes from it.
+ones). With several tracking flights (``--envelope``: the realistic envelope's corners,
+``sweep.ENVELOPE``) the first objective is their worst RMS. A trial that fails any flight
+(``sweep.fly_task``'s rules) is infeasible (optuna's constraints). NSGA-II, seeded: the
+same seed and batch size give the same trials. The study lives in optuna's storage (SQLite
+by default) and resumes from it.
 
 Trials are evaluated in batches on the sweep's executor (local processes, or Ray), so a
 cluster serves the search the same way it serves a sweep.
 
-The chosen point: the feasible trial with the lowest PWM step RMS whose paper RMS is at
+The chosen point: the feasible trial with the lowest PWM step RMS whose (worst) RMS is at
 most ``max_rms_m``; it is written as a whole config (the input's, with its gains), which
 ``check-config`` accepts.
 """
@@ -26,7 +28,7 @@ import yaml
 
 from quadctl.config import load_config
 from quadctl.core.params import Gains
-from quadctl.sweep import SCENARIOS, Progress, Result, Scenario, Task, run
+from quadctl.sweep import ENVELOPE, SCENARIOS, Progress, Result, Scenario, Task, run
 
 # name → (Gains field, the axes it sets (None: a scalar), low, high); log-uniform.
 SPACE: dict[str, tuple[str, tuple[int, ...] | None, float, float]] = {
@@ -46,6 +48,12 @@ SPACE: dict[str, tuple[str, tuple[int, ...] | None, float, float]] = {
     "cmd_filter_bw_rad_s": ("cmd_filter_bw_rad_s", None, 10.0, 150.0),
 }
 TRACKING, SMOOTHNESS = SCENARIOS["paper"], SCENARIOS["noisy-link"]
+# --envelope: every corner of the envelope tracks (the worst counts), "quiet" is smooth.
+ENVELOPE_FLIGHTS: tuple[Scenario, ...] = (
+    TRACKING,
+    *(sc for name, sc in ENVELOPE.items() if name != "quiet"),
+    ENVELOPE["quiet"],
+)
 
 
 def params_of(gains: Gains) -> dict[str, float]:
@@ -85,19 +93,23 @@ class TrialResult:
 
 def evaluate(config_path: str, base: Gains, batch: list[tuple[int, dict[str, float]]],
              seed: int, workers: int | None, ray_address: str | None,
-             scenarios: tuple[Scenario, Scenario] = (TRACKING, SMOOTHNESS),
+             scenarios: tuple[Scenario, ...] = (TRACKING, SMOOTHNESS),
              progress: Progress | None = None) -> list[TrialResult]:  # fmt: skip
-    """Both flights (tracking, smoothness) of each (trial number, params), on the executor."""
+    """Every flight of each (trial number, params), on the executor: ``scenarios`` are the
+    tracking flights (their worst RMS counts) and, last, the smoothness flight."""
     tasks = []
     for number, params in batch:
         fields = gains_fields(base, params)
         tasks += [Task(config_path, sc, seed, fields, str(number)) for sc in scenarios]
     results = run(tasks, workers, ray_address, progress)
+    n = len(scenarios)
     out = []
     for k, (number, params) in enumerate(batch):
-        track, smooth = results[2 * k], results[2 * k + 1]
-        failed = "; ".join(f"{r.scenario}: {r.failed}" for r in (track, smooth) if r.failed)
-        out.append(TrialResult(number, params, track.rms_m, smooth.pwm_step_rms_us, failed))
+        flights = results[n * k : n * (k + 1)]
+        *track, smooth = flights
+        failed = "; ".join(f"{r.scenario}: {r.failed}" for r in flights if r.failed)
+        worst = max(r.rms_m for r in track)
+        out.append(TrialResult(number, params, worst, smooth.pwm_step_rms_us, failed))
     return out
 
 
@@ -129,12 +141,12 @@ def tune(
     ray_address: str | None = None,
     batch_size: int = 8,
     progress: Callable[[int, int], None] | None = None,
-    scenarios: tuple[Scenario, Scenario] = (TRACKING, SMOOTHNESS),
+    scenarios: tuple[Scenario, ...] = (TRACKING, SMOOTHNESS),
 ) -> Any:
     """Run the study until it holds ``trials`` finished trials (resuming a stored one).
 
-    ``scenarios``: the tracking and the smoothness flight (default: ``paper`` and
-    ``noisy-link``); the batch size is part of what the seed reproduces."""
+    ``scenarios``: the tracking flights and, last, the smoothness flight (default:
+    ``paper`` and ``noisy-link``); the batch size is part of what the seed reproduces."""
     optuna = _import_optuna()
     config = load_config(config_path)
     st = study(storage, name, seed)
@@ -204,7 +216,7 @@ def write_config(config_path: str | Path, base: Gains, params: dict[str, float],
 
 
 def format_front(front: list[Any], start: Any | None) -> str:
-    lines = [f"{'trial':>6} {'paper RMS cm':>13} {'PWM step RMS us':>16}  gains"]
+    lines = [f"{'trial':>6} {'RMS cm':>13} {'PWM step RMS us':>16}  gains"]
     for t in front:
         mark = " (the starting gains)" if start is not None and t.number == start.number else ""
         gains = ", ".join(f"{k} {v:.3g}" for k, v in t.params.items())

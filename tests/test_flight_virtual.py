@@ -62,6 +62,7 @@ def test_a_whole_flight_goes_through_every_phase_tracks_the_circle_and_lands() -
     v.run_until(v.on_ground_disarmed, 10.0)
     assert v.transitions()[2:] == A_WHOLE_FLIGHT
     assert v.failsafes() == []
+    assert [e for e in v.events if e["kind"] == "motors"] == []  # smooth: nothing to report
     # Tracking error after the transfer and 4 s of settling, against the circle itself:
     # the paper's controller holds it to a couple of cm under the gust.
     ref = circle(12.0)
@@ -370,3 +371,27 @@ def test_a_take_off_completes_on_the_vehicles_height_not_the_references_clock() 
     # The transition came with the vehicle within TAKEOFF_DONE_M (0.15 m) of the top.
     assert v.flight.last_state is not None
     assert v.flight.last_state.pos_m[2] >= 1.0 - 0.15
+
+
+def test_motors_chattering_on_a_noisy_ekf_are_reported_early() -> None:
+    """The issue-22 vehicle: 5 mm / 1 mrad / 5 mrad/s of EKF noise and 30 ms of motor lag,
+    flown with the shipped gains: the commands jump by ~500 us a tick with a motor at its
+    limit on most ticks. The daemon says so once the first full second of flight is in,
+    before any failsafe (status too), and not for the clean flight above."""
+    base = load_config(DEFAULT_CONFIG)
+    v = VirtualFlight(
+        config=replace(base, sim=replace(base.sim, motor_time_constant_s=0.03)),
+        noise=(0.005, 0.001, 0.005),
+    )
+    v.arm()
+    v.take_off(1.0)
+    took_off = v.now - T0_S
+    v.run(3.0)
+    said = [e for e in v.events if e["kind"] == "motors"]
+    assert said and said[0]["chattering"] is True, said
+    assert said[0]["message"].startswith("motor commands chattering or saturated")
+    # the first full window of flight (1 s), then a tick
+    assert said[0]["t_s"] <= took_off + 1.0 + 2 * PERIOD_S, (said[0]["t_s"], took_off)
+    first_failsafe = next((e["t_s"] for e in v.events if e["kind"] == "failsafe"), math.inf)
+    assert said[0]["t_s"] < first_failsafe
+    assert v.daemon.status()["motors"]["chattering"] is True

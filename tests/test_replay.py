@@ -262,10 +262,13 @@ def test_the_3d_panel_frames_follow_the_vehicle_and_the_reference(flights: dict[
         ({"kind": "log", "message": "ERROR writing: ENOSPC"}, 4),
         ({"kind": "transition", "from": "ready", "to": "armed", "reason": "armed"}, 2),
         ({"kind": "command", "cmd": "arm", "ok": True, "error": None}, 2),
+        ({"kind": "motors", "message": "motor commands chattering …", "chattering": True}, 3),
+        ({"kind": "motors", "message": "motor commands settled …", "chattering": False}, 2),
     ],
 )
 def test_each_kind_of_event_has_its_log_panel_level(event: dict[str, Any], level: int) -> None:
-    """foxglove.Log levels: a failsafe is a warning, an error an error, the rest info (the
+    """foxglove.Log levels: a failsafe and chattering motors are warnings, an error an error,
+    the rest info (the
     shared flights have no failsafe and no error line, so this is where those are seen)."""
     assert foxglove_log({**event, "t_s": 1.0}, 0)["level"] == level
 

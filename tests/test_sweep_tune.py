@@ -18,7 +18,7 @@ import pytest
 
 from quadctl import tune as tu
 from quadctl.config import load_config
-from quadctl.sweep import SCENARIOS, Task, distributions, fly_task, run, tasks_for
+from quadctl.sweep import ENVELOPE, SCENARIOS, Task, distributions, fly_task, run, tasks_for
 from tests.conftest import DEFAULT_CONFIG
 from tests.simproc import free_udp_port
 
@@ -71,6 +71,43 @@ def test_sweep_cli_prints_the_table_and_writes_strict_json(tmp_path: Path) -> No
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert bad.returncode == 2 and "unknown scenario 'gale'" in bad.stderr
+
+
+def test_the_envelope_reaches_each_dimensions_extreme_alone_and_together() -> None:
+    """Issue 22's envelope: motor lag up to 50 ms, latency up to 10 ms, EKF noise up to
+    5 mm / 1 mrad / 5 mrad/s and a GPS-grade case, mass and inertia ±30 %, wind with
+    turbulence; each alone, and corners with all of them at once."""
+    scs = list(ENVELOPE.values())
+    assert max(s.motor_tau_s for s in scs) == 0.05
+    assert max(s.latency_s for s in scs if s.link) == 0.010
+    assert (0.005, 0.001, 0.005) in [s.noise for s in scs]
+    assert max(s.noise[0] for s in scs) >= 0.02  # GPS grade: centimetres
+    assert {s.mass_factor for s in scs} >= {0.7, 1.3} and all(
+        s.mass_factor == s.inertia_factor for s in scs
+    )
+    assert any(s.turbulence_m_s > 0 and s.wind_m_s > 0 for s in scs)
+    corners = [s for s in scs if s.name.startswith("worst")]
+    assert corners and all(
+        s.motor_tau_s == 0.05 and s.latency_s == 0.010 and s.link and s.noise[0] >= 0.005
+        and s.turbulence_m_s > 0 for s in corners
+    )  # fmt: skip
+    quiet = ENVELOPE["quiet"]  # the smoothness goal's vehicle: 1 mm, 0.5 mrad, real motors
+    assert quiet.noise[:2] == (0.001, 0.0005) and quiet.link and quiet.motor_tau_s > 0
+    assert set(ENVELOPE).isdisjoint(SCENARIOS)  # one name, one scenario
+
+
+def test_with_several_tracking_flights_the_worst_counts() -> None:
+    short = [replace(SCENARIOS["paper"], duration_s=12.0),
+             replace(ENVELOPE["mass+30%"], duration_s=12.0),
+             replace(SCENARIOS["noisy-link"], duration_s=12.0)]  # fmt: skip
+    base = load_config(CONFIG).gains
+    start = tu.params_of(base)
+    (trial,) = tu.evaluate(CONFIG, base, [(0, start)], 0, 2, None, tuple(short))
+    flights = run([Task(CONFIG, sc, 0, tu.gains_fields(base, start)) for sc in short], 2)
+    assert trial.rms_m == max(flights[0].rms_m, flights[1].rms_m)
+    assert trial.pwm_step_rms_us == flights[2].pwm_step_rms_us  # the last one is smoothness
+    assert tu.ENVELOPE_FLIGHTS[0] == SCENARIOS["paper"]
+    assert tu.ENVELOPE_FLIGHTS[-1] == ENVELOPE["quiet"]
 
 
 def test_tune_resumes_from_its_storage_reproduces_by_seed_and_writes_a_loadable_config(

@@ -153,6 +153,8 @@ class VirtualFlight:
     gust: bool = False
     esc_outputs: tuple[int, ...] = (1, 2, 3, 4)  # the sim's servo outputs wired to the ESCs
     param_file: Path = AUTOPILOT_PARAMS  # loaded onto the sim's ArduCopter defaults
+    # the sim's EKF noise: position m (velocity twice that, m/s), angles rad, rates rad/s
+    noise: tuple[float, float, float] = (0.0, 0.0, 0.0)
     seed: int = 0
     # (from, to) seconds since T0_S: the daemon does not run (its ticks wait)
     stalls: list[tuple[float, float]] = field(default_factory=list)
@@ -171,6 +173,7 @@ class VirtualFlight:
         options = PeerOptions(
             endpoints=[], ekf_settle_s=EKF_SETTLE_S, paper_gust=self.gust, seed=self.seed,
             param_file=self.param_file, esc_outputs=self.esc_outputs,
+            noise_pos_m=self.noise[0], noise_att_rad=self.noise[1], noise_rate_rad_s=self.noise[2],
         )  # fmt: skip
         self.sim = SimulatedAutopilot(self.config, options, clock=self.clock)
         self.daemon = _Daemon(

@@ -9,8 +9,9 @@ A tick, in order (``_tick``)::
 
 Each part lives in its own module of this package: ``loop`` (the clock), ``supervisor``
 (the rules), ``flight`` (states and phases), ``decide`` (their order in a tick, shared
-with the virtual-time tests), ``output`` (gating), ``commands`` (the
-control socket), ``audit`` (the autopilot's setup), ``flightlog`` (the MCAP's lifecycle).
+with the virtual-time tests), ``output`` (gating), ``motors`` (chatter and saturation
+watched in flight), ``commands`` (the control socket), ``audit`` (the autopilot's setup),
+``flightlog`` (the MCAP's lifecycle).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from quadctl.daemon.loop import (
     StageClock,
     tick_interval_s,
 )
+from quadctl.daemon.motors import MotorWatch
 from quadctl.daemon.output import OutputStage, profile_for
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.mavlink import px4_events
@@ -177,6 +179,7 @@ class FlightDaemon:
         self.origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.last_pwm_sent: tuple[float, ...] = self.flight.pwm_min
         self.last_decision: Decision | None = None  # the latest tick's
+        self.motor_watch = MotorWatch(config.vehicle.pwm_min_us, config.vehicle.pwm_max_us)
         self._last_tick_t_s: float | None = None
         self._last_link_log = 0.0
         self._tasks: list[asyncio.Task[Any]] = []
@@ -267,6 +270,11 @@ class FlightDaemon:
             pwm, self.flight.state, out, obs.state.euler_rad[2] if obs.state is not None else 0.0
         )
         self.last_pwm_sent = pwm
+        if self.flight.state in FLYING_STATES and out is not None:
+            if (said := self.motor_watch.tick(now, pwm)) is not None:
+                self.event("motors", message=said, **self.motor_watch.status())
+        else:
+            self.motor_watch.restart()
         stages.lap("output")
         if self.log.open:
             loop = self.loop
@@ -412,6 +420,7 @@ class FlightDaemon:
                 "stages_us": self.stages.totals_us(),  # summed since start: see StageClock
             },
             "pwm_us": list(self.last_pwm_sent),
+            "motors": self.motor_watch.status(),  # chatter and saturation in flight
             "log": str(self.log.path) if self.log.path else None,
             "dry_run": self.dry_run,
             "audit": self.audit.result,
