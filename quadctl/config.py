@@ -302,6 +302,9 @@ def _gains(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Gains:
         cmd_filter_bw_rad_s=sec.number("cmd_filter_bw_rad_s", gt=0.0),
         tilt_max_rad=math.radians(sec.number("tilt_max_deg", gt=0.0, le=60.0)),
         min_vertical_thrust_n=sec.number("min_vertical_thrust_n", gt=0.0, lt=vehicle.weight_n),
+        dist_filter_bw_rad_s=(
+            sec.number("dist_filter_bw_rad_s", ge=0.0) if sec.has("dist_filter_bw_rad_s") else 0.0
+        ),
     )
     dt = 1.0 / loop_rate_hz
     for key, gain in (("l_pos", gains.l_pos), ("l_att", gains.l_att)):
@@ -311,6 +314,12 @@ def _gains(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Gains:
                 f"(L·dt = {max(gain) * dt:.2f}, must stay below 1)",
                 key,
             )
+    if gains.dist_filter_bw_rad_s * dt >= 1.0:
+        raise sec.error(
+            f"{gains.dist_filter_bw_rad_s:g} rad/s is too fast for a {loop_rate_hz:g} Hz loop "
+            "(ω·dt must stay below 1; 0 turns the filter off)",
+            "dist_filter_bw_rad_s",
+        )
     if gains.cmd_filter_bw_rad_s * dt >= 1.0:
         raise sec.error(
             f"{gains.cmd_filter_bw_rad_s:g} rad/s is too fast for a {loop_rate_hz:g} Hz loop "

@@ -90,6 +90,16 @@ BAD = [
         r"gains\.a_smc\[1\]: must be >= 0",
     ),
     (
+        "disturbance filter too fast for loop",
+        _set("gains.dist_filter_bw_rad_s", 300.0),
+        r"gains\.dist_filter_bw_rad_s: 300 rad/s is too fast for a 250 Hz loop",
+    ),
+    (
+        "negative disturbance filter",
+        _set("gains.dist_filter_bw_rad_s", -1.0),
+        r"gains\.dist_filter_bw_rad_s: ",
+    ),
+    (
         "observer too fast for loop",
         _set("gains.l_pos", [300.0, 300.0, 300.0]),
         r"gains\.l_pos: 300/s is too fast for a 250 Hz loop",

@@ -123,3 +123,49 @@ def test_telemetry_out_of_step_with_the_loop_makes_no_pwm_spikes(config: Config)
         assert steps.step_p99_us <= 150.0
     untimed = paper_scenario(config, "ndo", 20.0, link=LinkTiming(times="none"))
     assert pwm_steps(untimed.pwm_us[2500:], 1 / 250).spikes_per_s >= 10.0
+
+
+def test_the_disturbance_filter_cuts_rate_noise_and_keeps_a_steady_disturbance(
+    config: Config,
+) -> None:
+    """gains.dist_filter_bw_rad_s (not in the paper): d̂ = z + L·ẋ carries velocity noise
+    into the law at gain L; a first-order low-pass at ω cuts white noise's standard
+    deviation by √(a/(2−a)), a = 1 − e^(−ω·dt): 0.20 at 20 rad/s and 250 Hz. Asserted below
+    0.3 (the d̂ noise is not quite white: z integrates part of it). A constant push passes
+    whole: the same d̂ and the same hover once settled, filter or not."""
+    from dataclasses import replace
+
+    ref = Hover((0.0, 0.0, 1.0)).sample(0.0)
+
+    def noisy_d_hat_x(bw: float) -> np.ndarray:
+        rng = np.random.default_rng(3)
+        ctl = ndo_controller(config.vehicle, replace(config.gains, dist_filter_bw_rad_s=bw))
+        ctl.reset(HOVER)
+        seen = []
+        for _ in range(2500):  # 10 s at hover, 1 cm/s of velocity noise
+            vx = 0.01 * rng.standard_normal()
+            state = VehicleState((0.0, 0.0, 1.0), (vx, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0,) * 3)
+            seen.append(ctl.step(state, ref, 1 / 250).dist_pos_m_s2[0])
+        return np.array(seen[500:])
+
+    raw, filtered = noisy_d_hat_x(0.0), noisy_d_hat_x(20.0)
+    assert filtered.std() < 0.3 * raw.std(), (filtered.std(), raw.std())
+
+    class Push:
+        def advance(self, t_s: float, dt_s: float) -> None:
+            pass
+
+        def accel(self, t_s: float, vel_m_s: object) -> tuple[tuple[float, ...], ...]:
+            return (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)
+
+    def settled(bw: float) -> tuple[float, float]:
+        plant = Plant(config.vehicle, config.sim, Push())  # type: ignore[arg-type]
+        plant.reset(pos_m=(0.0, 0.0, 1.0), hover=True)
+        ctl = ndo_controller(config.vehicle, replace(config.gains, dist_filter_bw_rad_s=bw))
+        ctl.reset(plant.measure())
+        rec = fly(ctl, plant, Hover((0.0, 0.0, 1.0)), 10.0, 250)
+        return float(rec.dist_pos_est[-1][0]), float(rec.pos_m[-1][0])
+
+    (d_raw, x_raw), (d_filtered, x_filtered) = settled(0.0), settled(20.0)
+    assert d_raw == pytest.approx(0.5, rel=1e-3) and d_filtered == pytest.approx(0.5, rel=1e-3)
+    assert abs(x_raw) < 1e-3 and abs(x_filtered) < 1e-3  # held at the hover point either way

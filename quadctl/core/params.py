@@ -72,6 +72,11 @@ class Gains:
     cmd_filter_bw_rad_s: float  # natural frequency of the critically damped φ_r, θ_r filter
     tilt_max_rad: float  # largest commanded tilt of the thrust axis from vertical
     min_vertical_thrust_n: float  # floor on the commanded vertical force U_z (keeps it positive)
+    # Not in the paper: a first-order low-pass of d̂_p and d̂_Θ before the laws use them, rad/s
+    # (0 = off, the paper's law). d̂ = z + L·ẋ passes the measured rate's noise through at
+    # gain L; the filter keeps a slow disturbance (the Sec. VII gust is 4 rad/s) and cuts
+    # that noise above its bandwidth (controller.py).
+    dist_filter_bw_rad_s: float = 0.0
 
 
 @dataclass(frozen=True)

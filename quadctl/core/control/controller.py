@@ -103,6 +103,8 @@ class NdoBacksteppingController:
         self.obs_pos = DisturbanceObserver(gains.l_pos)
         self.obs_att = DisturbanceObserver(gains.l_att)
         self.cmd_filter = CommandFilter(gains.cmd_filter_bw_rad_s, 2)
+        self._d_pos_f: Vec3 = ZERO3  # d̂ as the laws use it (gains.dist_filter_bw_rad_s)
+        self._d_att_f: Vec3 = ZERO3
         self._rotor_momentum = 0.0
         # (start s, thrust N, torque N m) of each input, on the tick clock
         self._inputs: deque[tuple[float, float, Vec3]] = deque(maxlen=INPUT_HISTORY)
@@ -121,6 +123,7 @@ class NdoBacksteppingController:
         euler, rate = state.euler_rad, state.euler_rate_rad_s
         self.obs_pos.reset(state.vel_m_s)
         self.obs_att.reset(rate)
+        self._d_pos_f = self._d_att_f = ZERO3
         # Without SampleTimes, the reset state is the sample at t = 0 of the tick clock;
         # with them, the first sample after the reset starts the observers' integration.
         self._clock_s = 0.0
@@ -193,6 +196,19 @@ class NdoBacksteppingController:
         )
         return self.obs_att.update(rate, accel, dt)
 
+    def _filter_disturbances(self, d_pos: Vec3, d_att: Vec3, dt_s: float) -> tuple[Vec3, Vec3]:
+        """d̂ through a first-order low-pass at ``gains.dist_filter_bw_rad_s`` (exact for d̂
+        held over the tick). Not the paper's: its d̂ = z + L·ẋ carries the measured rate's
+        noise at gain L into U1 and τ every tick (with 5 mm of EKF noise, 477 µs of PWM step
+        RMS in the envelope sweep); a slow disturbance passes with a small lag."""
+        a = 1.0 - math.exp(-self.gains.dist_filter_bw_rad_s * dt_s)
+        fp, fa = self._d_pos_f, self._d_att_f
+        self._d_pos_f = (fp[0] + a * (d_pos[0] - fp[0]), fp[1] + a * (d_pos[1] - fp[1]),
+                         fp[2] + a * (d_pos[2] - fp[2]))  # fmt: skip
+        self._d_att_f = (fa[0] + a * (d_att[0] - fa[0]), fa[1] + a * (d_att[1] - fa[1]),
+                         fa[2] + a * (d_att[2] - fa[2]))  # fmt: skip
+        return self._d_pos_f, self._d_att_f
+
     def _predict(
         self,
         state: VehicleState,
@@ -259,14 +275,17 @@ class NdoBacksteppingController:
             )
         else:
             d_pos = d_att = ZERO3
-        if times.pos_s != times.tick_s or times.att_s != times.tick_s:
-            if self.use_observer:
-                # d̂ moves with the disturbance; held at its sample's value it would
-                # step at each tick without a new sample (the command filter's ω²
-                # then turns that step into a torque spike).
-                d_pos = self.obs_pos.extrapolate(_age(times.tick_s, times.pos_s))
-                if self.attitude_loop:
-                    d_att = self.obs_att.extrapolate(_age(times.tick_s, times.att_s))
+        late = times.pos_s != times.tick_s or times.att_s != times.tick_s
+        if late and self.use_observer:
+            # d̂ moves with the disturbance; held at its sample's value it would step at
+            # each tick without a new sample (the command filter's ω² then turns that step
+            # into a torque spike).
+            d_pos = self.obs_pos.extrapolate(_age(times.tick_s, times.pos_s))
+            if self.attitude_loop:
+                d_att = self.obs_att.extrapolate(_age(times.tick_s, times.att_s))
+        if self.gains.dist_filter_bw_rad_s > 0.0 and self.use_observer:
+            d_pos, d_att = self._filter_disturbances(d_pos, d_att, dt_s)
+        if late:
             state = self._predict(state, times, d_pos, d_att, drift, axis)
             # Φ(Θ, Θ̇) stays the sample's: its terms are products of rates, which change
             # by a percent or so over the few ms carried (and it costs a fifth of a tick).
