@@ -2,13 +2,14 @@
 """The real-firmware flights of the tier, in calm air and in wind, measured for the README.
 
     scripts/bench_sitl.py [--groups ardupilot-passthrough,ardupilot-guided] [--runs 1]
-                          [--wind 3] [--turbulence 1] [--out DIR]
+                          [--wind 3] [--turbulence 1] [--noisy] [--out DIR]
 
 Each run is one session of ``tests/sitl/session.py`` (the firmware started fresh in its own
 ``unshare -n`` namespace, the shipped parameter file loaded, the daemon and the CLI flying
 the paper's circle for 20 s), without the set-up mistakes, with the firmware's own motor
 outputs (SERVO_OUTPUT_RAW at 50 Hz) recorded on the ground station's link. "wind" sets
-ArduCopter SITL's ``SIM_WIND_SPD`` / ``SIM_WIND_DIR`` / ``SIM_WIND_TURB`` after the file.
+ArduCopter SITL's ``SIM_WIND_SPD`` / ``SIM_WIND_DIR`` / ``SIM_WIND_TURB`` after the file;
+"wind+noise" (``--noisy``) adds SITL's IMU vibration noise (``NOISY_SITL``).
 
 Reported per run: tracking RMS and max (the autopilot's own estimate, the first 10 s of the
 circle skipped, as the tier), the firmware's motor outputs step to step during tracking
@@ -39,6 +40,9 @@ from quadctl.recorder import read_log  # noqa: E402
 from quadctl.summary import STATE_NAMES, summarize, touchdown_speed_m_s  # noqa: E402
 
 SESSION = REPO / "tests" / "sitl" / "session.py"
+# ArduCopter SITL's own noise (libraries/SITL/SITL.cpp): motor vibration on the IMU as a
+# factor of motor speed (SIM_ACC1_RND, m/s²; SIM_GYR1_RND, deg/s), as a real frame has.
+NOISY_SITL = {"SIM_ACC1_RND": 3.0, "SIM_GYR1_RND": 3.0}
 SKIP_TRACKING_S = 10.0  # as summarize() and the tier: the circle's transfer and first lap
 
 
@@ -104,6 +108,11 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=1, help="runs per group and condition")
     parser.add_argument("--wind", type=float, default=3.0, help="SIM_WIND_SPD, m/s")
     parser.add_argument("--turbulence", type=float, default=1.0, help="SIM_WIND_TURB, m/s")
+    parser.add_argument(
+        "--noisy", action="store_true",
+        help="a third condition: the wind, with SITL's IMU noise raised (NOISY_SITL: "
+        "SIM_ACC1_RND, SIM_GYR1_RND, motor vibration)",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, default=None, help="keep the sessions here")
     args = parser.parse_args()
     if sitl.binary_for("ardupilot") is None:
@@ -114,6 +123,8 @@ def main() -> int:
         "calm": {},
         "wind": {"SIM_WIND_SPD": args.wind, "SIM_WIND_DIR": 45.0, "SIM_WIND_TURB": args.turbulence},
     }
+    if args.noisy:  # issue 22: the realistic vehicle on the real firmware
+        conditions["wind+noise"] = {**conditions["wind"], **NOISY_SITL}
     rows = []
     for group in args.groups.split(","):
         for condition, extra in conditions.items():
