@@ -253,6 +253,11 @@ def _vehicle(sec: Section) -> VehicleParams:
         gravity_m_s2=sec.number("gravity_m_s2", gt=0.0, le=30.0),
         frame=frame,
         motors=motors,
+        motor_time_constant_s=(
+            sec.number("motor_time_constant_s", ge=0.0, le=0.5)
+            if sec.has("motor_time_constant_s")
+            else 0.0
+        ),
     )
     try:
         mixer = Mixer(vehicle)

@@ -47,6 +47,17 @@ SPACE: dict[str, tuple[str, tuple[int, ...] | None, float, float]] = {
     "l_att_yaw": ("l_att", (2,), 3.0, 100.0),
     "cmd_filter_bw_rad_s": ("cmd_filter_bw_rad_s", None, 10.0, 150.0),
 }
+# Searched only when the starting gains have it on: off (0) is the paper's law, and a
+# log-uniform range cannot hold 0 (the start must be trial 0 exactly).
+OPTIONAL_SPACE = {"dist_filter_bw_rad_s": ("dist_filter_bw_rad_s", None, 5.0, 150.0)}
+
+
+def space_for(gains: Gains) -> dict[str, tuple[str, tuple[int, ...] | None, float, float]]:
+    """The search's dimensions from these starting gains."""
+    on = {n: d for n, d in OPTIONAL_SPACE.items() if getattr(gains, d[0]) > 0.0}
+    return {**SPACE, **on}
+
+
 TRACKING, SMOOTHNESS = SCENARIOS["paper"], SCENARIOS["noisy-link"]
 # --envelope: every corner of the envelope tracks (the worst counts), "quiet" is smooth.
 ENVELOPE_FLIGHTS: tuple[Scenario, ...] = (
@@ -60,7 +71,7 @@ def params_of(gains: Gains) -> dict[str, float]:
     """The search's coordinates of a gain set (the first axis of each group)."""
     g = asdict(gains)
     out = {}
-    for name, (field, axes, _, _) in SPACE.items():
+    for name, (field, axes, _, _) in space_for(gains).items():
         out[name] = float(g[field] if axes is None else g[field][axes[0]])
     return out
 
@@ -69,7 +80,7 @@ def gains_fields(base: Gains, params: dict[str, float]) -> dict[str, Any]:
     """Gains fields (as ``sweep.Task.gains`` takes them) for a point of the search."""
     g = asdict(base)
     fields: dict[str, Any] = {}
-    for name, (field, axes, _, _) in SPACE.items():
+    for name, (field, axes, _, _) in {**SPACE, **OPTIONAL_SPACE}.items():
         if name not in params:
             continue
         if axes is None:
@@ -153,7 +164,7 @@ def tune(
     if not st.trials:  # the starting gains first: the front is measured against them
         st.enqueue_trial(params_of(config.gains))
     dists = {n: optuna.distributions.FloatDistribution(lo, hi, log=True)
-             for n, (_, _, lo, hi) in SPACE.items()}  # fmt: skip
+             for n, (_, _, lo, hi) in space_for(config.gains).items()}  # fmt: skip
     finished = sum(1 for t in st.trials if t.state.is_finished())
     while finished < trials:
         asked = [st.ask(dists) for _ in range(min(batch_size, trials - finished))]

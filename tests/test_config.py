@@ -90,6 +90,11 @@ BAD = [
         r"gains\.a_smc\[1\]: must be >= 0",
     ),
     (
+        "motor lag beyond reason",
+        _set("vehicle.motor_time_constant_s", 2.0),
+        r"vehicle\.motor_time_constant_s: ",
+    ),
+    (
         "disturbance filter too fast for loop",
         _set("gains.dist_filter_bw_rad_s", 300.0),
         r"gains\.dist_filter_bw_rad_s: 300 rad/s is too fast for a 250 Hz loop",

@@ -169,3 +169,57 @@ def test_the_disturbance_filter_cuts_rate_noise_and_keeps_a_steady_disturbance(
     (d_raw, x_raw), (d_filtered, x_filtered) = settled(0.0), settled(20.0)
     assert d_raw == pytest.approx(0.5, rel=1e-3) and d_filtered == pytest.approx(0.5, rel=1e-3)
     assert abs(x_raw) < 1e-3 and abs(x_filtered) < 1e-3  # held at the hover point either way
+
+
+def test_with_a_motor_lag_the_observers_are_told_what_the_motors_delivered(
+    config: Config,
+) -> None:
+    """vehicle.motor_time_constant_s (not in the paper's model): an input that steps from
+    f0 to f1 at t = 0 is delivered as f1 + (f0 − f1) e^(−t/τ); its mean over [a, b] is
+    f1 + (f0 − f1) τ (e^(−a/τ) − e^(−b/τ)) / (b − a). Exact to rounding."""
+    from dataclasses import replace
+
+    tau = 0.03
+    ctl = ndo_controller(replace(config.vehicle, motor_time_constant_s=tau), config.gains)
+    ctl.reset(HOVER, thrust_n=10.0)
+    ctl._add_input(0.0, 14.0, (0.1, -0.2, 0.0))
+    for a, b in ((0.0, 0.004), (0.004, 0.008), (0.0, 0.1)):
+        f, torque = ctl._mean_input(a, b)
+        decay = tau * (math.exp(-a / tau) - math.exp(-b / tau)) / (b - a)
+        assert f == pytest.approx(14.0 + (10.0 - 14.0) * decay, rel=1e-12)
+        assert torque[0] == pytest.approx(0.1 * (1 - decay), rel=1e-12)
+        assert torque[1] == pytest.approx(-0.2 * (1 - decay), rel=1e-12)
+    # A second step at 4 ms starts from what the motors gave then, not from the command.
+    ctl._add_input(0.004, 12.0, (0.0, 0.0, 0.0))
+    given = 14.0 + (10.0 - 14.0) * math.exp(-0.004 / tau)
+    f, _ = ctl._mean_input(0.004, 0.008)
+    decay = tau * (1 - math.exp(-0.004 / tau)) / 0.004
+    assert f == pytest.approx(12.0 + (given - 12.0) * decay, rel=1e-12)
+    # Without a lag the mean is the command (the paper's model, unchanged).
+    plain = ndo_controller(config.vehicle, config.gains)
+    plain.reset(HOVER, thrust_n=10.0)
+    plain._add_input(0.0, 14.0, (0.1, -0.2, 0.0))
+    assert plain._mean_input(0.0, 0.004) == (14.0, (0.1, -0.2, 0.0))
+
+
+def test_a_modelled_motor_lag_keeps_it_out_of_the_disturbance_estimate(config: Config) -> None:
+    """A 10 cm climb with 50 ms motors and no disturbance at all: told the commands, the
+    position observer reads the motors' lag as a disturbance (d̂_z swings by 2.6 m/s²,
+    measured); told what the motors delivered (the same τ), it stays near zero (0.015).
+    Asserted: more than 1, and under a twentieth of that."""
+    from dataclasses import replace
+
+    sim = replace(config.sim, motor_time_constant_s=0.05)
+
+    def d_hat_z_swing(model_tau_s: float) -> float:
+        vehicle = replace(config.vehicle, motor_time_constant_s=model_tau_s)
+        plant = Plant(config.vehicle, sim)
+        plant.reset(pos_m=(0.0, 0.0, 1.0), hover=True)
+        ctl = ndo_controller(vehicle, config.gains)
+        ctl.reset(plant.measure())
+        rec = fly(ctl, plant, Hover((0.0, 0.0, 1.1)), 3.0, 250)
+        return float(np.abs(rec.dist_pos_est[:, 2]).max())
+
+    told_commands, told_delivered = d_hat_z_swing(0.0), d_hat_z_swing(0.05)
+    assert told_commands > 1.0, told_commands
+    assert told_delivered < 0.05 * told_commands, (told_delivered, told_commands)

@@ -46,6 +46,10 @@ class VehicleParams:
     gravity_m_s2: float  # paper Sec. VII: 9.81
     frame: str  # "plus", "x" or "custom": the preset the motor list came from
     motors: tuple[MotorSpec, ...]  # exactly four
+    # First-order lag of a motor's thrust behind its command (ESC and rotor spin-up), s, as
+    # the controller's observers assume it (0: instant, the paper's model). Identified on
+    # the vehicle; ``sim.motor_time_constant_s`` is the simulated plant's own.
+    motor_time_constant_s: float = 0.0
 
     @property
     def yaw_torque_per_thrust_m(self) -> float:

@@ -108,6 +108,10 @@ class NdoBacksteppingController:
         self._rotor_momentum = 0.0
         # (start s, thrust N, torque N m) of each input, on the tick clock
         self._inputs: deque[tuple[float, float, Vec3]] = deque(maxlen=INPUT_HISTORY)
+        # With motor lag (vehicle.motor_time_constant_s > 0): what the motors delivered when
+        # each input began, (thrust, torque), in step with ``_inputs``.
+        self.motor_tau_s = vehicle.motor_time_constant_s
+        self._delivered: deque[tuple[float, Vec3]] = deque(maxlen=INPUT_HISTORY)
         self._clock_s = 0.0  # the tick clock when no SampleTimes are given
         self._pos_last: tuple[float, Vec3] | None = None  # (time, thrust axis) of the sample
         self._att_last: tuple[float, Vec3, Vec3] | None = None  # (time, Θ, drift)
@@ -120,6 +124,8 @@ class NdoBacksteppingController:
         self._rotor_momentum = m.rotor_momentum((thrust / 4,) * 4)
         self._inputs.clear()
         self._inputs.append((-math.inf, thrust, ZERO3))
+        self._delivered.clear()
+        self._delivered.append((thrust, ZERO3))
         euler, rate = state.euler_rad, state.euler_rate_rad_s
         self.obs_pos.reset(state.vel_m_s)
         self.obs_att.reset(rate)
@@ -135,6 +141,8 @@ class NdoBacksteppingController:
 
     def _mean_input(self, t0_s: float, t1_s: float) -> tuple[float, Vec3]:
         """Time-weighted mean of the applied (thrust, torque) over [t0, t1]."""
+        if self.motor_tau_s > 0.0:
+            return self._mean_delivered(t0_s, t1_s)
         entries = self._inputs
         start, f, tau = entries[-1]
         if start <= t0_s:  # one input over the whole interval (always, ticking in step)
@@ -154,6 +162,54 @@ class NdoBacksteppingController:
         if total <= 0.0:
             _, f, tau = entries[-1]
             return f, tau
+        return thrust / total, (tx / total, ty / total, tz / total)
+
+    def _delivered_at(self, t_s: float) -> tuple[float, Vec3]:
+        """(thrust, torque) the motors give at ``t_s`` under the latest input: first order,
+        τ = vehicle.motor_time_constant_s, from what they gave when that input began."""
+        start, f, tau = self._inputs[-1]
+        f0, tau0 = self._delivered[-1]
+        e = math.exp(-(t_s - start) / self.motor_tau_s) if start > -math.inf else 0.0
+        return f + (f0 - f) * e, (tau[0] + (tau0[0] - tau[0]) * e,
+                                  tau[1] + (tau0[1] - tau[1]) * e,
+                                  tau[2] + (tau0[2] - tau[2]) * e)  # fmt: skip
+
+    def _add_input(self, t_s: float, thrust_n: float, torque_n_m: Vec3) -> None:
+        if self.motor_tau_s > 0.0:
+            self._delivered.append(self._delivered_at(t_s))
+        self._inputs.append((t_s, thrust_n, torque_n_m))
+
+    def _mean_delivered(self, t0_s: float, t1_s: float) -> tuple[float, Vec3]:
+        """Not in the paper: the observers' model fed what lagging motors delivered over
+        [t0, t1] (each input's first-order response, integrated exactly) instead of what
+        was commanded. Otherwise d̂ takes the lag for a disturbance and cancels it a
+        lag too late: with 50 ms motors the loop fought itself (the envelope sweep)."""
+        tau_m = self.motor_tau_s
+        total = thrust = 0.0
+        tx = ty = tz = 0.0
+        end = math.inf
+        for (start, f, tau), (f0, tau0) in zip(
+            reversed(self._inputs), reversed(self._delivered), strict=True
+        ):
+            a, b = max(t0_s, start), min(t1_s, end)
+            w = b - a
+            if w > 0.0:
+                # ∫ c + (d0 − c) e^(−(t−s)/τ) dt over [a, b]
+                k = (
+                    tau_m * (math.exp(-(a - start) / tau_m) - math.exp(-(b - start) / tau_m))
+                    if start > -math.inf
+                    else 0.0
+                )
+                total += w
+                thrust += w * f + (f0 - f) * k
+                tx += w * tau[0] + (tau0[0] - tau[0]) * k
+                ty += w * tau[1] + (tau0[1] - tau[1]) * k
+                tz += w * tau[2] + (tau0[2] - tau[2]) * k
+            if start <= t0_s:
+                break
+            end = start
+        if total <= 0.0:
+            return self._delivered_at(t1_s)
         return thrust / total, (tx / total, ty / total, tz / total)
 
     def _observe_position(self, t_s: float, vel: Vec3, axis: Vec3, gap_s: float) -> Vec3:
@@ -264,6 +320,8 @@ class NdoBacksteppingController:
                 _, thrust, torque = self._inputs[-1]
                 self._inputs.clear()
                 self._inputs.append((-math.inf, thrust, torque))
+                self._delivered.clear()
+                self._delivered.append((thrust, torque))
                 self._pos_last = (math.inf, axis)  # any interval to it reads as a restart
                 self._att_last = (math.inf, euler, drift)
         if self.use_observer:
@@ -311,7 +369,7 @@ class NdoBacksteppingController:
                 ZERO3,
             )
 
-        self._inputs.append((times.tick_s, alloc.thrust_n, alloc.torque_n_m))
+        self._add_input(times.tick_s, alloc.thrust_n, alloc.torque_n_m)
         self._rotor_momentum = m.rotor_momentum(alloc.motor_thrust_n)
 
         return ControlOutput(
