@@ -20,6 +20,9 @@ vehicle:
   pwm_max_us: 2000                  # usual ESC calibration top; gives f_max = 7.26 N per motor
   gravity_m_s2: 9.81                # paper Sec. VII
   frame: plus                       # plus (paper's eq. 3 numbering), x (ArduPilot Quad-X), or custom
+  motor_time_constant_s: 0.0        # the motors' first-order lag as the observers model it (0: instant,
+                                    # the paper's model); identify it on the vehicle (README: "The
+                                    # realistic envelope"). sim.motor_time_constant_s is the plant's own
   output_channels: [9, 10, 11, 12]  # RC override channel of motor 1..4: RC 9..12, which ArduPilot
                                     # passes to the ESC outputs (config/ardupilot/quadctl-passthrough.parm);
                                     # RC 1..4 are the pilot's sticks
@@ -36,6 +39,8 @@ gains:                              # placeholders (Table 2 lost): tuned on the 
   cmd_filter_bw_rad_s: 40.0
   tilt_max_deg: 45.0                # the paper gust alone needs ~34° (5.7 m/s² sideways, 1.5 up)
   min_vertical_thrust_n: 2.5        # about 0.2 m g: U_z never commanded below this
+  dist_filter_bw_rad_s: 0           # not in the paper: a low-pass of d-hat (rad/s; 0 = off). Cuts
+                                    # EKF noise (README: "The realistic envelope")
 
 attitude_target_gains:              # the position gains the attitude-target profiles fly with, over
                                     # `gains` (their autopilot's attitude loop is slower than the SMC);
