@@ -290,7 +290,7 @@ def _custom_motors(sec: Section) -> list[tuple[float, float, int]]:
 
 # What ``attitude_target_gains`` may override: the position subsystem's gains.
 POSITION_GAIN_KEYS = ("k1", "k2", "l_pos", "cmd_filter_bw_rad_s", "tilt_max_deg",
-                      "min_vertical_thrust_n")  # fmt: skip
+                      "min_vertical_thrust_n", "dist_filter_bw_rad_s")  # fmt: skip
 
 
 def _gains(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Gains:
