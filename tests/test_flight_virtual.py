@@ -185,7 +185,7 @@ def _knocked_over_in_hold(roll_deg: float = 70.0) -> VirtualFlight:
     x = list(v.plant._x)
     half = math.radians(roll_deg) / 2
     x[6:10] = [math.cos(half), math.sin(half), 0.0, 0.0]
-    v.plant._x = tuple(x)  # type: ignore[assignment]
+    v.plant._x = tuple(x)
     return v
 
 

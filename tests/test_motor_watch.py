@@ -25,7 +25,7 @@ def test_smooth_commands_are_not_reported() -> None:
     # a slow sine of 50 us: steps of ~0.8 us
     said = _fly(watch, 0.0, 5.0, lambda k: (1500 + 50 * math.sin(k * PERIOD_S * 2),) * 4)
     assert said == [] and not watch.reporting
-    assert watch.status()["step_rms_us"] < 1.0 and watch.status()["at_limit_fraction"] == 0.0
+    assert watch.step_rms_us < 1.0 and watch.at_limit_fraction == 0.0
 
 
 def test_chatter_is_reported_after_a_full_window_then_its_end() -> None:

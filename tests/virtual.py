@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from quadctl.config import load_config
+from quadctl.core.allocation import Mixer
 from quadctl.core.params import Config
 from quadctl.daemon import FlightDaemon
 from quadctl.daemon.flight import Flight, State, tilt_rad
@@ -42,6 +43,7 @@ from quadctl.daemon.supervisor import Observation
 from quadctl.mavlink.transport import Transport
 from quadctl.sim.ardupilot import Disarm
 from quadctl.sim.peer import PeerOptions, SimulatedAutopilot
+from quadctl.sim.plant import Plant
 from tests.conftest import AUTOPILOT_PARAMS, DEFAULT_CONFIG
 
 T0_S = 100.0  # the virtual monotonic clock at the start (the daemon's t0 is never zero)
@@ -224,11 +226,11 @@ class VirtualFlight:
         return self.daemon.flight
 
     @property
-    def plant(self) -> Any:
+    def plant(self) -> Plant:
         return self.sim.plant
 
     @property
-    def mixer(self) -> Any:
+    def mixer(self) -> Mixer:
         return self.daemon.mixer
 
     @property
@@ -246,8 +248,9 @@ class VirtualFlight:
         return any(a <= t < b for a, b in spans)
 
     def _advance_to(self, t_abs: float) -> None:
-        """The autopilot flies to ``t_abs`` (its physics steps, each followed by what it
-        reads and sends), while the daemon's tasks run at their own virtual times."""
+        """The autopilot flies to ``t_abs``: its physics steps, each followed by what it
+        reads and sends. The daemon does nothing meanwhile (its other tasks run between
+        its ticks, in ``_in_loop``, as they do between ``FixedRateLoop``'s)."""
         sim = self.sim
         while self.now + 0.5 * self.sim_step_s < t_abs:
             self.clock.t_s += self.sim_step_s
