@@ -108,8 +108,8 @@ class NdoBacksteppingController:
         self._rotor_momentum = 0.0
         # (start s, thrust N, torque N m) of each input, on the tick clock
         self._inputs: deque[tuple[float, float, Vec3]] = deque(maxlen=INPUT_HISTORY)
-        # With motor lag (vehicle.motor_time_constant_s > 0): what the motors delivered when
-        # each input began, (thrust, torque), in step with ``_inputs``.
+        # What the motors delivered when each input began, (thrust, torque), in step with
+        # ``_inputs`` (the previous input, at once, without a motor lag).
         self.motor_tau_s = vehicle.motor_time_constant_s
         self._delivered: deque[tuple[float, Vec3]] = deque(maxlen=INPUT_HISTORY)
         self._clock_s = 0.0  # the tick clock when no SampleTimes are given
@@ -140,51 +140,17 @@ class NdoBacksteppingController:
         self._ready = True
 
     def _mean_input(self, t0_s: float, t1_s: float) -> tuple[float, Vec3]:
-        """Time-weighted mean of the applied (thrust, torque) over [t0, t1]."""
-        if self.motor_tau_s > 0.0:
-            return self._mean_delivered(t0_s, t1_s)
-        entries = self._inputs
-        start, f, tau = entries[-1]
-        if start <= t0_s:  # one input over the whole interval (always, ticking in step)
-            return f, tau
-        total = thrust = 0.0
-        tx = ty = tz = 0.0
-        end = math.inf
-        for start, f, tau in reversed(entries):
-            w = min(t1_s, end) - max(t0_s, start)
-            if w > 0.0:
-                total += w
-                thrust += w * f
-                tx, ty, tz = tx + w * tau[0], ty + w * tau[1], tz + w * tau[2]
-            if start <= t0_s:
-                break
-            end = start
-        if total <= 0.0:
-            _, f, tau = entries[-1]
-            return f, tau
-        return thrust / total, (tx / total, ty / total, tz / total)
+        """Time-weighted mean of the applied (thrust, torque) over [t0, t1].
 
-    def _delivered_at(self, t_s: float) -> tuple[float, Vec3]:
-        """(thrust, torque) the motors give at ``t_s`` under the latest input: first order,
-        τ = vehicle.motor_time_constant_s, from what they gave when that input began."""
-        start, f, tau = self._inputs[-1]
-        f0, tau0 = self._delivered[-1]
-        e = math.exp(-(t_s - start) / self.motor_tau_s) if start > -math.inf else 0.0
-        return f + (f0 - f) * e, (tau[0] + (tau0[0] - tau[0]) * e,
-                                  tau[1] + (tau0[1] - tau[1]) * e,
-                                  tau[2] + (tau0[2] - tau[2]) * e)  # fmt: skip
-
-    def _add_input(self, t_s: float, thrust_n: float, torque_n_m: Vec3) -> None:
-        if self.motor_tau_s > 0.0:
-            self._delivered.append(self._delivered_at(t_s))
-        self._inputs.append((t_s, thrust_n, torque_n_m))
-
-    def _mean_delivered(self, t0_s: float, t1_s: float) -> tuple[float, Vec3]:
-        """Not in the paper: the observers' model fed what lagging motors delivered over
-        [t0, t1] (each input's first-order response, integrated exactly) instead of what
-        was commanded. Otherwise d̂ takes the lag for a disturbance and cancels it a
-        lag too late: with 50 ms motors the loop fought itself (the envelope sweep)."""
+        With a motor lag τ (vehicle.motor_time_constant_s > 0; not in the paper) "applied"
+        is what the motors delivered: each input's first-order response from what they
+        gave when it began, integrated exactly. Told the commands instead, d̂ takes the lag
+        for a disturbance and cancels it a lag too late (with 50 ms motors the loop fought
+        itself in the envelope sweep). Without a lag each input is delivered as commanded."""
         tau_m = self.motor_tau_s
+        start, f, tau = self._inputs[-1]
+        if start <= t0_s and tau_m == 0.0:  # one input over the whole interval (in step)
+            return f, tau
         total = thrust = 0.0
         tx = ty = tz = 0.0
         end = math.inf
@@ -194,10 +160,10 @@ class NdoBacksteppingController:
             a, b = max(t0_s, start), min(t1_s, end)
             w = b - a
             if w > 0.0:
-                # ∫ c + (d0 − c) e^(−(t−s)/τ) dt over [a, b]
+                # ∫ c + (d0 − c) e^(−(t−s)/τ) dt over [a, b]; d0 = c without a lag
                 k = (
                     tau_m * (math.exp(-(a - start) / tau_m) - math.exp(-(b - start) / tau_m))
-                    if start > -math.inf
+                    if tau_m > 0.0 and start > -math.inf
                     else 0.0
                 )
                 total += w
@@ -211,6 +177,23 @@ class NdoBacksteppingController:
         if total <= 0.0:
             return self._delivered_at(t1_s)
         return thrust / total, (tx / total, ty / total, tz / total)
+
+    def _delivered_at(self, t_s: float) -> tuple[float, Vec3]:
+        """(thrust, torque) the motors give at ``t_s`` under the latest input: first order,
+        τ = vehicle.motor_time_constant_s, from what they gave when that input began (the
+        input itself without a lag)."""
+        start, f, tau = self._inputs[-1]
+        if self.motor_tau_s == 0.0:
+            return f, tau
+        f0, tau0 = self._delivered[-1]
+        e = math.exp(-(t_s - start) / self.motor_tau_s) if start > -math.inf else 0.0
+        return f + (f0 - f) * e, (tau[0] + (tau0[0] - tau[0]) * e,
+                                  tau[1] + (tau0[1] - tau[1]) * e,
+                                  tau[2] + (tau0[2] - tau[2]) * e)  # fmt: skip
+
+    def _add_input(self, t_s: float, thrust_n: float, torque_n_m: Vec3) -> None:
+        self._delivered.append(self._delivered_at(t_s))  # before the new input replaces it
+        self._inputs.append((t_s, thrust_n, torque_n_m))
 
     def _observe_position(self, t_s: float, vel: Vec3, axis: Vec3, gap_s: float) -> Vec3:
         assert self._pos_last is not None
