@@ -112,7 +112,11 @@ class Section:
         ge: float | None = None,
         le: float | None = None,
         lt: float | None = None,
+        default: float | None = None,
     ) -> float:
+        """The number at ``key``; ``default``: what an absent key means (else required)."""
+        if default is not None and key not in self.data:
+            return default
         return self._check_number(self.raw(key), key, gt=gt, ge=ge, le=le, lt=lt)
 
     def _check_number(
@@ -253,11 +257,7 @@ def _vehicle(sec: Section) -> VehicleParams:
         gravity_m_s2=sec.number("gravity_m_s2", gt=0.0, le=30.0),
         frame=frame,
         motors=motors,
-        motor_time_constant_s=(
-            sec.number("motor_time_constant_s", ge=0.0, le=0.5)
-            if sec.has("motor_time_constant_s")
-            else 0.0
-        ),
+        motor_time_constant_s=sec.number("motor_time_constant_s", ge=0.0, le=0.5, default=0.0),
     )
     try:
         mixer = Mixer(vehicle)
@@ -307,9 +307,7 @@ def _gains(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Gains:
         cmd_filter_bw_rad_s=sec.number("cmd_filter_bw_rad_s", gt=0.0),
         tilt_max_rad=math.radians(sec.number("tilt_max_deg", gt=0.0, le=60.0)),
         min_vertical_thrust_n=sec.number("min_vertical_thrust_n", gt=0.0, lt=vehicle.weight_n),
-        dist_filter_bw_rad_s=(
-            sec.number("dist_filter_bw_rad_s", ge=0.0) if sec.has("dist_filter_bw_rad_s") else 0.0
-        ),
+        dist_filter_bw_rad_s=sec.number("dist_filter_bw_rad_s", ge=0.0, default=0.0),
     )
     dt = 1.0 / loop_rate_hz
     for key, gain in (("l_pos", gains.l_pos), ("l_att", gains.l_att)):
