@@ -97,6 +97,18 @@ class Rig:
                 return time.time()
         raise AssertionError(f"sim did not confirm {name}")
 
+    def sim_armed(self) -> bool:
+        """The simulated autopilot's own word: its next heartbeat to the ground station
+        (what already waited in the socket is old and skipped)."""
+        m = self.gcs
+        while m.recv_match(blocking=False) is not None:
+            pass
+        while True:
+            hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
+            assert hb is not None, "no heartbeat from the sim"
+            if hb.get_srcSystem() == 1:
+                return bool(hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+
     def arm(self) -> dict[str, Any]:
         """Wait for ready and arm, retrying while the sim's EKF settles; returns the reply."""
         self.wait_state({"ready"}, 20.0)

@@ -238,8 +238,7 @@ def test_daemon_refuses_to_arm_guided_on_an_autopilot_not_set_up_for_it(tmp_path
         reply = r.call("arm")
         assert not reply["ok"]
         assert "GUID_OPTIONS" in reply["error"] and "climb rate" in reply["error"], reply
-        hb = r.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
-        assert hb is not None and not hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
+        assert not r.sim_armed()
 
 
 def test_a_px4_refusal_reaches_the_operator_in_px4s_own_words(tmp_path: Path) -> None:

@@ -101,11 +101,11 @@ def test_arming_with_every_ack_lost_follows_the_heartbeat(tmp_path: Path) -> Non
         reply = r.call("arm")
         assert not reply["ok"] and "did not answer" in reply["error"], reply
         r.wait_state({"ready"}, 5.0)
-        assert not _sim_armed(r), "refused here, armed there"
+        assert not r.sim_armed(), "refused here, armed there"
         r.set_sim_param("BATT_ARM_VOLT", 10.5)
         reply = r.call("arm")  # the retry, a moment after the refusal
         assert reply["ok"] and reply["state"] == "armed", reply
-        assert _sim_armed(r)
+        assert r.sim_armed()
         log_path = reply["log"]
         r.ok("disarm")  # its ACK is lost too: the heartbeat shows the disarm
         r.wait_state({"ready", "disarmed"}, 10.0)
@@ -118,17 +118,6 @@ def test_arming_with_every_ack_lost_follows_the_heartbeat(tmp_path: Path) -> Non
     logs = sorted(r.log_dir.glob("*.mcap"))
     assert len(logs) == 2 and Path(log_path) in logs, logs
     assert all(read_log(p).complete for p in logs)
-
-
-def _sim_armed(r: Any) -> bool:
-    """The simulated autopilot's own word (its next heartbeat to the ground station)."""
-    while r.gcs.recv_match(blocking=False) is not None:
-        pass  # what waited in the socket is old
-    while True:
-        hb = r.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
-        assert hb is not None, "no heartbeat from the sim"
-        if hb.get_srcSystem() == 1:
-            return bool(hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
 def test_a_pause_of_the_whole_machine_is_not_a_link_loss(tmp_path: Path) -> None:
