@@ -178,8 +178,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
         with contextlib.suppress(asyncio.CancelledError):
             await task
 
+    from quadctl.daemon.loop import precise_event_loop
+
     try:
-        asyncio.run(main())
+        # select()'s microsecond timeouts: the streams go out on their grid, as from an
+        # autopilot's steady loop, not up to a millisecond late by epoll's rounding.
+        with asyncio.Runner(loop_factory=precise_event_loop) as runner:
+            runner.run(main())
     except ParmError as exc:
         print(f"quadctl sim: {exc}", file=sys.stderr)
         return 2

@@ -15,7 +15,7 @@ from quadctl.config import load_config
 from quadctl.core.params import Config
 from quadctl.core.trajectory import Circle
 from quadctl.daemon.flight import BLIND_LIMIT_S, State
-from quadctl.daemon.loop import HEALTH_WINDOW_S, LoopHealth
+from quadctl.daemon.loop import HEALTH_WINDOW_S, PHASE_LEAD_S, LoopHealth
 from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG, REPO
 from tests.virtual import T0_S, VirtualFlight, close_all
 
@@ -395,3 +395,24 @@ def test_motors_chattering_on_a_noisy_ekf_are_reported_early() -> None:
     first_failsafe = next((e["t_s"] for e in v.events if e["kind"] == "failsafe"), math.inf)
     assert said[0]["t_s"] < first_failsafe
     assert v.daemon.status()["motors"]["chattering"] is True
+
+
+def test_the_ticks_follow_the_telemetrys_arrivals_and_use_each_sample_at_once() -> None:
+    """Tick on arrival: the sim streams at the loop's rate (each stream on the same slots,
+    as ArduPilot's), and within a second of the first samples the loop's deadlines have
+    moved to just after their arrivals: the log and ``status`` say the telemetry drives
+    the ticks, and every tick of the hold uses samples PHASE_LEAD_S old. Before 0.8 the
+    ticks kept their own phase and a sample waited up to a period (telemetry age p99 4.9 ms
+    in the demo)."""
+    v = VirtualFlight()
+    v.fly_to_hold()
+    hold_s = v.now - T0_S
+    v.run(1.0)
+    loop = v.ok("status")["loop"]
+    assert loop["driven_by"] == "telemetry"
+    said = [e for e in v.events if e["kind"] == "loop" and "driven_by" in e]
+    assert said[0]["driven_by"] == "telemetry" and said[0]["t_s"] < 1.5
+    assert [e["driven_by"] for e in said] == ["telemetry"]  # and it held
+    ages = [t.telemetry_age_s for t in v.ticks if t.t_s >= hold_s]
+    # virtual arrivals are exact; the tick runs at the sim step at or before its deadline
+    assert max(ages) <= PHASE_LEAD_S

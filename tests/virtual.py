@@ -8,8 +8,8 @@ the harness itself does:
 
 * the clock, and an asyncio event loop on it (``VirtualLoop``): a command's timeouts, the
   link's heartbeat and a disarm's retries run in virtual seconds;
-* the daemon's schedule, as ``FixedRateLoop`` keeps it (absolute deadlines, overrun periods
-  skipped, never a burst), with ``stalls`` (stretches in which the daemon does not run: a
+* the daemon's schedule, from ``FixedRateLoop.next_deadline`` (absolute deadlines, the
+  telemetry's phase, overrun periods skipped, never a burst), with ``stalls`` (stretches in which the daemon does not run: a
   stopped process; what the autopilot sends meanwhile waits in the link) and ``slow_ticks``
   (ticks that take long, their commands out when they end: a starved process);
 * the autopilot's side as the rig drives it: its physics steps, and its fault parameters
@@ -144,6 +144,7 @@ class Tick:
     seen_tilt_rad: float | None  # in the fresh telemetry the tick used (None: not fresh)
     pwm_us: tuple[float, ...]  # what the tick sent
     controlled: bool  # the controller flew this tick
+    telemetry_age_s: float  # of the older of the two samples in use at the tick's start
 
 
 _open: list[VirtualFlight] = []  # closed by close_all (tests/test_flight_virtual.py's fixture)
@@ -167,6 +168,9 @@ class VirtualFlight:
     # (from, to, s): each tick in the span takes this long (a process that gets a fraction
     # of a CPU); its command leaves when it ends, and it may overrun
     slow_ticks: list[tuple[float, float, float]] = field(default_factory=list)
+    # where in the sim's 4 ms stream slots the daemon's first deadline falls: it starts at
+    # any moment of the autopilot's stream, not on its grid
+    start_phase_s: float = 0.0017
 
     def __post_init__(self) -> None:
         self.clock = VirtualClock(T0_S)
@@ -188,7 +192,7 @@ class VirtualFlight:
         self.period_s = self.daemon.period_s
         self.sim_step_s = 1.0 / self.config.sim.rate_hz
         self.ticks: list[Tick] = []
-        self.deadline_s = T0_S + self.period_s
+        self.deadline_s = T0_S + self.period_s + self.start_phase_s
         self.overruns = 0
         _open.append(self)
 
@@ -267,6 +271,9 @@ class VirtualFlight:
         t_s = now - T0_S
         cost = sum(c for a, b, c in self.slow_ticks if a <= t_s < b)
         self.link_daemon.send_delay_s = cost  # what the tick sends leaves when it ends
+        self.link_daemon.poll()  # the tick's own poll would: what has arrived by its start
+        att, pos = d.link.attitude, d.link.position
+        age_s = now - min(att.received_s, pos.received_s) if att and pos else math.inf
         self.loop.run_until_complete(self._in_loop(now, lateness_s))
         self.link_daemon.send_delay_s = 0.0
         obs = d.last_observation
@@ -274,7 +281,8 @@ class VirtualFlight:
         truth = self.plant.measure()
         seen = tilt_rad(obs.state) if obs.fresh and obs.state is not None else None
         self.ticks.append(Tick(t_s, d.flight.state, truth.pos_m, tilt_rad(truth), seen,
-                               d.last_pwm_sent, d.last_decision is not None and d.last_decision.out is not None))  # fmt: skip
+                               d.last_pwm_sent, d.last_decision is not None and d.last_decision.out is not None,
+                               age_s))  # fmt: skip
         if cost > 0:
             self._advance_to(now + cost)
 
@@ -307,11 +315,8 @@ class VirtualFlight:
                     t = T0_S + b
             self._advance_to(t)
             self._tick(self.now - self.deadline_s)
-            self.deadline_s += self.period_s
-            if self.now > self.deadline_s:  # overran into the next period: skip, never burst
-                self.overruns += 1
-                skipped = math.ceil((self.now - self.deadline_s) / self.period_s)
-                self.deadline_s += skipped * self.period_s
+            self.deadline_s, overran = self.daemon.loop.next_deadline(self.deadline_s, self.now)
+            self.overruns += overran
         return self.now - start
 
     # ---- what an operator does: the control socket's commands ------------------------

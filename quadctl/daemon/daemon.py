@@ -47,6 +47,7 @@ from quadctl.daemon.loop import (
     LoopHealth,
     PausedTime,
     StageClock,
+    StreamPhase,
     tick_interval_s,
 )
 from quadctl.daemon.motors import MotorWatch
@@ -147,12 +148,15 @@ class FlightDaemon:
         group = d.socket_group if socket_group == "" else socket_group
         self.server = ControlServer(socket_path or d.socket_path, group, self.commands.handle)
         self.notifier = Notifier()
+        self.phase = StreamPhase(self.period_s, self._newest_arrival, self.link.wait_readable)
+        self._driver_said: str | None = None
         self.loop = FixedRateLoop(
             self.period_s,
             self._tick,
             self._each_second,
             self.notifier.watchdog if self.notifier.watchdog_s else None,
             self.notifier.watchdog_s or 0.0,
+            self.phase,
         )
         self.paused = PausedTime(self.period_s)
         self.stages = StageClock()
@@ -353,7 +357,32 @@ class FlightDaemon:
             return None
         return SampleTimes(now - self.t0, pos.measured_s - self.t0, att.measured_s - self.t0)
 
+    def _newest_arrival(self) -> float | None:
+        """When the newer of the attitude and position samples in use arrived (StreamPhase)."""
+        att, pos = self.link.attitude, self.link.position
+        return None if att is None or pos is None else max(att.received_s, pos.received_s)
+
+    def _say_driver(self, now: float) -> None:
+        """A ``loop`` event when what sets the ticks' phase changes (StreamPhase)."""
+        driver = self.phase.driver
+        if driver == self._driver_said or not self.phase.judged:
+            return
+        self._driver_said = driver
+        if driver == "telemetry":
+            why = "ticks follow the telemetry's arrivals (tick on arrival)"
+        else:
+            rates = ", ".join(
+                f"{name} {self.link.streams[name].rate_hz(now):.0f} Hz"
+                for name in TELEMETRY_STREAMS
+            )
+            why = (
+                f"ticks on the loop's own clock: the telemetry is not in step with its "
+                f"{1 / self.period_s:g} Hz ({rates})"
+            )
+        self.event("loop", driven_by=driver, reason=why)
+
     def _each_second(self, end: float) -> None:
+        self._say_driver(end)
         if self.log.open and end - self._last_link_log > 1.0:
             self._last_link_log = end
             for line in self.log.link_health(self.link.health()):
@@ -394,6 +423,7 @@ class FlightDaemon:
     def status(self) -> dict[str, Any]:
         f, loop = self.flight, self.loop
         s = f.last_state
+        phase_error_ms = self.phase.last_error_s * 1e3
         return {
             "ok": True,
             "state": f.state.value,
@@ -410,6 +440,10 @@ class FlightDaemon:
             "link": self.link.health(),
             "loop": {
                 "rate_hz": 1 / self.period_s,
+                "driven_by": self.phase.driver,  # what sets the ticks' phase (StreamPhase)
+                "phase_error_ms": phase_error_ms if math.isfinite(phase_error_ms) else None,
+                "sample_waits": self.phase.waits,  # ticks that waited for a late sample
+                "sample_wait_ms": self.phase.waited_s * 1e3,
                 "ticks": loop.ticks,
                 "overruns": loop.overruns,
                 "last_lateness_ms": loop.last_lateness_s * 1e3,

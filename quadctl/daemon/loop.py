@@ -34,6 +34,29 @@ MAX_TICK_INTERVAL_S = 0.02
 # loop starved to 60 % of its rate (the demo that flipped, 2.4 s into the circle) acts
 # within a second.
 HEALTH_WINDOW_S = 1.0
+# Tick on arrival (StreamPhase). A tick in step is aimed this long after its sample's expected
+# arrival: a sample a little later is waited for (PHASE_WAIT_MAX), so the lead only saves
+# the wait's wake-up on most ticks.
+PHASE_LEAD_S = 0.0001
+# The stream is judged over the last half second of ticks. In step: a new sample at ≥ 95 % of
+# them (at 250 Hz, a datagram lost in twenty) and the phase error's mean size under an
+# eighth of a period; out of step below 90 % or above a quarter, so that a stream at the
+# edge does not flip the driver back and forth. ArduCopter SITL's 250 Hz stream (on its
+# 400 Hz loop's slots, 2.5 and 5 ms apart) has a new sample at about 80 % of ticks.
+PHASE_WINDOW_S = 0.5
+PHASE_IN, PHASE_OUT = 0.95, 0.90
+PHASE_LOCKED_IN, PHASE_LOCKED_OUT = 0.125, 0.25
+PHASE_ERROR_AVERAGE = 0.05  # weight of each tick's |error| in its running mean (~20 ticks)
+# Corrections start at PHASE_OUT's rate, after a tenth of a second of ticks. One tick moves
+# the next deadline by at most this share of a period: the phase moves, the rate does not
+# (tick intervals within ±5 % of the period). From the worst phase, half a period off, the
+# lock takes ~20 ticks.
+PHASE_STEP_MAX = 0.05
+PHASE_GAIN = 0.3  # of the phase error corrected per tick (a first-order lock, no overshoot)
+# A tick in step whose sample has not come by its deadline waits for it this long at most (a
+# share of a period), then runs on what it has: a sample a little late (the autopilot's
+# loop or the machine's scheduling) is still used at once, not a period later.
+PHASE_WAIT_MAX = 0.25
 
 
 def tick_interval_s(last_t_s: float | None, t_s: float, period_s: float) -> float:
@@ -170,6 +193,102 @@ class StageClock:
         return {stage: ns / 1e3 for stage, ns in self.total_ns.items()}
 
 
+def _wrap_period(x_s: float, period_s: float) -> float:
+    """``x_s`` folded into [−period/2, period/2)."""
+    return (x_s + 0.5 * period_s) % period_s - 0.5 * period_s
+
+
+class StreamPhase:
+    """Tick on arrival: moves the loop's deadlines (never its rate) so that each tick starts
+    just after the telemetry sample it uses arrived.
+
+    A fixed-rate clock and the autopilot's stream are not in step, so a sample would wait up
+    to a whole period for the tick that uses it; the autopilots run their own controllers on
+    each new sample. Where the stream comes at the loop's rate (a new sample at nearly every
+    tick), each tick measures how long before its deadline the newest sample arrived and
+    moves the next deadline by a bounded share of the difference from ``PHASE_LEAD_S``; in
+    step, a tick whose sample has not come by its deadline waits for it, up to
+    ``PHASE_WAIT_MAX`` of a period (``wait_for_sample``). Where the stream comes slower,
+    irregularly or not at all, nothing moves and the loop keeps its own clock; the telemetry
+    rules judge the samples' ages as always. ``driver`` says which of the two sets the
+    phase: "telemetry" or "clock" (``judged`` once PHASE_WINDOW_S of ticks has been seen).
+
+    ``newest_arrival()`` is when the newest sample the tick used arrived (the later of the
+    attitude and position streams'; a kernel receive time where the transport has one), or
+    None before there is any. ``wait_readable(s)`` blocks up to ``s`` for bytes on the link
+    and says whether they came (False at once where it cannot wait).
+    """
+
+    def __init__(
+        self,
+        period_s: float,
+        newest_arrival: Callable[[], float | None],
+        wait_readable: Callable[[float], bool] | None = None,
+    ) -> None:
+        self.period_s = period_s
+        self._newest_arrival = newest_arrival
+        self._wait_readable = wait_readable
+        self._window = max(1, round(PHASE_WINDOW_S / period_s))
+        self._new: deque[bool] = deque()
+        self._new_count = 0
+        self._last_arrival_s: float | None = None
+        self._error_mean_s = 0.5 * period_s  # running mean of |error|: out of phase at first
+        self.driver = "clock"
+        self.judged = False
+        self.last_error_s = math.nan  # the latest new sample's (age at its deadline − lead)
+        self.waits = 0  # ticks that waited for their sample
+        self.waited_s = 0.0
+
+    def wait_for_sample(self, until_s: float) -> None:
+        """In step, at the deadline: if nothing has arrived since the last tick, wait for
+        bytes until ``until_s``. Nothing is read here (the tick's own link stage reads, and
+        its start, from which telemetry ages count, stays before it); the two streams of a
+        sample come back to back, so the first byte of one means the sample is there."""
+        if self.driver != "telemetry" or self._wait_readable is None:
+            return
+        if self._wait_readable(0.0):
+            return
+        t0 = time.monotonic()
+        self._wait_readable(until_s - t0)
+        self.waits += 1
+        self.waited_s += time.monotonic() - t0
+
+    def correction(self, deadline_s: float) -> float:
+        """After the tick due at ``deadline_s``: how far to move the next deadline (s)."""
+        arrival = self._newest_arrival()
+        if arrival is None:  # no telemetry yet: nothing to judge
+            return 0.0
+        new = arrival != self._last_arrival_s
+        self._last_arrival_s = arrival
+        self._new.append(new)
+        self._new_count += new
+        if len(self._new) > self._window:
+            self._new_count -= self._new.popleft()
+        if new:
+            self.last_error_s = _wrap_period(deadline_s - arrival - PHASE_LEAD_S, self.period_s)
+            self._error_mean_s += PHASE_ERROR_AVERAGE * (
+                abs(self.last_error_s) - self._error_mean_s
+            )
+        seen = len(self._new)
+        share = self._new_count / seen
+        size = self._error_mean_s / self.period_s
+        if seen < self._window:  # not judged yet; the lock starts after a tenth of it
+            acquiring = new and seen >= self._window // 10 and share >= PHASE_OUT
+            return self._step() if acquiring else 0.0
+        self.judged = True
+        if self.driver == "telemetry":
+            if share < PHASE_OUT or size > PHASE_LOCKED_OUT:
+                self.driver = "clock"
+        elif share >= PHASE_IN and size < PHASE_LOCKED_IN:
+            self.driver = "telemetry"
+        return self._step() if new and share >= PHASE_OUT else 0.0
+
+    def _step(self) -> float:
+        """The move of the next deadline for the latest error: a share of it, bounded."""
+        step_max = PHASE_STEP_MAX * self.period_s
+        return -min(max(PHASE_GAIN * self.last_error_s, -step_max), step_max)
+
+
 class FixedRateLoop:
     """Calls ``tick(start_s, lateness_s)`` every period, then ``after(end_s)``.
 
@@ -185,8 +304,12 @@ class FixedRateLoop:
         after: Callable[[float], None],
         watchdog: Callable[[], None] | None = None,
         watchdog_s: float = 0.0,
+        phase: StreamPhase | None = None,
     ) -> None:
+        """``phase``: the stream to tick on the arrival of (see ``StreamPhase``); None keeps
+        the loop on its own clock."""
         self.period_s = period_s
+        self.phase = phase
         self._tick = tick
         self._after = after
         self._watchdog = watchdog
@@ -247,7 +370,10 @@ class FixedRateLoop:
                 remaining = deadline - time.monotonic()
                 if remaining > SLEEP_MIN_S:  # a few µs early is not worth a wake-up
                     time.sleep(remaining)
-                deadline = self._one_tick(deadline)
+                woke = time.monotonic()
+                if self.phase is not None:
+                    self.phase.wait_for_sample(deadline + PHASE_WAIT_MAX * period)
+                deadline = self._one_tick(deadline, woke)
             except Exception as exc:  # the awaiting task raises it, as the loop did before 0.6
                 done.set_exception(exc)
                 return
@@ -263,21 +389,20 @@ class FixedRateLoop:
             if handle is not None:
                 handle.cancel()
 
-    def _one_tick(self, deadline: float) -> float:
-        """The tick due at ``deadline``, and its bookkeeping; returns the next deadline."""
-        period = self.period_s
+    def _one_tick(self, deadline: float, woke: float) -> float:
+        """The tick due at ``deadline``, woken at ``woke`` (the lateness is the wake-up's: a
+        wait for a late sample is counted by the phase, not here), and its bookkeeping;
+        returns the next deadline."""
         start = time.monotonic()
-        lateness = start - deadline
+        lateness = woke - deadline
         self.ticks += 1
         self.last_lateness_s = lateness
         self.max_lateness_s = max(self.max_lateness_s, lateness)
         self._tick(start, lateness)
         end = time.monotonic()
         self.last_compute_s = end - start
-        deadline += period
-        if end > deadline:  # overran into the next period: skip, never burst
-            self.overruns += 1
-            deadline += math.ceil((end - deadline) / period) * period
+        deadline, overran = self.next_deadline(deadline, end)
+        self.overruns += overran
         self._collect_garbage(end, deadline)
         if self._watchdog is not None and end - self._last_watchdog > self._watchdog_s / 2:
             self._watchdog()
@@ -286,6 +411,19 @@ class FixedRateLoop:
         if self._after_tick:
             self._release_after_tick()
         return deadline
+
+    def next_deadline(self, deadline_s: float, end_s: float) -> tuple[float, bool]:
+        """The deadline after the tick due at ``deadline_s`` that ended at ``end_s``, and
+        whether it overran: a period on, moved by the stream's phase, and past the periods
+        the tick overran into (skipped, never a burst)."""
+        period = self.period_s
+        nxt = deadline_s + period
+        if self.phase is not None:
+            nxt += self.phase.correction(deadline_s)
+        overran = end_s > nxt
+        if overran:
+            nxt += math.ceil((end_s - nxt) / period) * period
+        return nxt, overran
 
     def _collect_garbage(self, now: float, next_deadline: float) -> None:
         """Young generations every second, all of them every minute, only with slack."""

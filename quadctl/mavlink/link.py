@@ -201,6 +201,10 @@ class MavlinkLink:
         """Parse what the transport already holds, so a tick sees the freshest telemetry."""
         self.transport.poll()
 
+    def wait_readable(self, timeout_s: float) -> bool:
+        """Block up to ``timeout_s`` for bytes (``Transport.wait_readable``)."""
+        return self.transport.wait_readable(timeout_s)
+
     def subscribe(self, callback: Callable[[Message], None]) -> None:
         self._subscribers.append(callback)
 

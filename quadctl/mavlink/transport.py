@@ -19,6 +19,7 @@ import asyncio
 import contextlib
 import errno
 import os
+import select
 import socket
 import struct
 import termios
@@ -136,6 +137,16 @@ class Transport:
         else:
             self._loop.add_reader(fd, callback)
         self._reading = not enabled
+
+    def wait_readable(self, timeout_s: float) -> bool:
+        """Block up to ``timeout_s`` until bytes can be read; whether they can. Only while
+        ``tick_driven`` (the fixed-rate loop waiting for a late sample, StreamPhase); a
+        transport the event loop reads (TCP's asyncio stream) cannot wait: False at once."""
+        reader = self._reader()
+        if reader is None or self._reading:
+            return False
+        readable, _, _ = select.select([reader[0]], [], [], max(timeout_s, 0.0))
+        return bool(readable)
 
     def _reader(self) -> tuple[Any, Callable[[], object]] | None:
         """What the event loop watches and calls when it may read: (fd or socket, callback)."""

@@ -350,6 +350,7 @@ class SimulatedAutopilot:
         step = 1.0 / self.config.sim.rate_hz
         start = self.clock()
         next_t = start
+        last_gc_s = last_full_gc_s = start
         while duration_s is None or self.clock() - start < duration_s:
             now = self.clock()
             steps = 0
@@ -361,6 +362,10 @@ class SimulatedAutopilot:
                 self._skipped_s += now + step - next_t
                 next_t = now + step
             self._service(now)
+            if next_t - self.clock() > GC_SLACK_S and now - last_gc_s > 1.0:
+                last_gc_s = now  # the young generations in the slack, as the daemon does
+                gc.collect(2 if now - last_full_gc_s > 60.0 else 1)
+                last_full_gc_s = now if now - last_full_gc_s > 60.0 else last_full_gc_s
             await asyncio.sleep(max(0.0, next_t - self.clock()))
 
     # ---- physics ---------------------------------------------------------------------
@@ -727,7 +732,7 @@ class SimulatedAutopilot:
                     self._send(link, self._telemetry(name))
                     # Keep the schedule on its grid; restart it after a stall.
                     link.next_due_s[name] = (
-                        due + interval if now - due < interval else now + interval
+                        due + interval if now - due < interval else _next_slot(now, interval)
                     )
         while self._delayed and self._delayed[0][0] <= now:
             _, _, index, buf = heapq.heappop(self._delayed)
@@ -928,7 +933,8 @@ class SimulatedAutopilot:
             link.intervals_s[name] = interval_us / 1e6
         if self.px4 and name in px4.PUBLISH_HZ:
             link.intervals_s[name] = max(link.intervals_s[name], 1.0 / px4.PUBLISH_HZ[name])
-        link.next_due_s[name] = self.clock()
+        interval = link.intervals_s[name]
+        link.next_due_s[name] = _next_slot(self.clock(), interval) if interval > 0 else 0.0
         return int(MAV.MAV_RESULT_ACCEPTED)
 
     def _on_rc_channels_override(self, link: _Link, msg: Any) -> None:
@@ -1004,16 +1010,30 @@ class SimulatedAutopilot:
             self._param_value(each, pid)
 
 
+def _next_slot(now_s: float, interval_s: float) -> float:
+    """The next multiple of ``interval_s`` on the sim's clock: streams of one rate go out
+    together, as ArduPilot sends each due message in the same slot of its 400 Hz loop (on
+    ArduCopter SITL, ATTITUDE and LOCAL_POSITION_NED asked at one rate carry the same
+    time_boot_ms), not each on a phase of its own set by when it was asked for."""
+    return (math.floor(now_s / interval_s) + 1) * interval_s
+
+
 GC_REPORT_S = 0.02  # a garbage collection this long in the sim is logged (a stream gap)
+# Collections run between physics steps with at least this left before the next: at the
+# interpreter's own moments (every 700 allocations) one delayed 1 % of the 250 Hz sends by
+# 0.5 ms or more, and an autopilot's stream is steadier than that.
+GC_SLACK_S = 0.0005
 
 
 def _watch_gc() -> None:
     """Everything allocated at start lives as long as the sim: out of every collection's
-    scan (gc.freeze), as the daemon does; a collection that still takes GC_REPORT_S or more
-    is logged, since it stops every stream for that long (the daemon's telemetry timeout
-    is 0.1 s: a full-suite flight saw a 0.12 s gap on the sim's side)."""
+    scan (gc.freeze), as the daemon does; the rest is collected in the slack of ``run``. A
+    collection that still takes GC_REPORT_S or more is logged, since it stops every stream
+    for that long (the daemon's telemetry timeout is 0.1 s: a full-suite flight saw a 0.12 s
+    gap on the sim's side)."""
     gc.collect()
     gc.freeze()
+    gc.disable()  # collected in the slack between physics steps (SimulatedAutopilot.run)
     started: list[float] = []
 
     def callback(phase: str, info: dict[str, int]) -> None:
