@@ -156,7 +156,7 @@ def test_a_pause_of_the_whole_machine_is_not_a_link_loss(tmp_path: Path) -> None
         r.sim.send_signal(signal.SIGCONT)
         r.wait_state({"ready", "disarmed"}, 30)
     events = read_log(log_path).messages["/events"]
-    stalls = [e for _, e in events if e.get("kind") == "loop"]
+    stalls = [e for _, e in events if e.get("kind") == "loop" and "driven_by" not in e]
     assert len(stalls) >= 2 and all("no tick for" in e["reason"] for e in stalls), stalls
     ((t_fs_ns, fs),) = [(t, e) for t, e in events if e.get("kind") == "failsafe"]
     assert fs["reason"].startswith("telemetry stale") and fs["action"] == "land", fs

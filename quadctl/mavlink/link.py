@@ -34,6 +34,7 @@ from quadctl.mavlink.codec import (
     decode_attitude,
     decode_position,
 )
+from quadctl.mavlink.lean import take_telemetry
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Endpoint, Transport, make_transport, parse_endpoint
 
@@ -142,6 +143,7 @@ class MavlinkLink:
         self.mav = MAV.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
         self.signing = signing_key is not None
+        self.lean = True  # the lean decoder for telemetry (lean.py); False: pymavlink alone
         if signing_key is not None:
             enable_signing(self.mav, signing_key, signing_link_id)
         self.system_id = system_id
@@ -263,6 +265,10 @@ class MavlinkLink:
     # ---- receiving -------------------------------------------------------------------
 
     def _on_bytes(self, data: bytes) -> None:
+        if self.lean and not self.signing and self.mav.buf_len() == 0:  # none of pymavlink's
+            data = self._take_telemetry(data)
+            if not data:
+                return
         try:
             msgs = self.mav.parse_buffer(data)
         except Exception:  # pymavlink can raise on pathological input even when robust
@@ -279,6 +285,23 @@ class MavlinkLink:
         now = self.clock()
         for msg in msgs:
             self._dispatch(msg, now)
+
+    def _take_telemetry(self, data: bytes) -> bytes:
+        """The leading ATTITUDE and LOCAL_POSITION_NED frames of ``data`` through the lean
+        decoder (``lean.take_telemetry``: the same message objects, a fraction of the cost),
+        dispatched; returns the bytes from the first frame it leaves to pymavlink on."""
+        start = 0
+        now = 0.0
+        while (taken := take_telemetry(data, start)) is not None:
+            msg, end = taken
+            mav = self.mav
+            mav.total_bytes_received += end - start
+            mav.total_packets_received += 1
+            if start == 0:
+                now = self.clock()
+            start = end
+            self._dispatch(msg, now)
+        return data[start:] if start else data
 
     def _classify_bad(self, msg: Message) -> None:
         reason = str(getattr(msg, "reason", ""))
