@@ -67,6 +67,7 @@ nav:
   - API reference:
       - Flight core: api/core.md
       - MAVLink: api/mavlink.md
+      - Autopilot knowledge: api/autopilot.md
       - Daemon: api/daemon.md
       - Simulators: api/sim.md
-      - Tools: api/tools.md
+      - Tools and shared modules: api/tools.md

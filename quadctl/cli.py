@@ -66,7 +66,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     ratio = ms["baseline"].rms_pos_err_m / ms["ndo"].rms_pos_err_m
     print(f"baseline / NDO position RMS: {ratio:.1f}x")
     if not args.no_plot:
-        from quadctl.plotting import pwm_figure, scenario_figure
+        from quadctl.tools.plotting import pwm_figure, scenario_figure
 
         out = Path(args.out)
         fig = scenario_figure(records, out / "paper_scenario.png")
@@ -120,7 +120,7 @@ def _outputs_arg(text: str) -> tuple[int, ...]:
 
 def _realtime(args: argparse.Namespace, command: str) -> None:
     if args.realtime is not None:
-        from quadctl.sched import request_fifo
+        from quadctl.daemon.sched import request_fifo
 
         why_not = request_fifo(args.realtime)
         if why_not is not None:
@@ -133,8 +133,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     import logging
     import signal
 
+    from quadctl.autopilot.parm import ParmError
     from quadctl.mavlink.signing import SigningKeyError, load_key
-    from quadctl.parm import ParmError
     from quadctl.sim.peer import PeerOptions, run_peer
 
     logging.basicConfig(
@@ -228,8 +228,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from quadctl import sitl
-    from quadctl.demo import run_demo
+    from quadctl.sim import sitl
+    from quadctl.tools.demo import run_demo
 
     config = Path(args.config) if args.config else None
     if args.sitl:
@@ -249,16 +249,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from quadctl.client import EXIT_INVALID_FILE, ClientError
     from quadctl.recorder import platform_id, read_log, rewrite_complete
-    from quadctl.replay import (
+    from quadctl.tools.client import EXIT_INVALID_FILE, ClientError
+    from quadctl.tools.replay import (
         RERUN_TOLERANCE_US,
         detail_table,
         export_csv,
         rerun,
         stderr_progress,
     )
-    from quadctl.summary import format_summary, summarize
+    from quadctl.tools.summary import format_summary, summarize
 
     try:
         log = read_log(args.log)
@@ -322,7 +322,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         files = export_csv(log, args.csv, stderr_progress("csv"))
         print(f"csv: {len(files)} files in {args.csv}")
     if args.plot:
-        from quadctl.plotting import flight_figure
+        from quadctl.tools.plotting import flight_figure
 
         print(f"figure: {flight_figure(log, Path(args.plot))}")
     if args.repair:
@@ -344,7 +344,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     import json
     import time
 
-    from quadctl.client import call, format_status
+    from quadctl.tools.client import call, format_status
 
     sock = _socket_path(args)
     while True:
@@ -364,7 +364,7 @@ ARM_WAIT_S = 40.0
 
 
 def cmd_simple(args: argparse.Namespace) -> int:
-    from quadctl.client import call
+    from quadctl.tools.client import call
 
     payload: dict[str, Any] = {"cmd": args.command}
     if args.command == "takeoff" and args.alt is not None:
@@ -381,8 +381,8 @@ def cmd_simple(args: argparse.Namespace) -> int:
 def cmd_upload(args: argparse.Namespace) -> int:
     import yaml
 
-    from quadctl.client import EXIT_INVALID_FILE, ClientError, call
     from quadctl.daemon import trajectory_limits
+    from quadctl.tools.client import EXIT_INVALID_FILE, ClientError, call
     from quadctl.trajectory_file import TrajectoryError, load_trajectory_file, validate
 
     config = load_config(_config_path(args.config))
@@ -402,7 +402,10 @@ def cmd_upload(args: argparse.Namespace) -> int:
 def cmd_preflight(args: argparse.Namespace) -> int:
     import asyncio
 
-    from quadctl.client import (
+    from quadctl.autopilot.preflight import audit_over_link
+    from quadctl.mavlink.params import NoAnswer
+    from quadctl.mavlink.signing import SigningKeyError
+    from quadctl.tools.client import (
         EXIT_MISMATCH,
         EXIT_NO_ANSWER,
         EXIT_NOT_RUNNING,
@@ -410,9 +413,6 @@ def cmd_preflight(args: argparse.Namespace) -> int:
         call,
         format_audit,
     )
-    from quadctl.mavlink.params import NoAnswer
-    from quadctl.mavlink.signing import SigningKeyError
-    from quadctl.preflight import audit_over_link
 
     config = load_config(_config_path(args.config))
     if config.daemon.link.profile == "none":
@@ -453,7 +453,7 @@ def cmd_preflight(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     import json
 
-    from quadctl.sweep import (
+    from quadctl.tools.sweep import (
         ENVELOPE,
         SCENARIOS,
         as_dicts,
@@ -487,15 +487,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.json:  # strict JSON: a failed flight's metrics are null
         Path(args.json).write_text(json.dumps(as_dicts(results), indent=1, allow_nan=False))
     if args.plot:
-        from quadctl.plotting import sweep_figure
+        from quadctl.tools.plotting import sweep_figure
 
         print(f"figure: {sweep_figure(results, Path(args.plot))}")
     return 1 if any(r.failed for r in results) else 0
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    from quadctl import tune as tu
-    from quadctl.sweep import ENVELOPE, SCENARIOS, eta_progress, run, tasks_for
+    from quadctl.tools import tune as tu
+    from quadctl.tools.sweep import ENVELOPE, SCENARIOS, eta_progress, run, tasks_for
 
     path = _config_path(args.config)
     config = load_config(path)
@@ -521,7 +521,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     written = tu.write_config(path, config.gains, chosen.params, out / "tuned.yaml")
     print(f"config: {written} (check-config accepts it)")
     try:
-        from quadctl.plotting import pareto_figure
+        from quadctl.tools.plotting import pareto_figure
 
         print(f"figure: {pareto_figure(st, chosen, out / 'tune_pareto.png')}")
     except RuntimeError:
@@ -537,8 +537,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from quadctl.client import EXIT_INVALID_FILE, ClientError
-    from quadctl.identify import IdentifyError, fit, load_bench_csv, plot_fit
+    from quadctl.tools.client import EXIT_INVALID_FILE, ClientError
+    from quadctl.tools.identify import IdentifyError, fit, load_bench_csv, plot_fit
 
     try:
         pwm, thrust, torque = load_bench_csv(args.csv)
@@ -752,10 +752,12 @@ def build_parser() -> argparse.ArgumentParser:
         "sweep", help="Monte-Carlo: one config's in-process flights across scenarios"
     )
     sw.add_argument("config", nargs="?", help=f"config file (default {DEFAULT_CONFIG})")
-    sw.add_argument("--scenarios", help="comma-separated (default: all of quadctl.sweep.SCENARIOS)")
+    sw.add_argument(
+        "--scenarios", help="comma-separated (default: all of quadctl.tools.sweep.SCENARIOS)"
+    )
     sw.add_argument(
         "--envelope", action="store_true",
-        help="the realistic envelope instead (quadctl.sweep.ENVELOPE: motor lag, latency, "
+        help="the realistic envelope instead (quadctl.tools.sweep.ENVELOPE: motor lag, latency, "
         "EKF noise, mass, wind, each at its extreme and together)",
     )  # fmt: skip
     sw.add_argument("--seeds", type=int, default=3, help="flights per scenario (default 3)")
@@ -777,8 +779,8 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--ray", metavar="ADDRESS", help="run on this Ray cluster (quadctl[cluster])")
     tn.add_argument(
         "--envelope", action="store_true",
-        help="track the paper and every corner of quadctl.sweep.ENVELOPE (the worst RMS counts), "
-        "smooth in its 'quiet' flight",
+        help="track the paper and every corner of quadctl.tools.sweep.ENVELOPE (the worst RMS "
+        "counts), smooth in its 'quiet' flight",
     )  # fmt: skip
     tn.add_argument("--out", default="out/tune", help="directory for tuned.yaml and figures")
     tn.add_argument(
@@ -794,7 +796,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from quadctl.client import ClientError
+    from quadctl.tools.client import ClientError
 
     args = build_parser().parse_args(argv)
     try:

@@ -43,8 +43,8 @@ import yaml
 from _bench import REPO, cpu_s, hover_flight
 
 from quadctl.control_socket import request_sync
-from quadctl.demo import AUTOPILOTS
 from quadctl.sim.peer import MAX_STREAM_HZ
+from quadctl.tools.demo import AUTOPILOTS
 
 PLAIN_LOOP = r"""
 import json, sys, time

@@ -26,12 +26,12 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.autopilot.profiles import ArduPilotPassthrough
 from quadctl.config import load_config
 from quadctl.core.control.controller import ndo_controller
 from quadctl.core.trajectory import Hover
 from quadctl.mavlink.codec import decode_attitude, decode_position, vehicle_state
 from quadctl.mavlink.link import MavlinkLink
-from quadctl.mavlink.profiles import ArduPilotPassthrough
 
 MAV = mavlink2
 CONFIG = "config/s500.yaml"

@@ -25,7 +25,7 @@ import yaml
 from _bench import REPO, busy_core, cpu_s, hover_flight, rss_mb
 
 from quadctl.recorder import read_log
-from quadctl.summary import pwm_steps
+from quadctl.tools.summary import pwm_steps
 
 
 def run(rate: float, seconds: float, tmp: Path, rt: bool) -> dict[str, float]:

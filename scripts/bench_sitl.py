@@ -35,9 +35,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from quadctl import sitl  # noqa: E402
 from quadctl.recorder import read_log  # noqa: E402
-from quadctl.summary import STATE_NAMES, summarize, touchdown_speed_m_s  # noqa: E402
+from quadctl.sim import sitl  # noqa: E402
+from quadctl.tools.summary import STATE_NAMES, summarize, touchdown_speed_m_s  # noqa: E402
 
 SESSION = REPO / "tests" / "sitl" / "session.py"
 # ArduCopter SITL's own noise (libraries/SITL/SITL.cpp): motor vibration on the IMU as a

@@ -26,7 +26,7 @@ import numpy as np
 
 from quadctl.config import load_config
 from quadctl.sim.scenario import LinkTiming, paper_scenario
-from quadctl.summary import pwm_steps
+from quadctl.tools.summary import pwm_steps
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -36,12 +36,12 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from quadctl import sitl  # noqa: E402
-from quadctl.audit import _guided_params, _px4_params, required_params  # noqa: E402
+from quadctl.autopilot.audit import _guided_params, _px4_params, required_params  # noqa: E402
 from quadctl.config import load_config  # noqa: E402
 from quadctl.mavlink import px4_events  # noqa: E402
 from quadctl.mavlink.link import REREQUEST_FRACTION  # noqa: E402
 from quadctl.mavlink.params import decode_param, encodes_bytewise  # noqa: E402
+from quadctl.sim import sitl  # noqa: E402
 
 OUT = REPO / "tests" / "data" / "firmware"
 INTERVALS = (("HEARTBEAT", 4.0), ("ATTITUDE", 250.0), ("LOCAL_POSITION_NED", 250.0))

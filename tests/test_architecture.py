@@ -1,4 +1,5 @@
-"""Dependency direction (architecture.md): core imports nothing of ours outside core, and no I/O."""
+"""Dependency direction (architecture.md): each subpackage imports only what its ``__init__``
+docstring says it may; core imports nothing of ours outside core, and no I/O."""
 
 from __future__ import annotations
 
@@ -32,7 +33,9 @@ def test_core_imports_only_core_numpy_and_stdlib_without_io() -> None:
 def test_nothing_imports_the_cli() -> None:
     for path in PKG.rglob("*.py"):
         if path.name != "cli.py":
-            assert "quadctl.cli" not in _imports(path), path  # (quadctl.client is not the CLI)
+            assert "quadctl.cli" not in _imports(path), (
+                path
+            )  # (quadctl.tools.client is not the CLI)
 
 
 def test_sim_does_not_import_mavlink_or_daemon_into_core_paths() -> None:
@@ -56,3 +59,45 @@ def test_only_the_cli_imports_the_daemon() -> None:
     for path in PKG.rglob("*.py"):
         if path.parent.name != "daemon" and path.name != "cli.py":
             assert not any(n.startswith("quadctl.daemon") for n in _imports(path)), path
+
+
+# The roles of the tree (each subpackage's __init__ docstring says the same). The shared
+# top-level modules are the config, the flight log's format, the control socket's protocol
+# and the trajectory files: read by the daemon and the tools alike.
+SHARED = {"config", "recorder", "control_socket", "trajectory_file"}
+MAY_IMPORT = {
+    "core": {"core"},
+    "mavlink": {"core", "mavlink"},
+    "autopilot": {"core", "mavlink", "autopilot"},
+    "daemon": {"core", "mavlink", "autopilot", "daemon"} | SHARED,
+    "sim": {"core", "mavlink", "autopilot", "sim"},
+    "tools": {"core", "mavlink", "autopilot", "sim", "tools"} | SHARED,
+    **{name: {"core", "mavlink"} | SHARED for name in SHARED},
+}
+
+
+def _role(path: Path) -> str:
+    rel = path.relative_to(PKG)
+    return rel.parts[0] if len(rel.parts) > 1 else rel.stem
+
+
+def test_every_part_of_the_tree_imports_only_what_its_role_may() -> None:
+    roles_seen = set()
+    for path in PKG.rglob("*.py"):
+        role = _role(path)
+        if role in ("__init__", "cli"):  # the package's version; the CLI wires everything
+            continue
+        assert role in MAY_IMPORT, f"{path}: a module outside the tree's roles"
+        roles_seen.add(role)
+        for name in _imports(path):
+            parts = name.split(".")
+            if parts[0] != "quadctl" or len(parts) == 1:
+                continue
+            assert parts[1] in MAY_IMPORT[role], f"{path} ({role}) imports {name}"
+    assert roles_seen == set(MAY_IMPORT)
+
+
+def test_every_subpackage_says_what_it_owns_and_may_import() -> None:
+    for init in PKG.glob("*/__init__.py"):
+        doc = ast.get_docstring(ast.parse(init.read_text()))
+        assert doc and "import" in doc.lower(), f"{init}: no docstring saying what it may import"

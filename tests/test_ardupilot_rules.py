@@ -10,8 +10,8 @@ import math
 
 import pytest
 
+from quadctl.autopilot.parm import ParmError, load_parm, parse_parm
 from quadctl.core.frames import quat_from_euler
-from quadctl.parm import ParmError, load_parm, parse_parm
 from quadctl.sim.ardupilot import (
     DEFAULT_PARAMS,
     RECEIVER_PARAMS,

@@ -10,7 +10,9 @@ from dataclasses import replace
 
 import pytest
 
-from quadctl.audit import audit
+from quadctl.autopilot.audit import audit
+from quadctl.autopilot.parm import load_parm
+from quadctl.autopilot.profiles import PX4_ANGLE_P, ardupilot_guided, px4_offboard
 from quadctl.core.allocation import Mixer, PwmMap
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap, attitude_target
 from quadctl.core.control.controller import position_controller
@@ -18,8 +20,6 @@ from quadctl.core.params import Config
 from quadctl.core.trajectory import Hover, paper_circle
 from quadctl.core.types import VehicleState
 from quadctl.mavlink.codec import attitude_target_fields, attitude_target_from_fields
-from quadctl.mavlink.profiles import PX4_ANGLE_P, ardupilot_guided, px4_offboard
-from quadctl.parm import load_parm
 from quadctl.sim import px4
 from quadctl.sim.ardupilot import DEFAULT_PARAMS
 from quadctl.sim.disturbance import PaperGust

@@ -12,8 +12,8 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
+from quadctl.autopilot.profiles import ARDUCOPTER_MOTOR_START_S
 from quadctl.mavlink import px4_events
-from quadctl.mavlink.profiles import ARDUCOPTER_MOTOR_START_S
 from quadctl.recorder import read_log
 from quadctl.sim import px4
 from tests.conftest import AUTOPILOT_PARAMS

@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from quadctl.audit import (
+from quadctl.autopilot.audit import (
     ADVICE_PARAMS,
     GCS_SYSID_NAMES,
     Finding,
@@ -16,8 +16,8 @@ from quadctl.audit import (
     receiver_findings,
     required_params,
 )
+from quadctl.autopilot.parm import load_parm
 from quadctl.core.params import Config
-from quadctl.parm import load_parm
 from quadctl.sim.ardupilot import DEFAULT_PARAMS
 from tests.conftest import AUTOPILOT_PARAMS
 

@@ -13,7 +13,7 @@ from quadctl.core.trajectory import Hover
 from quadctl.core.types import VehicleState
 from quadctl.sim.plant import Plant
 from quadctl.sim.scenario import LinkTiming, fly, paper_scenario
-from quadctl.summary import pwm_steps
+from quadctl.tools.summary import pwm_steps
 
 HOVER = VehicleState((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 

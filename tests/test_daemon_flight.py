@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from quadctl.config import load_config
 from quadctl.daemon.flight import STATE_INDEX, State
 from quadctl.recorder import read_log
-from quadctl.summary import summarize
+from quadctl.tools.summary import summarize
 from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG
 
 EXPECTED_TRANSITIONS = A_WHOLE_FLIGHT

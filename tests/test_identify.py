@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from quadctl.identify import IdentifyError, fit, load_bench_csv
+from quadctl.tools.identify import IdentifyError, fit, load_bench_csv
 from tests.conftest import REPO
 
 BENCH = REPO / "tests" / "data" / "bench_rcbenchmark.csv"

@@ -19,8 +19,8 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from quadctl.recorder import TICK_LAYOUT, foxglove_log, platform_id, read_log
-from quadctl.replay import RERUN_TOLERANCE_US
-from quadctl.summary import summarize
+from quadctl.tools.replay import RERUN_TOLERANCE_US
+from quadctl.tools.summary import summarize
 from tests.conftest import DEFAULT_CONFIG
 
 TRACKING = 5  # State.TRACKING's index in the log

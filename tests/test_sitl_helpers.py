@@ -1,5 +1,5 @@
 """The real-firmware runner's own arithmetic, without a firmware: the motion-capture
-bridge's local frame (quadctl.sitl.MocapBridge) and the namespace wrapper."""
+bridge's local frame (quadctl.sim.sitl.MocapBridge) and the namespace wrapper."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from quadctl import sitl
+from quadctl.sim import sitl
 
 
 def test_the_mocap_frame_is_north_east_down_from_the_first_truth_sample() -> None:

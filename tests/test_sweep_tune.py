@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from quadctl import tune as tu
 from quadctl.config import load_config
-from quadctl.sweep import ENVELOPE, SCENARIOS, Task, distributions, fly_task, run, tasks_for
+from quadctl.tools import tune as tu
+from quadctl.tools.sweep import ENVELOPE, SCENARIOS, Task, distributions, fly_task, run, tasks_for
 from tests.conftest import DEFAULT_CONFIG
 from tests.simproc import free_udp_port
 

@@ -1,4 +1,5 @@
-"""The connected autopilot's setup, checked against the profile (``quadctl.audit``'s rules).
+"""The connected autopilot's setup, checked against the profile (the rules of
+``quadctl.autopilot.audit``).
 
 Run when an autopilot connects and again before every arm; a mismatch refuses the arm
 unless ``daemon.audit`` is ``warn``. The first run on a connection also reads the RC
@@ -13,12 +14,12 @@ import contextlib
 from collections.abc import Callable
 from typing import Any
 
-from quadctl.audit import Finding, first_problem, full_audit
+from quadctl.autopilot.audit import Finding, first_problem, full_audit
+from quadctl.autopilot.preflight import read_audit_params, read_rc_inputs
 from quadctl.core.params import Config
 from quadctl.daemon.output import OutputStage
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.params import NoAnswer, ParamReader
-from quadctl.preflight import read_audit_params, read_rc_inputs
 
 # What an audit read is reused for this long (`preflight`, then `arm`), unless a
 # PARAM_VALUE nobody asked for came in between (a parameter changed): an autopilot that

@@ -52,12 +52,12 @@ from quadctl.daemon.loop import (
 )
 from quadctl.daemon.motors import MotorWatch
 from quadctl.daemon.output import OutputStage, profile_for
+from quadctl.daemon.sdnotify import Notifier
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import vehicle_state
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.signing import load_key
-from quadctl.sdnotify import Notifier
 from quadctl.trajectory_file import Limits
 
 log = logging.getLogger("quadctl.daemon")

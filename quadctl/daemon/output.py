@@ -12,18 +12,18 @@ passthrough outputs still obey us, and the flight lands before it stops
 
 from __future__ import annotations
 
-from quadctl.core.allocation import PwmMap
-from quadctl.core.params import ATTITUDE_TARGET_PROFILES, Config
-from quadctl.core.types import ControlOutput
-from quadctl.daemon.flight import ARMED_STATES, Flight, Motors, State
-from quadctl.mavlink.link import MavlinkLink
-from quadctl.mavlink.profiles import (
+from quadctl.autopilot.profiles import (
     ArduPilotPassthrough,
     NoOutput,
     OutputProfile,
     ardupilot_guided,
     px4_offboard,
 )
+from quadctl.core.allocation import PwmMap
+from quadctl.core.params import ATTITUDE_TARGET_PROFILES, Config
+from quadctl.core.types import ControlOutput
+from quadctl.daemon.flight import ARMED_STATES, Flight, Motors, State
+from quadctl.mavlink.link import MavlinkLink
 
 
 def profile_for(config: Config, dry_run: bool) -> OutputProfile:

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.autopilot.parm import load_parm
 from quadctl.core.allocation import Mixer
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
 from quadctl.core.frames import euler_from_quat
@@ -73,7 +74,6 @@ from quadctl.mavlink.link import reset_parser
 from quadctl.mavlink.params import decode_param, encode_param
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
-from quadctl.parm import load_parm
 from quadctl.sim import px4
 from quadctl.sim.ardupilot import (
     ARMING_DELAY_S,

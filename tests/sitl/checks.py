@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from quadctl.client import EXIT_MISMATCH, EXIT_REFUSED
-from quadctl.summary import summarize
+from quadctl.tools.client import EXIT_MISMATCH, EXIT_REFUSED
+from quadctl.tools.summary import summarize
 from tests.conftest import A_WHOLE_FLIGHT
 
 

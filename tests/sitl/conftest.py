@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from quadctl import sitl
+from quadctl.sim import sitl
 from tests.conftest import RIG_TELEMETRY_TIMEOUT_S
 from tests.sitl.session import GROUPS
 

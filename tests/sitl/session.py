@@ -30,8 +30,8 @@ from typing import Any
 import yaml
 from pymavlink import mavutil
 
-from quadctl import sitl
-from quadctl.parm import load_param_file
+from quadctl.autopilot.parm import load_param_file
+from quadctl.sim import sitl
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "config"

@@ -19,7 +19,7 @@ import pytest
 from quadctl.config import load_config
 from quadctl.core.allocation import PwmMap
 from quadctl.recorder import read_log
-from quadctl.summary import STATE_NAMES, touchdown_speed_m_s
+from quadctl.tools.summary import STATE_NAMES, touchdown_speed_m_s
 from tests.sitl.checks import assert_flew_end_to_end, assert_tracks_within
 from tests.sitl.session import GROUPS
 

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from quadctl.recorder import read_log
-from quadctl.summary import touchdown_speed_m_s
+from quadctl.tools.summary import touchdown_speed_m_s
 from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_mistake_named_and_refused,

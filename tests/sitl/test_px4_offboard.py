@@ -3,7 +3,7 @@ config/px4/quadctl-offboard.params: the parameters read as PX4 encodes them (INT
 bytewise), preflight clean, the setup mistakes named and refused, OFFBOARD entered and the
 first arm accepted, then the paper's circle end to end.
 
-The vehicle's estimator is set up as in a motion-capture lab (quadctl.sitl.MocapBridge:
+The vehicle's estimator is set up as in a motion-capture lab (quadctl.sim.sitl.MocapBridge:
 SIH's ground truth back to PX4 as ODOMETRY, EKF2 on external vision): on SIH's own GPS
 and baro, PX4's estimate wandered by a metre and 0.2-0.4 m/s at rest, so no touchdown was
 ever seen and the landing timed out."""
@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from quadctl.recorder import read_log
-from quadctl.summary import touchdown_speed_m_s
+from quadctl.tools.summary import touchdown_speed_m_s
 from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_mistake_named_and_refused,

@@ -15,8 +15,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from quadctl.autopilot import profiles
 from quadctl.core.params import Config
-from quadctl.mavlink import profiles
 
 RCIN1 = 51  # SERVOn_FUNCTION of RCIN1; RCINn = 50 + n, n = 1..16
 RC_PASSTHROUGH_CHANNELS = 16

@@ -28,7 +28,7 @@ import yaml
 
 from quadctl.config import load_config
 from quadctl.core.params import Gains
-from quadctl.sweep import ENVELOPE, SCENARIOS, Progress, Result, Scenario, Task, run
+from quadctl.tools.sweep import ENVELOPE, SCENARIOS, Progress, Result, Scenario, Task, run
 
 # name → (Gains field, the axes it sets (None: a scalar), low, high); log-uniform.
 SPACE: dict[str, tuple[str, tuple[int, ...] | None, float, float]] = {
@@ -239,7 +239,7 @@ def format_front(front: list[Any], start: Any | None) -> str:
 
 def results_table(before: list[Result], after: list[Result]) -> str:
     """Sweep distributions of the starting and the chosen gains, side by side (p50)."""
-    from quadctl.sweep import distributions
+    from quadctl.tools.sweep import distributions
 
     rows = [f"{'scenario':<11} {'RMS cm (start → tuned)':>24} {'PWM step RMS us':>22} "
             f"{'failed':>9}"]  # fmt: skip

@@ -1,5 +1,5 @@
 """``quadctl preflight`` without a daemon: read the autopilot's parameters over the
-configured link and audit them (``quadctl.audit``), as the daemon does before arming."""
+configured link and audit them (``quadctl.autopilot.audit``), as the daemon does before arming."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import contextlib
 import time
 from typing import Any
 
-from quadctl.audit import (
+from quadctl.autopilot.audit import (
     ADVICE_PARAMS,
     GCS_SYSID_NAMES,
     first_problem,

@@ -16,12 +16,11 @@ from typing import Any
 
 import yaml
 
-from quadctl.client import format_audit
+from quadctl.autopilot.parm import load_param_file
 from quadctl.config import load_config
 from quadctl.control_socket import request_sync
-from quadctl.parm import load_param_file
 from quadctl.recorder import read_log
-from quadctl.sitl import (
+from quadctl.sim.sitl import (
     PARAM_TYPE_REAL32,
     PX4_MOCAP_PARAMS,
     MocapBridge,
@@ -29,8 +28,9 @@ from quadctl.sitl import (
     SitlError,
     load_params,
 )
-from quadctl.sitl import start as start_sitl
-from quadctl.summary import format_summary, summarize
+from quadctl.sim.sitl import start as start_sitl
+from quadctl.tools.client import format_audit
+from quadctl.tools.summary import format_summary, summarize
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 TRAJECTORY = CONFIG_DIR / "trajectories" / "paper_circle.yaml"
@@ -50,7 +50,7 @@ AUTOPILOTS: dict[str, tuple[str, Path | None, str, int]] = {
 }  # fmt: skip
 AUTOPILOT_PARAMS = AUTOPILOTS["ardupilot"][1]
 DEFAULT_CONFIG = CONFIG_DIR / "s500.yaml"
-# The real firmware (quadctl.sitl): a vehicle config made from each simulator's airframe,
+# The real firmware (quadctl.sim.sitl): a vehicle config made from each simulator's airframe,
 # and PX4's shipped parameter file (the built-in sim's PX4 needs none beyond its defaults).
 SITL_CONFIGS = {
     "ardupilot": CONFIG_DIR / "sitl" / "arducopter-quad.yaml",
@@ -60,7 +60,7 @@ SITL_PARAMS = {"px4": CONFIG_DIR / "px4" / "quadctl-offboard.params"}
 # A ground station's system id for the parameter load (MAVProxy's default).
 GCS_SYSTEM_ID = 255
 READY_TIMEOUT_S = 120.0  # the firmware's EKF: ~40 s after start here, more on a busy machine
-# SCHED_FIFO where this user may (quadctl.sched): the daemon as the systemd unit runs it,
+# SCHED_FIFO where this user may (quadctl.daemon.sched): the daemon as the systemd unit runs it,
 # the simulated world just below it; the demo's own process and the log writer stay normal.
 SIM_PRIORITY, DAEMON_PRIORITY = "45", "50"
 
@@ -163,7 +163,7 @@ def run_demo(
 ) -> int:
     """Fly the paper's circle through the daemon, against the built-in simulator or (with
     ``sitl``) the real firmware, which needs a private network namespace (the CLI makes
-    one) and the build the environment names (``quadctl.sitl``)."""
+    one) and the build the environment names (``quadctl.sim.sitl``)."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     tmp = Path(tempfile.mkdtemp(prefix="quadctl-demo-"))
@@ -273,7 +273,7 @@ def run_demo(
     print(f"log: {log_path} ({'complete' if flight.complete else 'cut short'})")
     print(format_summary(summary))
     with contextlib.suppress(RuntimeError):
-        from quadctl.plotting import flight_figure
+        from quadctl.tools.plotting import flight_figure
 
         print(f"figure: {flight_figure(flight, out / 'demo_flight.png')}")
     return 0

@@ -33,7 +33,7 @@ from quadctl.core.trajectory import paper_circle
 from quadctl.sim.disturbance import Combined, Disturbance, PaperGust, Turbulence, Wind
 from quadctl.sim.plant import Plant
 from quadctl.sim.scenario import LinkTiming, fly, mismatched
-from quadctl.summary import pwm_steps
+from quadctl.tools.summary import pwm_steps
 
 FAIL_ERR_M = 1.0  # a flight off its reference by this much has failed
 FAIL_TILT_DEG = 60.0  # the daemon's default tilt cut (daemon.failsafe.tilt_max_deg)

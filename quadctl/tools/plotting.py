@@ -165,7 +165,7 @@ def sweep_figure(results: list[Any], out_path: Path) -> Path:
 
 def pareto_figure(study: Any, chosen: Any, out_path: Path) -> Path:
     """Every feasible trial, the front, the start and the chosen point (``quadctl tune``)."""
-    from quadctl.tune import feasible, pareto
+    from quadctl.tools.tune import feasible, pareto
 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 5))

@@ -205,7 +205,7 @@ def start(
     if not in_private_netns():
         raise SitlError(
             "refusing to start a SITL in the machine's own network namespace: run it under "
-            "`unshare -n` (quadctl.sitl.netns_command)"
+            "`unshare -n` (quadctl.sim.sitl.netns_command)"
         )
     build = binary_for(autopilot)
     if build is None:

@@ -181,7 +181,7 @@ def fit(
 def plot_fit(
     pwm_us: np.ndarray, thrust_n: np.ndarray, torque_n_m: np.ndarray, result: Fit, out: Path
 ) -> Path:
-    from quadctl.plotting import _pyplot
+    from quadctl.tools.plotting import _pyplot
 
     plt = _pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
