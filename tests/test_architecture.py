@@ -101,3 +101,9 @@ def test_every_subpackage_says_what_it_owns_and_may_import() -> None:
     for init in PKG.glob("*/__init__.py"):
         doc = ast.get_docstring(ast.parse(init.read_text()))
         assert doc and "import" in doc.lower(), f"{init}: no docstring saying what it may import"
+
+
+def test_commands_reach_the_daemon_through_their_narrow_interface() -> None:
+    """``daemon/commands.py`` takes ``commands.Daemon`` (what a command may touch), not the
+    ``FlightDaemon``: no import of ``daemon.py``, no import circle."""
+    assert "quadctl.daemon.daemon" not in _imports(PKG / "daemon" / "commands.py")

@@ -11,16 +11,26 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from quadctl.core.trajectory import Quintic, TrajectorySequence
-from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, State
-from quadctl.trajectory_file import TrajectoryError, trajectory_from_any, validate_async
-
-if TYPE_CHECKING:
-    from quadctl.daemon.daemon import FlightDaemon
+from quadctl.autopilot.profiles import OutputProfile
+from quadctl.core.params import Config
+from quadctl.core.trajectory import Quintic, Trajectory, TrajectorySequence
+from quadctl.daemon.audit import AutopilotAudit
+from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
+from quadctl.daemon.flightlog import FlightLog
+from quadctl.daemon.loop import FixedRateLoop
+from quadctl.daemon.supervisor import Supervisor
+from quadctl.mavlink.link import MavlinkLink
+from quadctl.trajectory_file import (
+    Limits,
+    TrajectoryError,
+    trajectory_from_any,
+    validate_async,
+)
 
 log = logging.getLogger("quadctl.daemon")
 MAV = mavlink2
@@ -40,8 +50,39 @@ def _refuse(text: str) -> dict[str, Any]:
     return {"ok": False, "error": text}
 
 
+class Daemon(Protocol):
+    """What a command may touch of the daemon, and nothing else: the flight it steers, the
+    trajectory it uploads, the autopilot's link, audit and last words, the log it opens,
+    the loop whose slack it waits for. ``FlightDaemon`` is one; a command cannot reach the
+    tick, the output stage or the socket server."""
+
+    config: Config
+    clock: Callable[[], float]
+    flight: Flight
+    supervisor: Supervisor
+    profile: OutputProfile
+    limits: Limits
+    link: MavlinkLink
+    audit: AutopilotAudit
+    log: FlightLog
+    loop: FixedRateLoop
+    uploaded: Trajectory | None
+    uploaded_source: str
+    stop_requested: bool
+    statustexts: list[tuple[float, str]]
+    events: list[dict[str, Any]]
+    prearm: tuple[float, bool | None] | None
+    telemetry_verdict: tuple[bool, str]
+
+    def event(self, kind: str, **fields: Any) -> None: ...
+
+    def close_log(self) -> None: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+
 class Commands:
-    def __init__(self, daemon: FlightDaemon) -> None:
+    def __init__(self, daemon: Daemon) -> None:
         self.d = daemon
         self.flight = daemon.flight
 
