@@ -1,9 +1,10 @@
 """The daemon and the simulated autopilot in virtual time, much faster than real time.
 
-Both are the production classes: a ``FlightDaemon`` (its ``_tick``, ``_observe``, the link's
-parser, the output profile, the commands of its control socket, the flight log) and a
-``SimulatedAutopilot`` (its protocol, its ArduCopter rules and its plant), each on the same
-virtual clock, joined by an in-memory datagram link that carries real MAVLink bytes. What
+Both are the production classes, driven through their stepping interface: a
+``FlightDaemon`` (``tick`` and ``tick_done``: its observation, the link's parser, the output
+profile, the commands of its control socket, the flight log) and a ``SimulatedAutopilot``
+(``step`` and ``service``: its protocol, its ArduCopter rules and its airframe), each on the
+same virtual clock, joined by an in-memory datagram link that carries real MAVLink bytes. What
 the harness itself does:
 
 * the clock, and an asyncio event loop on it (``VirtualLoop``): a command's timeouts, the
@@ -39,7 +40,6 @@ from quadctl.core.allocation import Mixer
 from quadctl.core.params import Config
 from quadctl.daemon import FlightDaemon
 from quadctl.daemon.flight import Flight, State, tilt_rad
-from quadctl.daemon.supervisor import Observation
 from quadctl.mavlink.transport import Transport
 from quadctl.sim.ardupilot import Disarm
 from quadctl.sim.peer import PeerOptions, SimulatedAutopilot
@@ -122,17 +122,11 @@ class _Daemon(FlightDaemon):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.all_events: list[dict[str, Any]] = []
-        self.last_observation: Observation | None = None
         super().__init__(*args, **kwargs)
 
     def event(self, kind: str, **fields: Any) -> None:
         super().event(kind, **fields)
         self.all_events.append(self.events[-1])
-
-    def _observe(self, now: float, loop_starved: str | None) -> Observation:
-        obs = super()._observe(now, loop_starved)
-        self.last_observation = obs
-        return obs
 
 
 @dataclass
@@ -210,11 +204,11 @@ class VirtualFlight:
 
     async def _finish(self) -> None:
         d = self.daemon
-        for task in d._tasks:
+        for task in d.background_tasks:
             task.cancel()
         d.close_log()  # its writer's finish is a task of its own
         deadline = time.monotonic() + 30.0
-        while any(not t.done() for t in d._tasks) and time.monotonic() < deadline:
+        while d.background_tasks and time.monotonic() < deadline:
             await asyncio.sleep(0)
             time.sleep(0.002)  # the writer, in a thread, in real time
         await d.link.close()
@@ -262,8 +256,8 @@ class VirtualFlight:
             sim.params["SIM_TELEM_OFF"] = float(self._inside(t, self.telemetry_off))
             sim.params["SIM_HB_OFF"] = float(self._inside(t, self.heartbeat_off))
             self.link_sim.poll()
-            sim._physics_step(self.sim_step_s)
-            sim._service(self.now)
+            sim.step(self.sim_step_s)
+            sim.service(self.now)
 
     def _tick(self, lateness_s: float) -> None:
         d = self.daemon
@@ -290,8 +284,8 @@ class VirtualFlight:
         """A tick inside the event loop, as ``FixedRateLoop`` runs it, then the daemon's other
         work until the next one (commands, the link's heartbeat, a disarm's retries): what
         is ready now, and what that makes ready in turn."""
-        self.daemon._tick(now, lateness_s)
-        self.daemon._each_second(now)
+        self.daemon.tick(now, lateness_s)
+        self.daemon.tick_done(now)
         for _ in range(100):
             await asyncio.sleep(0)
             if not self.loop._ready:  # type: ignore[attr-defined]
@@ -363,7 +357,7 @@ class VirtualFlight:
         if statustext is None:
             self.sim.disarm_now()
         else:
-            self.sim._disarm(Disarm(statustext, "failsafe"))
+            self.sim.disarm(Disarm(statustext, "failsafe"))
 
     # ---- what happened ---------------------------------------------------------------
 

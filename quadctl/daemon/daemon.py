@@ -152,8 +152,8 @@ class FlightDaemon:
         self._driver_said: str | None = None
         self.loop = FixedRateLoop(
             self.period_s,
-            self._tick,
-            self._each_second,
+            self.tick,
+            self.tick_done,
             self.notifier.watchdog if self.notifier.watchdog_s else None,
             self.notifier.watchdog_s or 0.0,
             self.phase,
@@ -183,6 +183,7 @@ class FlightDaemon:
         self.origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.last_pwm_sent: tuple[float, ...] = self.flight.pwm_min
         self.last_decision: Decision | None = None  # the latest tick's
+        self.last_observation: Observation | None = None  # the latest tick's
         self.motor_watch = MotorWatch(config.vehicle.pwm_min_us, config.vehicle.pwm_max_us)
         self._last_tick_t_s: float | None = None
         self._last_link_log = 0.0
@@ -254,7 +255,10 @@ class FlightDaemon:
 
     # ---- the tick --------------------------------------------------------------------
 
-    def _tick(self, now: float, lateness_s: float) -> None:
+    def tick(self, now: float, lateness_s: float) -> None:
+        """One control tick starting at ``now`` (monotonic s), ``lateness_s`` after its
+        deadline: what ``FixedRateLoop`` calls each period (and tests/virtual.py, on a
+        virtual clock)."""
         stages = self.stages
         stages.start()
         self.link.poll()
@@ -264,6 +268,7 @@ class FlightDaemon:
         self._last_tick_t_s = t_s
         self._note_pause(self.paused.tick(now))
         obs = self._observe(now, self.health.tick(now, lateness_s))
+        self.last_observation = obs
         decision = decide(
             self.config, self.flight, self.supervisor, obs, dt_s, self._sample_times(now),
             stages.lap, self._close_log_if_disarmed,
@@ -381,7 +386,9 @@ class FlightDaemon:
             )
         self.event("loop", driven_by=driver, reason=why)
 
-    def _each_second(self, end: float) -> None:
+    def tick_done(self, end: float) -> None:
+        """After each tick, in its slack: what changes at most once a second or so (what
+        drives the tick's phase, the link's health in the log)."""
         self._say_driver(end)
         if self.log.open and end - self._last_link_log > 1.0:
             self._last_link_log = end
@@ -406,6 +413,12 @@ class FlightDaemon:
                 return
 
         self._spawn(go())
+
+    @property
+    def background_tasks(self) -> list[asyncio.Task[Any]]:
+        """The daemon's jobs still running (a disarm's retries, the audit, the log's writer
+        finishing its file)."""
+        return [t for t in self._tasks if not t.done()]
 
     def _spawn(self, coro: Coroutine[Any, Any, None]) -> None:
         """Run a background job of the daemon's; exit awaits those still running."""

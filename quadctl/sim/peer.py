@@ -44,7 +44,6 @@ import dataclasses
 import functools
 import gc
 import heapq
-import json
 import logging
 import math
 import struct
@@ -67,7 +66,6 @@ from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import (
     attitude_fields,
     attitude_target_from_fields,
-    ned_to_up,
     position_fields,
 )
 from quadctl.mavlink.link import reset_parser
@@ -75,6 +73,7 @@ from quadctl.mavlink.params import decode_param, encode_param
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
 from quadctl.sim import px4
+from quadctl.sim.airframe import Airframe
 from quadctl.sim.ardupilot import (
     ARMING_DELAY_S,
     DEFAULT_PARAMS,
@@ -85,9 +84,7 @@ from quadctl.sim.ardupilot import (
     ArduCopterRules,
     Disarm,
 )
-from quadctl.sim.disturbance import Combined, Disturbance, PaperGust, Turbulence, Wind
 from quadctl.sim.inner_loop import ARDUCOPTER_GAINS, PX4_GAINS, HoldStandIn, InnerLoop
-from quadctl.sim.plant import Plant
 
 log = logging.getLogger("quadctl.sim")
 MAV = mavlink2
@@ -154,34 +151,6 @@ class _Link:
     bad_packets: int = 0
 
 
-class _TruthLog:
-    """Optional ground truth at 100 Hz in an MCAP file (JSON channel)."""
-
-    def __init__(self, path: Path) -> None:
-        from mcap.writer import CompressionType, Writer
-
-        self._file = path.open("wb")
-        self._writer = Writer(self._file, chunk_size=64 * 1024, compression=CompressionType.NONE)
-        self._writer.start(profile="", library="quadctl-sim")
-        schema = self._writer.register_schema(
-            name="quadctl.SimTruth",
-            encoding="jsonschema",
-            data=json.dumps({"type": "object", "title": "quadctl.SimTruth"}).encode(),
-        )
-        self._channel = self._writer.register_channel(
-            topic="/sim/truth", message_encoding="json", schema_id=schema
-        )
-
-    def write(self, t_ns: int, record: dict[str, Any]) -> None:
-        self._writer.add_message(
-            self._channel, log_time=t_ns, data=json.dumps(record).encode(), publish_time=t_ns
-        )
-
-    def close(self) -> None:
-        self._writer.finish()  # type: ignore[no-untyped-call]
-        self._file.close()
-
-
 class SimulatedAutopilot:
     def __init__(
         self,
@@ -231,13 +200,15 @@ class SimulatedAutopilot:
         self.rules = ArduCopterRules(
             {**DEFAULT_PARAMS, **RECEIVER_PARAMS} if self.px4 else self.params
         )
-        self.wind = Wind((0.0, 0.0, 0.0), config.sim.drag_n_per_m_s, config.vehicle.mass_kg)
+        # How the vehicle moves under what this autopilot puts on its ESCs (airframe.py).
+        self.airframe = Airframe(
+            config, start_pos_m=options.start_pos_m, paper_gust=options.paper_gust,
+            battery_capacity_mah=options.battery_capacity_mah,
+            battery_start_fraction=options.battery_start_fraction, seed=options.seed,
+            truth_mcap=options.truth_mcap,
+        )  # fmt: skip
+        self.plant = self.airframe.plant
         self._apply_wind()
-        disturbance: Disturbance = self.wind
-        if options.paper_gust:
-            disturbance = Combined([self.wind, PaperGust()])
-        self.plant = Plant(config.vehicle, config.sim, disturbance, self.mixer)
-        self.plant.reset(pos_m=options.start_pos_m)
         self.links: list[_Link] = []
         self.armed = False
         self.mode = px4.BOOT_MODE if self.px4 else MODES["STABILIZE"]
@@ -266,35 +237,19 @@ class SimulatedAutopilot:
         self._spooled = False
         self._px4_took_off = False
         self._last_target: AttitudeTarget | None = None  # what the inner loop flew last
-        self.battery_used_mah = (
-            1.0 - options.battery_start_fraction
-        ) * options.battery_capacity_mah
-        self.current_a = 0.0
         self.boot_s = self.clock()
         self._skipped_s = 0.0  # wall time the plant skipped (dropped backlogs)
         self._delayed: list[tuple[float, int, int, bytes]] = []
         self._seq = 0
         self._px4_event_seq = 0
         self._events_after_ack: list[_RawFrame] = []
-        self._truth = _TruthLog(options.truth_mcap) if options.truth_mcap else None
-        self._next_truth_s = 0.0
         self.events: list[str] = []  # what the log also says, for tests in process
 
     # ---- parameters and wind ---------------------------------------------------------
 
     def _apply_wind(self) -> None:
-        spd, direction = self.params["SIM_WIND_SPD"], math.radians(self.params["SIM_WIND_DIR"])
-        # Wind "from" direction (0 = from north) blows toward direction + 180°.
-        ned = (-spd * math.cos(direction), -spd * math.sin(direction), 0.0)
-        self.wind.mean_m_s = ned_to_up(ned)
-        sigma = self.params["SIM_WIND_TURB"]
-        if sigma > 0:
-            if self.wind.turbulence is None or self.wind.turbulence.sigma_m_s[0] != sigma:
-                self.wind.turbulence = Turbulence(
-                    (sigma, sigma, 0.5 * sigma), airspeed_m_s=max(spd, 1.0), seed=self.options.seed
-                )
-        else:
-            self.wind.turbulence = None
+        p = self.params
+        self.airframe.set_wind(p["SIM_WIND_SPD"], p["SIM_WIND_DIR"], p["SIM_WIND_TURB"])
 
     def _event(
         self, text: str, severity: int = MAV.MAV_SEVERITY_INFO, statustext: bool = True
@@ -341,9 +296,7 @@ class SimulatedAutopilot:
     def close(self) -> None:
         for link in self.links:
             link.transport.close()
-        if self._truth is not None:
-            self._truth.close()
-            self._truth = None
+        self.airframe.close()
 
     async def run(self, duration_s: float | None = None) -> None:
         """Fly in real time until cancelled or ``duration_s`` passes."""
@@ -355,13 +308,13 @@ class SimulatedAutopilot:
             now = self.clock()
             steps = 0
             while next_t <= now and steps < 100:
-                self._physics_step(step)
+                self.step(step)
                 next_t += step
                 steps += 1
             if steps == 100:  # more than 0.1 s behind: drop the backlog instead of spiralling
                 self._skipped_s += now + step - next_t
                 next_t = now + step
-            self._service(now)
+            self.service(now)
             if next_t - self.clock() > GC_SLACK_S and now - last_gc_s > 1.0:
                 last_gc_s = now  # the young generations in the slack, as the daemon does
                 gc.collect(2 if now - last_full_gc_s > 60.0 else 1)
@@ -404,14 +357,16 @@ class SimulatedAutopilot:
                 statustext=False,
             )
 
-    def _physics_step(self, dt: float) -> None:
+    def step(self, dt: float) -> None:
+        """``dt`` of the autopilot's loop and the airframe under it: overrides expire, its own
+        attitude loops fly, the ESCs' pulse widths move the airframe, its rules judge
+        (``run`` calls it at ``sim.rate_hz``; tests/virtual.py on a virtual clock)."""
         now = self.clock()
         self._expire_overrides(now)
         self._fly_inner(dt, now)
         # Only the outputs wired to ESCs every step; all sixteen when reported (servo_out_us).
         esc = tuple(float(self._servo_output(n)) for n in self.options.esc_outputs)
-        self.plant.command_pwm(esc)  # type: ignore[arg-type]
-        self.plant.advance(dt)
+        self.airframe.step(esc, dt)
         t = self.plant.truth()
         if self.px4:
             verdict = self._px4_update(dt, now)
@@ -423,31 +378,12 @@ class SimulatedAutopilot:
                 target_euler=flown.euler_rad if flown is not None else None,
             )  # fmt: skip
         if isinstance(verdict, Disarm):
-            self._disarm(verdict)
+            self.disarm(verdict)
         elif verdict is not None:
             self._event("Radio Failsafe", MAV.MAV_SEVERITY_WARNING)
             self._set_mode(verdict)
-        thrust = sum(self.plant.truth().motor_thrust_n)
-        # Battery: ~1.2 A per newton of thrust plus 0.5 A of avionics (a 3S S500 hovers near 16 A).
-        self.current_a = 0.5 + 1.2 * thrust
-        self.battery_used_mah += self.current_a * dt / 3.6
-        if self._truth is not None and now >= self._next_truth_s:
-            self._next_truth_s = now + 0.01
-            t = self.plant.truth()
-            self._truth.write(
-                time.time_ns(),
-                {
-                    "t_s": t.t_s,
-                    "pos_m": t.pos_m,
-                    "vel_m_s": t.vel_m_s,
-                    "quat_wxyz": t.quat,
-                    "rate_body_rad_s": t.rate_body_rad_s,
-                    "motor_thrust_n": t.motor_thrust_n,
-                    "servo_us": self.servo_out_us,
-                    "armed": self.armed,
-                    "on_ground": t.on_ground,
-                },
-            )
+        if self.airframe.truth_due(now):
+            self.airframe.record_truth(now, self.servo_out_us, self.armed)
 
     # ---- the autopilot's own attitude loops (attitude targets) -------------------------
 
@@ -601,10 +537,6 @@ class SimulatedAutopilot:
             self._px4_land_timer_s = 0.0
         return None
 
-    def battery_voltage_v(self) -> float:
-        remaining = max(0.0, 1.0 - self.battery_used_mah / self.options.battery_capacity_mah)
-        return 3 * (3.3 + 0.9 * remaining) - 0.01 * self.current_a  # 3S: 12.6 V full, 9.9 V empty
-
     # ---- telemetry -------------------------------------------------------------------
 
     def _time_boot_ms(self) -> int:
@@ -652,14 +584,14 @@ class SimulatedAutopilot:
                 self._sample_ms(), f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"]
             )
         if name == "SYS_STATUS":
-            remaining = max(0.0, 1.0 - self.battery_used_mah / self.options.battery_capacity_mah)
+            a = self.airframe
             # Both autopilots report their pre-arm verdict as a sensor bit, present and
             # enabled always, healthy while an arm in the current mode would pass.
             sensors = 0x3F | MAV.MAV_SYS_STATUS_PREARM_CHECK
             healthy = sensors if self.armed or not self.arming_failures() else 0x3F
             return MAV.MAVLink_sys_status_message(
-                sensors, sensors, healthy, 100, int(self.battery_voltage_v() * 1000),
-                int(self.current_a * 100), int(remaining * 100), 0, 0, 0, 0, 0, 0,
+                sensors, sensors, healthy, 100, int(a.battery_voltage_v() * 1000),
+                int(a.current_a * 100), int(a.battery_remaining * 100), 0, 0, 0, 0, 0, 0,
             )  # fmt: skip
         if name == "SERVO_OUTPUT_RAW":
             return MAV.MAVLink_servo_output_raw_message(
@@ -719,7 +651,9 @@ class SimulatedAutopilot:
         for link in self.links:
             self._send(link, msg)
 
-    def _service(self, now: float) -> None:
+    def service(self, now: float) -> None:
+        """What the autopilot sends at ``now``: every stream that is due, events, delayed
+        datagrams."""
         self._send_events()  # one raised outside a command's answer goes out now, not later
         for link in self.links:
             if not link.transport.connected:
@@ -849,7 +783,7 @@ class SimulatedAutopilot:
         failures = []
         if self.clock() - self.boot_s < self.options.ekf_settle_s:
             failures.append("PreArm: EKF attitude is bad")
-        if self.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
+        if self.airframe.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
             failures.append("PreArm: Battery below minimum arming voltage")
         failures += self.rules.prearm_failures()
         if failures:
@@ -862,7 +796,7 @@ class SimulatedAutopilot:
         failures = []
         if self.clock() - self.boot_s < self.options.ekf_settle_s:
             failures.append("Preflight Fail: ekf2 not ready")
-        if self.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
+        if self.airframe.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
             failures.append("Preflight Fail: low battery")
         if self.mode == px4.OFFBOARD and not self.offboard.streaming(
             self.clock(), self.params["COM_OF_LOSS_T"]
@@ -899,10 +833,12 @@ class SimulatedAutopilot:
         if not force and not allowed:
             self._event("MAVLink disarm refused: the land detector says flying", statustext=False)
             return int(MAV.MAV_RESULT_FAILED)
-        self._disarm(Disarm(None, "MAVLINK" + (" (forced)" if force else "")))
+        self.disarm(Disarm(None, "MAVLINK" + (" (forced)" if force else "")))
         return int(MAV.MAV_RESULT_ACCEPTED)
 
-    def _disarm(self, why: Disarm) -> None:
+    def disarm(self, why: Disarm) -> None:
+        """The autopilot disarms, saying ``why.text`` first if it says anything (its
+        failsafes do; a pilot's switch does not)."""
         if why.text is not None:
             self._event(why.text, MAV.MAV_SEVERITY_EMERGENCY if "Crash" in why.text else
                         MAV.MAV_SEVERITY_WARNING)  # fmt: skip
@@ -913,7 +849,7 @@ class SimulatedAutopilot:
     def disarm_now(self) -> None:
         """Fault injection: the autopilot disarms on its own, unexplained (like a pilot's
         disarm switch or another ground station: no STATUSTEXT on real hardware)."""
-        self._disarm(Disarm(None, "SIM_DISARM"))
+        self.disarm(Disarm(None, "SIM_DISARM"))
 
     def _set_interval(self, link: _Link, msg_id: int, interval_us: float) -> int:
         name = {getattr(MAV, f"MAVLINK_MSG_ID_{n}"): n for n in [*STREAMABLE, "HEARTBEAT"]}.get(
