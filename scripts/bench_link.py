@@ -31,7 +31,9 @@ from quadctl.config import load_config
 from quadctl.core.control.controller import ndo_controller
 from quadctl.core.trajectory import Hover
 from quadctl.mavlink.codec import decode_attitude, decode_position, vehicle_state
+from quadctl.mavlink.lean import take_telemetry
 from quadctl.mavlink.link import MavlinkLink
+from quadctl.mavlink.transport import SO_TIMESTAMPNS
 
 MAV = mavlink2
 CONFIG = "config/s500.yaml"
@@ -66,6 +68,62 @@ def per_message(n: int) -> None:
     build_pack = _median_us(lambda: profile.motor_messages(motors, 1, 1)[0].pack(tx), n)
     print(f"build+pack RC override    {build_pack:6.1f} us")
     print(f"pack RC override          {_median_us(lambda: override.pack(tx), n):6.1f} us")
+    print(f"lean decode ATTITUDE      {_median_us(lambda: take_telemetry(att, 0), n):6.1f} us")
+    floors(n, att, pos, override, tx)
+
+
+def floors(n: int, att: bytes, pos: bytes, override: Any, tx: Any) -> None:
+    """The bare operations under the daemon's link and output stages, on real loopback
+    sockets, warm: what no daemon reading two streams and sending one override can go
+    below (the README's performance table puts each stage beside its floor)."""
+    rx_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx_sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    rx_sock.bind(("127.0.0.1", 0))
+    rx_sock.setblocking(False)
+    tx_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx_sock.connect(rx_sock.getsockname())
+    costs_recv: list[int] = []
+    costs_link: list[int] = []
+    link = MavlinkLink("udpin:127.0.0.1:0", system_id=255, target_system=1)
+    link._on_bytes(MAV.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3).pack(MAV.MAVLink(None, 1, 1)))
+    peer = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+    clock = time.perf_counter_ns
+    for batch in range(max(1, n // 100)):
+        for k in range(50):  # two streams' datagrams waiting in the socket, as at a tick
+            stamp = batch * 100 + k
+            tx_sock.send(
+                MAV.MAVLink_attitude_message(stamp, 0.01, -0.02, 1.0, 0.1, 0.2, 0.3).pack(peer)
+            )
+            tx_sock.send(
+                MAV.MAVLink_local_position_ned_message(stamp, 1.0, 2.0, -1.0, 0.1, 0.2, 0.0).pack(
+                    peer
+                )
+            )
+        for _ in range(100):
+            t0 = clock()
+            data, _anc, _, _ = rx_sock.recvmsg(65536, 64)
+            t1 = clock()
+            link._on_bytes(data)
+            t2 = clock()
+            costs_recv.append(t1 - t0)
+            costs_link.append(t2 - t1)
+    send_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    send_sock.bind(("127.0.0.1", 0))
+    sink = send_sock.getsockname()
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    out.setblocking(False)
+
+    def pack_send() -> None:
+        out.sendto(override.pack(tx), sink)
+
+    send_us = _median_us(pack_send, n)
+    recv_us = statistics.median(costs_recv) / 1000
+    link_us = statistics.median(costs_link) / 1000
+    print(f"floor: recvmsg of one datagram (loopback, SO_TIMESTAMPNS)  {recv_us:6.1f} us")
+    print(f"floor: MavlinkLink takes in one telemetry datagram (lean)  {link_us:6.1f} us")
+    print(f"floor: pack + sendto of the RC override (loopback)         {send_us:6.1f} us")
+    for s_ in (rx_sock, tx_sock, send_sock, out):
+        s_.close()
 
 
 def _autopilot(port_q: Any, result_q: Any, seconds: float) -> None:

@@ -68,3 +68,14 @@ def test_realtime_that_may_not_be_had_is_said_and_the_sim_runs_on() -> None:
     assert out.returncode == 0, out.stderr
     assert "quadctl sim: SCHED_FIFO 500 refused" in out.stderr
     assert "running at normal priority" in out.stderr
+
+
+def test_the_demo_finds_every_file_it_loads() -> None:
+    """`quadctl demo` names its trajectory, each autopilot's parameter file and the real
+    firmware's vehicle configs by path from its own module: they must exist where it looks
+    (quadctl/tools/ moved it a level down once, and only a demo run would have said so)."""
+    from quadctl.tools import demo
+
+    paths = [demo.TRAJECTORY, *(p for _, p, _, _ in demo.AUTOPILOTS.values() if p is not None)]
+    paths += [demo.DEFAULT_CONFIG, *demo.SITL_CONFIGS.values()]
+    assert all(p.exists() for p in paths), [p for p in paths if not p.exists()]

@@ -32,7 +32,7 @@ from quadctl.sim.sitl import start as start_sitl
 from quadctl.tools.client import format_audit
 from quadctl.tools.summary import format_summary, summarize
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"  # the repo's config/
 TRAJECTORY = CONFIG_DIR / "trajectories" / "paper_circle.yaml"
 # The simulated autopilot is set up as the README tells a user to set up theirs:
 # --autopilot → (the sim's personality, its parameter file, the daemon's output profile,
