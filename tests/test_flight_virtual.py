@@ -15,7 +15,13 @@ from quadctl.config import load_config
 from quadctl.core.params import Config
 from quadctl.core.trajectory import Circle
 from quadctl.daemon.flight import BLIND_LIMIT_S, State
-from quadctl.daemon.loop import HEALTH_WINDOW_S, PHASE_LEAD_S, LoopHealth
+from quadctl.daemon.loop import (
+    HEALTH_WINDOW_S,
+    PHASE_LEAD_S,
+    PHASE_RATE_SPAN_S,
+    PHASE_WINDOW_S,
+    LoopHealth,
+)
 from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG, REPO
 from tests.virtual import T0_S, VirtualFlight, close_all
 
@@ -411,7 +417,10 @@ def test_the_ticks_follow_the_telemetrys_arrivals_and_use_each_sample_at_once() 
     loop = v.ok("status")["loop"]
     assert loop["driven_by"] == "telemetry"
     said = [e for e in v.events if e["kind"] == "loop" and "driven_by" in e]
-    assert said[0]["driven_by"] == "telemetry" and said[0]["t_s"] < 1.5
+    # judged once the link's rates span PHASE_RATE_SPAN_S of the streams and the lock has
+    # had a window (0.5 s) after that; the streams start within 0.1 s of the connection
+    settled_s = PHASE_RATE_SPAN_S + PHASE_WINDOW_S + 0.1
+    assert said[0]["driven_by"] == "telemetry" and said[0]["t_s"] < settled_s
     assert [e["driven_by"] for e in said] == ["telemetry"]  # and it held
     ages = [t.telemetry_age_s for t in v.ticks if t.t_s >= hold_s]
     # virtual arrivals are exact; the tick runs at the sim step at or before its deadline

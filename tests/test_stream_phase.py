@@ -26,12 +26,13 @@ PERIOD_S = 0.004  # 250 Hz, the shipped loop
 
 
 def fly_schedule(
-    arrivals_s: Callable[[float], float | None], seconds: float
+    arrivals_s: Callable[[float], float | None], seconds: float, stream_hz: float = 250.0
 ) -> tuple[FixedRateLoop, StreamPhase, list[float], list[float | None]]:
     """Deadlines as ``FixedRateLoop.next_deadline`` makes them, a tick at each (taking no
-    time), each reading the newest sample that arrived by its deadline."""
+    time), each reading the newest sample that arrived by its deadline; the link counts
+    the stream at ``stream_hz``."""
     newest: list[float | None] = [None]
-    phase = StreamPhase(PERIOD_S, lambda: newest[0])
+    phase = StreamPhase(PERIOD_S, lambda: newest[0], None, lambda: [stream_hz, stream_hz])
     loop = FixedRateLoop(PERIOD_S, lambda s, lat: None, lambda end_s: None, phase=phase)
     deadlines: list[float] = []
     used: list[float | None] = []
@@ -93,11 +94,25 @@ def test_a_stream_on_another_grid_leaves_the_loop_on_its_own_clock() -> None:
     assert on_the_clock(deadlines)
 
 
-def test_a_slower_stream_leaves_the_loop_on_its_clock() -> None:
-    """PX4 granted 152–214 Hz of the 250 asked: no phase to follow."""
-    _, phase, deadlines, _ = fly_schedule(stream(1 / 200, 10.0013), 2.0)
-    assert phase.driver == "clock"
+@pytest.mark.parametrize("stream_hz", [200.0, 240.0, 245.0, 256.0])
+def test_a_stream_at_another_rate_leaves_the_loop_on_its_clock(stream_hz: float) -> None:
+    """PX4 granted 152–260 Hz of the 250 asked. At 240 Hz a new sample still comes at 96 %
+    of the ticks; followed, its phase would have slowed the loop to 240 Hz (the tier's PX4
+    flight ran at 248 Hz, tracking 9 cm). No phase to follow: the deadlines stay a period
+    apart and the driver stays the clock."""
+    _, phase, deadlines, _ = fly_schedule(stream(1 / stream_hz, 10.0013), 2.0, stream_hz)
+    assert phase.judged and phase.driver == "clock"
     assert on_the_clock(deadlines)
+
+
+def test_a_stream_a_crystal_off_is_followed_at_its_own_rate() -> None:
+    """An autopilot's clock 0.05 % fast of ours (more than crystals differ): still followed,
+    the loop then ticks at the stream's rate, 0.05 % off its own."""
+    _, phase, deadlines, used = fly_schedule(stream(PERIOD_S / 1.0005, 10.0021), 3.0, 250.125)
+    assert phase.driver == "telemetry"
+    late = [d - u for d, u in zip(deadlines, used, strict=True) if u is not None and d > 12.0]
+    # within 1 µs of the lead: the first-order lock's lag on a 2 µs-a-tick drift is ~7 µs
+    assert all(abs(age - PHASE_LEAD_S) < 10e-6 for age in late)
 
 
 def test_when_the_stream_stops_the_clock_takes_over_at_once() -> None:

@@ -43,6 +43,7 @@ from quadctl.daemon.decide import Decision, decide
 from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
 from quadctl.daemon.flightlog import FlightLog
 from quadctl.daemon.loop import (
+    PHASE_RATE_SPAN_S,
     FixedRateLoop,
     LoopHealth,
     PausedTime,
@@ -148,7 +149,9 @@ class FlightDaemon:
         group = d.socket_group if socket_group == "" else socket_group
         self.server = ControlServer(socket_path or d.socket_path, group, self.commands.handle)
         self.notifier = Notifier()
-        self.phase = StreamPhase(self.period_s, self._newest_arrival, self.link.wait_readable)
+        self.phase = StreamPhase(
+            self.period_s, self._newest_arrival, self.link.wait_readable, self._stream_rates_hz
+        )
         self._driver_said: str | None = None
         self.loop = FixedRateLoop(
             self.period_s,
@@ -366,6 +369,14 @@ class FlightDaemon:
         """When the newer of the attitude and position samples in use arrived (StreamPhase)."""
         att, pos = self.link.attitude, self.link.position
         return None if att is None or pos is None else max(att.received_s, pos.received_s)
+
+    def _stream_rates_hz(self) -> list[float | None]:
+        """The telemetry streams' rates as the link counts them (StreamPhase)."""
+        now = self.clock()
+        return [
+            self.link.streams[name].span_rate_hz(now, PHASE_RATE_SPAN_S)
+            for name in TELEMETRY_STREAMS
+        ]
 
     def _say_driver(self, now: float) -> None:
         """A ``loop`` event when what sets the ticks' phase changes (StreamPhase)."""

@@ -45,6 +45,14 @@ PHASE_LEAD_S = 0.0001
 # 400 Hz loop's slots, 2.5 and 5 ms apart) has a new sample at about 80 % of ticks.
 PHASE_WINDOW_S = 0.5
 PHASE_IN, PHASE_OUT = 0.95, 0.90
+# And each stream's own rate (the link's count of the last second) within 1 % of the
+# loop's (out at 2 %): a stream a little slower or faster also brings a new sample at most
+# ticks (PX4's ATTITUDE at 240 Hz of 250: 96 %), and following its phase would move the
+# loop to its rate. Crystals of two computers differ by ~0.005 %.
+PHASE_RATE_IN, PHASE_RATE_OUT = 0.01, 0.02
+# The link's rates are taken over at least this much of each stream (read at the ticks,
+# its arrivals are a period apart at worst: 0.8 % of error over 0.5 s at 250 Hz).
+PHASE_RATE_SPAN_S = 0.5
 PHASE_LOCKED_IN, PHASE_LOCKED_OUT = 0.125, 0.25
 PHASE_ERROR_AVERAGE = 0.05  # weight of each tick's |error| in its running mean (~20 ticks)
 # Corrections start at PHASE_OUT's rate, after a tenth of a second of ticks. One tick moves
@@ -216,7 +224,8 @@ class StreamPhase:
     ``newest_arrival()`` is when the newest sample the tick used arrived (the later of the
     attitude and position streams'; a kernel receive time where the transport has one), or
     None before there is any. ``wait_readable(s)`` blocks up to ``s`` for bytes on the link
-    and says whether they came (False at once where it cannot wait).
+    and says whether they came (False at once where it cannot wait). ``stream_rates_hz()``
+    is each stream's rate as the link counts it (None until it spans PHASE_RATE_SPAN_S).
     """
 
     def __init__(
@@ -224,13 +233,17 @@ class StreamPhase:
         period_s: float,
         newest_arrival: Callable[[], float | None],
         wait_readable: Callable[[float], bool] | None = None,
+        stream_rates_hz: Callable[[], list[float | None]] | None = None,
     ) -> None:
         self.period_s = period_s
         self._newest_arrival = newest_arrival
+        self._stream_rates_hz = stream_rates_hz
         self._wait_readable = wait_readable
         self._window = max(1, round(PHASE_WINDOW_S / period_s))
         self._new: deque[bool] = deque()
         self._new_count = 0
+        self._arrivals: deque[float] = deque()  # of the new samples in the window
+        self._counted_since_s: float | None = None  # the link's rates known since
         self._last_arrival_s: float | None = None
         self._error_mean_s = 0.5 * period_s  # running mean of |error|: out of phase at first
         self.driver = "clock"
@@ -260,10 +273,23 @@ class StreamPhase:
             return 0.0
         new = arrival != self._last_arrival_s
         self._last_arrival_s = arrival
+        # With the link's rates, nothing moves until they are known, and nothing is judged
+        # until the lock has had a window's time after that.
+        rates = None if self._stream_rates_hz is None else self._stream_rates_hz()
+        if rates is not None and any(r is None for r in rates):
+            self._counted_since_s = None
+            counted = False
+        else:
+            if self._counted_since_s is None:
+                self._counted_since_s = arrival
+            counted = True
         self._new.append(new)
         self._new_count += new
-        if len(self._new) > self._window:
-            self._new_count -= self._new.popleft()
+        if new:
+            self._arrivals.append(arrival)
+        if len(self._new) > self._window and self._new.popleft():
+            self._new_count -= 1
+            self._arrivals.popleft()
         if new:
             self.last_error_s = _wrap_period(deadline_s - arrival - PHASE_LEAD_S, self.period_s)
             self._error_mean_s += PHASE_ERROR_AVERAGE * (
@@ -272,16 +298,33 @@ class StreamPhase:
         seen = len(self._new)
         share = self._new_count / seen
         size = self._error_mean_s / self.period_s
-        if seen < self._window:  # not judged yet; the lock starts after a tenth of it
-            acquiring = new and seen >= self._window // 10 and share >= PHASE_OUT
+        if not counted:
+            return 0.0
+        assert self._counted_since_s is not None
+        rate_off = self._rate_off(rates)
+        followable = share >= PHASE_OUT and rate_off < PHASE_RATE_OUT
+        if seen < self._window or arrival - self._counted_since_s < PHASE_WINDOW_S:  # not yet
+            acquiring = new and seen >= self._window // 10 and followable
             return self._step() if acquiring else 0.0
         self.judged = True
         if self.driver == "telemetry":
-            if share < PHASE_OUT or size > PHASE_LOCKED_OUT:
+            if not followable or size > PHASE_LOCKED_OUT:
                 self.driver = "clock"
-        elif share >= PHASE_IN and size < PHASE_LOCKED_IN:
+        elif share >= PHASE_IN and size < PHASE_LOCKED_IN and rate_off < PHASE_RATE_IN:
             self.driver = "telemetry"
-        return self._step() if new and share >= PHASE_OUT else 0.0
+        return self._step() if new and followable else 0.0
+
+    def _rate_off(self, rates: list[float | None] | None) -> float:
+        """How far the streams' rates are from the loop's, as a share of it: the link's
+        counts where it gives them; else the ticks' own view (the window's new samples over
+        their span), which cannot see a faster stream."""
+        if rates is not None:
+            known = [r for r in rates if r is not None]
+            return max((abs(r * self.period_s - 1.0) for r in known), default=math.inf)
+        a = self._arrivals
+        if len(a) < 2 or a[-1] <= a[0]:
+            return math.inf
+        return abs((len(a) - 1) / (a[-1] - a[0]) * self.period_s - 1.0)
 
     def _step(self) -> float:
         """The move of the next deadline for the latest error: a share of it, bounded."""

@@ -81,6 +81,16 @@ class StreamStats:
         self._trim(now)
         return len(self.arrivals) / RATE_WINDOW_S
 
+    def span_rate_hz(self, now: float, min_span_s: float) -> float | None:
+        """The rate over the arrivals of the last second, from the first to the last: exact
+        before the second is full (``rate_hz`` counts it low then); None before they span
+        ``min_span_s``."""
+        self._trim(now)
+        a = self.arrivals
+        if len(a) < 2 or a[-1] - a[0] < min_span_s:
+            return None
+        return (len(a) - 1) / (a[-1] - a[0])
+
     def age_s(self, now: float) -> float:
         return float("inf") if self.last_s is None else now - self.last_s
 
