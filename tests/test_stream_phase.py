@@ -32,7 +32,7 @@ def fly_schedule(
     time), each reading the newest sample that arrived by its deadline; the link counts
     the stream at ``stream_hz``."""
     newest: list[float | None] = [None]
-    phase = StreamPhase(PERIOD_S, lambda: newest[0], None, lambda: [stream_hz, stream_hz])
+    phase = StreamPhase(PERIOD_S, lambda: newest[0], lambda: [stream_hz, stream_hz])
     loop = FixedRateLoop(PERIOD_S, lambda s, lat: None, lambda end_s: None, phase=phase)
     deadlines: list[float] = []
     used: list[float | None] = []
@@ -135,7 +135,9 @@ def test_a_tick_in_step_waits_for_its_late_sample_on_a_real_socket_and_not_on_th
         transport.tick_driven(True)
         sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            phase = StreamPhase(PERIOD_S, lambda: None, transport.wait_readable)
+            phase = StreamPhase(
+                PERIOD_S, lambda: None, lambda: [250.0, 250.0], transport.wait_readable
+            )
             phase.driver = "clock"
             t0 = time.monotonic()
             phase.wait_for_sample(t0 + PHASE_WAIT_MAX * PERIOD_S)

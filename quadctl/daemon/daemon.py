@@ -150,7 +150,7 @@ class FlightDaemon:
         self.server = ControlServer(socket_path or d.socket_path, group, self.commands.handle)
         self.notifier = Notifier()
         self.phase = StreamPhase(
-            self.period_s, self._newest_arrival, self.link.wait_readable, self._stream_rates_hz
+            self.period_s, self._newest_arrival, self._stream_rates_hz, self.link.wait_readable
         )
         self._driver_said: str | None = None
         self.loop = FixedRateLoop(

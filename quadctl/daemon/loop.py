@@ -223,17 +223,18 @@ class StreamPhase:
 
     ``newest_arrival()`` is when the newest sample the tick used arrived (the later of the
     attitude and position streams'; a kernel receive time where the transport has one), or
-    None before there is any. ``wait_readable(s)`` blocks up to ``s`` for bytes on the link
-    and says whether they came (False at once where it cannot wait). ``stream_rates_hz()``
-    is each stream's rate as the link counts it (None until it spans PHASE_RATE_SPAN_S).
+    None before there is any. ``stream_rates_hz()`` is each stream's rate as the link counts
+    it (None until it spans PHASE_RATE_SPAN_S): the ticks alone cannot see a stream faster
+    than they are. ``wait_readable(s)`` blocks up to ``s`` for bytes on the link and says
+    whether they came (False at once where it cannot wait; None: never wait).
     """
 
     def __init__(
         self,
         period_s: float,
         newest_arrival: Callable[[], float | None],
+        stream_rates_hz: Callable[[], list[float | None]],
         wait_readable: Callable[[float], bool] | None = None,
-        stream_rates_hz: Callable[[], list[float | None]] | None = None,
     ) -> None:
         self.period_s = period_s
         self._newest_arrival = newest_arrival
@@ -242,7 +243,6 @@ class StreamPhase:
         self._window = max(1, round(PHASE_WINDOW_S / period_s))
         self._new: deque[bool] = deque()
         self._new_count = 0
-        self._arrivals: deque[float] = deque()  # of the new samples in the window
         self._counted_since_s: float | None = None  # the link's rates known since
         self._last_arrival_s: float | None = None
         self._error_mean_s = 0.5 * period_s  # running mean of |error|: out of phase at first
@@ -273,35 +273,29 @@ class StreamPhase:
             return 0.0
         new = arrival != self._last_arrival_s
         self._last_arrival_s = arrival
-        # With the link's rates, nothing moves until they are known, and nothing is judged
-        # until the lock has had a window's time after that.
-        rates = None if self._stream_rates_hz is None else self._stream_rates_hz()
-        if rates is not None and any(r is None for r in rates):
-            self._counted_since_s = None
-            counted = False
-        else:
-            if self._counted_since_s is None:
-                self._counted_since_s = arrival
-            counted = True
         self._new.append(new)
         self._new_count += new
-        if new:
-            self._arrivals.append(arrival)
-        if len(self._new) > self._window and self._new.popleft():
-            self._new_count -= 1
-            self._arrivals.popleft()
+        if len(self._new) > self._window:
+            self._new_count -= self._new.popleft()
         if new:
             self.last_error_s = _wrap_period(deadline_s - arrival - PHASE_LEAD_S, self.period_s)
             self._error_mean_s += PHASE_ERROR_AVERAGE * (
                 abs(self.last_error_s) - self._error_mean_s
             )
+        # Nothing moves until the link's rates are known, and nothing is judged until the
+        # lock has had a window's time after that.
+        counted = self._stream_rates_hz()
+        rates = [r for r in counted if r is not None]
+        if not rates or len(rates) < len(counted):  # (again, after a silence): the clock
+            self._counted_since_s = None
+            self.driver = "clock"
+            return 0.0
+        if self._counted_since_s is None:
+            self._counted_since_s = arrival
         seen = len(self._new)
         share = self._new_count / seen
         size = self._error_mean_s / self.period_s
-        if not counted:
-            return 0.0
-        assert self._counted_since_s is not None
-        rate_off = self._rate_off(rates)
+        rate_off = max(abs(r * self.period_s - 1.0) for r in rates)
         followable = share >= PHASE_OUT and rate_off < PHASE_RATE_OUT
         if seen < self._window or arrival - self._counted_since_s < PHASE_WINDOW_S:  # not yet
             acquiring = new and seen >= self._window // 10 and followable
@@ -313,18 +307,6 @@ class StreamPhase:
         elif share >= PHASE_IN and size < PHASE_LOCKED_IN and rate_off < PHASE_RATE_IN:
             self.driver = "telemetry"
         return self._step() if new and followable else 0.0
-
-    def _rate_off(self, rates: list[float | None] | None) -> float:
-        """How far the streams' rates are from the loop's, as a share of it: the link's
-        counts where it gives them; else the ticks' own view (the window's new samples over
-        their span), which cannot see a faster stream."""
-        if rates is not None:
-            known = [r for r in rates if r is not None]
-            return max((abs(r * self.period_s - 1.0) for r in known), default=math.inf)
-        a = self._arrivals
-        if len(a) < 2 or a[-1] <= a[0]:
-            return math.inf
-        return abs((len(a) - 1) / (a[-1] - a[0]) * self.period_s - 1.0)
 
     def _step(self) -> float:
         """The move of the next deadline for the latest error: a share of it, bounded."""

@@ -302,9 +302,9 @@ class MavlinkLink:
         dispatched; returns the bytes from the first frame it leaves to pymavlink on."""
         start = 0
         now = 0.0
+        mav = self.mav
         while (taken := take_telemetry(data, start)) is not None:
             msg, end = taken
-            mav = self.mav
             mav.total_bytes_received += end - start
             mav.total_packets_received += 1
             if start == 0:

@@ -57,7 +57,6 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from quadctl.autopilot.parm import load_parm
-from quadctl.core.allocation import Mixer
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
 from quadctl.core.frames import euler_from_quat
 from quadctl.core.params import Config
@@ -162,7 +161,6 @@ class SimulatedAutopilot:
         self.config = config
         self.clock = clock
         self.options = options
-        self.mixer = Mixer(config.vehicle)
         self.rng = np.random.default_rng(options.seed)
         if options.autopilot not in ("ardupilot", "px4"):
             raise ValueError(f"autopilot must be ardupilot or px4, got {options.autopilot!r}")
@@ -208,6 +206,7 @@ class SimulatedAutopilot:
             truth_mcap=options.truth_mcap,
         )  # fmt: skip
         self.plant = self.airframe.plant
+        self.mixer = self.airframe.mixer  # its motors, as this autopilot's own loops mix for them
         self._apply_wind()
         self.links: list[_Link] = []
         self.armed = False
@@ -316,9 +315,13 @@ class SimulatedAutopilot:
                 next_t = now + step
             self.service(now)
             if next_t - self.clock() > GC_SLACK_S and now - last_gc_s > 1.0:
-                last_gc_s = now  # the young generations in the slack, as the daemon does
-                gc.collect(2 if now - last_full_gc_s > 60.0 else 1)
-                last_full_gc_s = now if now - last_full_gc_s > 60.0 else last_full_gc_s
+                # the young generations every second in the slack, all of them every minute,
+                # as the daemon's FixedRateLoop does (the sim may not import the daemon)
+                last_gc_s = now
+                full = now - last_full_gc_s > 60.0
+                gc.collect(2 if full else 1)
+                if full:
+                    last_full_gc_s = now
             await asyncio.sleep(max(0.0, next_t - self.clock()))
 
     # ---- physics ---------------------------------------------------------------------
