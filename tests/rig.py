@@ -75,7 +75,16 @@ class Rig:
                 if last.get("state") in states:
                     return last
             time.sleep(0.05)
-        raise AssertionError(f"state not in {states} after {timeout_s} s; last: {last}")
+        raise AssertionError(
+            f"state not in {states} after {timeout_s} s; last: {last}{self._sim_exit()}"
+        )
+
+    def _sim_exit(self) -> str:
+        """Why the simulated autopilot is gone, when it is: its exit code and log's tail."""
+        if self.sim.poll() is None:
+            return ""
+        text = (self.tmp / "sim.log").read_text(errors="replace")
+        return f"\nthe sim exited with {self.sim.returncode}:\n{text[-2000:]}"
 
     @property
     def gcs(self) -> Any:

@@ -12,11 +12,12 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from quadctl.sim.ports import free_loopback_port
+
 
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A free loopback port that no automatically bound socket can take (quadctl.sim.ports)."""
+    return free_loopback_port()
 
 
 @contextlib.contextmanager

@@ -1,7 +1,7 @@
 """The simulators: the plant (quaternion rigid body, motors, disturbances), the in-process
 scenarios and their link timing (``scenario``), the simulated autopilot over real MAVLink
 (``peer``, with ArduCopter's and PX4's rules in ``ardupilot`` and ``px4``, and their inner
-loops in ``inner_loop``), and the real firmware's harness (``sitl``: ArduCopter SITL and
+loops in ``inner_loop``; free listening ports in ``ports``), and the real firmware's harness (``sitl``: ArduCopter SITL and
 PX4 SIH in a private network namespace).
 
 Imports ``quadctl.core``, ``quadctl.mavlink``, ``quadctl.autopilot`` and ``quadctl.sim``;

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import contextlib
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -20,6 +19,7 @@ from quadctl.autopilot.parm import load_param_file
 from quadctl.config import load_config
 from quadctl.control_socket import request_sync
 from quadctl.recorder import read_log
+from quadctl.sim.ports import free_loopback_port
 from quadctl.sim.sitl import (
     PARAM_TYPE_REAL32,
     PX4_MOCAP_PARAMS,
@@ -63,12 +63,6 @@ READY_TIMEOUT_S = 120.0  # the firmware's EKF: ~40 s after start here, more on a
 # SCHED_FIFO where this user may (quadctl.daemon.sched): the daemon as the systemd unit runs it,
 # the simulated world just below it; the demo's own process and the log writer stay normal.
 SIM_PRIORITY, DAEMON_PRIORITY = "45", "50"
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class DemoError(RuntimeError):
@@ -193,7 +187,7 @@ def run_demo(
             print(f"{personality} SITL started in {firmware.workdir}; daemon on {link}")
             wind = "calm air"
         else:
-            port = _free_port()
+            port = free_loopback_port()
             link = f"udpout:127.0.0.1:{port}"
             param_args = ["--params", str(params)] if params is not None else []
             sim = subprocess.Popen(
