@@ -28,6 +28,10 @@ def test_the_px4_mocap_parameters_fuse_vision_only() -> None:
     assert int(p["EKF2_EV_CTRL"]) == 0b1111  # position, height, velocity and yaw from vision
     assert p["EKF2_HGT_REF"] == 3 and p["EKF2_GPS_CTRL"] == 0 and p["EKF2_BARO_CTRL"] == 0
     assert p["EKF2_MAG_TYPE"] == 5
+    # SIH 1.15 adds (0.5, 1.7, 1.4) m/s² of noise to each accelerometer sample in flight:
+    # at EKF2's default 0.35 the north velocity ran 7-8 cm/s off the truth (ulog).
+    assert p["EKF2_ACC_NOISE"] >= 1.0
+    assert p["EKF2_EVV_NOISE"] <= 0.01  # the bridge's velocity is the truth to 0.6 cm/s
     # INT32 parameters go out as PX4 types them (it refuses a PARAM_SET of another type)
     ints = {k for k, (_, t) in sitl.PX4_MOCAP_PARAMS.items() if t == sitl.MAV.MAV_PARAM_TYPE_INT32}
     assert ints == {"EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_GPS_CTRL", "EKF2_BARO_CTRL",

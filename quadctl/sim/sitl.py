@@ -368,8 +368,16 @@ PX4_MOCAP_PARAMS: dict[str, tuple[float, int]] = {
     "EKF2_MAG_TYPE": (5.0, MAV.MAV_PARAM_TYPE_INT32),  # 5 = none: yaw from vision
     "EKF2_EV_NOISE_MD": (1.0, MAV.MAV_PARAM_TYPE_INT32),  # the noise below, not the message's
     "EKF2_EVP_NOISE": (0.01, PARAM_TYPE_REAL32),  # m
-    "EKF2_EVV_NOISE": (0.05, PARAM_TYPE_REAL32),  # m/s: without velocity, EKF2's velocity
-    # sometimes diverged before the first vision fix and every position was then rejected
+    # m/s: the bridge's body-frame velocity is SIH's truth in whole cm/s, 0.56 cm/s from the
+    # truth (ulog, 3 flights). Fused at all: without velocity, EKF2's velocity sometimes
+    # diverged before the first vision fix and every position was then rejected.
+    "EKF2_EVV_NOISE": (0.01, PARAM_TYPE_REAL32),
+    # m/s²: PX4 1.15's SIH adds noise of (0.5, 1.7, 1.4) m/s² (body x, y, z) to each 250 Hz
+    # accelerometer sample while its motors thrust (sih.cpp reconstruct_sensors_signals;
+    # later PX4 turned it off); the flight's sensor_combined shows 0.36 / 1.21 / 1.09. At
+    # EKF2's default 0.35 the estimate trusted the body-y axis 3x too much: its north
+    # velocity was 7-8 cm/s off the truth at 0.3-3 Hz, and the daemon flew after it.
+    "EKF2_ACC_NOISE": (1.0, PARAM_TYPE_REAL32),
     "EKF2_EVA_NOISE": (0.02, PARAM_TYPE_REAL32),  # rad
     "EKF2_EV_DELAY": (5.0, PARAM_TYPE_REAL32),  # ms: the bridge's latency (loopback, no queue)
 }
