@@ -117,9 +117,16 @@ def one_run(
             if time.monotonic() > deadline:
                 raise sitl.SitlError("PX4 not ready for take-off")
             conn.recv_match(blocking=True, timeout=0.5)
-        msg = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
-        if msg is None:
-            raise sitl.SitlError("no LOCAL_POSITION_NED")
+        # The rest point once the estimate is still for 2 s: before EKF2's first vision fix
+        # its position wanders by metres (seen: 90 m), and "ready" can come before that.
+        still_since, msg = time.monotonic(), None
+        while time.monotonic() - still_since < 2.0:
+            if time.monotonic() > deadline:
+                raise sitl.SitlError("PX4's estimate never came to rest")
+            msg = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1)
+            if msg is None or math.hypot(msg.vx, msg.vy, msg.vz) > 0.15:  # at rest: 3-9 cm/s
+                still_since = time.monotonic()
+        assert msg is not None
         flight.rest = (msg.x, msg.y, msg.z)
         start = still(RADIUS_M, 0.0, 0.1)  # below ground: the motors stay at their idle
         flight.fly(1.0, lambda t: start)  # PX4 enters OFFBOARD only with a stream
@@ -133,6 +140,9 @@ def one_run(
         climb_s = ALT_M / 0.5
         flight.fly(climb_s + 0.5, lambda t: still(RADIUS_M, 0.0, -min(ALT_M, 0.5 * t)))
         flight.fly(3.0, lambda t: still(RADIUS_M, 0.0, -ALT_M))
+        up_m = -flight.samples[-1][3] if flight.samples else 0.0
+        if abs(up_m - ALT_M) > 0.3:  # seen: PX4 took off, then sat at the rest point's height
+            raise sitl.SitlError(f"PX4 is at {up_m:.2f} m after the climb to {ALT_M} m")
         t_circle = time.monotonic()
         flight.fly(duration_s, circle)
         t_end = time.monotonic()

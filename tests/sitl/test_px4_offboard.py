@@ -85,7 +85,7 @@ def test_tracking_from_the_autopilot_estimate_is_within_8_cm_rms(flight: Any) ->
     # 1.15's SIH puts (0.5, 1.7, 1.4) m/s² and (0.14, 0.07, 0.03) rad/s of noise on each IMU
     # sample in flight; EKF2's north velocity runs cm/s off the truth on the body's y axis
     # and the loop follows it (docs/pages/firmware.md). PX4's own position controller on the
-    # same set-up: 10.7-10.8 cm (scripts/bench_px4_own.py). 8 cm (1.35x the worst of 10
+    # same set-up: 7.1-8.3 cm (scripts/bench_px4_own.py). 8 cm (1.35x the worst of 10
     # flights since) catches a return of the metre-scale wander, of EKF2's default
     # accelerometer trust (up to 8.2 cm) or a loop that stops converging.
     assert_tracks_within(flight, 0.08)
