@@ -188,18 +188,24 @@ def main() -> int:
         name, _, value = item.partition("=")
         kind = preset.get(name, (0.0, sitl.PARAM_TYPE_REAL32))[1]
         preset[name] = (float(value), kind)
+    failed = 0
     for run in range(args.runs):
-        if args.keep:
-            result = one_run(Path(args.keep) / f"run{run + 1}", preset, args.duration)
-        else:
-            with tempfile.TemporaryDirectory(prefix="quadctl-px4-own-") as tmp:
-                result = one_run(Path(tmp), preset, args.duration)
+        try:
+            if args.keep:
+                result = one_run(Path(args.keep) / f"run{run + 1}", preset, args.duration)
+            else:
+                with tempfile.TemporaryDirectory(prefix="quadctl-px4-own-") as tmp:
+                    result = one_run(Path(tmp), preset, args.duration)
+        except (sitl.SitlError, RuntimeError) as exc:  # one run's failure, said; the next runs
+            failed += 1
+            print(f"run {run + 1}: failed: {exc}")
+            continue
         axis = ", ".join(f"{100 * a:.2f}" for a in result["rms_err_axis_m"])
         print(f"run {run + 1}: PX4's own position control: tracking RMS "
               f"{100 * result['rms_err_m']:.2f} cm (x, y, z: {axis}), max "
               f"{100 * result['max_err_m']:.1f} cm, {result['samples']} samples")  # fmt: skip
         print(json.dumps({"run": run + 1, "set": args.set, **result}))
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
