@@ -113,10 +113,7 @@ def one_run(
             MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 4000
         )
         deadline = time.monotonic() + sitl.READY_TIMEOUT_S
-        while "Ready for takeoff!" not in firmware.log_text():
-            if time.monotonic() > deadline:
-                raise sitl.SitlError("PX4 not ready for take-off")
-            conn.recv_match(blocking=True, timeout=0.5)
+        firmware.wait_px4_ready(sitl.READY_TIMEOUT_S, lambda: conn.recv_match(timeout=0.5))
         # The rest point once the estimate is still for 2 s: before EKF2's first vision fix
         # its position wanders by metres (seen: 90 m), and "ready" can come before that.
         still_since, msg = time.monotonic(), None
@@ -135,6 +132,8 @@ def one_run(
         for _ in range(8):  # TEMPORARILY_REJECTED until the mode's checks have run
             flight.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             flight.fly(0.25, lambda t: start)
+            if flight.armed:
+                break
         if not flight.armed:
             raise sitl.SitlError(f"PX4 did not arm:\n{firmware.log_text()[-1500:]}")
         climb_s = ALT_M / 0.5
@@ -161,9 +160,7 @@ def one_run(
     return {
         "rms_err_m": math.sqrt(sum(r * r for r in rms)),
         "rms_err_axis_m": [rms[1], rms[0], rms[2]],
-        "max_err_m": max(
-            math.sqrt(sum(err[i][k] ** 2 for i in range(3))) for k in range(len(window))
-        ),
+        "max_err_m": max(math.hypot(*e) for e in zip(*err, strict=True)),
         "samples": len(window),
     }
 

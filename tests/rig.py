@@ -21,8 +21,8 @@ import yaml
 from pymavlink import mavutil
 
 from quadctl.control_socket import request_sync
+from quadctl.sim.ports import free_loopback_port
 from tests.conftest import AUTOPILOT_PARAMS, DEFAULT_CONFIG, RIG_TELEMETRY_TIMEOUT_S
-from tests.simproc import free_udp_port
 
 MAV = mavutil.mavlink
 # As production runs them (the systemd unit: SCHED_FIFO 50), so that a busy machine (a
@@ -219,7 +219,7 @@ def rig(
     ``realtime=False`` runs the daemon at normal priority. The daemon's telemetry timeout
     is ``telemetry_timeout_s`` (why: tests.conftest.RIG_TELEMETRY_TIMEOUT_S); None keeps
     the config's own."""
-    port, gcs_port = free_udp_port(), free_udp_port()
+    port, gcs_port = free_loopback_port(), free_loopback_port()
     proxy = None
     link_port = port
     if faults is not None:

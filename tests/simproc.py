@@ -15,15 +15,10 @@ from pathlib import Path
 from quadctl.sim.ports import free_loopback_port
 
 
-def free_udp_port() -> int:
-    """A free loopback port that no automatically bound socket can take (quadctl.sim.ports)."""
-    return free_loopback_port()
-
-
 @contextlib.contextmanager
 def sim_process(*args: str, ports: int = 1, log: Path | None = None) -> Iterator[list[int]]:
     """Run the simulated peer listening on ``ports`` fresh UDP ports; yields the ports."""
-    port_list = [free_udp_port() for _ in range(ports)]
+    port_list = [free_loopback_port() for _ in range(ports)]
     cmd = [sys.executable, "-m", "quadctl.cli", "sim"]
     for p in port_list:
         cmd += ["--listen", f"udpin:127.0.0.1:{p}"]

@@ -18,9 +18,10 @@ import pytest
 import yaml
 
 from quadctl.recorder import read_log
+from quadctl.sim.ports import free_loopback_port
 from tests.conftest import AUTOPILOT_PARAMS, DEFAULT_CONFIG
 from tests.rig import rig
-from tests.simproc import free_udp_port, sim_process
+from tests.simproc import sim_process
 
 README_0_3 = "SERVO1_FUNCTION 51\nSERVO2_FUNCTION 52\nSERVO3_FUNCTION 53\nSERVO4_FUNCTION 54\n"
 SPARE_MOTORS = "SERVO5_FUNCTION 33\nSERVO6_FUNCTION 34\nSERVO7_FUNCTION 35\nSERVO8_FUNCTION 36\n"
@@ -202,7 +203,7 @@ def test_preflight_over_the_link_exit_codes() -> None:
         assert "fix: DISARM_DELAY 0" in bad.stdout
         assert "RC9 input" not in bad.stdout  # an 8-channel receiver: nothing on RC 9..12
     t0 = time.monotonic()
-    silent = preflight("--link", f"udpout:127.0.0.1:{free_udp_port()}")
+    silent = preflight("--link", f"udpout:127.0.0.1:{free_loopback_port()}")
     assert silent.returncode == 8
     assert "no autopilot heartbeat" in silent.stderr
     assert time.monotonic() - t0 < 30

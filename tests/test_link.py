@@ -15,7 +15,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.signing import SigningKeyError, load_key
 from quadctl.mavlink.transport import EndpointError, parse_endpoint
-from tests.simproc import free_udp_port, sim_process
+from quadctl.sim.ports import free_loopback_port
+from tests.simproc import sim_process
 
 MAV = mavlink2
 
@@ -127,7 +128,7 @@ def test_key_file_readable_by_others_is_refused(tmp_path: Path) -> None:
 
 
 def test_bad_crc_unknown_and_wrong_target_packets_are_counted() -> None:
-    port = free_udp_port()
+    port = free_loopback_port()
 
     async def scenario() -> MavlinkLink:
         link = MavlinkLink(f"udpin:127.0.0.1:{port}", system_id=255, target_system=1)
@@ -227,7 +228,7 @@ def test_samples_get_measurement_times_and_reordered_or_repeated_ones_no_new_tim
     time_boot_ms (spaced as the stamps are); a duplicate keeps the first one's time (no
     new observer interval), an older stamp (reordered) is dropped and counted, and a
     stamp far older (the autopilot rebooted) is taken as the new latest."""
-    port = free_udp_port()
+    port = free_loopback_port()
 
     async def scenario() -> tuple[MavlinkLink, list[float], list[int]]:
         link = MavlinkLink(f"udpin:127.0.0.1:{port}", system_id=255, target_system=1)
@@ -269,7 +270,7 @@ def test_samples_get_measurement_times_and_reordered_or_repeated_ones_no_new_tim
 def test_an_autopilot_that_does_not_advance_its_stamps_is_timed_by_arrival() -> None:
     """time_boot_ms stuck at 0 with the attitude changing: each sample is new (not a
     duplicate, which would freeze the observers), timed by its arrival, and counted."""
-    port = free_udp_port()
+    port = free_loopback_port()
 
     async def scenario() -> tuple[MavlinkLink, list[float]]:
         link = MavlinkLink(f"udpin:127.0.0.1:{port}", system_id=255, target_system=1)
@@ -298,7 +299,7 @@ def test_a_datagram_read_late_carries_its_kernel_arrival_time() -> None:
     30 ms unread (the event loop blocked); its arrival is placed within 5 ms of the send."""
     from quadctl.mavlink.transport import UdpTransport, parse_endpoint
 
-    port = free_udp_port()
+    port = free_loopback_port()
     seen: list[tuple[float | None, float]] = []
 
     async def scenario() -> None:

@@ -11,7 +11,7 @@ import pytest
 
 from quadctl.daemon.loop import FixedRateLoop, precise_event_loop, precise_timers
 from quadctl.mavlink.transport import UdpTransport, parse_endpoint
-from tests.simproc import free_udp_port
+from quadctl.sim.ports import free_loopback_port
 
 
 def test_the_daemons_event_loop_has_precise_timers_and_the_default_does_not() -> None:
@@ -71,7 +71,7 @@ def test_an_exception_in_a_tick_ends_the_run_with_it() -> None:
 def test_a_tick_driven_udp_socket_is_read_only_by_poll() -> None:
     """Before ``tick_driven(True)`` the event loop reads each datagram as it comes; after,
     datagrams wait in the socket until ``poll`` (the tick) takes them, all at once."""
-    port = free_udp_port()
+    port = free_loopback_port()
     seen: list[bytes] = []
 
     async def scenario() -> None:

@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 
 from quadctl.config import load_config
+from quadctl.sim.ports import free_loopback_port
 from quadctl.tools import tune as tu
 from quadctl.tools.sweep import ENVELOPE, SCENARIOS, Task, distributions, fly_task, run, tasks_for
 from tests.conftest import DEFAULT_CONFIG
-from tests.simproc import free_udp_port
 
 # Short flights: what is tested is the machinery, not the tracking (the README's figures
 # come from the full-length scenarios).
@@ -141,7 +141,7 @@ def ray_head(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
     token.chmod(0o600)
     monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
     ray = str(Path(sys.executable).with_name("ray"))
-    port = free_udp_port()  # a free number; Ray's GCS listens on TCP there
+    port = free_loopback_port()  # a free number; Ray's GCS listens on TCP there
     env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token)}
     # Ray's Unix sockets live under its temp dir: a pytest path is longer than they may be.
     temp = tempfile.mkdtemp(prefix="qray", dir="/tmp")

@@ -27,7 +27,7 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -135,6 +135,18 @@ class Sitl:
             return self.log_path.read_text(errors="replace")
         except OSError:
             return ""
+
+    def wait_px4_ready(self, timeout_s: float, meanwhile: Callable[[], object]) -> float:
+        """Until PX4's commander says "Ready for takeoff!" (what QGroundControl shows as
+        ready; PX4's pre-arm bit judges the current mode, Position, which wants a stick),
+        calling ``meanwhile`` between looks (it should take a fraction of a second). Returns
+        the seconds waited; SitlError after ``timeout_s``."""
+        t0 = time.monotonic()
+        while "Ready for takeoff!" not in self.log_text():
+            if time.monotonic() - t0 > timeout_s:
+                raise SitlError(f"PX4 not ready for take-off within {timeout_s:g} s")
+            meanwhile()
+        return time.monotonic() - t0
 
     def alive(self) -> bool:
         return self.proc.poll() is None

@@ -242,15 +242,13 @@ class Session:
         bit = mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK
         t0 = time.monotonic()
         if self.autopilot == "px4":
-            # PX4's pre-arm bit judges the current mode (Position, which wants a stick);
-            # what QGroundControl shows as ready is the commander's "Ready for takeoff!".
             assert self.firmware is not None
-            while "Ready for takeoff!" not in self.firmware.log_text():
-                if time.monotonic() - t0 > timeout_s:
-                    raise TimeoutError(f"PX4 not ready for take-off within {timeout_s:g} s")
+
+            def meanwhile() -> None:
                 self.drain_gcs()
                 time.sleep(0.5)
-            return time.monotonic() - t0
+
+            return self.firmware.wait_px4_ready(timeout_s, meanwhile)
         while time.monotonic() - t0 < timeout_s:
             msg = self.gcs.recv_match(type=["SYS_STATUS", "STATUSTEXT"], blocking=True, timeout=1)
             if msg is None:
