@@ -32,6 +32,13 @@ def test_the_px4_mocap_parameters_fuse_vision_only() -> None:
     # at EKF2's default 0.35 the north velocity ran 7-8 cm/s off the truth (ulog).
     assert p["EKF2_ACC_NOISE"] >= 1.0
     assert p["EKF2_EVV_NOISE"] <= 0.01  # the bridge's velocity is the truth to 0.6 cm/s
+    # LOCAL_POSITION_NED is EKF2's state carried from its delayed horizon on SIH's noisy IMU:
+    # a short horizon, which PX4 raises to the largest EKF2_*_DELAY, and a tight pull to the
+    # estimate (at the defaults, 200 ms and 0.25 s, the output ran 7.8 cm/s off the truth).
+    assert p["EKF2_DELAY_MAX"] <= 20
+    delays = {k: v for k, v in p.items() if k.endswith("_DELAY")}
+    assert max(delays.values()) <= p["EKF2_DELAY_MAX"], delays
+    assert p["EKF2_TAU_VEL"] <= 0.05 and p["EKF2_TAU_POS"] <= 0.1
     # INT32 parameters go out as PX4 types them (it refuses a PARAM_SET of another type)
     ints = {k for k, (_, t) in sitl.PX4_MOCAP_PARAMS.items() if t == sitl.MAV.MAV_PARAM_TYPE_INT32}
     assert ints == {"EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_GPS_CTRL", "EKF2_BARO_CTRL",

@@ -392,6 +392,21 @@ PX4_MOCAP_PARAMS: dict[str, tuple[float, int]] = {
     "EKF2_ACC_NOISE": (1.0, PARAM_TYPE_REAL32),
     "EKF2_EVA_NOISE": (0.02, PARAM_TYPE_REAL32),  # rad
     "EKF2_EV_DELAY": (5.0, PARAM_TYPE_REAL32),  # ms: the bridge's latency (loopback, no queue)
+    # What LOCAL_POSITION_NED carries is EKF2's output predictor: its state at the delayed
+    # horizon, EKF2_DELAY_MAX behind, carried to now on the raw IMU and pulled to the
+    # estimate with time constants EKF2_TAU_VEL/POS. With SIH's noisy IMU that carry was the
+    # error: at the defaults (200 ms, 0.25 s) the horizon's state was 1.1 cm/s and 0.3 cm
+    # from the truth, the output 7.8 cm/s and 2.6 cm (ulog, north). The vision sample is 5 ms
+    # old, so a 20 ms horizon holds it; PX4 raises EKF2_DELAY_MAX to the largest
+    # EKF2_*_DELAY, fused or not (seen: 40 -> 110 by EKF2_GPS_DELAY, 20 -> 100 by
+    # EKF2_ASP_DELAY), so the unused sensors' delays go to 0. Tracking, 40 s circles: 3.1 cm
+    # with the horizon alone, 1.5 cm with the time constants too (4.2 cm before).
+    "EKF2_DELAY_MAX": (20.0, PARAM_TYPE_REAL32),  # ms
+    "EKF2_GPS_DELAY": (0.0, PARAM_TYPE_REAL32),  # ms: GPS not fused (EKF2_GPS_CTRL 0)
+    "EKF2_ASP_DELAY": (0.0, PARAM_TYPE_REAL32),  # ms: no airspeed sensor
+    "EKF2_OF_DELAY": (0.0, PARAM_TYPE_REAL32),  # ms: no optical flow
+    "EKF2_TAU_VEL": (0.03, PARAM_TYPE_REAL32),  # s (PX4 gives no minimum; 0.1 flew 1.7-2.3 cm)
+    "EKF2_TAU_POS": (0.1, PARAM_TYPE_REAL32),  # s: PX4's minimum
 }
 
 

@@ -79,16 +79,14 @@ def test_the_paper_circle_flies_end_to_end_without_a_failsafe(
     assert_flew_end_to_end(report, flight)
 
 
-def test_tracking_from_the_autopilot_estimate_is_within_8_cm_rms(flight: Any) -> None:
-    # Measured 3.8, 5.3 and 5.0 cm RMS (max 7.7-12.5) in three tier runs with EKF2 set for SIH's
-    # accelerometer (sitl.PX4_MOCAP_PARAMS), 5.0-8.2 cm before: NOT the issue's 3 cm. PX4
-    # 1.15's SIH puts (0.5, 1.7, 1.4) m/s² and (0.14, 0.07, 0.03) rad/s of noise on each IMU
-    # sample in flight; EKF2's north velocity runs cm/s off the truth on the body's y axis
-    # and the loop follows it (docs/pages/firmware.md). PX4's own position controller on the
-    # same set-up: 7.1-8.3 cm (scripts/bench_px4_own.py). 8 cm (1.35x the worst of 10
-    # flights since) catches a return of the metre-scale wander, of EKF2's default
-    # accelerometer trust (up to 8.2 cm) or a loop that stops converging.
-    assert_tracks_within(flight, 0.08)
+def test_tracking_from_the_autopilot_estimate_is_within_3_cm_rms(flight: Any) -> None:
+    # The issue's bound for the attitude-target profiles. PX4 1.15's SIH puts (0.5, 1.7, 1.4)
+    # m/s² of noise on each IMU sample in flight, and LOCAL_POSITION_NED is EKF2's state
+    # carried on that IMU from its delayed horizon: with EKF2's defaults the loop flew after a
+    # north velocity 7.8 cm/s off the truth and tracked at 4-5 cm (8 cm PX4's own position
+    # controller). With the horizon and the output filter set for motion capture
+    # (sitl.PX4_MOCAP_PARAMS, docs/pages/firmware.md): 1.5 cm on 40 s circles (two flights).
+    assert_tracks_within(flight, 0.03)
 
 
 def test_touchdown_is_seen_and_gentle(flight: Any) -> None:
