@@ -52,7 +52,9 @@ attitude_target_gains:              # the position gains the attitude-target pro
                                     # tuned on the in-process paper scenario with its inner loop
   ardupilot-guided: {}              # ArduCopter's defaults (ATC_ANG_P 4.5, rate FF taken): `gains` as is
   px4-offboard:                     # PX4's defaults (MC_ROLL_P 6.5, roll/pitch rate FF dropped)
-    k2: [4.0, 4.0, 8.0]             # 1/s: SIH's 50 ms motors under PX4's loops oscillate at 8
+    k2: [4.0, 4.0, 8.0]             # 1/s: SIH's 50 ms motors under PX4's loops: horizontal 10
+                                    # oscillates (42 cm RMS), 8 flies 1.5-1.6 cm, 6 0.8-1.4, 4 1.5
+                                    # (40 s circles on PX4 SIH): 4 keeps 2.5x of margin
     l_pos: [10.0, 10.0, 10.0]       # 1/s: SIH's EKF velocity is noisy; 50/s passes it into U1
     cmd_filter_bw_rad_s: 20.0
 
