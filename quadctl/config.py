@@ -446,7 +446,7 @@ def _boolean(sec: Section, key: str) -> bool:
     return value
 
 
-def parse_config(data: object, source: str) -> Config:
+def parse_config(data: object, source: str, document: str = "") -> Config:
     top = Section(data, "", source)
     vehicle = _vehicle(top.section("vehicle"))
     loop_sec = top.section("loop")
@@ -483,10 +483,64 @@ def parse_config(data: object, source: str) -> Config:
     daemon = _daemon(top.section("daemon"), vehicle)
     top.finish()
     return Config(vehicle=vehicle, gains=gains, loop=loop, sim=sim, daemon=daemon, source=source,
-                  attitude_target_gains=attitude_target_gains)  # fmt: skip
+                  attitude_target_gains=attitude_target_gains, document=document)  # fmt: skip
 
 
 def load_config(path: str | Path) -> Config:
-    """Load and validate a config file; any problem is a ConfigError naming file and key."""
+    """Load and validate a config file; any problem is a ConfigError naming file and key.
+
+    A file whose top level has ``base: OTHER.yaml`` (relative to it) is that file with its
+    own keys over it, mapping by mapping: a variant states only what differs, and each
+    physical fact stays in one file. Errors then name the variant and its base."""
     p = Path(path)
-    return parse_config(load_yaml(p), str(p))
+    data = load_yaml(p)
+    if not (isinstance(data, dict) and "base" in data):
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as exc:  # (read a moment ago)
+            raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+        return parse_config(data, str(p), text)
+    merged, chain = _with_base(p, data, [p.resolve()])
+    source = f"{p} (over {', '.join(str(b) for b in chain)})"
+    document = (
+        f"# {p}, its base ({', '.join(str(b) for b in chain)}) merged in: what it flew with\n"
+        + yaml.safe_dump(merged, sort_keys=False)
+    )
+    return parse_config(merged, source, document)
+
+
+def _with_base(
+    path: Path, data: dict[Any, Any], seen: list[Path]
+) -> tuple[dict[Any, Any], list[Path]]:
+    """``data`` (from ``path``) with its ``base`` file's mapping under it, recursively; the
+    base files in order."""
+    ref = data["base"]
+    if not isinstance(ref, str) or not ref.strip():
+        raise ConfigError(f"{path}: base: expected the name of another config file, got {ref!r}")
+    base_path = path.parent / ref
+    if base_path.resolve() in seen:
+        raise ConfigError(
+            f"{path}: base: {ref} is already in the chain ({' -> '.join(map(str, seen))})"
+        )
+    if not base_path.is_file():
+        raise ConfigError(f"{path}: base: {ref}: no such file ({base_path})")
+    base = load_yaml(base_path)
+    if not isinstance(base, dict):
+        raise ConfigError(f"{base_path}: <top>: expected a mapping, got {_type_name(base)}")
+    chain = [base_path]
+    if "base" in base:
+        base, more = _with_base(base_path, base, [*seen, base_path.resolve()])
+        chain += more
+    own = {k: v for k, v in data.items() if k != "base"}
+    return _merge(base, own), chain
+
+
+def _merge(under: dict[Any, Any], over: dict[Any, Any]) -> dict[Any, Any]:
+    """``over`` on ``under``: mappings key by key, anything else (a list, a number) whole."""
+    out = dict(under)
+    for key, value in over.items():
+        below = out.get(key)
+        out[key] = (
+            _merge(below, value) if isinstance(value, dict) and isinstance(below, dict) else value
+        )
+    return out

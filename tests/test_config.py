@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -208,3 +209,54 @@ def test_duplicate_key_is_rejected(tmp_path: Path) -> None:
 def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"nope\.yaml: cannot read"):
         load_config(tmp_path / "nope.yaml")
+
+
+REALISTIC = DEFAULT_CONFIG.parent / "s500-realistic.yaml"
+
+
+def test_a_config_with_a_base_is_its_base_with_its_own_keys_over_it() -> None:
+    base, variant = load_config(DEFAULT_CONFIG), load_config(REALISTIC)
+    # its own keys, inside mappings (gains keeps the base's k1, k3, ...)
+    assert variant.gains.k2 == (8.0, 8.0, 12.0) and variant.gains.l_pos == (10.0, 10.0, 10.0)
+    assert variant.gains.cmd_filter_bw_rad_s == 15.0 and variant.gains.dist_filter_bw_rad_s == 20.0
+    assert variant.vehicle.motor_time_constant_s == 0.03
+    assert variant.gains.k1 == base.gains.k1 and variant.gains.k3 == base.gains.k3
+    # everything else the base's: one physical fact, one file
+    assert replace(variant.vehicle, motor_time_constant_s=0.0) == base.vehicle
+    assert variant.daemon == base.daemon and variant.sim == base.sim
+    assert variant.source == f"{REALISTIC} (over {DEFAULT_CONFIG})"
+
+
+def test_a_configs_document_loads_alone_as_the_same_config(tmp_path: Path) -> None:
+    # What a flight log attaches (replay --rerun loads it from a temporary file, where a
+    # relative base would not resolve): the merged mapping for a variant, the text otherwise.
+    assert load_config(DEFAULT_CONFIG).document == DEFAULT_CONFIG.read_text()
+    variant = load_config(REALISTIC)
+    alone = tmp_path / "config.yaml"
+    alone.write_text(variant.document)
+    assert "base" not in yaml.safe_load(variant.document)
+    reloaded = load_config(alone)
+    assert (reloaded.vehicle, reloaded.gains, reloaded.loop, reloaded.sim, reloaded.daemon) == (
+        variant.vehicle, variant.gains, variant.loop, variant.sim, variant.daemon
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("base: nope.yaml\n", r"v\.yaml: base: nope\.yaml: no such file"),
+        ("base: v.yaml\n", r"v\.yaml: base: v\.yaml is already in the chain"),
+        ("base: [1]\n", r"v\.yaml: base: expected the name of another config file, got \[1\]"),
+        (f"base: {DEFAULT_CONFIG}\ngains:\n  k2: [1, 2]\n",
+         rf"v\.yaml \(over {re.escape(str(DEFAULT_CONFIG))}\): gains\.k2: expected a list of 3"),
+        (f"base: {DEFAULT_CONFIG}\ngains:\n  k9: 1\n", r"v\.yaml \(over .*\): gains\.k9: unknown key"),
+    ],
+    ids=["missing", "itself", "not-a-name", "bad-value", "unknown-key"],
+)  # fmt: skip
+def test_a_bad_base_names_the_file_the_key_and_what_is_wrong(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    path = tmp_path / "v.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_config(path)

@@ -96,6 +96,20 @@ def test_the_envelope_reaches_each_dimensions_extreme_alone_and_together() -> No
     assert set(ENVELOPE).isdisjoint(SCENARIOS)  # one name, one scenario
 
 
+def test_the_realistic_config_holds_the_envelopes_corners_and_its_quiet_goal() -> None:
+    """config/s500-realistic.yaml (issue 22): every corner flies within the issue's 3 cm
+    (measured 0.28, 0.23, 0.96 cm), the 50 ms motors under the paper gust fly (7.6 cm; they
+    leave s500.yaml's reference by metres), and the quiet vehicle's motors meet the
+    smoothness goal, ≤ 20 µs PWM step RMS and ≤ 1 spike/s (measured 5.3 µs, none). One seed:
+    the bounds sit 3x and more above what it gives."""
+    names = ["worst-heavy", "worst-light", "worst-gps", "lag-50ms", "quiet"]
+    realistic = str(DEFAULT_CONFIG.parent / "s500-realistic.yaml")
+    got = {r.scenario: r for r in run([Task(realistic, ENVELOPE[n], 0) for n in names], workers=2)}
+    assert not [r for r in got.values() if r.failed], [r.failed for r in got.values()]
+    assert max(got[n].rms_m for n in names if n.startswith("worst")) <= 0.03
+    assert got["quiet"].pwm_step_rms_us <= 20.0 and got["quiet"].spikes_per_s <= 1.0
+
+
 def test_with_several_tracking_flights_the_worst_counts() -> None:
     short = [replace(SCENARIOS["paper"], duration_s=12.0),
              replace(ENVELOPE["mass+30%"], duration_s=12.0),

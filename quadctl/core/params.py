@@ -177,6 +177,9 @@ class Config:
     # Per attitude-target profile, the gains with its ``attitude_target_gains`` over them:
     # the position subsystem's, tuned to that autopilot's attitude loop (slower than the SMC).
     attitude_target_gains: dict[str, Gains] = field(default_factory=dict)
+    # The YAML that defines it whole: the file's text, or for a file with a ``base``, the
+    # merged mapping (what a flight log attaches, so `replay --rerun` needs no other file).
+    document: str = ""
 
     def gains_for(self, profile: str) -> Gains:
         """The gains ``profile`` flies with (``gains`` unless overridden for it)."""

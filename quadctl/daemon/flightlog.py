@@ -7,7 +7,6 @@ I/O in a tick. Closing hands the writer's last chunk and summary to a thread.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import math
 import os
@@ -76,8 +75,8 @@ class FlightLog:
         # The gains flown: an attitude-target profile's own (attitude_target_gains).
         gains = c.gains_for(self.profile_name)
         writer.metadata("gains", {k: json.dumps(v) for k, v in asdict(gains).items()})
-        with contextlib.suppress(OSError):
-            writer.attachment("config.yaml", "application/yaml", Path(c.source).read_text())
+        if c.document:  # the whole config, a base merged in
+            writer.attachment("config.yaml", "application/yaml", c.document)
         for record in history:  # what happened before the flight: connection, readiness
             writer.event(record)
         return None

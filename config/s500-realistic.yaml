@@ -1,0 +1,30 @@
+# quadctl configuration: the paper's S500 as a real one flies, with 20-50 ms motors, a few ms of
+# link latency, an EKF with millimetres (motion capture) to centimetres (GPS) of noise and a mass
+# known to +-30 %: issue 22's realistic envelope (`quadctl sweep --envelope`). Everything not
+# below is s500.yaml's.
+#
+# Measured in process (`quadctl sweep --envelope --seeds 3 config/s500-realistic.yaml`,
+# 2026-12-18): all 33 flights flew; the worst corners 0.28 (heavy), 0.23 (light) and 0.96 cm
+# (GPS-grade EKF) RMS; `quiet` (1 mm EKF, 30 ms motors, 5 ms link) 5.4 us PWM step RMS, no
+# spikes. s500.yaml there: worst-light and worst-gps leave the reference by metres, lag-50ms
+# too, `quiet` 220 us and 106 spikes/s. The price: the paper's Sec. VII gust (2.5 sin 4t, an
+# idealised vehicle) is tracked at 7.7 cm instead of 1.5 cm; fly s500.yaml to reproduce the
+# paper, this file to fly a real S500 (docs/pages/tuning.md, "The realistic envelope").
+base: s500.yaml
+
+vehicle:
+  motor_time_constant_s: 0.03       # s: the observers integrate what lagging motors deliver, not
+                                    # the command (identify yours: `quadctl identify`)
+
+gains:
+  # At s500.yaml's 12/s horizontally with l_pos 50/s, the position loop met 50 ms motors and
+  # 10 ms of latency on a vehicle 30 % lighter than the model (its loop gain 1.43x) in a 3 Hz
+  # pitch oscillation: worst-light's failure. 8/s with the observer at 10/s holds it.
+  k2: [8.0, 8.0, 12.0]              # 1/s
+  l_pos: [10.0, 10.0, 10.0]         # 1/s
+  # The command filter's second derivative drives the attitude loop into 50 ms motors at 40
+  # rad/s (lag-50ms fails at 25 and 40); 15 rad/s flies it.
+  cmd_filter_bw_rad_s: 15.0
+  # d-hat low-passed: the observer's L times the EKF's velocity noise reaches U1 and tau
+  # otherwise (ekf-5mm: 477 us of PWM step RMS at s500.yaml's settings).
+  dist_filter_bw_rad_s: 20.0
