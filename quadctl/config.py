@@ -64,12 +64,17 @@ _UniqueKeyLoader.add_constructor(
 
 def load_yaml(path: Path) -> Any:
     """Parse a YAML file; a missing file or malformed YAML is a ConfigError."""
+    return _read_yaml(path)[0]
+
+
+def _read_yaml(path: Path) -> tuple[Any, str]:
+    """(the parsed document, its text) of a YAML file, as ``load_yaml``."""
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)
+        return yaml.load(text, Loader=_UniqueKeyLoader), text
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
@@ -493,12 +498,8 @@ def load_config(path: str | Path) -> Config:
     own keys over it, mapping by mapping: a variant states only what differs, and each
     physical fact stays in one file. Errors then name the variant and its base."""
     p = Path(path)
-    data = load_yaml(p)
+    data, text = _read_yaml(p)
     if not (isinstance(data, dict) and "base" in data):
-        try:
-            text = p.read_text(encoding="utf-8")
-        except OSError as exc:  # (read a moment ago)
-            raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
         return parse_config(data, str(p), text)
     merged, chain = _with_base(p, data, [p.resolve()])
     source = f"{p} (over {', '.join(str(b) for b in chain)})"
