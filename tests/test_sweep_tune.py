@@ -190,3 +190,14 @@ def test_tune_cli_writes_the_front_the_config_and_the_figure(tmp_path: Path) -> 
     assert load_config(tmp_path / "tuned.yaml").loop.rate_hz == 250
     assert (tmp_path / "tune_pareto.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "tune.db").exists()  # the study, for a later run to resume
+
+
+def test_tune_writes_a_config_with_a_base_as_a_whole_that_loads_anywhere(tmp_path: Path) -> None:
+    # The tuned file goes to another directory, where s500-realistic.yaml's relative base
+    # would not resolve: it is written from the merged whole, the tuned gains over it.
+    realistic = DEFAULT_CONFIG.parent / "s500-realistic.yaml"
+    config = load_config(realistic)
+    out = tu.write_config(realistic, config.gains, {"k1_xy": 2.5}, tmp_path / "tuned.yaml")
+    tuned = load_config(out)
+    assert tuned.gains.k1[:2] == (2.5, 2.5) and tuned.gains.k2 == config.gains.k2
+    assert (tuned.vehicle, tuned.daemon, tuned.sim) == (config.vehicle, config.daemon, config.sim)

@@ -212,8 +212,9 @@ def pareto(st: Any) -> list[Any]:
 
 
 def write_config(config_path: str | Path, base: Gains, params: dict[str, float], out: Path) -> Path:
-    """The input config with the chosen gains, as a whole file ``check-config`` accepts."""
-    doc = yaml.safe_load(Path(config_path).read_text())
+    """The input config with the chosen gains, as a whole file ``check-config`` accepts (a
+    config with a ``base``: the merged whole, so the file stands alone wherever it goes)."""
+    doc = yaml.safe_load(load_config(config_path).document)
     for field, value in gains_fields(base, params).items():
         doc["gains"][field] = (
             [round(v, 4) for v in value] if isinstance(value, list) else round(value, 4)
