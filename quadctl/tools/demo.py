@@ -120,8 +120,8 @@ def _stop(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
 
 def daemon_config(config: Path, profile: str, system_id: int, into: Path) -> Path:
     """``config`` with the output profile and system id of ``--autopilot`` (what a user
-    edits in their own file), written to ``into``."""
-    doc = yaml.safe_load(config.read_text())
+    edits in their own file), written to ``into``: the whole config, a ``base`` merged in."""
+    doc = yaml.safe_load(load_config(config).document)
     doc["daemon"]["link"]["profile"] = profile
     doc["daemon"]["link"]["system_id"] = system_id
     path = into / "config.yaml"
