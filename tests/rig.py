@@ -47,11 +47,14 @@ class Rig:
     _gcs: Any = None
     daemon_killed: bool = False  # by the test, on purpose: its exit is not judged
 
-    def restart_sim(self) -> None:
-        """Kill the simulated autopilot and start it again on the same ports (a reboot)."""
+    def restart_sim(self, down_s: float = 1.0) -> None:
+        """Kill the simulated autopilot and start it again on the same ports, ``down_s``
+        later (a reboot: a Pixhawk's takes seconds). Without the wait a new sim could stream
+        again within the rig's telemetry timeout (seen: 0.28 s on a loaded machine)."""
         assert self.sim_cmd is not None
         self.sim.kill()
         self.sim.wait()
+        time.sleep(down_s)
         self._gcs = None
         self.sim = subprocess.Popen(
             self.sim_cmd, stdout=subprocess.DEVNULL, stderr=(self.tmp / "sim.log").open("ab"),
