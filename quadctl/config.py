@@ -502,10 +502,10 @@ def load_config(path: str | Path) -> Config:
     if not (isinstance(data, dict) and "base" in data):
         return parse_config(data, str(p), text)
     merged, chain = _with_base(p, data, [p.resolve()])
-    source = f"{p} (over {', '.join(str(b) for b in chain)})"
-    document = (
-        f"# {p}, its base ({', '.join(str(b) for b in chain)}) merged in: what it flew with\n"
-        + yaml.safe_dump(merged, sort_keys=False)
+    bases = ", ".join(map(str, chain))
+    source = f"{p} (over {bases})"
+    document = f"# {p}, its base ({bases}) merged in: what it flew with\n" + yaml.safe_dump(
+        merged, sort_keys=False
     )
     return parse_config(merged, source, document)
 

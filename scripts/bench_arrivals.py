@@ -4,21 +4,21 @@ tick could be in phase with it (issue 23's tick on arrival).
 
     scripts/bench_arrivals.py [--rates 250,200] [--seconds 6]
 
-ArduCopter SITL is started fresh (in its own ``unshare -n`` namespace) with a second MAVLink
-port on UDP (``--serial2 udpclient:127.0.0.1:14560``) beside its TCP SERIAL0. On each link
-in turn, ATTITUDE is asked at each rate (SET_MESSAGE_INTERVAL) and read for ``--seconds``
-with nothing else running: a pymavlink loop that only heartbeats and receives. Reported per
-link and rate: the rate granted, the steps of the firmware's own stamps (``time_boot_ms``),
-the intervals between arrivals on our clock, and, for a fixed clock at the asked rate, the
-share of its periods that would see no new sample (a tick there can only reuse the last
-one, a period old). Real time: about 70 s.
+ArduCopter SITL is started fresh (``quadctl.sim.sitl.start``, in its own ``unshare -n``
+namespace) with a second MAVLink port on UDP (``--serial2 udpclient:127.0.0.1:14560``)
+beside its TCP SERIAL0. On each link in turn, ATTITUDE is asked at each rate
+(SET_MESSAGE_INTERVAL) and read for ``--seconds`` with nothing else running: a pymavlink
+loop that only heartbeats and receives. Reported per link and rate: the rate granted, the
+steps of the firmware's own stamps (``time_boot_ms``), the intervals between arrivals on
+our clock, and, for a fixed clock at the asked rate, the share of its periods that would
+see no new sample (a tick there can only reuse the last one, a period old). Real time:
+about 70 s.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
-import socket
 import subprocess
 import sys
 import tempfile
@@ -99,32 +99,17 @@ def main() -> int:
         return 2
     if not sitl.in_private_netns():  # every SITL in its own loopback-only namespace
         return subprocess.call(sitl.netns_command([sys.executable, *sys.argv]))
-    build = sitl.binary_for("ardupilot")
-    assert build is not None
     work = Path(tempfile.mkdtemp(prefix="quadctl-bench-arrivals-"))
-    argv = [str(build), "--model", "quad", "--speedup", "1", "-I0", "-w",
-            "--defaults", str(build.parent / "copter.parm"),
-            "--serial2", f"udpclient:127.0.0.1:{UDP_PORT}"]  # fmt: skip
-    with (work / "sitl.log").open("wb") as log:
-        proc = subprocess.Popen(argv, cwd=work, stdin=subprocess.DEVNULL, stdout=log,
-                                stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
-        try:
-            deadline = time.monotonic() + 30.0
-            while True:  # its TCP port listens a moment after the start
-                try:
-                    socket.create_connection(("127.0.0.1", sitl.ARDUPILOT_PORTS[0]), 1.0).close()
-                    break
-                except OSError as e:
-                    if time.monotonic() > deadline or proc.poll() is not None:
-                        raise RuntimeError(f"SITL did not listen: {work / 'sitl.log'}") from e
-                    time.sleep(0.2)
-            for url in (f"tcp:127.0.0.1:{sitl.ARDUPILOT_PORTS[0]}", f"udpin:127.0.0.1:{UDP_PORT}"):
-                for rate in (float(r) for r in args.rates.split(",")):
-                    t, boot_ms = read_arrivals(url, round(1e6 / rate), args.seconds)
-                    report(url, rate, args.seconds, t, boot_ms)
-        finally:
-            proc.terminate()
-            proc.wait(10)
+    firmware = sitl.start(
+        "ardupilot", work, extra_args=("--serial2", f"udpclient:127.0.0.1:{UDP_PORT}")
+    )
+    try:
+        for url in (firmware.daemon_url, f"udpin:127.0.0.1:{UDP_PORT}"):
+            for rate in (float(r) for r in args.rates.split(",")):
+                t, boot_ms = read_arrivals(url, round(1e6 / rate), args.seconds)
+                report(url, rate, args.seconds, t, boot_ms)
+    finally:
+        firmware.stop()
     return 0
 
 

@@ -10,6 +10,8 @@ from quadctl.core.params import Config
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO / "config" / "s500.yaml"
+# s500.yaml with the realistic envelope's gains over it (issue 22)
+REALISTIC_CONFIG = REPO / "config" / "s500-realistic.yaml"
 # What the README tells a user to load into ArduPilot; the simulated one gets it too.
 AUTOPILOT_PARAMS = REPO / "config" / "ardupilot" / "quadctl-passthrough.parm"
 # The telemetry timeout the real-time flights run with (tests.rig, the real-firmware tier),

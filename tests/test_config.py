@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from quadctl.config import ConfigError, load_config
-from tests.conftest import DEFAULT_CONFIG
+from tests.conftest import DEFAULT_CONFIG, REALISTIC_CONFIG
 
 
 def test_default_config_loads_with_paper_values() -> None:
@@ -211,11 +211,8 @@ def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
         load_config(tmp_path / "nope.yaml")
 
 
-REALISTIC = DEFAULT_CONFIG.parent / "s500-realistic.yaml"
-
-
 def test_a_config_with_a_base_is_its_base_with_its_own_keys_over_it() -> None:
-    base, variant = load_config(DEFAULT_CONFIG), load_config(REALISTIC)
+    base, variant = load_config(DEFAULT_CONFIG), load_config(REALISTIC_CONFIG)
     # its own keys, inside mappings (gains keeps the base's k1, k3, ...)
     assert variant.gains.k2 == (8.0, 8.0, 12.0) and variant.gains.l_pos == (10.0, 10.0, 10.0)
     assert variant.gains.cmd_filter_bw_rad_s == 15.0 and variant.gains.dist_filter_bw_rad_s == 20.0
@@ -224,14 +221,14 @@ def test_a_config_with_a_base_is_its_base_with_its_own_keys_over_it() -> None:
     # everything else the base's: one physical fact, one file
     assert replace(variant.vehicle, motor_time_constant_s=0.0) == base.vehicle
     assert variant.daemon == base.daemon and variant.sim == base.sim
-    assert variant.source == f"{REALISTIC} (over {DEFAULT_CONFIG})"
+    assert variant.source == f"{REALISTIC_CONFIG} (over {DEFAULT_CONFIG})"
 
 
 def test_a_configs_document_loads_alone_as_the_same_config(tmp_path: Path) -> None:
     # What a flight log attaches (replay --rerun loads it from a temporary file, where a
     # relative base would not resolve): the merged mapping for a variant, the text otherwise.
     assert load_config(DEFAULT_CONFIG).document == DEFAULT_CONFIG.read_text()
-    variant = load_config(REALISTIC)
+    variant = load_config(REALISTIC_CONFIG)
     alone = tmp_path / "config.yaml"
     alone.write_text(variant.document)
     assert "base" not in yaml.safe_load(variant.document)

@@ -20,7 +20,7 @@ from quadctl.config import load_config
 from quadctl.sim.ports import free_loopback_port
 from quadctl.tools import tune as tu
 from quadctl.tools.sweep import ENVELOPE, SCENARIOS, Task, distributions, fly_task, run, tasks_for
-from tests.conftest import DEFAULT_CONFIG
+from tests.conftest import DEFAULT_CONFIG, REALISTIC_CONFIG
 
 # Short flights: what is tested is the machinery, not the tracking (the README's figures
 # come from the full-length scenarios).
@@ -103,8 +103,8 @@ def test_the_realistic_config_holds_the_envelopes_corners_and_its_quiet_goal() -
     smoothness goal, ≤ 20 µs PWM step RMS and ≤ 1 spike/s (measured 5.3 µs, none). One seed:
     the bounds sit 3x and more above what it gives."""
     names = ["worst-heavy", "worst-light", "worst-gps", "lag-50ms", "quiet"]
-    realistic = str(DEFAULT_CONFIG.parent / "s500-realistic.yaml")
-    got = {r.scenario: r for r in run([Task(realistic, ENVELOPE[n], 0) for n in names], workers=2)}
+    tasks = [Task(str(REALISTIC_CONFIG), ENVELOPE[n], 0) for n in names]
+    got = {r.scenario: r for r in run(tasks, workers=2)}
     assert not [r for r in got.values() if r.failed], [r.failed for r in got.values()]
     assert max(got[n].rms_m for n in names if n.startswith("worst")) <= 0.03
     assert got["quiet"].pwm_step_rms_us <= 20.0 and got["quiet"].spikes_per_s <= 1.0
@@ -195,9 +195,8 @@ def test_tune_cli_writes_the_front_the_config_and_the_figure(tmp_path: Path) -> 
 def test_tune_writes_a_config_with_a_base_as_a_whole_that_loads_anywhere(tmp_path: Path) -> None:
     # The tuned file goes to another directory, where s500-realistic.yaml's relative base
     # would not resolve: it is written from the merged whole, the tuned gains over it.
-    realistic = DEFAULT_CONFIG.parent / "s500-realistic.yaml"
-    config = load_config(realistic)
-    out = tu.write_config(realistic, config.gains, {"k1_xy": 2.5}, tmp_path / "tuned.yaml")
+    config = load_config(REALISTIC_CONFIG)
+    out = tu.write_config(REALISTIC_CONFIG, config.gains, {"k1_xy": 2.5}, tmp_path / "tuned.yaml")
     tuned = load_config(out)
     assert tuned.gains.k1[:2] == (2.5, 2.5) and tuned.gains.k2 == config.gains.k2
     assert (tuned.vehicle, tuned.daemon, tuned.sim) == (config.vehicle, config.daemon, config.sim)

@@ -203,6 +203,7 @@ def start(
     autopilot: str,
     workdir: Path | None = None,
     preset: dict[str, tuple[float, int]] | None = None,
+    extra_args: tuple[str, ...] = (),
 ) -> Sitl:
     """Start the firmware with fresh default parameters in ``workdir`` (a new temporary
     directory if None). Must run inside a private network namespace (``netns_command``);
@@ -211,7 +212,10 @@ def start(
     ``preset`` (PX4): parameters the firmware must boot with (name → (value,
     MAV_PARAM_TYPE)), as on a vehicle set up once and power-cycled: set over the ground
     station's link, saved by PX4, then a second boot. EKF2 switched to external vision
-    while it ran sometimes stayed at "vertical velocity unstable" for minutes."""
+    while it ran sometimes stayed at "vertical velocity unstable" for minutes.
+
+    ``extra_args`` (ArduPilot): more of its command line, e.g. ``("--serial2",
+    "udpclient:127.0.0.1:14560")`` for a MAVLink port on UDP beside the TCP ones."""
     if autopilot not in AUTOPILOTS:
         raise SitlError(f"unknown autopilot {autopilot!r}: one of {', '.join(AUTOPILOTS)}")
     if not in_private_netns():
@@ -234,6 +238,7 @@ def start(
         defaults = build.parent / "copter.parm"
         if defaults.is_file():
             argv += ["--defaults", str(defaults)]
+        argv += extra_args
     else:
         argv = [str(_px4_command_links(build, work)), "-d", str(build / "etc")]
         env |= {
