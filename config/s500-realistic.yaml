@@ -28,3 +28,16 @@ gains:
   # d-hat low-passed: the observer's L times the EKF's velocity noise reaches U1 and tau
   # otherwise (ekf-5mm: 477 us of PWM step RMS at s500.yaml's settings).
   dist_filter_bw_rad_s: 20.0
+  # Not in the paper (quadctl/core/control/schedule.py): the gains above are the noisy
+  # vehicle's; with position telemetry of under noise_low_m (1 sigma) the controller flies
+  # these, blended between by the noise it measures. Stiff enough for the paper's gust.
+  schedule:
+    quiet:
+      k2: [14.0, 14.0, 12.0]        # 1/s
+      l_pos: [50.0, 50.0, 50.0]     # 1/s
+      cmd_filter_bw_rad_s: 40.0
+      dist_filter_bw_rad_s: 0.0     # off
+      motor_lead_s: 0.02            # s: the lead's zero at 30 ms, on the motors' lag
+    noise_low_m: 0.0001
+    noise_high_m: 0.0005
+    release_s: 2.0

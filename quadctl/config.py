@@ -25,10 +25,12 @@ from quadctl.core.params import (
     FailsafeParams,
     FlightParams,
     Gains,
+    GainSchedule,
     LinkParams,
     LoopParams,
     MotorSpec,
     PwmPolynomial,
+    QuietGains,
     SimParams,
     VehicleParams,
 )
@@ -313,29 +315,62 @@ def _gains(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Gains:
         tilt_max_rad=math.radians(sec.number("tilt_max_deg", gt=0.0, le=60.0)),
         min_vertical_thrust_n=sec.number("min_vertical_thrust_n", gt=0.0, lt=vehicle.weight_n),
         dist_filter_bw_rad_s=sec.number("dist_filter_bw_rad_s", ge=0.0, default=0.0),
+        motor_lead_s=sec.number("motor_lead_s", ge=0.0, le=MAX_MOTOR_LEAD_S, default=0.0),
+        schedule=_schedule(sec.section("schedule"), loop_rate_hz) if sec.has("schedule") else None,
     )
-    dt = 1.0 / loop_rate_hz
-    for key, gain in (("l_pos", gains.l_pos), ("l_att", gains.l_att)):
-        if max(gain) * dt >= 1.0:
-            raise sec.error(
-                f"{max(gain):g}/s is too fast for a {loop_rate_hz:g} Hz loop "
-                f"(L·dt = {max(gain) * dt:.2f}, must stay below 1)",
-                key,
-            )
-    if gains.dist_filter_bw_rad_s * dt >= 1.0:
+    _check_rates(sec, loop_rate_hz, l_pos=gains.l_pos, l_att=gains.l_att,
+                 dist_filter_bw_rad_s=gains.dist_filter_bw_rad_s,
+                 cmd_filter_bw_rad_s=gains.cmd_filter_bw_rad_s)  # fmt: skip
+    if gains.schedule is not None and gains.schedule.quiet.motor_lead_s < gains.motor_lead_s:
         raise sec.error(
-            f"{gains.dist_filter_bw_rad_s:g} rad/s is too fast for a {loop_rate_hz:g} Hz loop "
-            "(ω·dt must stay below 1; 0 turns the filter off)",
-            "dist_filter_bw_rad_s",
-        )
-    if gains.cmd_filter_bw_rad_s * dt >= 1.0:
-        raise sec.error(
-            f"{gains.cmd_filter_bw_rad_s:g} rad/s is too fast for a {loop_rate_hz:g} Hz loop "
-            "(ω·dt must stay below 1)",
-            "cmd_filter_bw_rad_s",
+            f"the quiet set's motor_lead_s ({gains.schedule.quiet.motor_lead_s:g}) is below "
+            f"the noisy set's ({gains.motor_lead_s:g}): the lead is for the stiffer gains",
+            "schedule.quiet.motor_lead_s",
         )
     sec.finish()
     return gains
+
+
+# A lead of T on the torque multiplies its high frequencies by T / LEAD_FILTER_S (0.01 s).
+MAX_MOTOR_LEAD_S = 0.1
+
+
+def _check_rates(sec: Section, loop_rate_hz: float, **values: Vec3 | float) -> None:
+    """The observers' gains and the filters' bandwidths against the loop's period: each
+    discretization stays exact only below 1/dt."""
+    dt = 1.0 / loop_rate_hz
+    for key, value in values.items():
+        fastest = max(value) if isinstance(value, tuple) else value
+        if fastest * dt >= 1.0:
+            what = "L·dt" if key.startswith("l_") else "ω·dt"
+            off = "; 0 turns the filter off" if key == "dist_filter_bw_rad_s" else ""
+            raise sec.error(
+                f"{fastest:g}{'/s' if key.startswith('l_') else ' rad/s'} is too fast for a "
+                f"{loop_rate_hz:g} Hz loop ({what} = {fastest * dt:.2f}, must stay below 1{off})",
+                key,
+            )
+
+
+def _schedule(sec: Section, loop_rate_hz: float) -> GainSchedule:
+    """``gains.schedule``: the quiet vehicle's position gains and the noise band between."""
+    q = sec.section("quiet")
+    quiet = QuietGains(
+        k2=q.vec3("k2", gt=0.0),
+        l_pos=q.vec3("l_pos", gt=0.0),
+        cmd_filter_bw_rad_s=q.number("cmd_filter_bw_rad_s", gt=0.0),
+        dist_filter_bw_rad_s=q.number("dist_filter_bw_rad_s", ge=0.0),
+        motor_lead_s=q.number("motor_lead_s", ge=0.0, le=MAX_MOTOR_LEAD_S),
+    )
+    _check_rates(q, loop_rate_hz, l_pos=quiet.l_pos, cmd_filter_bw_rad_s=quiet.cmd_filter_bw_rad_s,
+                 dist_filter_bw_rad_s=quiet.dist_filter_bw_rad_s)  # fmt: skip
+    q.finish()
+    low = sec.number("noise_low_m", gt=0.0, le=1.0)
+    high = sec.number("noise_high_m", gt=0.0, le=1.0)
+    if high <= low:
+        raise sec.error(f"must be above noise_low_m ({low:g}), got {high:g}", "noise_high_m")
+    schedule = GainSchedule(quiet, low, high, sec.number("release_s", gt=0.0, le=60.0))
+    sec.finish()
+    return schedule
 
 
 def _optional_str(sec: Section, key: str) -> str | None:
@@ -475,7 +510,10 @@ def parse_config(data: object, source: str, document: str = "") -> Config:
                         f"attitude in this profile); one of {', '.join(POSITION_GAIN_KEYS)}",
                         str(key),
                     )
-            merged = Section({**gains_sec.data, **over.data}, over.path, source)
+            # The schedule and the lead are the attitude loop's business and ours: off where
+            # the autopilot flies the attitude.
+            own = {k: v for k, v in gains_sec.data.items() if k not in ("schedule", "motor_lead_s")}
+            merged = Section({**own, **over.data}, over.path, source)
             attitude_target_gains[profile] = _gains(merged, vehicle, loop.rate_hz)
         per_profile.finish()
     sim_sec = top.section("sim")

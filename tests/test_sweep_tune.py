@@ -96,18 +96,23 @@ def test_the_envelope_reaches_each_dimensions_extreme_alone_and_together() -> No
     assert set(ENVELOPE).isdisjoint(SCENARIOS)  # one name, one scenario
 
 
-def test_the_realistic_config_holds_the_envelopes_corners_and_its_quiet_goal() -> None:
-    """config/s500-realistic.yaml (issue 22): every corner flies within the issue's 3 cm
-    (measured 0.28, 0.23, 0.96 cm), the 50 ms motors under the paper gust fly (7.6 cm; they
-    leave s500.yaml's reference by metres), and the quiet vehicle's motors meet the
-    smoothness goal, ≤ 20 µs PWM step RMS and ≤ 1 spike/s (measured 5.3 µs, none). One seed:
-    the bounds sit 3x and more above what it gives."""
+def test_the_realistic_config_holds_the_envelope_its_quiet_goal_and_the_paper() -> None:
+    """config/s500-realistic.yaml (issue 22), its gains scheduled on the measured noise:
+    every corner flies within the issue's 3 cm (measured 0.28, 0.23, 0.96 cm), the 50 ms
+    motors under the paper gust fly (1.32 cm; they leave s500.yaml's reference by metres),
+    the quiet vehicle's motors meet the smoothness goal, ≤ 20 µs PWM step RMS and ≤ 1
+    spike/s (measured 5.4 µs, none), and the paper's scenario stays within the issue's
+    1.5 cm (measured 1.33 cm: its telemetry is noise-free, so the quiet set flies it). One
+    seed: the corners' and the quiet flight's bounds sit 3x and more above what it gives,
+    the paper's 13 % (three seeds give the same 1.33 cm: it has no random part)."""
     names = ["worst-heavy", "worst-light", "worst-gps", "lag-50ms", "quiet"]
     tasks = [Task(str(REALISTIC_CONFIG), ENVELOPE[n], 0) for n in names]
+    tasks.append(Task(str(REALISTIC_CONFIG), SCENARIOS["paper"], 0))
     got = {r.scenario: r for r in run(tasks, workers=2)}
     assert not [r for r in got.values() if r.failed], [r.failed for r in got.values()]
     assert max(got[n].rms_m for n in names if n.startswith("worst")) <= 0.03
     assert got["quiet"].pwm_step_rms_us <= 20.0 and got["quiet"].spikes_per_s <= 1.0
+    assert got["paper"].rms_m <= 0.015
 
 
 def test_with_several_tracking_flights_the_worst_counts() -> None:

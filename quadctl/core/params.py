@@ -62,6 +62,34 @@ class VehicleParams:
 
 
 @dataclass(frozen=True)
+class QuietGains:
+    """Not in the paper: the position gains flown while the position telemetry is quiet
+    (``GainSchedule``). Each stands for the ``Gains`` field of its name."""
+
+    k2: Vec3  # 1/s
+    l_pos: Vec3  # 1/s
+    cmd_filter_bw_rad_s: float
+    dist_filter_bw_rad_s: float  # 0 = off
+    motor_lead_s: float  # s
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    """Not in the paper: gains scheduled on the measured noise of the position telemetry.
+
+    The stiffness that rejects the Sec. VII gust (a fast command filter, a fast observer with
+    d̂ unfiltered) turns a noisy EKF's position into motor chatter and, with lagging motors
+    and latency, into a tilt failsafe; the filters that stop that lag the gust. With a
+    schedule, the ``Gains`` fields are the noisy vehicle's set and ``quiet`` the quiet one's;
+    the controller blends them by the noise it measures (``core.control.schedule``)."""
+
+    quiet: QuietGains
+    noise_low_m: float  # position noise (1 σ) at and below which ``quiet`` flies
+    noise_high_m: float  # at and above which the ``Gains`` fields fly
+    release_s: float  # time constant of the return to ``quiet`` once the noise has gone
+
+
+@dataclass(frozen=True)
 class Gains:
     """Diagonal gains of the NDO + backstepping + sliding-mode law (paper's Table 2 was lost)."""
 
@@ -81,6 +109,11 @@ class Gains:
     # gain L; the filter keeps a slow disturbance (the Sec. VII gust is 4 rad/s) and cuts
     # that noise above its bandwidth (controller.py).
     dist_filter_bw_rad_s: float = 0.0
+    # Not in the paper: a lead on the commanded torque for the motors' lag, (1 + T s)/(1 +
+    # T_f s) with T this (0 = off) and T_f = schedule.LEAD_FILTER_S, so the torque the
+    # motors deliver follows the law's (controller.py).
+    motor_lead_s: float = 0.0
+    schedule: GainSchedule | None = None  # None: the fields above fly as they are
 
 
 @dataclass(frozen=True)

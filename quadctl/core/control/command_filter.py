@@ -21,6 +21,12 @@ class CommandFilter:
         self._dt = -1.0
         self._m = (1.0, 0.0, 0.0, 1.0)
 
+    def set_bandwidth(self, bandwidth_rad_s: float) -> None:
+        """A new ω from the next update on; the state (value, rate) carries over."""
+        if bandwidth_rad_s != self.bandwidth_rad_s:
+            self.bandwidth_rad_s = bandwidth_rad_s
+            self._dt = -1.0  # the transition matrix was the old ω's
+
     def reset(self, value: list[float]) -> None:
         self.value = list(value)
         self.rate = [0.0] * len(value)

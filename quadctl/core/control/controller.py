@@ -41,6 +41,7 @@ from quadctl.core.control.attitude import AttitudeCommand, AttitudeSlidingMode
 from quadctl.core.control.command_filter import CommandFilter
 from quadctl.core.control.observer import DisturbanceObserver
 from quadctl.core.control.position import PositionBackstepping
+from quadctl.core.control.schedule import Blend, NoiseSchedule, TorqueLead
 from quadctl.core.frames import thrust_axis
 from quadctl.core.model import RigidBodyModel
 from quadctl.core.params import Gains, VehicleParams
@@ -103,6 +104,7 @@ class NdoBacksteppingController:
         self.obs_pos = DisturbanceObserver(gains.l_pos)
         self.obs_att = DisturbanceObserver(gains.l_att)
         self.cmd_filter = CommandFilter(gains.cmd_filter_bw_rad_s, 2)
+        self._dist_bw_rad_s = gains.dist_filter_bw_rad_s  # d̂'s filter now (0: off)
         self._d_pos_f: Vec3 = ZERO3  # d̂ as the laws use it (gains.dist_filter_bw_rad_s)
         self._d_att_f: Vec3 = ZERO3
         self._rotor_momentum = 0.0
@@ -117,6 +119,16 @@ class NdoBacksteppingController:
         self._att_last: tuple[float, Vec3, Vec3] | None = None  # (time, Θ, drift)
         self._timed = False
         self._ready = False
+        # Not in the paper (core.control.schedule): the gains blended by the measured noise,
+        # and the lead for the motors' lag.
+        self.schedule = (
+            NoiseSchedule(gains, gains.schedule, MAX_OBSERVER_GAP_S)
+            if gains.schedule is not None
+            else None
+        )
+        self._blend: Blend | None = None  # the blend in force
+        self._lead_s = gains.motor_lead_s
+        self.lead = TorqueLead() if gains.motor_lead_s > 0.0 or self.schedule else None
 
     def reset(self, state: VehicleState, thrust_n: float | None = None) -> None:
         thrust = self.vehicle.weight_n if thrust_n is None else thrust_n
@@ -137,7 +149,23 @@ class NdoBacksteppingController:
         self._att_last = (0.0, euler, m.drift(euler, rate, self._rotor_momentum))
         self._timed = False  # whether steps have come with SampleTimes since the reset
         self.cmd_filter.reset([euler[0], euler[1]])
+        if self.schedule is not None:
+            self.schedule.reset()
+            self._apply(self.schedule.current)
+        if self.lead is not None:
+            self.lead.reset()
         self._ready = True
+
+    def _apply(self, b: Blend) -> None:
+        """Fly the scheduled gains ``b`` from this tick on."""
+        if b is self._blend:
+            return
+        self._blend = b
+        self.position.k2 = b.k2
+        self.obs_pos.set_gain(b.l_pos)
+        self.cmd_filter.set_bandwidth(b.cmd_filter_bw_rad_s)
+        self._dist_bw_rad_s = b.dist_filter_bw_rad_s
+        self._lead_s = b.motor_lead_s
 
     def _mean_input(self, t0_s: float, t1_s: float) -> tuple[float, Vec3]:
         """Time-weighted mean of the applied (thrust, torque) over [t0, t1].
@@ -240,7 +268,7 @@ class NdoBacksteppingController:
         held over the tick). Not the paper's: its d̂ = z + L·ẋ carries the measured rate's
         noise at gain L into U1 and τ every tick (with 5 mm of EKF noise, 477 µs of PWM step
         RMS in the envelope sweep); a slow disturbance passes with a small lag."""
-        a = 1.0 - math.exp(-self.gains.dist_filter_bw_rad_s * dt_s)
+        a = 1.0 - math.exp(-self._dist_bw_rad_s * dt_s)
         fp, fa = self._d_pos_f, self._d_att_f
         self._d_pos_f = (fp[0] + a * (d_pos[0] - fp[0]), fp[1] + a * (d_pos[1] - fp[1]),
                          fp[2] + a * (d_pos[2] - fp[2]))  # fmt: skip
@@ -307,6 +335,8 @@ class NdoBacksteppingController:
                 self._delivered.append((thrust, torque))
                 self._pos_last = (math.inf, axis)  # any interval to it reads as a restart
                 self._att_last = (math.inf, euler, drift)
+        if self.schedule is not None:
+            self._apply(self.schedule.update(times.pos_s, state.pos_m, state.vel_m_s))
         if self.use_observer:
             d_pos = self._observe_position(times.pos_s, state.vel_m_s, axis, gap_s)
             d_att = (
@@ -324,8 +354,10 @@ class NdoBacksteppingController:
             d_pos = self.obs_pos.extrapolate(_age(times.tick_s, times.pos_s))
             if self.attitude_loop:
                 d_att = self.obs_att.extrapolate(_age(times.tick_s, times.att_s))
-        if self.gains.dist_filter_bw_rad_s > 0.0 and self.use_observer:
+        if self._dist_bw_rad_s > 0.0 and self.use_observer:
             d_pos, d_att = self._filter_disturbances(d_pos, d_att, dt_s)
+        elif self.schedule is not None:  # off for now: the filter starts from d̂ when it opens
+            self._d_pos_f, self._d_att_f = d_pos, d_att
         if late:
             state = self._predict(state, times, d_pos, d_att, drift, axis)
             # Φ(Θ, Θ̇) stays the sample's: its terms are products of rates, which change
@@ -342,6 +374,8 @@ class NdoBacksteppingController:
         if self.attitude_loop:
             att = self.attitude.step(euler, rate, att_ref, att_rate_ref, att_acc_ref, drift, d_att)
             torque_cmd = m.euler_accel_to_torque(euler, att.euler_accel_rad_s2)
+            if self.lead is not None:
+                torque_cmd = self.lead.step(torque_cmd, self._lead_s, dt_s)
             alloc = self.mixer.allocate(pos.thrust_n, torque_cmd)
         else:
             torque_cmd = ZERO3

@@ -49,6 +49,15 @@ class DisturbanceObserver:
         self._slope = ZERO3
         return d
 
+    def set_gain(self, gain_1_s: Vec3) -> None:
+        """A new L with d̂ unchanged: z re-based on the last measured rate (d̂ = z + L ẋ)."""
+        if gain_1_s == self.gain_1_s:
+            return
+        d, r = self._estimate, self._rate_start
+        self.gain_1_s = gain_1_s
+        self._z = (d[0] - gain_1_s[0] * r[0], d[1] - gain_1_s[1] * r[1], d[2] - gain_1_s[2] * r[2])
+        self._decay_dt = -1.0  # the decay factors were L's
+
     @property
     def estimate(self) -> Vec3:
         """d̂ at the last measurement."""
