@@ -1,15 +1,17 @@
 # quadctl configuration: the paper's S500 as a real one flies, with 20-50 ms motors, a few ms of
 # link latency, an EKF with millimetres (motion capture) to centimetres (GPS) of noise and a mass
-# known to +-30 %: issue 22's realistic envelope (`quadctl sweep --envelope`). Everything not
-# below is s500.yaml's.
+# known to +-30 %: issue 22's realistic envelope (`quadctl sweep --envelope`). What a companion
+# flies (scripts/install-companion.sh installs it). Everything not below is s500.yaml's.
 #
-# Measured in process (`quadctl sweep --envelope --seeds 3 config/s500-realistic.yaml`,
-# 2026-12-18): all 33 flights flew; the worst corners 0.28 (heavy), 0.23 (light) and 0.96 cm
-# (GPS-grade EKF) RMS; `quiet` (1 mm EKF, 30 ms motors, 5 ms link) 5.4 us PWM step RMS, no
-# spikes. s500.yaml there: worst-light and worst-gps leave the reference by metres, lag-50ms
-# too, `quiet` 220 us and 106 spikes/s. The price: the paper's Sec. VII gust (2.5 sin 4t, an
-# idealised vehicle) is tracked at 7.7 cm instead of 1.5 cm; fly s500.yaml to reproduce the
-# paper, this file to fly a real S500 (docs/pages/tuning.md, "The realistic envelope").
+# Two sets of position gains, blended by the noise the controller measures on the position
+# telemetry (gains.schedule; quadctl/core/control/schedule.py): the set under `gains` for a
+# noisy vehicle, `gains.schedule.quiet` (the paper's stiffness and a torque lead for the
+# motors' lag) for a quiet one. Measured in process (`quadctl sweep --envelope --seeds 3
+# config/s500-realistic.yaml`, 2026-12-18): all 33 flights flew; the corners 0.28 (heavy),
+# 0.23 (light) and 0.96 cm (GPS-grade EKF) RMS; `quiet` (1 mm EKF, 30 ms motors, 5 ms link)
+# 5.4 us PWM step RMS, no spikes; the paper's scenario 1.33 cm (s500.yaml: 1.54), lag-50ms
+# 1.32 cm. s500.yaml there: worst-light, worst-gps and lag-50ms leave the reference by metres,
+# `quiet` 220 us and 106 spikes/s (docs/pages/tuning.md, "The realistic envelope").
 base: s500.yaml
 
 vehicle:

@@ -42,7 +42,14 @@ install -m 0644 "$src"/config/ardupilot/*.parm "$prefix/ardupilot/"
 
 install -d -m 0750 -g quadctl /etc/quadctl
 if [ ! -e /etc/quadctl/quadctl.yaml ]; then
-    install -m 0640 -g quadctl "$src/config/s500.yaml" /etc/quadctl/quadctl.yaml
+    # A real vehicle flies s500-realistic.yaml (its gains scheduled on the EKF's noise: the
+    # paper's s500.yaml chatters and tips over with real motors and noise, tuning.md), as
+    # one whole file: its base merged in, so it stands alone in /etc.
+    whole=$(mktemp)
+    "$prefix/venv/bin/python" -I -c 'import sys; from quadctl.config import load_config
+sys.stdout.write(load_config(sys.argv[1]).document)' "$src/config/s500-realistic.yaml" >"$whole"
+    install -m 0640 -g quadctl "$whole" /etc/quadctl/quadctl.yaml
+    rm -f "$whole"
     echo "installed /etc/quadctl/quadctl.yaml: edit daemon.link.url (e.g. serial:/dev/ttySAC0:921600)"
 fi
 "$prefix/venv/bin/quadctl" check-config /etc/quadctl/quadctl.yaml

@@ -22,7 +22,7 @@ from quadctl.daemon.loop import (
     PHASE_WINDOW_S,
     LoopHealth,
 )
-from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG, REPO
+from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG, REALISTIC_CONFIG, REPO
 from tests.virtual import T0_S, VirtualFlight, close_all
 
 PERIOD_S = 0.004
@@ -401,6 +401,36 @@ def test_motors_chattering_on_a_noisy_ekf_are_reported_early() -> None:
     first_failsafe = next((e["t_s"] for e in v.events if e["kind"] == "failsafe"), math.inf)
     assert said[0]["t_s"] < first_failsafe
     assert v.daemon.status()["motors"]["chattering"] is True
+
+
+def test_the_realistic_config_flies_the_noisy_ekf_smooth_and_says_which_gains_fly() -> None:
+    """The same vehicle with config/s500-realistic.yaml (its gains scheduled on the noise):
+    no chatter report, status names the noisy set and the noise it measured (the sim's 5
+    mm, within 30 %: the estimate averages a dozen samples)."""
+    base = load_config(REALISTIC_CONFIG)
+    v = VirtualFlight(
+        config=replace(base, sim=replace(base.sim, motor_time_constant_s=0.03)),
+        noise=(0.005, 0.001, 0.005),
+    )
+    v.arm()
+    v.take_off(1.0)
+    v.run(3.0)
+    assert not [e for e in v.events if e["kind"] in ("motors", "failsafe")]
+    gains = v.daemon.status()["gains"]
+    assert gains["noisy_share"] == 1.0
+    assert gains["position_noise_mm"] == pytest.approx(5.0, rel=0.3)
+
+
+def test_on_quiet_telemetry_the_quiet_gains_take_over_and_the_log_says_so() -> None:
+    v = VirtualFlight(config=load_config(REALISTIC_CONFIG))
+    v.arm()
+    v.take_off(1.0)
+    assert v.daemon.status()["gains"]["noisy_share"] > 0.5  # a take-off starts robust
+    v.run(8.0)
+    said = [e for e in v.events if e["kind"] == "gains"]
+    assert len(said) == 1 and said[0]["message"].startswith("position gains: the quiet")
+    assert v.daemon.status()["gains"]["noisy_share"] < 0.05
+    assert load_config(DEFAULT_CONFIG).gains.schedule is None  # the paper's: no schedule
 
 
 def test_the_ticks_follow_the_telemetrys_arrivals_and_use_each_sample_at_once() -> None:

@@ -19,7 +19,16 @@ import pytest
 from quadctl.config import load_config
 from quadctl.sim.ports import free_loopback_port
 from quadctl.tools import tune as tu
-from quadctl.tools.sweep import ENVELOPE, SCENARIOS, Task, distributions, fly_task, run, tasks_for
+from quadctl.tools.sweep import (
+    ENVELOPE,
+    SCENARIOS,
+    Task,
+    distributions,
+    fly_task,
+    gains_from,
+    run,
+    tasks_for,
+)
 from tests.conftest import DEFAULT_CONFIG, REALISTIC_CONFIG
 
 # Short flights: what is tested is the machinery, not the tracking (the README's figures
@@ -204,4 +213,25 @@ def test_tune_writes_a_config_with_a_base_as_a_whole_that_loads_anywhere(tmp_pat
     out = tu.write_config(REALISTIC_CONFIG, config.gains, {"k1_xy": 2.5}, tmp_path / "tuned.yaml")
     tuned = load_config(out)
     assert tuned.gains.k1[:2] == (2.5, 2.5) and tuned.gains.k2 == config.gains.k2
+    assert tuned.gains.schedule == config.gains.schedule
+    # a point of the schedule's quiet set goes into its own mapping
+    quiet = load_config(tu.write_config(REALISTIC_CONFIG, config.gains, {"quiet_k2_xy": 16.0},
+                                        tmp_path / "tuned-quiet.yaml")).gains.schedule  # fmt: skip
+    assert quiet is not None and quiet.quiet.k2 == (16.0, 16.0, 12.0)
     assert (tuned.vehicle, tuned.daemon, tuned.sim) == (config.vehicle, config.daemon, config.sim)
+
+
+def test_tune_searches_a_schedules_quiet_set_and_its_start_is_the_config() -> None:
+    """With a gain schedule the quiet set's gains are dimensions of the search too; the
+    start (trial 0) is the config's gains exactly, and a point sets the quiet set's fields
+    and nothing else of it."""
+    base = load_config(REALISTIC_CONFIG).gains
+    assert base.schedule is not None
+    start = tu.params_of(base)
+    assert {"quiet_k2_xy", "quiet_l_pos", "quiet_cmd_filter_bw_rad_s",
+            "quiet_motor_lead_s"} <= set(start)  # fmt: skip
+    assert "quiet_dist_filter_bw_rad_s" not in start  # off in the quiet set: not searched
+    assert gains_from(base, tu.gains_fields(base, start)) == base
+    moved = gains_from(base, tu.gains_fields(base, {**start, "quiet_k2_xy": 20.0}))
+    assert moved.schedule is not None and moved.schedule.quiet.k2 == (20.0, 20.0, 12.0)
+    assert moved.k2 == base.k2 and moved.schedule.noise_low_m == base.schedule.noise_low_m

@@ -185,6 +185,7 @@ class FlightDaemon:
         # PX4 SIH's estimate was 2 m off at "ready"), so the daemon's states are too.
         self.origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.last_pwm_sent: tuple[float, ...] = self.flight.pwm_min
+        self._gains_noisy = True  # a gain schedule starts on the noisy set (_watch_gains)
         self.last_decision: Decision | None = None  # the latest tick's
         self.last_observation: Observation | None = None  # the latest tick's
         self.motor_watch = MotorWatch(config.vehicle.pwm_min_us, config.vehicle.pwm_max_us)
@@ -203,6 +204,27 @@ class FlightDaemon:
         del self.events[:-EVENTS_KEEP]
         log.info("%s", json.dumps(record))
         self.log.event(record)
+
+    def _gains_status(self) -> dict[str, Any] | None:
+        """Which of a gain schedule's sets flies (core.control.schedule); None without one."""
+        sched = getattr(self.flight.controller, "schedule", None)
+        if sched is None:
+            return None
+        return {"noisy_share": round(sched.alpha, 3),
+                "position_noise_mm": round(sched.noise_m * 1e3, 3)}  # fmt: skip
+
+    def _watch_gains(self) -> None:
+        """An event when a gain schedule passes half-way, either way: a pilot sees in the
+        log which set flew when (the quiet one is the stiffer)."""
+        sched = getattr(self.flight.controller, "schedule", None)
+        if sched is None:
+            return
+        noisy = sched.alpha >= 0.5
+        if noisy != self._gains_noisy:
+            self._gains_noisy = noisy
+            which = "the noisy vehicle's" if noisy else "the quiet vehicle's"
+            said = f"position gains: {which} set (position noise {sched.noise_m * 1e3:.2f} mm)"
+            self.event("gains", message=said, **(self._gains_status() or {}))
 
     def _on_transition(self, old: State, new: State) -> None:
         self.notifier.status(f"{new.value}: {self.flight.state_reason}")
@@ -285,6 +307,7 @@ class FlightDaemon:
         if self.flight.state in FLYING_STATES and out is not None:
             if (said := self.motor_watch.tick(now, pwm)) is not None:
                 self.event("motors", message=said, **self.motor_watch.status())
+            self._watch_gains()
         else:
             self.motor_watch.restart()
         stages.lap("output")
@@ -479,6 +502,7 @@ class FlightDaemon:
             },
             "pwm_us": list(self.last_pwm_sent),
             "motors": self.motor_watch.status(),  # chatter and saturation in flight
+            "gains": self._gains_status(),  # a gain schedule's blend (None: no schedule)
             "log": str(self.log.path) if self.log.path else None,
             "dry_run": self.dry_run,
             "audit": self.audit.result,

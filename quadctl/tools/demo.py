@@ -154,10 +154,12 @@ def run_demo(
     duration_s: float = 40.0,
     autopilot: str = "ardupilot",
     sitl: bool = False,
+    sim_args: tuple[str, ...] = (),
 ) -> int:
     """Fly the paper's circle through the daemon, against the built-in simulator or (with
     ``sitl``) the real firmware, which needs a private network namespace (the CLI makes
-    one) and the build the environment names (``quadctl.sim.sitl``)."""
+    one) and the build the environment names (``quadctl.sim.sitl``). ``sim_args``: more
+    of ``quadctl sim``'s options (its noise and latency: scripts/bench_realistic.py)."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     tmp = Path(tempfile.mkdtemp(prefix="quadctl-demo-"))
@@ -193,7 +195,7 @@ def run_demo(
             sim = subprocess.Popen(
                 [*py, "sim", "--config", str(config), "--listen", f"udpin:127.0.0.1:{port}",
                  "--gust", "paper", "--autopilot", personality, *param_args,
-                 "--realtime", SIM_PRIORITY],
+                 "--realtime", SIM_PRIORITY, *sim_args],
                 stderr=world_err, stdout=subprocess.DEVNULL, start_new_session=True,
             )  # fmt: skip
             setup = f"{params.name} loaded" if params is not None else f"{personality} defaults"

@@ -134,10 +134,21 @@ class Result:
 
 
 def gains_from(base: Gains, fields: dict[str, Any] | None) -> Gains:
+    """``base`` with ``fields`` over it; ``{"schedule": {"quiet": {...}}}`` replaces fields
+    of the schedule's quiet set (``tune``'s search of it)."""
     if not fields:
         return base
-    values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
-    return replace(base, **values)
+
+    def values(of: dict[str, Any]) -> dict[str, Any]:
+        return {k: tuple(v) if isinstance(v, list) else v for k, v in of.items()}
+
+    top = values({k: v for k, v in fields.items() if k != "schedule"})
+    if "schedule" in fields:
+        if base.schedule is None:
+            raise ValueError("the gains have no schedule to set the quiet set of")
+        quiet = replace(base.schedule.quiet, **values(fields["schedule"]["quiet"]))
+        top["schedule"] = replace(base.schedule, quiet=quiet)
+    return replace(base, **top)
 
 
 def fly_task(task: Task) -> Result:

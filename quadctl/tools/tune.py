@@ -52,10 +52,28 @@ SPACE: dict[str, tuple[str, tuple[int, ...] | None, float, float]] = {
 OPTIONAL_SPACE = {"dist_filter_bw_rad_s": ("dist_filter_bw_rad_s", None, 5.0, 150.0)}
 
 
+# With a gain schedule (core.control.schedule), its quiet set too: QuietGains fields.
+SCHEDULE_SPACE = {
+    "quiet_k2_xy": ("k2", (0, 1), 3.0, 40.0),
+    "quiet_l_pos": ("l_pos", (0, 1, 2), 5.0, 150.0),
+    "quiet_cmd_filter_bw_rad_s": ("cmd_filter_bw_rad_s", None, 10.0, 150.0),
+    "quiet_motor_lead_s": ("motor_lead_s", None, 0.002, 0.06),
+}
+QUIET_OPTIONAL_SPACE = {"quiet_dist_filter_bw_rad_s": ("dist_filter_bw_rad_s", None, 5.0, 150.0)}
+
+
 def space_for(gains: Gains) -> dict[str, tuple[str, tuple[int, ...] | None, float, float]]:
     """The search's dimensions from these starting gains."""
     on = {n: d for n, d in OPTIONAL_SPACE.items() if getattr(gains, d[0]) > 0.0}
-    return {**SPACE, **on}
+    if gains.schedule is None:
+        return {**SPACE, **on}
+    quiet = gains.schedule.quiet
+    on |= {n: d for n, d in QUIET_OPTIONAL_SPACE.items() if getattr(quiet, d[0]) > 0.0}
+    return {**SPACE, **SCHEDULE_SPACE, **on}
+
+
+def _is_quiet(name: str) -> bool:
+    return name in SCHEDULE_SPACE or name in QUIET_OPTIONAL_SPACE
 
 
 TRACKING, SMOOTHNESS = SCENARIOS["paper"], SCENARIOS["noisy-link"]
@@ -72,7 +90,8 @@ def params_of(gains: Gains) -> dict[str, float]:
     g = asdict(gains)
     out = {}
     for name, (field, axes, _, _) in space_for(gains).items():
-        out[name] = float(g[field] if axes is None else g[field][axes[0]])
+        of = g["schedule"]["quiet"] if _is_quiet(name) else g
+        out[name] = float(of[field] if axes is None else of[field][axes[0]])
     return out
 
 
@@ -80,16 +99,21 @@ def gains_fields(base: Gains, params: dict[str, float]) -> dict[str, Any]:
     """Gains fields (as ``sweep.Task.gains`` takes them) for a point of the search."""
     g = asdict(base)
     fields: dict[str, Any] = {}
-    for name, (field, axes, _, _) in {**SPACE, **OPTIONAL_SPACE}.items():
+    quiet: dict[str, Any] = {}  # the schedule's quiet set, as ``{"schedule": {"quiet": …}}``
+    every = {**SPACE, **OPTIONAL_SPACE, **SCHEDULE_SPACE, **QUIET_OPTIONAL_SPACE}
+    for name, (field, axes, _, _) in every.items():
         if name not in params:
             continue
+        into, of = (quiet, g["schedule"]["quiet"]) if _is_quiet(name) else (fields, g)
         if axes is None:
-            fields[field] = params[name]
+            into[field] = params[name]
             continue
-        vec = list(fields.get(field, g[field]))
+        vec = list(into.get(field, of[field]))
         for i in axes:
             vec[i] = params[name]
-        fields[field] = vec
+        into[field] = vec
+    if quiet:
+        fields["schedule"] = {"quiet": quiet}
     return fields
 
 
@@ -215,10 +239,16 @@ def write_config(config_path: str | Path, base: Gains, params: dict[str, float],
     """The input config with the chosen gains, as a whole file ``check-config`` accepts (a
     config with a ``base``: the merged whole, so the file stands alone wherever it goes)."""
     doc = yaml.safe_load(load_config(config_path).document)
+
+    def rounded(value: Any) -> Any:
+        return [round(v, 4) for v in value] if isinstance(value, list) else round(value, 4)
+
     for field, value in gains_fields(base, params).items():
-        doc["gains"][field] = (
-            [round(v, 4) for v in value] if isinstance(value, list) else round(value, 4)
-        )
+        if field == "schedule":
+            for key, v in value["quiet"].items():
+                doc["gains"]["schedule"]["quiet"][key] = rounded(v)
+        else:
+            doc["gains"][field] = rounded(value)
     out.write_text(
         "# quadctl tune: the gains of the chosen trial over "
         f"{config_path}\n" + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
