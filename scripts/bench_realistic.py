@@ -65,8 +65,8 @@ def fly(config: Path, vehicle: str, duration_s: float, tmp: Path) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=40.0)
-    ap.add_argument("--configs", type=Path, nargs="+",
-                    default=[REPO / "config" / "s500.yaml", REPO / "config" / "s500-realistic.yaml"])  # fmt: skip
+    configs = [REPO / "config" / "s500.yaml", REPO / "config" / "s500-realistic.yaml"]
+    ap.add_argument("--configs", type=Path, nargs="+", default=configs)
     ap.add_argument("--vehicles", nargs="+", choices=sorted(VEHICLES), default=sorted(VEHICLES))
     args = ap.parse_args()
     lines = []
