@@ -42,6 +42,9 @@ from quadctl.core.vec import Vec3
 NOISE_WINDOW_S = 0.05  # the noise estimate's averaging time constant
 LEAD_FILTER_S = 0.01  # T_f: the lead's derivative filter (its gain tops out at T/T_f)
 LEAD_RAMP = 3.0  # the lead is whole from α = 1 − 1/LEAD_RAMP down
+# α this close to where it is heading is there: the blend then stops changing (each change
+# re-derives the observer's and the filter's discretization, ~10 µs a tick).
+ALPHA_SNAP = 0.005
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,8 @@ class NoiseSchedule:
         self.noise_m = self.schedule.noise_high_m
         self._mean_r2 = 2.0 * self.schedule.noise_high_m**2
         self._last: tuple[float, Vec3, Vec3] | None = None
+        self._decay_dt = -1.0
+        self._decays = (0.0, 0.0)  # e^(−dt/NOISE_WINDOW_S), e^(−dt/release_s) at _decay_dt
         self.current = blend(self.gains, self.schedule, 1.0)
 
     def update(self, t_s: float, pos_m: Vec3, vel_m_s: Vec3) -> Blend:
@@ -116,16 +121,20 @@ class NoiseSchedule:
         ry = pos_m[1] - p0[1] - h * (vel_m_s[1] + v0[1])
         rz = pos_m[2] - p0[2] - h * (vel_m_s[2] + v0[2])
         r2 = (rx * rx + ry * ry + rz * rz) / 3.0
-        self._mean_r2 += (1.0 - math.exp(-dt / NOISE_WINDOW_S)) * (r2 - self._mean_r2)
         s = self.schedule
+        if dt != self._decay_dt:
+            self._decay_dt = dt
+            self._decays = (math.exp(-dt / NOISE_WINDOW_S), math.exp(-dt / s.release_s))
+        window, release = self._decays
+        self._mean_r2 += (1.0 - window) * (r2 - self._mean_r2)
         self.noise_m = math.sqrt(max(self._mean_r2, 0.0) / 2.0)
         share = (self.noise_m - s.noise_low_m) / (s.noise_high_m - s.noise_low_m)
         target = min(max(share, 0.0), 1.0)
         alpha = self.alpha
-        if target >= alpha:
+        if target >= alpha or alpha - target < ALPHA_SNAP:
             alpha = target
         else:
-            alpha += (1.0 - math.exp(-dt / s.release_s)) * (target - alpha)
+            alpha += (1.0 - release) * (target - alpha)
         if alpha != self.alpha:
             self.alpha = alpha
             self.current = blend(self.gains, s, alpha)
