@@ -510,8 +510,8 @@ def parse_config(data: object, source: str, document: str = "") -> Config:
                         f"attitude in this profile); one of {', '.join(POSITION_GAIN_KEYS)}",
                         str(key),
                     )
-            # The schedule and the lead are the attitude loop's business and ours: off where
-            # the autopilot flies the attitude.
+            # The schedule and the lead are for quadctl's own attitude loop: off where the
+            # autopilot flies the attitude (the quiet set's k2 of 14/s would meet its loop).
             own = {k: v for k, v in gains_sec.data.items() if k not in ("schedule", "motor_lead_s")}
             merged = Section({**own, **over.data}, over.path, source)
             attitude_target_gains[profile] = _gains(merged, vehicle, loop.rate_hz)
