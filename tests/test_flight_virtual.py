@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -379,18 +380,25 @@ def test_a_take_off_completes_on_the_vehicles_height_not_the_references_clock() 
     assert v.flight.last_state.pos_m[2] >= 1.0 - 0.15
 
 
-def test_motors_chattering_on_a_noisy_ekf_are_reported_early() -> None:
-    """The issue-22 vehicle: 5 mm / 1 mrad / 5 mrad/s of EKF noise and 30 ms of motor lag,
-    flown with the shipped gains: the commands jump by ~500 us a tick with a motor at its
-    limit on most ticks. The daemon says so once the first full second of flight is in,
-    before any failsafe (status too), and not for the clean flight above."""
-    base = load_config(DEFAULT_CONFIG)
+def noisy_lagging_vehicle_in_the_air(config: Path) -> VirtualFlight:
+    """The issue-22 vehicle (5 mm / 1 mrad / 5 mrad/s of EKF noise, 30 ms motors) flown
+    with ``config``, armed and taken off to 1 m."""
+    base = load_config(config)
     v = VirtualFlight(
         config=replace(base, sim=replace(base.sim, motor_time_constant_s=0.03)),
         noise=(0.005, 0.001, 0.005),
     )
     v.arm()
     v.take_off(1.0)
+    return v
+
+
+def test_motors_chattering_on_a_noisy_ekf_are_reported_early() -> None:
+    """The issue-22 vehicle: 5 mm / 1 mrad / 5 mrad/s of EKF noise and 30 ms of motor lag,
+    flown with the shipped gains: the commands jump by ~500 us a tick with a motor at its
+    limit on most ticks. The daemon says so once the first full second of flight is in,
+    before any failsafe (status too), and not for the clean flight above."""
+    v = noisy_lagging_vehicle_in_the_air(DEFAULT_CONFIG)
     took_off = v.now - T0_S
     v.run(3.0)
     said = [e for e in v.events if e["kind"] == "motors"]
@@ -407,13 +415,7 @@ def test_the_realistic_config_flies_the_noisy_ekf_smooth_and_says_which_gains_fl
     """The same vehicle with config/s500-realistic.yaml (its gains scheduled on the noise):
     no chatter report, status names the noisy set and the noise it measured (the sim's 5
     mm, within 30 %: the estimate averages a dozen samples)."""
-    base = load_config(REALISTIC_CONFIG)
-    v = VirtualFlight(
-        config=replace(base, sim=replace(base.sim, motor_time_constant_s=0.03)),
-        noise=(0.005, 0.001, 0.005),
-    )
-    v.arm()
-    v.take_off(1.0)
+    v = noisy_lagging_vehicle_in_the_air(REALISTIC_CONFIG)
     v.run(3.0)
     assert not [e for e in v.events if e["kind"] in ("motors", "failsafe")]
     gains = v.daemon.status()["gains"]
