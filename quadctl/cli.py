@@ -22,6 +22,9 @@ DESCRIPTION = (
     "backstepping + sliding-mode controller, per-motor PWM by ArduPilot RC passthrough)."
 )
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "s500.yaml"
+# What the daemon flies without --config: the realistic vehicle's gains (scheduled on the
+# EKF's noise), not the paper's, which chatter and tip a real S500 (docs/pages/tuning.md).
+VEHICLE_CONFIG = DEFAULT_CONFIG.with_name("s500-realistic.yaml")
 
 
 def _config_path(arg: str | None) -> Path:
@@ -204,7 +207,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr
     )
     _realtime(args, "run")
-    config = load_config(_config_path(args.config))
+    config = load_config(Path(args.config) if args.config else VEHICLE_CONFIG)
     try:
         group = {None: "", "none": None}.get(args.socket_group, args.socket_group)
         daemon = FlightDaemon(
@@ -646,7 +649,9 @@ def build_parser() -> argparse.ArgumentParser:
     peer.set_defaults(func=cmd_sim)
 
     run = sub.add_parser("run", help="the flight daemon (systemd runs this)")
-    run.add_argument("--config", help="config file (default: the bundled s500.yaml)")
+    run.add_argument(
+        "--config", help="config file (default: the bundled s500-realistic.yaml, a real vehicle's)"
+    )
     run.add_argument("--link", help="override daemon.link.url, e.g. udpout:127.0.0.1:14550")
     run.add_argument("--socket", help="override daemon.socket_path")
     run.add_argument("--log-dir", help="override daemon.log_dir")

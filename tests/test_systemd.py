@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+from quadctl.control_socket import request_sync
 from tests.conftest import DEFAULT_CONFIG, REPO
 
 UNIT = REPO / "systemd" / "quadctl.service"
@@ -96,3 +97,27 @@ def test_missing_serial_device_is_a_clear_error(tmp_path: Path) -> None:
         in res.stderr
     )
     assert not (tmp_path / "c.sock").exists()  # nothing left behind
+
+
+def test_the_daemon_flies_the_realistic_config_without_config(tmp_path: Path) -> None:
+    """`quadctl run` with no --config loads config/s500-realistic.yaml, a real vehicle's
+    (its gains scheduled on the noise: status has `gains`), not the paper's s500.yaml."""
+    sock = tmp_path / "c.sock"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "quadctl.cli", "run", "--link", "udpout:127.0.0.1:9",
+         "--socket", str(sock), "--socket-group", "none", "--log-dir", str(tmp_path / "logs")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        status = None
+        deadline = time.monotonic() + 20
+        while status is None and time.monotonic() < deadline:
+            try:
+                status = request_sync(sock, {"cmd": "status"})
+            except OSError:
+                time.sleep(0.1)
+        assert status is not None, "no control socket within 20 s"
+        assert status["gains"] == {"noisy_share": 1.0, "position_noise_mm": 0.5}
+    finally:
+        proc.terminate()
+        assert proc.wait(20) == 0
