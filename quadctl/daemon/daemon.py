@@ -185,7 +185,10 @@ class FlightDaemon:
         # PX4 SIH's estimate was 2 m off at "ready"), so the daemon's states are too.
         self.origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.last_pwm_sent: tuple[float, ...] = self.flight.pwm_min
-        self._gains_noisy = True  # a gain schedule starts on the noisy set (_watch_gains)
+        # A gain schedule's state (core.control.schedule; None without one), and whether it
+        # flies its noisy set: it starts there (_watch_gains).
+        self._schedule = getattr(self.flight.controller, "schedule", None)
+        self._gains_noisy = True
         self.last_decision: Decision | None = None  # the latest tick's
         self.last_observation: Observation | None = None  # the latest tick's
         self.motor_watch = MotorWatch(config.vehicle.pwm_min_us, config.vehicle.pwm_max_us)
@@ -207,7 +210,7 @@ class FlightDaemon:
 
     def _gains_status(self) -> dict[str, Any] | None:
         """Which of a gain schedule's sets flies (core.control.schedule); None without one."""
-        sched = getattr(self.flight.controller, "schedule", None)
+        sched = self._schedule
         if sched is None:
             return None
         return {"noisy_share": round(sched.alpha, 3),
@@ -216,7 +219,7 @@ class FlightDaemon:
     def _watch_gains(self) -> None:
         """An event when a gain schedule passes half-way, either way: a pilot sees in the
         log which set flew when (the quiet one is the stiffer)."""
-        sched = getattr(self.flight.controller, "schedule", None)
+        sched = self._schedule
         if sched is None:
             return
         noisy = sched.alpha >= 0.5

@@ -40,22 +40,25 @@ class DisturbanceObserver:
         self._estimate = ZERO3
         self.resume(rate)
 
-    def resume(self, rate: Vec3) -> Vec3:
-        """Restart the integration at ẋ = ``rate`` keeping the current d̂; return d̂."""
+    def _rebase(self, rate: Vec3) -> None:
+        """z for the current d̂ at ẋ = ``rate`` and the current L (d̂ = z + L ẋ)."""
         d = self._estimate
         lx, ly, lz = self.gain_1_s
         self._z = (d[0] - lx * rate[0], d[1] - ly * rate[1], d[2] - lz * rate[2])
+
+    def resume(self, rate: Vec3) -> Vec3:
+        """Restart the integration at ẋ = ``rate`` keeping the current d̂; return d̂."""
+        self._rebase(rate)
         self._rate_start = rate
         self._slope = ZERO3
-        return d
+        return self._estimate
 
     def set_gain(self, gain_1_s: Vec3) -> None:
-        """A new L with d̂ unchanged: z re-based on the last measured rate (d̂ = z + L ẋ)."""
+        """A new L with d̂ unchanged: z re-based on the last measured rate."""
         if gain_1_s == self.gain_1_s:
             return
-        d, r = self._estimate, self._rate_start
         self.gain_1_s = gain_1_s
-        self._z = (d[0] - gain_1_s[0] * r[0], d[1] - gain_1_s[1] * r[1], d[2] - gain_1_s[2] * r[2])
+        self._rebase(self._rate_start)
         self._decay_dt = -1.0  # the decay factors were L's
 
     @property

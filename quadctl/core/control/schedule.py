@@ -37,7 +37,7 @@ import math
 from dataclasses import dataclass
 
 from quadctl.core.params import Gains, GainSchedule
-from quadctl.core.vec import Vec3
+from quadctl.core.vec import Vec3, add, scale, sub
 
 NOISE_WINDOW_S = 0.05  # the noise estimate's averaging time constant
 LEAD_FILTER_S = 0.01  # T_f: the lead's derivative filter (its gain tops out at T/T_f)
@@ -59,10 +59,6 @@ class Blend:
     motor_lead_s: float
 
 
-def _lerp3(a: Vec3, b: Vec3, t: float) -> Vec3:
-    return (a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), a[2] + t * (b[2] - a[2]))
-
-
 def blend(gains: Gains, schedule: GainSchedule, alpha: float) -> Blend:
     """The gains at ``alpha`` (0: ``schedule.quiet``; 1: the ``gains`` fields)."""
     q = schedule.quiet
@@ -73,8 +69,8 @@ def blend(gains: Gains, schedule: GainSchedule, alpha: float) -> Blend:
     lead_share = min(max((1.0 - alpha) * LEAD_RAMP, 0.0), 1.0)  # of the quiet set's lead
     return Blend(
         alpha=alpha,
-        k2=_lerp3(q.k2, gains.k2, alpha),
-        l_pos=_lerp3(q.l_pos, gains.l_pos, alpha),
+        k2=add(q.k2, scale(alpha, sub(gains.k2, q.k2))),
+        l_pos=add(q.l_pos, scale(alpha, sub(gains.l_pos, q.l_pos))),
         cmd_filter_bw_rad_s=q.cmd_filter_bw_rad_s
         + alpha * (gains.cmd_filter_bw_rad_s - q.cmd_filter_bw_rad_s),
         dist_filter_bw_rad_s=1.0 / tc if tc > 0.0 else 0.0,
@@ -146,6 +142,8 @@ class TorqueLead:
 
     def __init__(self) -> None:
         self._filtered: Vec3 | None = None
+        self._dt = -1.0
+        self._a = 0.0  # 1 − e^(−dt/LEAD_FILTER_S) at _dt
 
     def reset(self) -> None:
         self._filtered = None
@@ -154,7 +152,9 @@ class TorqueLead:
         f = self._filtered
         if f is None:
             f = torque
-        a = 1.0 - math.exp(-dt_s / LEAD_FILTER_S)
+        if dt_s != self._dt:
+            self._dt, self._a = dt_s, 1.0 - math.exp(-dt_s / LEAD_FILTER_S)
+        a = self._a
         f = (f[0] + a * (torque[0] - f[0]), f[1] + a * (torque[1] - f[1]),
              f[2] + a * (torque[2] - f[2]))  # fmt: skip
         self._filtered = f
