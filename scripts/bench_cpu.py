@@ -24,8 +24,9 @@ For each rate, on the simulated peer over loopback UDP, at normal scheduling:
   floor / baseline bounds the ratio a daemon could reach on this machine.
 
 Printed per run and as the median over --runs: µs per tick for each, and the ratio
-(daemon + writer) / baseline. Run it on an idle machine: the overruns are the 1 kHz goal's
-measure (≤ 0.1 % of ticks).
+(daemon + writer) / baseline, the baseline being the mean of a plain run just before the
+daemon's and one just after (the VM's speed drifts; both sides cancel its trend). Run it
+on an idle machine: the overruns are the 1 kHz goal's measure (≤ 0.1 % of ticks).
 """
 
 from __future__ import annotations
@@ -125,7 +126,7 @@ def floor_loop(rate_hz: float, seconds: float, config: Path) -> float:
         capture_output=True, text=True, check=True, timeout=seconds + 60,
     )  # fmt: skip
     r = json.loads(out.stdout.strip().splitlines()[-1])
-    return 1e6 * r["cpu_s"] / r["ticks"]
+    return float(1e6 * r["cpu_s"] / r["ticks"])
 
 
 def plain_loop(rate_hz: float, seconds: float, config: Path) -> float:
@@ -141,7 +142,7 @@ def plain_loop(rate_hz: float, seconds: float, config: Path) -> float:
     r = json.loads(out.stdout.strip().splitlines()[-1])
     if r["steps"] < 0.99 * r["ticks"]:  # a baseline without telemetry would flatter itself
         raise RuntimeError(f"the plain loop stepped the controller on {r['steps']} of {r['ticks']}")
-    return 1e6 * r["cpu_s"] / r["ticks"]
+    return float(1e6 * r["cpu_s"] / r["ticks"])
 
 
 def daemon_loop(
@@ -188,7 +189,8 @@ def _line(rate: float, r: dict[str, float]) -> str:
     return (
         f"  {rate:4.0f} Hz: daemon {r['daemon_us']:6.0f} µs + writer {r['writer_us']:5.0f} µs"
         f" = {both:6.0f} µs a tick ({r['rate_hz']:.1f} Hz achieved, overruns "
-        f"{r['overruns_pct']:.2f} %); plain pymavlink loop {r['plain_us']:5.0f} µs;"
+        f"{r['overruns_pct']:.2f} %); plain pymavlink loop {r['plain_us']:5.0f} µs"
+        f" ({r['plain_before_us']:.0f} before, {r['plain_after_us']:.0f} after);"
         f" ratio {both / r['plain_us']:.2f}; floor (wake + step) {r['floor_us']:4.0f} µs ="
         f" {r['floor_us'] / r['plain_us']:.2f} of the plain loop"
         "\n        the daemon's tick by stage (wall µs): "
@@ -214,12 +216,18 @@ def main() -> None:
         for k in range(args.runs):
             print(f"run {k + 1}", flush=True)
             for rate in args.rates:
+                # The plain loop runs before and after the daemon, and the ratio takes their
+                # mean: this VM's speed drifts by tens of % over minutes, and a baseline
+                # measured on one side only would carry that drift into the ratio.
+                plain_before = plain_loop(rate, args.seconds, REPO / "config" / "s500.yaml")
                 try:
                     r = daemon_loop(rate, args.seconds, tmp, args.autopilot)
                 except RuntimeError as exc:
                     print(f"  {exc}", flush=True)
                     continue
-                r["plain_us"] = plain_loop(rate, args.seconds, REPO / "config" / "s500.yaml")
+                plain_after = plain_loop(rate, args.seconds, REPO / "config" / "s500.yaml")
+                r["plain_before_us"], r["plain_after_us"] = plain_before, plain_after
+                r["plain_us"] = 0.5 * (plain_before + plain_after)
                 r["floor_us"] = floor_loop(rate, args.seconds, REPO / "config" / "s500.yaml")
                 results[rate].append(r)
                 print(_line(rate, r), flush=True)
