@@ -68,6 +68,10 @@ class Summary:
     lateness_p99_ms: float
     overruns: int
     telemetry_age_p99_ms: float
+    # The same over the ticks the telemetry's arrivals drove (tick on arrival: the log's
+    # ``loop`` events with ``driven_by``), and their share of all ticks; NaN and 0 if none.
+    following_age_p99_ms: float
+    following_share: float
     tracking_s: float
     rms_err_m: float
     max_err_m: float
@@ -85,6 +89,25 @@ class Summary:
 
 def _arr(rows: list[dict[str, Any]], key: str) -> np.ndarray:
     return np.array([r[key] for r in rows], dtype=float)
+
+
+def following_telemetry(t_s: np.ndarray, events: list[dict[str, Any]]) -> np.ndarray:
+    """Which ticks (by their ``t_s``) ran while the telemetry's arrivals drove the loop:
+    from each ``loop`` event saying ``driven_by`` "telemetry" to the next saying "clock".
+    An event is logged in the slack after the tick that changed the driver: the ticks that
+    start after it run under the new one."""
+    following = np.zeros(t_s.shape, dtype=bool)
+    since: float | None = None
+    for e in events:
+        driver = e.get("driven_by") if e.get("kind") == "loop" else None
+        if driver == "telemetry" and since is None:
+            since = float(e["t_s"])
+        elif driver == "clock" and since is not None:
+            following |= (t_s >= since) & (t_s < float(e["t_s"]))
+            since = None
+    if since is not None:
+        following |= t_s >= since
+    return following
 
 
 def summarize(log: FlightLog, skip_tracking_s: float = 10.0) -> Summary:
@@ -119,6 +142,8 @@ def summarize(log: FlightLog, skip_tracking_s: float = 10.0) -> Summary:
     thrust = thrust[np.isfinite(thrust)]
     duration = float(t[-1] - t[0]) if n > 1 else 0.0
     finite_age = age[np.isfinite(age)]
+    following = following_telemetry(t, events)
+    following_age = age[following & np.isfinite(age)]
     return Summary(
         duration_s=duration,
         ticks=n,
@@ -127,6 +152,10 @@ def summarize(log: FlightLog, skip_tracking_s: float = 10.0) -> Summary:
         lateness_p99_ms=float(np.percentile(lateness, 99)),
         overruns=int(_arr(timing[:n], "overruns")[-1]),
         telemetry_age_p99_ms=float(np.percentile(finite_age, 99)) if finite_age.size else math.nan,
+        following_age_p99_ms=float(np.percentile(following_age, 99))
+        if following_age.size
+        else math.nan,
+        following_share=float(following.mean()),
         tracking_s=tracking_s,
         rms_err_m=float(np.sqrt(np.mean(dist**2))),
         max_err_m=float(np.max(dist)),
@@ -191,7 +220,13 @@ def format_summary(s: Summary) -> str:
         f"{s.overruns} overruns",
         f"tick start lateness: median {s.lateness_median_ms:.3f} ms, "
         f"p99 {s.lateness_p99_ms:.3f} ms; "
-        f"telemetry age p99 {s.telemetry_age_p99_ms:.1f} ms",
+        f"telemetry age p99 {s.telemetry_age_p99_ms:.2f} ms ("
+        + (
+            f"{s.following_age_p99_ms:.2f} ms over the {100 * s.following_share:.0f} % of ticks "
+            "that followed the telemetry's arrivals)"
+            if s.following_share > 0
+            else "the loop's own clock drove every tick)"
+        ),
         f"tracking ({s.tracking_s:.1f} s, first 10 s skipped): RMS {100 * s.rms_err_m:.2f} cm, "
         f"max {100 * s.max_err_m:.2f} cm; per axis "
         + " / ".join(f"{100 * v:.2f}" for v in s.rms_err_axis_m)
