@@ -30,35 +30,36 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from select import select
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _sleep(period_s: float, seconds: float) -> float:
+def _periods(
+    period_s: float, seconds: float, wait: Callable[[float], object], each: Callable[[], None]
+) -> float:
+    """CPU per period of a loop that waits with ``wait(s)`` to each deadline, then ``each()``."""
     t0, cpu0, n = time.monotonic(), time.process_time(), 0
     deadline = t0 + period_s
     while time.monotonic() - t0 < seconds:
         remaining = deadline - time.monotonic()
         if remaining > 0:
-            time.sleep(remaining)
+            wait(remaining)
+        each()
         deadline += period_s
         n += 1
     return (time.process_time() - cpu0) / n
 
 
+def _sleep(period_s: float, seconds: float) -> float:
+    return _periods(period_s, seconds, time.sleep, lambda: None)
+
+
 def _select(period_s: float, seconds: float) -> float:
-    t0, cpu0, n = time.monotonic(), time.process_time(), 0
-    deadline = t0 + period_s
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        while time.monotonic() - t0 < seconds:
-            remaining = deadline - time.monotonic()
-            if remaining > 0:
-                select([sock], [], [], remaining)
-            deadline += period_s
-            n += 1
-    return (time.process_time() - cpu0) / n
+        return _periods(period_s, seconds, lambda s: select([sock], [], [], s), lambda: None)
 
 
 def _asyncio(period_s: float, seconds: float) -> float:
@@ -111,16 +112,11 @@ def _thread(period_s: float, seconds: float) -> float:
     result: list[float] = []
 
     def ticker(finished: asyncio.Event) -> None:
-        t0, cpu0, n = time.monotonic(), time.process_time(), 0
-        deadline = t0 + period_s
-        while time.monotonic() - t0 < seconds:
-            remaining = deadline - time.monotonic()
-            if remaining > 0:
-                time.sleep(remaining)
+        def take_lock() -> None:
             with lock:
-                n += 1
-            deadline += period_s
-        result.append((time.process_time() - cpu0) / n)  # both threads' CPU
+                pass
+
+        result.append(_periods(period_s, seconds, time.sleep, take_lock))  # both threads' CPU
         loop.call_soon_threadsafe(finished.set)
 
     async def main() -> None:
