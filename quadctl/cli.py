@@ -27,8 +27,8 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "s500.yaml"
 VEHICLE_CONFIG = DEFAULT_CONFIG.with_name("s500-realistic.yaml")
 
 
-def _config_path(arg: str | None) -> Path:
-    return Path(arg) if arg else DEFAULT_CONFIG
+def _config_path(arg: str | None, default: Path = DEFAULT_CONFIG) -> Path:
+    return Path(arg) if arg else default
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -207,7 +207,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr
     )
     _realtime(args, "run")
-    config = load_config(Path(args.config) if args.config else VEHICLE_CONFIG)
+    config = load_config(_config_path(args.config, VEHICLE_CONFIG))
     try:
         group = {None: "", "none": None}.get(args.socket_group, args.socket_group)
         daemon = FlightDaemon(
