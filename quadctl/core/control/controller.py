@@ -128,7 +128,7 @@ class NdoBacksteppingController:
         )
         self._blend: Blend | None = None  # the blend in force
         self._lead_s = gains.motor_lead_s
-        self.lead = TorqueLead() if gains.motor_lead_s > 0.0 or self.schedule else None
+        self.lead = TorqueLead() if gains.motor_lead_s > 0.0 or self.schedule is not None else None
 
     def reset(self, state: VehicleState, thrust_n: float | None = None) -> None:
         thrust = self.vehicle.weight_n if thrust_n is None else thrust_n
