@@ -171,6 +171,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         paper_gust=args.gust == "paper",
         param_file=Path(args.params) if args.params else None,
         esc_outputs=args.esc_outputs,
+        failover_script=not args.no_failover_script,
     )
 
     async def main() -> None:
@@ -638,6 +639,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=_outputs_arg,
         default=(1, 2, 3, 4),
         help="servo outputs wired to the ESCs of motors 1..4 (default 1,2,3,4)",
+    )
+    peer.add_argument(
+        "--no-failover-script",
+        action="store_true",
+        help="ArduPilot: no quadctl_failover.lua on its SD card (it runs when SCR_ENABLE is 1 "
+        "at start otherwise)",
     )
     peer.add_argument("--duration", type=float, default=None, help="exit after this many s")
     peer.add_argument(

@@ -18,8 +18,8 @@ from quadctl.core.allocation import Mixer, PwmMap
 from quadctl.core.params import (
     ATTITUDE_TARGET_PROFILES,
     AUDIT_MODES,
-    AUTOPILOT_DISARM_ACTIONS,
     FAILSAFE_ACTIONS,
+    RETIRED_FAILSAFE_KEYS,
     Config,
     DaemonParams,
     FailsafeParams,
@@ -427,15 +427,13 @@ def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
             else None
         ),
         on_tilt=fs.choice("on_tilt", FAILSAFE_ACTIONS),
-        on_autopilot_mode_change=fs.choice("on_autopilot_mode_change", FAILSAFE_ACTIONS),
         on_stop_request=fs.choice("on_stop_request", FAILSAFE_ACTIONS),
-        on_autopilot_disarm=fs.choice("on_autopilot_disarm", AUTOPILOT_DISARM_ACTIONS),
-        on_autopilot_failsafe_disarm=fs.choice(
-            "on_autopilot_failsafe_disarm", AUTOPILOT_DISARM_ACTIONS
-        ),
         loop_min_rate_fraction=fs.number("loop_min_rate_fraction", ge=0.0, lt=1.0),
         on_loop_starved=fs.choice("on_loop_starved", FAILSAFE_ACTIONS),
     )
+    for key in RETIRED_FAILSAFE_KEYS:  # old configs and flight logs: no effect now
+        if fs.has(key):
+            fs.raw(key)
     fs.finish()
 
     fl = sec.section("flight")

@@ -14,6 +14,7 @@ DEFAULT_CONFIG = REPO / "config" / "s500.yaml"
 REALISTIC_CONFIG = REPO / "config" / "s500-realistic.yaml"
 # What the README tells a user to load into ArduPilot; the simulated one gets it too.
 AUTOPILOT_PARAMS = REPO / "config" / "ardupilot" / "quadctl-passthrough.parm"
+PX4_PARAMS = REPO / "config" / "px4" / "quadctl-offboard.params"  # the same, for PX4
 # The telemetry timeout the real-time flights run with (tests.rig, the real-firmware tier),
 # where the shipped config has 0.1 s. On a busy 2-vCPU VM the host holds one vCPU for up to
 # ~0.1 s (measured with a spinner per core: a SCHED_FIFO sleeper woke 99.5 ms late, steal

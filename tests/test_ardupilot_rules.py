@@ -130,16 +130,17 @@ def test_disarm_delay_disarms_in_the_air_with_the_throttle_input_at_rest() -> No
 
 
 def test_disarm_delay_zero_never_disarms() -> None:
-    """Row 4: the shipped file (DISARM_DELAY 0)."""
-    r = rules(**shipped())
+    """Row 4: DISARM_DELAY 0."""
+    r = rules(**shipped(), DISARM_DELAY=0.0)
     r.on_armed()
     assert run(r, 30.0) is None
 
 
 def test_gcs_disarm_is_accepted_while_the_land_detector_says_landed() -> None:
     """AP_Arming_Copter::disarm: a MAVLink disarm needs land_complete — which with the
-    throttle input at rest ArduPilot believes through the whole flight."""
-    r = rules(**shipped())
+    throttle input at rest ArduPilot believes through the whole flight (in STABILIZE: the
+    stick's throttle; ArduCopter's defaults, which take overrides as the sticks)."""
+    r = rules()
     r.on_armed()
     run(r, 1.0)
     assert r.gcs_disarm_allowed()
@@ -152,7 +153,7 @@ def test_crash_check_runs_only_while_the_land_detector_says_flying() -> None:
     """crash_check.cpp: lean 40° from a level stick target, not accelerating, for 2 s; skipped
     while landed, which with the throttle input at rest is the whole flight."""
     tilted = quat_from_euler((math.radians(40), 0.0, 0.0))
-    r = rules(**{**shipped(), "FS_CRASH_CHECK": 1.0})
+    r = rules(FS_CRASH_CHECK=1.0)
     r.on_armed()
     for _ in range(round(3.0 / DT)):  # throttle at rest: landed, skipped
         assert r.update(DT, True, STABILIZE, STILL, tilted) is None
@@ -163,7 +164,7 @@ def test_crash_check_runs_only_while_the_land_detector_says_flying() -> None:
         assert t < 2.5
     assert verdict == Disarm("Crash: Disarming", "CRASH")
     assert t == pytest.approx(2.0, abs=2 * DT)
-    r = rules(**shipped())  # FS_CRASH_CHECK 0
+    r = rules(FS_CRASH_CHECK=0.0)
     r.on_armed()
     override(r, {3: 1700})
     for _ in range(round(3.0 / DT)):
@@ -172,7 +173,7 @@ def test_crash_check_runs_only_while_the_land_detector_says_flying() -> None:
 
 def test_land_detector_lands_again_a_second_after_the_throttle_returns_to_rest() -> None:
     """land_detector.cpp: throttle at its lower limit, still and slow for 1 s."""
-    r = rules(**shipped())
+    r = rules()
     r.on_armed()
     override(r, {3: 1700})
     r.update(DT, True, STABILIZE, STILL, LEVEL)
@@ -197,13 +198,16 @@ def test_receiver_loss_disarms_a_vehicle_armed_with_the_throttle_at_zero() -> No
 
 
 def test_passthrough_only_from_rcin1_to_16_and_expiry_falls_back_to_the_receiver() -> None:
-    r = rules(**shipped(), SERVO9_FUNCTION=1.0)  # RCPassThru on output 9
+    """SRV_Channel::output_ch: RCINn (the ESCs of the set-up before the failover script) and
+    RCPassThru copy their input, armed or not; an override expires to the receiver."""
+    rcin = {f"SERVO{n}_FUNCTION": float(58 + n) for n in range(1, 5)}  # RCIN9..12
+    r = rules(**rcin, SERVO9_FUNCTION=1.0, RC_OVERRIDE_TIME=1.0)  # RCPassThru on output 9
     override(r, {9: 1400, 10: 1410, 11: 1420, 12: 1430, 17: 1500})
     out = r.servo_outputs(armed=False)
     assert out[:4] == [1400, 1410, 1420, 1430]
     assert out[8] == 1400  # output 9 copies input 9
     r.overrides = {ch: (us, 0.0) for ch, (us, _) in r.overrides.items()}
-    assert r.expire_overrides(now=0.5) == []  # RC_OVERRIDE_TIME 1 in the shipped file
+    assert r.expire_overrides(now=0.5) == []  # RC_OVERRIDE_TIME 1
     assert sorted(r.expire_overrides(now=1.5)) == [9, 10, 11, 12, 17]
     assert r.servo_outputs(armed=False)[:4] == [0] * 4  # RC 9..12: no receiver signal
 

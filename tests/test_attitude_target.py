@@ -11,6 +11,7 @@ from dataclasses import replace
 import pytest
 
 from quadctl.autopilot.audit import audit
+from quadctl.autopilot.failover import SCRIPT_VERSION
 from quadctl.autopilot.parm import load_parm
 from quadctl.autopilot.profiles import PX4_ANGLE_P, ardupilot_guided, px4_offboard
 from quadctl.core.allocation import Mixer, PwmMap
@@ -155,19 +156,31 @@ def test_px4_with_the_passthrough_gains_oscillates_against_its_attitude_loop(
     assert m.rms_pos_err_m > 0.05, m  # measured 11 cm: more than twice the tuned flight's
 
 
-def test_guided_audit_asks_for_thrust_as_thrust_and_passes_the_shipped_parm(config: Config) -> None:
+def test_guided_audit_asks_for_thrust_as_thrust_and_the_script_and_passes_the_shipped_parm(
+    config: Config,
+) -> None:
     cfg = _with_profile(config, "ardupilot-guided")
     defaults = {k: DEFAULT_PARAMS.get(k) for k in
-                ("FRAME_CLASS", "GUID_OPTIONS", "GUID_TIMEOUT", "ATC_ANGLE_BOOST", "ATC_INPUT_TC",
-                 "MOT_THST_EXPO", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_PWM_MIN", "MOT_PWM_MAX")}  # fmt: skip
+                ("FRAME_CLASS", "SCR_ENABLE", "MAV_GCS_SYSID", "GUID_OPTIONS", "GUID_TIMEOUT",
+                 "ATC_ANGLE_BOOST", "ATC_INPUT_TC", "MOT_THST_EXPO", "MOT_SPIN_MIN",
+                 "MOT_SPIN_MAX", "MOT_PWM_MIN", "MOT_PWM_MAX")}  # fmt: skip
     required = {f.param for f in audit(cfg, defaults) if f.required}
-    assert required == {"GUID_OPTIONS", "ATC_ANGLE_BOOST", "ATC_INPUT_TC", "MOT_THST_EXPO"}
+    assert required == {"SCR_ENABLE", "GUID_OPTIONS", "ATC_ANGLE_BOOST", "ATC_INPUT_TC",
+                        "MOT_THST_EXPO"}  # fmt: skip
     loaded = {**defaults, **load_parm(GUIDED_PARM)}
-    assert [f for f in audit(cfg, loaded) if f.required] == []
+    assert [f.param for f in audit(cfg, loaded) if f.required] == ["quadctl_failover.lua"]
+    assert [f for f in audit(cfg, loaded, float(SCRIPT_VERSION)) if f.required] == []
 
 
-def test_px4_audit_passes_px4_defaults_and_names_a_wrong_system_id(config: Config) -> None:
-    params: dict[str, float | None] = dict(px4.DEFAULT_PARAMS)
+def test_px4_audit_asks_for_land_on_offboard_loss_and_names_a_wrong_system_id(
+    config: Config,
+) -> None:
+    """PX4's defaults hold everything but the offboard-loss action: Position (0) waits for a
+    pilot's sticks; the shipped file's Land (4) lands."""
+    defaults = dict(px4.DEFAULT_PARAMS)
+    found = audit(_with_profile(config, "px4-offboard", 1), defaults)
+    assert [(f.param, f.found) for f in found if f.required] == [("COM_OBL_RC_ACT", 0.0)]
+    params: dict[str, float | None] = {**defaults, "COM_OBL_RC_ACT": 4.0}
     assert [f for f in audit(_with_profile(config, "px4-offboard", 1), params) if f.required] == []
     wrong = [f for f in audit(_with_profile(config, "px4-offboard", 255), params) if f.required]
     assert [f.param for f in wrong] == ["MAV_SYS_ID"]

@@ -16,7 +16,7 @@ from quadctl.autopilot.profiles import ARDUCOPTER_MOTOR_START_S
 from quadctl.mavlink import px4_events
 from quadctl.recorder import read_log
 from quadctl.sim import px4
-from tests.conftest import AUTOPILOT_PARAMS
+from tests.conftest import AUTOPILOT_PARAMS, PX4_PARAMS
 from tests.rig import rig, write_config
 from tests.simproc import sim_process
 
@@ -167,7 +167,8 @@ def test_ardupilot_takes_attitude_targets_only_in_guided_and_thrust_as_climb_rat
 
 
 def test_guided_timeout_levels_and_holds_altitude() -> None:
-    with sim_process("--params", str(GUIDED_PARM)) as (port,):
+    """ArduPilot's own rule, without the failover script (which lands long before)."""
+    with sim_process("--params", str(GUIDED_PARM), "--no-failover-script") as (port,):
         m = connect(port, 255)
         m.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 0.5, MAV.MAV_PARAM_TYPE_REAL32)
         m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
@@ -192,11 +193,46 @@ def test_guided_timeout_levels_and_holds_altitude() -> None:
         assert max(z for z, _ in tail) - min(z for z, _ in tail) < 0.1, tail
 
 
+def test_with_the_failover_script_a_silent_companion_is_landed_and_disarmed() -> None:
+    """The same silence with quadctl_failover.lua on the SD card (the shipped set-up): LAND
+    0.3 s after the last setpoint, a descent at LAND_SPEED, a disarm on the ground."""
+    with sim_process("--params", str(GUIDED_PARM)) as (port,):
+        m = connect(port, 255)
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50_000, 0, 0, 0, 0, 0)  # fmt: skip
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 20, 0, 0, 0, 0, 0)
+        assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_ACCEPTED
+        lift = lambda: setpoint(m, 0.75)  # noqa: E731
+        assert arm(m, keep=lift) == MAV.MAV_RESULT_ACCEPTED
+        assert wait_for(m, "LOCAL_POSITION_NED", lambda p: p.z < -1.0, keep=lift, timeout=6.0)
+        t_silent = time.monotonic()
+        said = wait_for(m, "STATUSTEXT", lambda t: "companion silent" in t.text, timeout=2.0)
+        assert said is not None and said.text.endswith("ms: LAND")
+        assert 0.25 < time.monotonic() - t_silent < 0.6
+        land = wait_for(m, "HEARTBEAT", lambda h: h.get_srcSystem() == 1, timeout=2.0)
+        assert land.custom_mode == 9 and land.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
+        near_ground = []  # down speed within 0.3 m of the ground (NED: z down, 0 at start)
+        disarmed = None
+        while time.monotonic() - t_silent < 12.0 and disarmed is None:
+            msg = m.recv_match(type=["LOCAL_POSITION_NED", "HEARTBEAT"], blocking=True, timeout=0.5)
+            if msg is None:
+                continue
+            if msg.get_type() == "LOCAL_POSITION_NED":
+                if msg.z > -0.3:
+                    near_ground.append(msg.vz)
+            elif not msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED:
+                disarmed = time.monotonic() - t_silent
+        assert disarmed is not None, "not disarmed 12 s after the companion went silent"
+        # LAND_SPEED 0.5 m/s: the stand-in for ArduPilot's descent has settled on it by the
+        # ground after taking over a climbing vehicle (it overshoots to ~1.1 m/s up high).
+        assert near_ground and max(near_ground) < 0.7, near_ground
+
+
 @pytest.mark.parametrize(
     ("profile", "system_id", "sim_args", "params", "mode"),
     [
-        ("px4-offboard", 1, ("--autopilot", "px4"), None, "OFFBOARD"),
-        ("ardupilot-guided", 255, (), GUIDED_PARM, "GUIDED_NOGPS"),
+        ("px4-offboard", 1, ("--autopilot", "px4"), PX4_PARAMS, "Offboard (0x60000)"),
+        ("ardupilot-guided", 255, (), GUIDED_PARM, "GUIDED_NOGPS (20)"),
     ],
 )
 def test_daemon_flies_an_attitude_target_profile_end_to_end(  # type: ignore[no-untyped-def]
@@ -233,7 +269,9 @@ def test_daemon_flies_an_attitude_target_profile_end_to_end(  # type: ignore[no-
 def test_daemon_refuses_to_arm_guided_on_an_autopilot_not_set_up_for_it(tmp_path: Path) -> None:
     """ArduCopter's defaults read the target's thrust as a climb rate: the audit says so."""
     cfg = write_config(tmp_path, link__profile="ardupilot-guided")
-    with rig(tmp_path, config=cfg, params=None) as r:
+    no_thrust = GUIDED_PARM.read_text().replace("GUID_OPTIONS 8", "GUID_OPTIONS 0")
+    (tmp_path / "no-thrust.parm").write_text(no_thrust)
+    with rig(tmp_path, config=cfg, params=tmp_path / "no-thrust.parm") as r:
         r.wait_state({"ready"}, 20.0)
         reply = r.call("arm")
         assert not reply["ok"]
@@ -246,7 +284,8 @@ def test_a_px4_refusal_reaches_the_operator_in_px4s_own_words(tmp_path: Path) ->
     decodes it, and `arm`'s refusal carries it (here the battery below PX4's arming
     voltage, which the sim's PX4 checks)."""
     cfg = write_config(tmp_path, link__profile="px4-offboard", link__system_id=1)
-    with rig(tmp_path, "--autopilot", "px4", "--battery", "0.01", config=cfg, params=None) as r:
+    with rig(tmp_path, "--autopilot", "px4", "--battery", "0.01", config=cfg,
+             params=PX4_PARAMS) as r:  # fmt: skip
         r.wait_state({"ready"}, 20.0)
         time.sleep(1.0)  # past the sim's EKF settling: the battery is then the one reason
         reply = r.call("arm")

@@ -48,12 +48,13 @@ def test_nan_in_telemetry_is_dropped_and_triggers_the_failsafe(tmp_path: Path) -
         time.sleep(0.6)
         status = r.call("status")
         assert status["link"]["counters"]["invalid_telemetry"] > 50
-        assert status["state"] == "failsafe"
+        # handed over: the autopilot's failover (its own estimate, no NaN in it) lands it
+        assert status["state"] == "autopilot"
         r.set_sim_param("SIM_NAN_ATT", 0)
         r.wait_state({"disarmed", "ready"}, 30)
     log = read_log(log_path)
     (_, fs), *_ = _events(log, "failsafe")
-    assert "invalid messages dropped" in fs["reason"] and fs["action"] == "land"
+    assert "invalid messages dropped" in fs["reason"] and fs["action"] == "handover"
     state = np.array([s["euler_rad"] for s in log.topic("/state")], dtype=float)
     assert np.all(np.isfinite(state[~np.isnan(state).all(axis=1)]))  # no NaN ever reached the state
 
@@ -154,8 +155,10 @@ def test_dry_run_computes_but_sends_no_motor_commands(tmp_path: Path) -> None:
         r.ok("takeoff", alt_m=1.0)
         time.sleep(1.5)
         servo = r.gcs.recv_match(type="SERVO_OUTPUT_RAW", blocking=True, timeout=2)
-        # No override sent: outputs 1..4 pass the receiver's RC 9..12, which carry nothing.
-        assert [servo.servo1_raw, servo.servo2_raw, servo.servo3_raw, servo.servo4_raw] == [0] * 4
+        # Nothing sent: the ESCs carry ArduPilot's own spin-arm (MOT_SPIN_ARM 0.1: 1100 us),
+        # while the controller asks for over 1500 us (below).
+        outputs = [servo.servo1_raw, servo.servo2_raw, servo.servo3_raw, servo.servo4_raw]
+        assert outputs == [1100] * 4
         assert r.call("status")["dry_run"] is True
         r.ok("kill")
         r.wait_state({"disarmed", "ready"}, 5)

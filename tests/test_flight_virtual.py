@@ -95,8 +95,30 @@ def test_a_50ms_outage_rides_through() -> None:
     assert v.flight.state == State.HOLD
 
 
-def test_a_1s_outage_lands_blind_then_under_control_and_disarms() -> None:
+def test_a_1s_outage_hands_over_and_the_autopilot_lands_and_disarms() -> None:
+    """The shipped on_telemetry_loss (handover): the daemon goes silent at once, and the
+    autopilot's failover script lands the vehicle on its own sensors, 0.3 s later; the
+    daemon sends nothing more (the telemetry is back long before the landing ends)."""
     v = VirtualFlight()
+    v.fly_to_hold()
+    t = v.now - T0_S
+    v.telemetry_off = [(t + 0.5, t + 1.5)]
+    v.run_until(v.on_ground_disarmed, 15.0)
+    assert v.failsafes() == [("telemetry stale (attitude 0.10 s, position 0.10 s old)",
+                              "handover")]  # fmt: skip
+    found = next(e["t_s"] for e in v.events if e["kind"] == "failsafe")
+    assert t + 0.5 < found <= t + 0.5 + 0.1 + 2 * PERIOD_S
+    assert not any(k.controlled for k in v.ticks if k.t_s >= found)
+    assert ("hold", "autopilot") in v.transitions() and ("autopilot", "disarmed") in v.transitions()
+    said = [e for e in v.sim.events if "companion silent" in e]
+    assert len(said) == 1, v.sim.events
+    assert v.max_tilt_deg(from_s=t) < 10.0
+
+
+def test_a_1s_outage_with_land_configured_lands_blind_then_under_control_and_disarms() -> None:
+    """on_telemetry_loss: land, the daemon's own landing: blind on fixed thrust (which keeps
+    the script fed), then under control once the telemetry is back."""
+    v = VirtualFlight(config=config_with(on_telemetry_loss="land"))
     v.fly_to_hold()
     t = v.now - T0_S
     v.telemetry_off = [(t + 0.5, t + 1.5)]
@@ -175,14 +197,38 @@ def test_a_vehicle_drifting_while_it_lands_keeps_landing_unless_a_hard_fence_is_
             assert len(v.failsafes()) == 1 and v.flight.landing()
 
 
-def test_heartbeat_loss_lands() -> None:
+def test_the_failover_script_stopping_in_flight_lands_while_quadctl_still_can() -> None:
+    """ArduPilot's script stops (SCR_ENABLE set to 0, a Lua error): its reports end, and
+    nothing would land the vehicle if quadctl died now. quadctl lands it itself; with the
+    script gone its pulse widths no longer reach the motors, and ArduPilot flies quadctl's
+    attitude target down instead (the shadow), to a touchdown and a disarm."""
+    v = VirtualFlight()
+    v.fly_to_hold()
+    t = v.now - T0_S
+    v.sim.script = None
+    v.sim.rules.script_pwm_us = None
+    v.run_until(v.on_ground_disarmed, 30.0)
+    (reason, action), *later = v.failsafes()
+    assert reason.startswith("the autopilot's failover script stopped reporting"), reason
+    assert action == "land"
+    # still without a script once on the ground: the only action left there is to stop
+    landed = next(e["t_s"] for e in v.events if e["kind"] == "landed")
+    after = [e for e in v.events if e["kind"] == "failsafe"][1:]
+    assert all(e["action"] == "cut" and e["t_s"] > landed for e in after), later
+    found = next(e["t_s"] for e in v.events if e["kind"] == "failsafe")
+    assert t + 9.0 < found < t + 11.1  # its last report up to 1 s before, then 10 s
+    assert v.max_tilt_deg(from_s=t) < 10.0
+
+
+def test_heartbeat_loss_hands_over() -> None:
     v = VirtualFlight()
     v.fly_to_hold()
     t = v.now - T0_S
     v.heartbeat_off = [(t, t + 60.0)]
     timeout = v.config.daemon.failsafe.heartbeat_timeout_s
     v.run(timeout + 0.1)
-    assert v.failsafes() == [(f"autopilot heartbeat lost ({timeout:.1f} s)", "land")]
+    assert v.failsafes() == [(f"autopilot heartbeat lost ({timeout:.1f} s)", "handover")]
+    assert v.flight.state == State.AUTOPILOT
 
 
 def _knocked_over_in_hold(roll_deg: float = 70.0) -> VirtualFlight:
@@ -215,7 +261,8 @@ def test_a_cut_reaches_the_motors_on_the_tick_whose_telemetry_shows_the_cause() 
     assert all(t.controlled for t in v.ticks[before:] if t.t_s < first.t_s)
 
 
-def test_an_unexplained_autopilot_disarm_cuts_and_a_named_failsafe_disarm_lands() -> None:
+def test_an_autopilot_disarm_in_flight_cuts_with_its_reason_when_it_gives_one() -> None:
+    """The autopilot owns the motors in every profile: its disarm stopped them."""
     v = VirtualFlight()
     v.fly_to_hold()
     v.autopilot_disarms()
@@ -229,10 +276,10 @@ def test_an_unexplained_autopilot_disarm_cuts_and_a_named_failsafe_disarm_lands(
     v = VirtualFlight()
     v.fly_to_hold()
     v.autopilot_disarms("Radio Failsafe - Disarming")
-    v.run_until(v.on_ground_disarmed, 10.0)
-    assert v.failsafes() == [
-        ("autopilot disarmed itself in flight: Radio Failsafe - Disarming", "land")
-    ]
+    v.run_until(lambda: bool(v.failsafes()), HEARTBEAT_PERIOD_S + 2 * PERIOD_S)
+    assert v.failsafes() == [(
+        "autopilot disarmed itself in flight: Radio Failsafe - Disarming; its motors stopped "
+        "with it", "cut")]  # fmt: skip
     assert ("failsafe", "disarmed") in v.transitions()
 
 
@@ -280,21 +327,19 @@ def test_loop_health_flags_ticks_that_mostly_start_late() -> None:
     assert why is not None and "started over 2 ms late" in why
 
 
-def test_a_starved_loop_lands_instead_of_flipping() -> None:
+def test_a_starved_loop_hands_over_instead_of_flipping() -> None:
     """The demo that flipped: 155 Hz achieved, under the gust, on the circle. Here every
-    tick takes 5 ms (125 Hz) from 2 s into the circle until the end."""
+    tick takes 5 ms (125 Hz) from 2 s into the circle until the end: the daemon goes
+    silent and the autopilot's failover lands the vehicle."""
     v = VirtualFlight(gust=True)
     v.fly_to_hold()
     v.track(circle_file(20.0))
     t = v.now - T0_S
     v.slow_ticks = [(t + 2.0, t + 60.0, 0.005)]
     v.run_until(v.on_ground_disarmed, 30.0)
-    (reason, action), *_ = v.failsafes()
-    assert reason.startswith("control loop starved: 1") and action == "land", v.failsafes()
-    # Still starved once on the ground: the only action left there is to stop.
-    landed = next(e["t_s"] for e in v.events if e["kind"] == "landed")
-    later = [e for e in v.events if e["kind"] == "failsafe"][1:]
-    assert all(e["action"] == "cut" and e["t_s"] > landed for e in later), later
+    ((reason, action),) = v.failsafes()
+    assert reason.startswith("control loop starved: 1") and action == "handover", v.failsafes()
+    assert ("autopilot", "disarmed") in v.transitions()
     found = next(e["t_s"] for e in v.events if e["kind"] == "failsafe")
     assert found <= t + 2.0 + HEALTH_WINDOW_S + 0.1  # within the window, then a tick
     assert v.max_tilt_deg() < 45.0  # the gust alone tilts it ~37°; the demo reached 76°

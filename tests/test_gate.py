@@ -51,6 +51,7 @@ def test_flying_under_control_passes_the_command() -> None:
         ("the autopilot disarmed", State.TRACKING, {}, False),
         ("not in an armed state", State.READY, {}, True),
         ("disarmed", State.DISARMED, {}, True),
+        ("the autopilot flies the vehicle itself", State.AUTOPILOT, {}, True),
     ],
 )  # fmt: skip
 def test_every_way_out_of_control_sends_the_motor_minimum(
@@ -58,13 +59,6 @@ def test_every_way_out_of_control_sends_the_motor_minimum(
 ) -> None:
     flight = _flight(state, **flags)
     assert gate(CONFIG, flight, CLIMB, autopilot_armed) == (MIN,) * 4, why
-
-
-def test_after_an_autopilot_failsafe_disarm_passthrough_still_lands() -> None:
-    """ArduPilot's own failsafe disarmed it in the air: passthrough outputs still follow our
-    overrides, so the landing's commands pass (the supervisor decided to land)."""
-    flight = _flight(State.FAILSAFE, landing_after_autopilot_disarm=True)
-    assert gate(CONFIG, flight, CLIMB, autopilot_armed=False) == CLIMB
 
 
 def test_armed_on_the_ground_is_capped_at_idle() -> None:

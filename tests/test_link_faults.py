@@ -48,25 +48,27 @@ def test_loss_jitter_duplication_and_reordering_ride_through(tmp_path: Path) -> 
     assert _failsafes(log_path) == []
 
 
-def test_short_outage_rides_through_and_long_outage_lands(tmp_path: Path) -> None:
+def test_short_outage_rides_through_and_long_outage_hands_over(tmp_path: Path) -> None:
     with rig(tmp_path, faults=Faults()) as r:
         log_path = r.fly_to_hold()
         r.proxy.outage(0.05)  # 50 ms: under the limit (0.1 s shipped, 0.3 s in the rig)
         time.sleep(1.0)
         assert r.call("status")["failsafe"] is None
-        r.proxy.outage(1.0)  # 1 s: the daemon lands (blind), then under control once back
+        r.proxy.outage(1.0)  # 1 s: the daemon goes silent, the autopilot's failover lands
         time.sleep(1.5)
-        assert r.call("status")["failsafe"]["action"] == "land"
+        st = r.call("status")
+        assert st["failsafe"]["action"] == "handover" and st["state"] == "autopilot", st
         r.wait_state({"ready", "disarmed"}, 30)
     fs = _failsafes(log_path)
-    assert (
-        len(fs) == 1 and fs[0]["reason"].startswith("telemetry stale") and fs[0]["action"] == "land"
-    )
+    assert len(fs) == 1 and fs[0]["reason"].startswith("telemetry stale"), fs
+    assert fs[0]["action"] == "handover"
 
 
 def test_peer_restarted_mid_flight_ends_safe(tmp_path: Path) -> None:
-    """The autopilot reboots in flight: telemetry stops (land), then it comes back disarmed
-    on the ground (its flight is gone), so the daemon cuts and stays disarmed."""
+    """The autopilot reboots in flight: telemetry stops (the daemon goes silent, handing the
+    vehicle over), then it comes back disarmed on the ground (its flight is gone): the
+    daemon takes that for the end of the autopilot's flight and stays disarmed, sending the
+    motors nothing but their minimum from the handover on."""
     with rig(tmp_path) as r:
         log_path = r.fly_to_hold()
         r.restart_sim()
@@ -77,12 +79,12 @@ def test_peer_restarted_mid_flight_ends_safe(tmp_path: Path) -> None:
     assert reasons[0].startswith("telemetry stale") or reasons[0].startswith(
         "autopilot heartbeat lost"
     )
-    cuts = [(t, e) for t, e in failsafes if e["reason"].startswith("autopilot disarmed under us")]
-    assert cuts and cuts[0][1]["action"] == "cut", reasons
-    # From the tick of the cut on, every command is the motors' minimum (the rebooted
-    # autopilot would pass a stale override straight through to the motors).
-    t_cut_ns = cuts[0][0]
-    after = [m["pwm_sent_us"] for t, m in log.messages["/motors"] if t >= t_cut_ns]
+    assert failsafes[0][1]["action"] == "handover", reasons
+    ended = [e for _, e in log.messages["/events"] if e.get("kind") == "transition"
+             and (e["from"], e["to"]) == ("autopilot", "disarmed")]  # fmt: skip
+    assert ended and ended[0]["reason"] == "autopilot disarmed: its own flight ended", ended
+    t_handover_ns = failsafes[0][0]
+    after = [m["pwm_sent_us"] for t, m in log.messages["/motors"] if t > t_handover_ns]
     assert after and all(pwm == [1000.0] * 4 for pwm in after), after[:3]
 
 
@@ -159,7 +161,7 @@ def test_a_pause_of_the_whole_machine_is_not_a_link_loss(tmp_path: Path) -> None
     stalls = [e for _, e in events if e.get("kind") == "loop" and "driven_by" not in e]
     assert len(stalls) >= 2 and all("no tick for" in e["reason"] for e in stalls), stalls
     ((t_fs_ns, fs),) = [(t, e) for t, e in events if e.get("kind") == "failsafe"]
-    assert fs["reason"].startswith("telemetry stale") and fs["action"] == "land", fs
+    assert fs["reason"].startswith("telemetry stale") and fs["action"] == "handover", fs
     # Found after a timeout of listening (less the last sample's age when the pause came,
     # under a tick and a send), not at once on waking; the upper bound is a few ticks plus
     # one host stall of the ~0.1 s measured on this VM under load.

@@ -79,10 +79,11 @@ def test_mavproxy_sees_heartbeat_and_lists_parameters(tmp_path: Path) -> None:
     assert float(params["SERVO1_FUNCTION"]) == 33 and float(params["DISARM_DELAY"]) == 10
 
 
-def param_load(mavproxy: str, port: int, parm: Path, tmp_path: Path) -> str:
-    """MAVProxy's `param load` of ``parm`` into the sim on ``port``; what it printed."""
+def param_load(mavproxy: str, port: int, parm: Path, tmp_path: Path, reboot: bool = False) -> str:
+    """MAVProxy's `param load` of ``parm`` into the sim on ``port`` (then its `reboot`, which
+    SCR_ENABLE needs); what it printed."""
     proc = subprocess.Popen(
-        [mavproxy, f"--master=udpout:127.0.0.1:{port}", "--default-modules=param",
+        [mavproxy, f"--master=udpout:127.0.0.1:{port}", "--default-modules=param,misc",
          f"--state-basedir={tmp_path}", "--cmd=param fetch"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         cwd=tmp_path, env=UNBUFFERED,
@@ -93,7 +94,13 @@ def param_load(mavproxy: str, port: int, parm: Path, tmp_path: Path) -> str:
         out = read_until(proc, lambda o: re.search(r"Received \d+ parameters", o) is not None, 30)
         proc.stdin.write(f"param load {parm}\n".encode())
         proc.stdin.flush()
-        return out + read_until(proc, lambda o: "Loaded" in o, 30)
+        out += read_until(proc, lambda o: "Loaded" in o, 30)
+        if reboot:
+            proc.stdin.write(b"reboot\n")
+            proc.stdin.flush()
+            out += read_until(proc, lambda o: "PREFLIGHT_REBOOT_SHUTDOWN: ACCEPTED" in o, 30)
+            assert "PREFLIGHT_REBOOT_SHUTDOWN: ACCEPTED" in out, out
+        return out
     finally:
         proc.kill()
         proc.wait()
@@ -101,7 +108,8 @@ def param_load(mavproxy: str, port: int, parm: Path, tmp_path: Path) -> str:
 
 def test_mavproxy_param_load_of_the_shipped_file_sets_the_vehicle_up(tmp_path: Path) -> None:
     """The README's set-up step, with a real ground station: `param load` of
-    config/ardupilot/quadctl-passthrough.parm, after which `quadctl preflight` passes."""
+    config/ardupilot/quadctl-passthrough.parm; `quadctl preflight` then names the script that
+    does not run yet, and passes after MAVProxy's `reboot`."""
     mavproxy = shutil.which("mavproxy.py")
     assert mavproxy is not None
     with sim_process("--ekf-settle", "0") as (port,):
@@ -111,12 +119,15 @@ def test_mavproxy_param_load_of_the_shipped_file_sets_the_vehicle_up(tmp_path: P
         )  # fmt: skip
         assert before.returncode == 7, before.stdout + before.stderr
         out = param_load(mavproxy, port, AUTOPILOT_PARAMS, tmp_path)
-        assert "changed DISARM_DELAY from 10.000000 to 0.000000" in out, out
-        assert "changed SERVO1_FUNCTION from 33.000000 to 59.000000" in out, out
-        after = subprocess.run(
-            [sys.executable, "-m", "quadctl.cli", "preflight", "--link",
-             f"udpout:127.0.0.1:{port}"], capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
+        assert "changed SCR_ENABLE from 0.000000 to 1.000000" in out, out
+        assert "changed RC_OPTIONS from 32.000000 to 34.000000" in out, out
+        preflight = [sys.executable, "-m", "quadctl.cli", "preflight", "--link",
+                     f"udpout:127.0.0.1:{port}"]  # fmt: skip
+        loaded = subprocess.run(preflight, capture_output=True, text=True, timeout=60)
+        assert loaded.returncode == 7, loaded.stdout + loaded.stderr
+        assert "quadctl_failover.lua: found absent" in loaded.stdout, loaded.stdout
+        param_load(mavproxy, port, AUTOPILOT_PARAMS, tmp_path, reboot=True)
+        after = subprocess.run(preflight, capture_output=True, text=True, timeout=60)
         assert after.returncode == 0, after.stdout + after.stderr
 
 
@@ -132,7 +143,8 @@ def test_mavproxy_param_load_of_the_guided_file_sets_the_vehicle_up(tmp_path: Pa
         before = subprocess.run(preflight, capture_output=True, text=True, timeout=60)
         assert before.returncode == 7, before.stdout + before.stderr
         assert "GUID_OPTIONS" in before.stdout + before.stderr
-        out = param_load(mavproxy, port, AUTOPILOT_PARAMS.parent / "quadctl-guided.parm", tmp_path)
+        guided = AUTOPILOT_PARAMS.parent / "quadctl-guided.parm"
+        out = param_load(mavproxy, port, guided, tmp_path, reboot=True)
         assert "changed GUID_OPTIONS from 0.000000 to 8.000000" in out, out
         after = subprocess.run(preflight, capture_output=True, text=True, timeout=60)
         assert after.returncode == 0, after.stdout + after.stderr

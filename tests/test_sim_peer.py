@@ -8,16 +8,20 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 from pymavlink import mavutil
 
+from quadctl.autopilot.failover import REPORT_NAME, SCRIPT_VERSION
 from tests.conftest import AUTOPILOT_PARAMS
 from tests.simproc import sim_process
 
 MAV = mavutil.mavlink
-SHIPPED = ("--params", str(AUTOPILOT_PARAMS))  # passthrough of RC 9..12 on outputs 1..4
+# ArduPilot's RC override rules are pinned on RC passthrough of RC 9..12 on outputs 1..4.
+RC_PASSTHROUGH = ("--params", str(Path(__file__).parent / "data" / "rcin-passthrough.parm"))
+SHIPPED = ("--params", str(AUTOPILOT_PARAMS))
 
 
 def connect(port: int, sysid: int = 255) -> Any:
@@ -59,7 +63,7 @@ def override(m: Any, values: list[int], first: int = 9) -> None:
 
 @pytest.fixture(scope="module")
 def sim() -> Iterator[int]:
-    with sim_process("--ekf-settle", "0", *SHIPPED) as ports:
+    with sim_process("--ekf-settle", "0", *RC_PASSTHROUGH) as ports:
         yield ports[0]
 
 
@@ -162,7 +166,7 @@ def test_parameters_are_listed_and_set(sim: int) -> None:
             seen[msg.param_id] = msg.param_value
             count = msg.param_count
     assert count is not None and len(seen) == count
-    # ArduCopter 4.7's names and defaults, with the shipped .parm loaded over them
+    # ArduCopter 4.7's names and defaults, with the RC passthrough file loaded over them
     assert seen["MAV_GCS_SYSID"] == 255 and seen["DISARM_DELAY"] == 0
     assert seen["RC_OVERRIDE_TIME"] == 1 and seen["FS_THR_ENABLE"] == 1
     assert [seen[f"SERVO{i}_FUNCTION"] for i in range(1, 9)] == [59, 60, 61, 62, 33, 34, 35, 36]
@@ -194,6 +198,29 @@ def test_changed_gcs_sysid_takes_effect_at_once(sim: int) -> None:
         )
 
 
+def test_with_the_shipped_parm_the_script_reports_and_arducopter_ignores_overrides() -> None:
+    """The shipped set-up: the ESCs are Motor1..4, ArduPilot ignores RC overrides
+    (RC_OPTIONS 34), and the failover script (SCR_ENABLE 1 at boot) reports itself; a
+    disarmed vehicle's motors never follow an override, the companion's or anyone's."""
+    with sim_process("--ekf-settle", "0", *SHIPPED) as (port,):
+        m = connect(port)
+        report = wait_for(m, "NAMED_VALUE_FLOAT", lambda v: v.name == REPORT_NAME)
+        assert report is not None and report.value == SCRIPT_VERSION
+        companion = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=255, source_component=191
+        )
+        companion.mav.heartbeat_send(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID,
+                                     0, 0, 0)  # fmt: skip
+        override(companion, [1300] * 4)
+        override(m, [1300] * 4)
+        time.sleep(0.3)
+        assert servo_outputs(m) == [1000] * 4  # MOT_PWM_MIN: disarmed
+        m.mav.command_long_send(1, 1, MAV.MAV_CMD_REQUEST_MESSAGE, 0,
+                                MAV.MAVLINK_MSG_ID_RC_CHANNELS, 0, 0, 0, 0, 0, 0)  # fmt: skip
+        rc = wait_for(m, "RC_CHANNELS")
+        assert rc is not None and rc.chan9_raw == 0  # no override recorded: the receiver's
+
+
 def test_timesync_is_answered(sim: int) -> None:
     m = connect(sim)
     m.mav.timesync_send(0, 123456789)
@@ -205,7 +232,7 @@ def test_override_timeout_falls_back_to_the_receiver_and_is_logged(tmp_path) -> 
     """ArduPilot says nothing over MAVLink when overrides expire: the outputs take the
     receiver's channels again (RC 9..12: no signal on an 8-channel receiver, 0 µs)."""
     log = tmp_path / "sim.log"
-    with sim_process("--ekf-settle", "0", *SHIPPED, log=log) as (port,):
+    with sim_process("--ekf-settle", "0", *RC_PASSTHROUGH, log=log) as (port,):
         m = connect(port)
         m.mav.param_set_send(1, 1, b"RC_OVERRIDE_TIME", 0.5, MAV.MAV_PARAM_TYPE_REAL32)
         assert wait_for(m, "PARAM_VALUE", lambda p: p.param_id == "RC_OVERRIDE_TIME") is not None
@@ -241,7 +268,7 @@ def test_low_battery_refuses_arming() -> None:
 
 
 def test_refuse_disarmed_motors_setting_holds_minimum() -> None:
-    with sim_process("--ekf-settle", "0", "--refuse-disarmed-motors", *SHIPPED) as (port,):
+    with sim_process("--ekf-settle", "0", "--refuse-disarmed-motors", *RC_PASSTHROUGH) as (port,):
         m = connect(port)
         override(m, [1300] * 4)
         time.sleep(0.3)

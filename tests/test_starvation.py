@@ -29,7 +29,7 @@ def _tilt_deg(quat_wxyz: list[float]) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt))))
 
 
-def test_a_daemon_stopped_in_bursts_lands_instead_of_flipping(tmp_path: Path) -> None:
+def test_a_daemon_stopped_in_bursts_hands_over_instead_of_flipping(tmp_path: Path) -> None:
     truth = tmp_path / "truth.mcap"
     with rig(tmp_path, "--gust", "paper", "--truth-mcap", str(truth)) as r:
         log_path = r.fly_to_hold()
@@ -55,9 +55,8 @@ def test_a_daemon_stopped_in_bursts_lands_instead_of_flipping(tmp_path: Path) ->
     failsafes = [e for e in read_log(log_path).topic("/events") if e["kind"] == "failsafe"]
     assert failsafes, "no failsafe"
     first = failsafes[0]
-    assert first["reason"].startswith("control loop starved") and first["action"] == "land", (
-        failsafes
-    )
+    assert first["reason"].startswith("control loop starved"), failsafes
+    assert first["action"] == "handover", failsafes  # the autopilot's failover lands it
     with truth.open("rb") as f:
         records = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages()]
     tilts = [_tilt_deg(rec["quat_wxyz"]) for rec in records]
@@ -122,10 +121,10 @@ def cpu_quota(name: str) -> Iterator[Path]:
         group.rmdir()
 
 
-def test_a_daemon_held_to_a_cpu_quota_lands(tmp_path: Path) -> None:
+def test_a_daemon_held_to_a_cpu_quota_hands_over(tmp_path: Path) -> None:
     """A machine too slow for the loop, for real: the daemon (at normal priority: the kernel
     keeps real-time tasks out of a CFS quota) moved into a cgroup (v1 or v2) that lets it
-    8 % of a CPU in hold. It lands, saying why."""
+    8 % of a CPU in hold. It hands the vehicle to the autopilot's failover, saying why."""
     with cpu_quota(f"quadctl-test-{os.getpid()}") as group, rig(tmp_path, realtime=False) as r:
         log_path = r.fly_to_hold()
         (group / "cgroup.procs").write_text(str(r.daemon.pid))
@@ -133,4 +132,4 @@ def test_a_daemon_held_to_a_cpu_quota_lands(tmp_path: Path) -> None:
         (group.parent / "cgroup.procs").write_text(str(r.daemon.pid))  # its full CPU to stop
     failsafes = [e for e in read_log(log_path).topic("/events") if e["kind"] == "failsafe"]
     assert failsafes and failsafes[0]["reason"].startswith("control loop starved"), failsafes
-    assert failsafes[0]["action"] == "land"
+    assert failsafes[0]["action"] == "handover"

@@ -81,25 +81,21 @@ daemon:                             # `quadctl run`
     heartbeat_timeout_s: 5.0        # autopilot heartbeat gap: 19 lost beats in a row at 4 Hz, 4 at 1 Hz
     tilt_max_deg: 60                # beyond this the vehicle is lost: cut
     land_timeout_s: 20              # a landing not on the ground by then cuts the motors
-    on_telemetry_loss: land         # hold | land | cut  (blind: land descends on fixed thrust)
-    on_heartbeat_loss: land
+    # handover: quadctl goes silent and the autopilot's failover lands on its own sensors
+    # (config/ardupilot/scripts/quadctl_failover.lua; PX4's COM_OBL_RC_ACT). land: quadctl lands,
+    # blind on fixed thrust without telemetry. hold | land | handover | cut
+    on_telemetry_loss: handover
+    on_heartbeat_loss: handover
     on_geofence: land
     fence_cut_margin_m: null       # beyond the fence by more than this (m): cut (a hard fence).
                                     # null: a vehicle drifting while it lands keeps landing, where it is;
                                     # land_timeout_s is the backstop
     on_tilt: cut
-    on_autopilot_mode_change: land
     on_stop_request: land           # SIGTERM/SIGINT while flying
-    # The autopilot disarmed while we fly (passthrough outputs still follow our overrides):
-    on_autopilot_disarm: cut        # no reason given: a pilot's disarm (stick, switch, GCS) must stop
-                                    # the motors; ArduPilot's DISARM_DELAY disarms silently too (the audit
-                                    # refuses to arm with it set)
-    on_autopilot_failsafe_disarm: land  # "Radio/Battery/GCS Failsafe - Disarming", "Crash: Disarming":
-                                    # ArduPilot believed it had landed; land under control (or cut)
     # The loop watches itself: over the last second fewer ticks than this fraction of loop.rate_hz,
     # or most of them over half a period late, is a starved loop (a busy or throttled computer).
     loop_min_rate_fraction: 0.7     # 0 = off. One 60 ms stall a second still passes (94 %)
-    on_loop_starved: land           # hold | land | cut: land while the loop still flies
+    on_loop_starved: handover       # a companion that cannot keep its rate leaves it to the autopilot
   flight:
     idle_pwm_us: 1100               # armed on the ground; must not lift (checked)
     takeoff_alt_m: 1.0

@@ -1,9 +1,10 @@
 """The autopilot's parameters against what the configured output profile needs.
 
-Pure: parameter values in, findings out. ``quadctl preflight`` and the daemon (before
-every arm) read the parameters (``mavlink.params``) and call ``audit``. Each rule says
-what ArduPilot would do otherwise, from its source (the reasons are the ones the shipped
-``config/ardupilot/quadctl-passthrough.parm`` gives line by line).
+Pure: parameter values (and what the failover script reported) in, findings out.
+``quadctl preflight`` and the daemon (before every arm) read the parameters
+(``mavlink.params``) and call ``audit``. Each rule says what the autopilot would do
+otherwise, from its source (the reasons are the ones the shipped parameter files give
+line by line).
 
 A finding is *required* (the daemon refuses to arm on it, unless ``daemon.audit: warn``)
 or advice (printed, logged, never refused).
@@ -11,30 +12,31 @@ or advice (printed, logged, never refused).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
 from quadctl.autopilot import profiles
+from quadctl.autopilot.failover import (
+    COMPANION_COMPONENT,
+    REPORT_NAME,
+    SCRIPT_FIRST_CHANNEL,
+    SCRIPT_VERSION,
+)
 from quadctl.core.params import Config
 
 RCIN1 = 51  # SERVOn_FUNCTION of RCIN1; RCINn = 50 + n, n = 1..16
+RC_PASSTHRU = 1  # SERVOn_FUNCTION: output n copies RC input n
 RC_PASSTHROUGH_CHANNELS = 16
 MOTOR1 = 33  # Motor1..4 = 33..36
 QUAD_MOTORS = 4
 SERVO_OUTPUTS = 16
 RC_OPTION_IGNORE_OVERRIDES = 1 << 1
-OVERRIDE_TIME_MAX_S = 3.0  # ArduPilot's default; longer only holds a dead companion's command
 # ArduPilot 4.7 renamed the GCS system id; older firmware has the old name.
 GCS_SYSID_NAMES = ("MAV_GCS_SYSID", "SYSID_MYGCS")
 ADVICE_PARAMS = ("BRD_SAFETY_DEFLT",)  # only boards with a safety switch have it
-# The pilot's sticks: RCMAP parameter, name, ArduPilot's default channel.
-STICKS = (
-    ("RCMAP_ROLL", "Roll", 1),
-    ("RCMAP_PITCH", "Pitch", 2),
-    ("RCMAP_THROTTLE", "Throttle", 3),
-    ("RCMAP_YAW", "Yaw", 4),
-)
+FRAME_TYPES = {0: "plus", 1: "x"}  # FRAME_TYPE → quadctl's vehicle.frame
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,7 @@ OFFBOARD_LOSS_MAX_S = 1.0  # PX4's default COM_OF_LOSS_T
 PX4_RCL_EXCEPT_OFFBOARD = 1 << 2
 PX4_OBL_ACTIONS = {0: "Position", 1: "Altitude", 2: "Manual", 3: "Return", 4: "Land",
                    5: "Hold", 6: "Terminate", 7: "Disarm"}  # fmt: skip
+PX4_OBL_LAND = 4
 
 
 def _findings(
@@ -87,6 +90,7 @@ def _findings(
 def _guided_params() -> list[str]:
     return [
         "FRAME_CLASS",
+        "SCR_ENABLE",
         "GUID_OPTIONS",
         "GUID_TIMEOUT",
         "ATC_ANGLE_BOOST",
@@ -139,9 +143,63 @@ def _close(a: float | None, b: float) -> bool:
     return a is not None and abs(a - b) <= 1e-4 * max(1.0, abs(b))
 
 
-def guided_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
-    """ArduPilot GUIDED_NOGPS with SET_ATTITUDE_TARGET (ModeGuided, GCS_MAVLink_Copter)."""
+def failover_findings(
+    config: Config, params: dict[str, float | None], script_version: float | None
+) -> list[Finding]:
+    """ArduPilot, either profile: the failover script runs, and takes quadctl's commands."""
+    found, need, _ = _findings(params)
+    if params.get("SCR_ENABLE") != 1:
+        need(
+            "SCR_ENABLE",
+            "1, then a reboot",
+            "without Lua scripting nothing lands the vehicle when quadctl dies (the "
+            "passthrough outputs would hold its last pulse widths; GUIDED_NOGPS would level "
+            "and drift away)",
+            "SCR_ENABLE 1, copy quadctl_failover.lua to APM/scripts/, reboot",
+        )
+    elif script_version is None or script_version != SCRIPT_VERSION:
+        found.append(
+            Finding(
+                "quadctl_failover.lua",
+                script_version,
+                f"running, version {SCRIPT_VERSION} (its NAMED_VALUE_FLOAT {REPORT_NAME})",
+                "no report from the failover script" if script_version is None else
+                f"the autopilot runs version {script_version:g} of the script",
+                "copy config/ardupilot/scripts/quadctl_failover.lua to the SD card's "
+                "APM/scripts/ and reboot (a Lua error shows as \"Lua: ...\" in the messages)",
+            )
+        )  # fmt: skip
+    gcs_name = next((n for n in GCS_SYSID_NAMES if params.get(n) is not None), GCS_SYSID_NAMES[0])
+    sysid = config.daemon.link.system_id
+    if params.get(gcs_name) != sysid:
+        need(
+            gcs_name,
+            f"{sysid} (daemon.link.system_id)",
+            "the failover script takes quadctl's commands from this system id only",
+            f"{gcs_name} {sysid}",
+        )
+    component = config.daemon.link.component_id
+    if component != COMPANION_COMPONENT:
+        found.append(
+            Finding(
+                "daemon.link.component_id",
+                float(component),
+                f"{COMPANION_COMPONENT} (MAV_COMP_ID_ONBOARD_COMPUTER)",
+                "the failover script takes quadctl's commands from this component only (a "
+                "ground station with the same system id is another)",
+                f"daemon.link.component_id: {COMPANION_COMPONENT} in the config",
+            )
+        )
+    return found
+
+
+def guided_audit(
+    config: Config, params: dict[str, float | None], script_version: float | None = None
+) -> list[Finding]:
+    """ArduPilot GUIDED_NOGPS with SET_ATTITUDE_TARGET (ModeGuided, GCS_MAVLink_Copter):
+    what quadctl's target and thrust assume, and the failover script."""
     found, need, expect = _findings(params)
+    found += failover_findings(config, params, script_version)
     v = config.vehicle
 
     if params.get("FRAME_CLASS") != 1:
@@ -253,20 +311,15 @@ def px4_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
             "COM_OF_LOSS_T 1",
         )
     action = params.get("COM_OBL_RC_ACT")
-    if action is not None and int(action) in (6, 7):
+    if action is None or int(action) != PX4_OBL_LAND:
+        what = "absent" if action is None else PX4_OBL_ACTIONS.get(int(action), str(action))
         need(
             "COM_OBL_RC_ACT",
-            "0..5 (a flying mode)",
-            f"{PX4_OBL_ACTIONS[int(action)]} on offboard loss stops the motors in the air",
-            "COM_OBL_RC_ACT 0 (Position) or 4 (Land)",
-        )
-    elif action is not None:
-        need(
-            "COM_OBL_RC_ACT",
-            "the failsafe you want",
-            f"on offboard loss PX4 switches to {PX4_OBL_ACTIONS.get(int(action), str(action))}",
-            "COM_OBL_RC_ACT",
-            required=False,
+            f"{PX4_OBL_LAND} (Land)",
+            f"on offboard loss (quadctl silent) PX4 would switch to {what}: Position and "
+            "Altitude wait for a pilot's sticks, Return climbs, Hold hovers until the "
+            "battery ends, Terminate and Disarm stop the motors in the air",
+            f"COM_OBL_RC_ACT {PX4_OBL_LAND}",
         )
     except_bits = params.get("COM_RCL_EXCEPT")
     if except_bits is not None and int(except_bits) & PX4_RCL_EXCEPT_OFFBOARD:
@@ -290,222 +343,160 @@ def required_params(config: Config) -> list[str]:
         return _px4_params()
     if profile != "ardupilot-passthrough":
         return []
-    channels = [m.output_channel for m in config.vehicle.motors]
     return [
-        "FRAME_CLASS",
+        *_guided_params(),
+        "FRAME_TYPE",
         *(f"SERVO{n}_FUNCTION" for n in range(1, SERVO_OUTPUTS + 1)),
-        "DISARM_DELAY",
-        "RC_OVERRIDE_TIME",
+        "RC_SPEED",
         "RC_OPTIONS",
-        *(name for name, _, _ in STICKS),
-        "FLTMODE_CH",
-        *(f"RC{c}_OPTION" for c in channels if c <= RC_PASSTHROUGH_CHANNELS),
-        "FS_CRASH_CHECK",
     ]
 
 
-def receiver_findings(config: Config, rc_in_us: dict[int, int] | None) -> list[Finding]:
-    """The RC receiver on quadctl's motor channels, read (RC_CHANNELS) before any override of
-    ours masks it. When overrides expire (RC_OVERRIDE_TIME after the daemon stops or dies)
-    the passthrough outputs take the receiver's value: it must be no signal or a stop."""
-    if config.daemon.link.profile != "ardupilot-passthrough":
+def ardupilot_motor_layout(frame_type: int) -> list[tuple[float, int]] | None:
+    """ArduPilot's Motor1..4 of a quad (AP_MotorsMatrix::setup_quad_matrix): each motor's
+    direction from the nose (deg, positive to the right) and spin (+1 counter-clockwise),
+    for FRAME_TYPE 0 ('+') and 1 ('X'); None for another type."""
+    if frame_type == 0:
+        return [(90.0, +1), (-90.0, +1), (0.0, -1), (180.0, -1)]
+    if frame_type == 1:
+        return [(45.0, +1), (-135.0, +1), (-45.0, -1), (135.0, -1)]
+    return None
+
+
+def frame_findings(config: Config, params: dict[str, float | None]) -> list[Finding]:
+    """ArduPilot's mixer flies the vehicle once the failover takes over: its frame must be
+    quadctl's, motor for motor (RC 8 + k is ArduPilot's Motor k). Advice only: the paper's
+    '+' numbering (s500.yaml) has the front and back rotors turning the other way from
+    ArduPilot's '+', which no FRAME_TYPE describes."""
+    frame_type = params.get("FRAME_TYPE")
+    layout = ardupilot_motor_layout(int(frame_type)) if frame_type is not None else None
+    if layout is None:
         return []
-    if rc_in_us is None:
-        return [
-            Finding(
-                "RC_CHANNELS",
-                None,
-                "an answer",
-                "the autopilot did not send its RC "
-                "inputs: what the receiver puts on the motor channels was not checked",
-                "check that the transmitter sends nothing on the motor channels",
-                required=False,
-            )
-        ]
-    found = []
-    stop_us = config.vehicle.pwm_min_us
-    for k, ch in enumerate((m.output_channel for m in config.vehicle.motors), 1):
-        us = rc_in_us.get(ch, 0)
-        if us > stop_us:
-            found.append(
-                Finding(
-                    f"RC{ch} input",
-                    float(us),
-                    f"0 (no signal) or at most {stop_us:g} us",
-                    f"when quadctl's overrides expire, motor {k}'s ESC gets the receiver's "
-                    f"RC {ch}: {us} us would spin it",
-                    f"send nothing on RC {ch} from the transmitter (or "
-                    "its minimum), or bind a receiver with 8 channels",
-                )
-            )
-    return found
+    mismatches = []
+    for i, m in enumerate(config.vehicle.motors, 1):
+        k = m.output_channel - SCRIPT_FIRST_CHANNEL + 1
+        if not 1 <= k <= QUAD_MOTORS:
+            continue  # passthrough_audit names the channel
+        bearing_deg = math.degrees(math.atan2(-m.y_m, m.x_m))  # y is left: right is positive
+        want_deg, want_spin = layout[k - 1]
+        off_deg = abs((bearing_deg - want_deg + 180.0) % 360.0 - 180.0)
+        if off_deg > 10.0 or m.spin != want_spin:
+            mismatches.append(f"motor {i} (RC {m.output_channel})")
+    if not mismatches:
+        return []
+    name = FRAME_TYPES.get(int(frame_type or 0), str(frame_type))
+    return [
+        Finding(
+            "FRAME_TYPE",
+            frame_type,
+            "the frame of vehicle.frame / vehicle.motors, motor for motor",
+            f"{', '.join(mismatches)} {'is' if len(mismatches) == 1 else 'are'} not where "
+            f"ArduPilot's {name} frame puts Motor k (RC 8 + k), or turn the other way: when "
+            "the failover lands the vehicle, ArduPilot's mixer would drive them as other motors",
+            "FRAME_TYPE of the vehicle, and vehicle.frame / output_channels that match it",
+            required=False,
+        )
+    ]
 
 
-def full_audit(
-    config: Config, params: dict[str, float | None], rc_in_us: dict[int, int] | None
+def passthrough_audit(
+    config: Config, params: dict[str, float | None], script_version: float | None = None
 ) -> list[Finding]:
-    """``audit`` and ``receiver_findings`` together, required findings first."""
-    both = audit(config, params) + receiver_findings(config, rc_in_us)
-    return sorted(both, key=lambda f: not f.required)
-
-
-def audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
-    """Findings for ``params`` (name → value, None when the autopilot has no such name),
-    required ones first, in the order a user should fix them."""
-    profile = config.daemon.link.profile
-    if profile == "ardupilot-guided":
-        return sorted(guided_audit(config, params), key=lambda f: not f.required)
-    if profile == "px4-offboard":
-        return sorted(px4_audit(config, params), key=lambda f: not f.required)
-    if profile != "ardupilot-passthrough":
-        return []
-    found, need, _ = _findings(params)
+    """ArduPilot with the failover script applying quadctl's pulse widths to Motor1..4,
+    ArduPilot's own controllers flying the same attitude target in GUIDED_NOGPS meanwhile
+    (``guided_audit``: what that target assumes)."""
+    found = guided_audit(config, params, script_version)
+    extra, need, _ = _findings(params)
     channels = [m.output_channel for m in config.vehicle.motors]
     servo = {n: params.get(f"SERVO{n}_FUNCTION") for n in range(1, SERVO_OUTPUTS + 1)}
     functions = {int(v) for v in servo.values() if v is not None}
 
-    frame = params.get("FRAME_CLASS")
-    if frame != 1:
-        need(
-            "FRAME_CLASS",
-            "1 (Quad)",
-            "quadctl mixes four motors; ArduPilot's motor arming check wants the frame it drives",
-            "FRAME_CLASS 1",
-        )
-
-    # Passthrough: each motor's override channel copied to some output.
-    for k, ch in enumerate(channels, 1):
-        if ch > RC_PASSTHROUGH_CHANNELS:
-            found.append(
-                Finding(
-                    "vehicle.output_channels",
-                    float(ch),
-                    f"1..{RC_PASSTHROUGH_CHANNELS}",
-                    f"motor {k} is on RC {ch}, but passthrough (RCIN1..16) reaches only RC "
-                    f"1..{RC_PASSTHROUGH_CHANNELS}",
-                    "use RC 9..12 in the config",
-                )
+    script_channels = list(range(SCRIPT_FIRST_CHANNEL, SCRIPT_FIRST_CHANNEL + QUAD_MOTORS))
+    if sorted(channels) != script_channels:
+        found.append(
+            Finding(
+                "vehicle.output_channels",
+                None,
+                f"{script_channels} in some order (RC 8 + k is ArduPilot's Motor k)",
+                f"the failover script reads RC 9..12 only; the config sends on {channels}",
+                "vehicle.output_channels: RC 8 + the ArduPilot motor number of each motor",
             )
-            continue
-        if RCIN1 + ch - 1 not in functions:
+        )
+    for k in range(1, QUAD_MOTORS + 1):
+        if MOTOR1 + k - 1 not in functions:
             name = f"SERVO{k}_FUNCTION"
             found.append(
                 Finding(
                     name,
                     servo[k],
-                    f"{RCIN1 + ch - 1} (RCIN{ch}) on motor {k}'s ESC output",
-                    f"no SERVOn_FUNCTION is RCIN{ch}: motor {k}'s pulse widths on RC {ch} reach "
-                    "no output",
-                    f"{name} {RCIN1 + ch - 1}  (on the output wired to motor {k}'s ESC)",
+                    f"{MOTOR1 + k - 1} (Motor{k}) on the output wired to its ESC",
+                    f"no SERVOn_FUNCTION is Motor{k}: the script puts motor {k}'s pulse widths "
+                    'nowhere, and ArduPilot refuses to arm ("PreArm: Motors: no SERVOx_FUNCTION '
+                    f'set to Motor{k}")',
+                    f"{name} {MOTOR1 + k - 1}  (on the output wired to motor {k}'s ESC)",
                 )
             )
-
-    # ArduPilot's motor library wants an output for each of the frame's motors.
-    free = [n for n in range(5, SERVO_OUTPUTS + 1) if not servo[n]]
-    for i in range(QUAD_MOTORS):
-        if MOTOR1 + i not in functions:
-            out = free.pop(0) if free else 5 + i
+    for n, function in servo.items():
+        f = int(function or 0)
+        if f == RC_PASSTHRU or RCIN1 <= f < RCIN1 + RC_PASSTHROUGH_CHANNELS:
             found.append(
                 Finding(
-                    f"SERVO{out}_FUNCTION",
-                    servo.get(out),
-                    f"{MOTOR1 + i} (Motor{i + 1}) on an output with no ESC",
-                    f"no SERVOn_FUNCTION is Motor{i + 1}: ArduPilot refuses "
-                    f'to arm ("PreArm: Motors: no SERVOx_FUNCTION set to Motor{i + 1}")',
-                    f"SERVO{out}_FUNCTION {MOTOR1 + i}  (an output with nothing plugged in)",
+                    f"SERVO{n}_FUNCTION",
+                    function,
+                    "a Motor function, or one that is not RC passthrough",
+                    f"output {n} copies an RC input (the old passthrough set-up): it runs at "
+                    "SERVO_RATE (50 Hz on a real board) and ignores arming, the emergency stop "
+                    "and the failover",
+                    f"SERVO{n}_FUNCTION {MOTOR1 + n - 1 if n <= QUAD_MOTORS else 0}",
                 )
             )
-
-    # The pilot's sticks and mode switch must not be quadctl's motor channels.
-    for name, stick, default in STICKS:
-        value = params.get(name)
-        mapped = int(value) if value is not None else default
-        if mapped in channels:
-            need(
-                name,
-                f"not one of the override channels {channels}",
-                f"RC {mapped} is the pilot's {stick.lower()} and would carry motor "
-                f"{channels.index(mapped) + 1}'s pulse widths: ArduPilot refuses to arm "
-                f'("Arm: {stick} (RC{mapped}) is not neutral") and its STABILIZE would '
-                "fly by them",
-                "vehicle.output_channels: [9, 10, 11, 12] in the config, with the "
-                "SERVOn_FUNCTION lines of config/ardupilot/quadctl-passthrough.parm",
-            )
-    mode_ch = params.get("FLTMODE_CH")
-    if mode_ch is not None and int(mode_ch) in channels:
-        need(
-            "FLTMODE_CH",
-            f"not one of {channels}",
-            f"RC {int(mode_ch)} carries a motor's pulse widths and would switch flight modes",
-            "FLTMODE_CH 5",
-        )
-    for ch in channels:
-        option = params.get(f"RC{ch}_OPTION")
-        if option:
-            need(
-                f"RC{ch}_OPTION",
-                "0",
-                f"an aux function on RC {ch} would fire with motor "
-                f"{channels.index(ch) + 1}'s pulse widths",
-                f"RC{ch}_OPTION 0",
-            )
-
-    delay = params.get("DISARM_DELAY")
-    if delay != 0:
-        need(
-            "DISARM_DELAY",
-            "0",
-            f"ArduPilot would disarm in flight {delay or 10:g} s after "
-            "arming (its land detector believes the vehicle landed while RC 1..4 rest)",
-            "DISARM_DELAY 0",
-        )
-
-    gcs_name = next((n for n in GCS_SYSID_NAMES if params.get(n) is not None), GCS_SYSID_NAMES[0])
-    sysid = config.daemon.link.system_id
-    if params.get(gcs_name) != sysid:
-        need(
-            gcs_name,
-            f"{sysid} (daemon.link.system_id)",
-            "ArduPilot silently ignores overrides from any other system id",
-            f"{gcs_name} {sysid}",
-        )
-
-    override_s = params.get("RC_OVERRIDE_TIME")
-    if override_s is None or not 0 < override_s <= OVERRIDE_TIME_MAX_S:
-        why = {
-            0.0: "0 disables overrides: nothing would reach the motors",
-            -1.0: "-1 never expires: a dead daemon's last pulse widths would be held for ever",
-        }.get(override_s or 0.0, "a longer hold flies a dead companion's last command longer")
-        need("RC_OVERRIDE_TIME", f"0 < s <= {OVERRIDE_TIME_MAX_S:g}", why, "RC_OVERRIDE_TIME 1")
     rc_options = params.get("RC_OPTIONS")
-    if rc_options is not None and int(rc_options) & RC_OPTION_IGNORE_OVERRIDES:
+    if rc_options is None or not int(rc_options) & RC_OPTION_IGNORE_OVERRIDES:
+        fixed = int(rc_options or 0) | RC_OPTION_IGNORE_OVERRIDES
         need(
             "RC_OPTIONS",
-            "bit 1 (2) clear",
-            "ArduPilot ignores MAVLink overrides",
-            f"RC_OPTIONS {int(rc_options) & ~RC_OPTION_IGNORE_OVERRIDES}",
+            "bit 1 (2) set",
+            "ArduPilot would take quadctl's pulse widths on RC 9..12 as RC input too: "
+            "they would mask a lost receiver from its radio failsafe",
+            f"RC_OPTIONS {fixed}",
         )
-
-    if params.get("FS_CRASH_CHECK") not in (0.0, None):
+    rate = params.get("RC_SPEED")
+    loop_hz = config.loop.rate_hz
+    if rate is None or rate < loop_hz:
         need(
-            "FS_CRASH_CHECK",
-            "0",
-            "the crash check measures the lean against ArduPilot's "
-            "level stick target, not quadctl's; live whenever the pilot's throttle stick is "
-            "above its minimum, it disarms a vehicle leaning over 30 deg for 2 s (the paper's "
-            "gust needs 34)",
-            "FS_CRASH_CHECK 0",
-            required=False,
+            "RC_SPEED",
+            f">= {loop_hz:g} Hz (the loop rate)",
+            "the motor outputs would drop most of quadctl's pulse widths",
+            "RC_SPEED 490",
         )
+    if params.get("FRAME_CLASS") == 1:
+        found += frame_findings(config, params)
     if params.get("BRD_SAFETY_DEFLT") == 0:
         need(
             "BRD_SAFETY_DEFLT",
             "1 on a board with a safety switch",
-            "outputs are live from "
-            "boot: passthrough drives the ESCs whenever overrides arrive, armed or not",
+            "outputs are live from boot",
             "BRD_SAFETY_DEFLT 1 (if the board has a safety switch)",
             required=False,
         )
+    return found + extra
+
+
+def audit(
+    config: Config, params: dict[str, float | None], script_version: float | None = None
+) -> list[Finding]:
+    """Findings for ``params`` (name → value, None when the autopilot has no such name)
+    and the failover script's reported version (None: no report), required ones first, in
+    the order a user should fix them."""
+    profile = config.daemon.link.profile
+    if profile == "ardupilot-guided":
+        found = guided_audit(config, params, script_version)
+    elif profile == "px4-offboard":
+        found = px4_audit(config, params)
+    elif profile == "ardupilot-passthrough":
+        found = passthrough_audit(config, params, script_version)
+    else:
+        return []
     return sorted(found, key=lambda f: not f.required)
 
 

@@ -11,13 +11,15 @@ from typing import Any
 from quadctl.autopilot.audit import (
     ADVICE_PARAMS,
     GCS_SYSID_NAMES,
+    audit,
     first_problem,
-    full_audit,
     px4_range_params,
     required_params,
 )
+from quadctl.autopilot.failover import REPORT_FRESH_S, ScriptReport
+from quadctl.autopilot.profiles import profile_autopilot
 from quadctl.core.params import Config
-from quadctl.mavlink.link import MAV, MavlinkLink
+from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.params import NoAnswer, ParamReader
 from quadctl.mavlink.signing import load_key
 
@@ -41,9 +43,9 @@ async def read_audit_params(
             values.update(got)
         values.update({n: None for n in absent if n not in values})
         return values
-    if config.daemon.link.profile != "ardupilot-passthrough":
-        return values  # no GCS system id, no safety switch advice: attitude targets
-    for name in GCS_SYSID_NAMES:  # the first name this firmware has
+    if profile_autopilot(config.daemon.link.profile) != "ardupilot":
+        return values
+    for name in GCS_SYSID_NAMES:  # ArduPilot (the script's sender): the first name it has
         if name not in absent:
             values.update(await reader.read([name], require_answer=False))
         if values.get(name) is not None:
@@ -58,27 +60,24 @@ async def read_audit_params(
     return values
 
 
-async def read_rc_inputs(link: MavlinkLink, timeout_s: float = 0.5) -> dict[int, int] | None:
-    """RC 1..18 as the autopilot reads them (RC_CHANNELS, by MAV_CMD_REQUEST_MESSAGE), or
-    None when it does not answer. With no daemon running nothing of ours overrides them."""
+async def wait_script_report(link: MavlinkLink, report: ScriptReport) -> float | None:
+    """The failover script's version as it reports itself (once a second), waiting up to
+    REPORT_FRESH_S for a report; None when none came (no script runs)."""
     loop = asyncio.get_running_loop()
-    got: asyncio.Future[Any] = loop.create_future()
+    got: asyncio.Future[None] = loop.create_future()
 
     def on_message(msg: Any) -> None:
-        if msg.get_type() == "RC_CHANNELS" and not got.done():
-            got.set_result(msg)
+        if msg.get_type() == "NAMED_VALUE_FLOAT":
+            report.seen(msg, time.monotonic())
+            if report.version is not None and not got.done():
+                got.set_result(None)
 
     link.subscribe(on_message)
     try:
-        for _ in range(3):
-            with contextlib.suppress(TimeoutError):
-                await link.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_RC_CHANNELS,
-                                   timeout_s=timeout_s, retries=1)  # fmt: skip
-            with contextlib.suppress(TimeoutError):
-                msg = await asyncio.wait_for(asyncio.shield(got), timeout_s)
-                return {ch: int(getattr(msg, f"chan{ch}_raw")) for ch in range(1, 19)}
-        return None
-    finally:  # the daemon audits every connection: a callback left behind runs per message
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(got, REPORT_FRESH_S)
+        return report.fresh_version(time.monotonic())
+    finally:
         link.unsubscribe(on_message)
 
 
@@ -102,12 +101,12 @@ async def audit_over_link(config: Config, url: str | None = None) -> dict[str, A
                     f"no autopilot heartbeat on {link.endpoint} in {HEARTBEAT_WAIT_S:g} s"
                 )
             await asyncio.sleep(0.05)
-        passthrough = config.daemon.link.profile == "ardupilot-passthrough"
-        rc_in_us = await read_rc_inputs(link) if passthrough else None
+        ardupilot = profile_autopilot(config.daemon.link.profile) == "ardupilot"
+        script = await wait_script_report(link, ScriptReport()) if ardupilot else None
         values = await read_audit_params(reader, config, set())
     finally:
         await link.close()
-    findings = full_audit(config, values, rc_in_us)
+    findings = audit(config, values, script)
     return {
         "ok": first_problem(findings) is None,
         "error": None,

@@ -1,10 +1,13 @@
 """Output profiles: what one autopilot accepts as motor commands.
 
 ``ardupilot-passthrough``: the paper's per-motor pulse widths in RC_CHANNELS_OVERRIDE on
-the configured channels; ArduPilot passes them straight to outputs whose SERVOn_FUNCTION
-is RCINn (51–66), bypassing its mixer. It accepts overrides only from SYSID_MYGCS
-(default 255), so the link must use that system id; channels we do not drive carry
-UINT16_MAX ("leave alone"), never 0 (0 releases a channel back to the RC receiver).
+the configured channels (RC 8 + k for ArduPilot's Motor k), which the shipped script
+``config/ardupilot/scripts/quadctl_failover.lua`` puts on the outputs of Motor1..4 while
+quadctl is in control (ArduPilot itself ignores the overrides: RC_OPTIONS bit 1). Beside
+them, each tick, the attitude target of the same tick (SET_ATTITUDE_TARGET, as
+``ardupilot-guided`` sends it) in GUIDED_NOGPS: ArduPilot's own controllers fly it in the
+background, so that when the script lands the vehicle (quadctl silent) they take over from
+where it is. The script takes both only from system MAV_GCS_SYSID, component 191.
 
 ``ardupilot-guided`` and ``px4-offboard``: an attitude and collective-thrust target
 (SET_ATTITUDE_TARGET) each tick, which the autopilot's own attitude and rate loops fly
@@ -14,6 +17,10 @@ only with GUID_OPTIONS bit 3; from any system id. PX4 takes it in OFFBOARD (main
 which it enters only while a setpoint stream (≥ 2 Hz) already runs, and only when it is
 addressed to its own system id or 0; it records a companion's heartbeat only from its own
 system id, so the link uses the vehicle's id.
+
+Every profile flies in a mode of the autopilot's (``flight_mode``) and the autopilot owns
+the motors' outputs: when it leaves that mode (its failover, its own failsafes, a pilot's
+switch) or disarms, quadctl's commands no longer reach them.
 
 ``none``: sends nothing (dry runs).
 """
@@ -41,6 +48,20 @@ RC_OVERRIDE_CHANNELS = 18  # MAVLink 2 RC_CHANNELS_OVERRIDE carries 18 channels
 
 
 ARDUPILOT_GUIDED_NOGPS = 20  # ArduCopter/mode.h
+ARDUPILOT_LAND = 9
+# ArduCopter/mode.h Mode::Number, for what a pilot reads in the log and the status.
+ARDUPILOT_MODES = {
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE",
+    16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS",
+    21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID",
+    26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE",
+}  # fmt: skip
+# PX4's custom_mode is main mode << 16 | sub mode << 24 (px4_custom_mode.h).
+PX4_MAIN_MODES = {1: "Manual", 2: "Altitude", 3: "Position", 4: "Auto", 5: "Acro",
+                  6: "Offboard", 7: "Stabilized"}  # fmt: skip
+PX4_AUTO_MODES = {1: "Ready", 2: "Takeoff", 3: "Hold", 4: "Mission", 5: "Return", 6: "Land",
+                  8: "Follow", 9: "Precision land"}  # fmt: skip
 PX4_MAIN_MODE_OFFBOARD = 6  # px4_custom_mode.h: PX4_CUSTOM_MAIN_MODE_OFFBOARD
 PX4_OFFBOARD_CUSTOM_MODE = PX4_MAIN_MODE_OFFBOARD << 16  # HEARTBEAT custom_mode: main << 16
 # ArduPilot's MOT_SPIN_MIN / MOT_SPIN_MAX defaults; PX4 maps thrust 0..1 onto the whole range.
@@ -57,6 +78,23 @@ PX4_ANGLE_P = (6.5, 6.5)
 ARDUCOPTER_MOTOR_START_S = 2.0 + 0.5
 
 
+def profile_autopilot(profile: str) -> str:
+    """Whose rules an output profile's name implies: "px4", "ardupilot" or "none"."""
+    return profile.split("-", 1)[0] if profile != "none" else "none"
+
+
+def mode_name(autopilot: str, custom_mode: int) -> str:
+    """A HEARTBEAT custom_mode as the autopilot's ground stations name it, with its number:
+    ``autopilot`` "px4" or anything else (ArduCopter)."""
+    if autopilot == "px4":
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        name = PX4_MAIN_MODES.get(main, f"main mode {main}")
+        if main == 4:
+            name = PX4_AUTO_MODES.get(sub, f"Auto sub mode {sub}")
+        return f"{name} ({custom_mode:#x})"
+    return f"{ARDUPILOT_MODES.get(custom_mode, 'mode')} ({custom_mode})"
+
+
 class OutputProfile(Protocol):
     @property
     def name(self) -> str: ...
@@ -64,12 +102,17 @@ class OutputProfile(Protocol):
     @property
     def flight_mode(self) -> int | None:
         """The autopilot mode (HEARTBEAT custom_mode) this profile flies in, set before
-        arming; None: whatever mode the autopilot is in (passthrough)."""
+        arming; None: none (dry runs)."""
         ...
 
     @property
     def system_id(self) -> int:
         """The system id the link must send as, for this autopilot to listen."""
+        ...
+
+    @property
+    def autopilot(self) -> str:
+        """Whose rules: "ardupilot", "px4" (or "none")."""
         ...
 
     @property
@@ -98,51 +141,12 @@ class OutputProfile(Protocol):
 
 
 @dataclass(frozen=True)
-class ArduPilotPassthrough:
-    channels: tuple[int, ...]  # 1-based RC channel of each motor
-    pwm_min_us: float
-    pwm_max_us: float
-    system_id: int = 255
-    name: str = "ardupilot-passthrough"
-    flight_mode: int | None = None
-    motor_start_delay_s: float = 0.0  # RCIN passthrough is not held by the motor interlock
-
-    def __post_init__(self) -> None:
-        if len(set(self.channels)) != len(self.channels) or not all(
-            1 <= c <= RC_OVERRIDE_CHANNELS for c in self.channels
-        ):
-            raise ValueError(f"override channels must be distinct in 1..18, got {self.channels}")
-
-    def _message(self, values: list[int], target_system: int, target_component: int) -> Any:
-        raw = [UINT16_MAX] * RC_OVERRIDE_CHANNELS
-        for ch, v in zip(self.channels, values, strict=True):
-            raw[ch - 1] = v
-        return mavlink2.MAVLink_rc_channels_override_message(target_system, target_component, *raw)
-
-    def motor_messages(
-        self,
-        pwm_us: tuple[float, ...],
-        target_system: int,
-        target_component: int,
-        out: ControlOutput | None = None,
-        yaw_rad: float = 0.0,
-    ) -> list[Any]:
-        lo, hi = self.pwm_min_us, self.pwm_max_us
-        # Rounded to whole µs (the field is uint16) and clamped: nothing above pwm_max leaves here.
-        values = [round(min(max(p, lo), hi)) for p in pwm_us]
-        return [self._message(values, target_system, target_component)]
-
-    def stop_messages(self, target_system: int, target_component: int) -> list[Any]:
-        values = [round(self.pwm_min_us)] * len(self.channels)
-        return [self._message(values, target_system, target_component)]
-
-
-@dataclass(frozen=True)
 class NoOutput:
     """Dry run: compute everything, command nothing."""
 
     system_id: int = 255
     name: str = "none"
+    autopilot: str = "none"
     flight_mode: int | None = None
     motor_start_delay_s: float = 0.0
 
@@ -171,6 +175,7 @@ class AttitudeTargetProfile:
     """
 
     name: str
+    autopilot: str
     system_id: int
     flight_mode: int
     throttle_map: ThrottleMap
@@ -206,19 +211,93 @@ class AttitudeTargetProfile:
         return [self.message(level_target(0.0, 0.0), target_system, target_component)]
 
 
+@dataclass(frozen=True)
+class ArduPilotPassthrough:
+    """The pulse widths on RC 9..12 and, beside them, the same tick's attitude target for
+    ArduPilot's controllers in the background (``shadow``)."""
+
+    channels: tuple[int, ...]  # 1-based RC channel of each motor
+    pwm_min_us: float
+    pwm_max_us: float
+    shadow: AttitudeTargetProfile
+    system_id: int = 255
+    name: str = "ardupilot-passthrough"
+    autopilot: str = "ardupilot"
+    flight_mode: int = ARDUPILOT_GUIDED_NOGPS
+    # ArduCopter's background flight starts with its motors (the land detector and the
+    # altitude controller follow its spool state): the take-off waits as in guided.
+    motor_start_delay_s: float = ARDUCOPTER_MOTOR_START_S
+
+    def __post_init__(self) -> None:
+        if len(set(self.channels)) != len(self.channels) or not all(
+            1 <= c <= RC_OVERRIDE_CHANNELS for c in self.channels
+        ):
+            raise ValueError(f"override channels must be distinct in 1..18, got {self.channels}")
+
+    def _message(self, values: list[int], target_system: int, target_component: int) -> Any:
+        raw = [UINT16_MAX] * RC_OVERRIDE_CHANNELS
+        for ch, v in zip(self.channels, values, strict=True):
+            raw[ch - 1] = v
+        return mavlink2.MAVLink_rc_channels_override_message(target_system, target_component, *raw)
+
+    def motor_messages(
+        self,
+        pwm_us: tuple[float, ...],
+        target_system: int,
+        target_component: int,
+        out: ControlOutput | None = None,
+        yaw_rad: float = 0.0,
+    ) -> list[Any]:
+        lo, hi = self.pwm_min_us, self.pwm_max_us
+        # Rounded to whole µs (the field is uint16) and clamped: nothing above pwm_max leaves here.
+        values = [round(min(max(p, lo), hi)) for p in pwm_us]
+        return [
+            self._message(values, target_system, target_component),
+            self.shadow.message(
+                self.shadow_target(pwm_us, out, yaw_rad), target_system, target_component
+            ),
+        ]
+
+    def shadow_target(
+        self, pwm_us: tuple[float, ...], out: ControlOutput | None, yaw_rad: float
+    ) -> AttitudeTarget:
+        """What ArduPilot's controllers fly meanwhile: the controller's attitude reference
+        (level at the vehicle's yaw on a tick it did not fly), at the throttle of the mean
+        pulse width sent, which is what ArduPilot's linear throttle (MOT_THST_EXPO 0) puts
+        on every motor: its land detector and hover learning see the vehicle as it flies."""
+        throttle = self.shadow.throttle_map.pwm_to_throttle(sum(pwm_us) / len(pwm_us))
+        if out is not None and tuple(pwm_us) == tuple(out.pwm_us):
+            target = attitude_target(out, self.shadow.throttle_map, self.shadow.pwm_map)
+            return AttitudeTarget(target.euler_rad, target.body_rate_rad_s, throttle)
+        return level_target(yaw_rad, throttle)
+
+    def stop_messages(self, target_system: int, target_component: int) -> list[Any]:
+        values = [round(self.pwm_min_us)] * len(self.channels)
+        return [
+            self._message(values, target_system, target_component),
+            *self.shadow.stop_messages(target_system, target_component),
+        ]
+
+
 def ardupilot_guided(pwm_min_us: float, pwm_max_us: float, pwm_map: PwmMap, system_id: int
                      ) -> AttitudeTargetProfile:  # fmt: skip
     return AttitudeTargetProfile(
-        "ardupilot-guided", system_id, ARDUPILOT_GUIDED_NOGPS,
+        "ardupilot-guided", "ardupilot", system_id, ARDUPILOT_GUIDED_NOGPS,
         ThrottleMap(pwm_min_us, pwm_max_us, *ARDUPILOT_SPIN), pwm_map,
         motor_start_delay_s=ARDUCOPTER_MOTOR_START_S,
     )  # fmt: skip
 
 
+def ardupilot_passthrough(channels: tuple[int, ...], pwm_min_us: float, pwm_max_us: float,
+                          pwm_map: PwmMap, system_id: int) -> ArduPilotPassthrough:  # fmt: skip
+    shadow = ardupilot_guided(pwm_min_us, pwm_max_us, pwm_map, system_id)
+    return ArduPilotPassthrough(channels, pwm_min_us, pwm_max_us, shadow, system_id)
+
+
 def px4_offboard(pwm_min_us: float, pwm_max_us: float, pwm_map: PwmMap, system_id: int
                  ) -> AttitudeTargetProfile:  # fmt: skip
     return AttitudeTargetProfile(
-        "px4-offboard", system_id, PX4_OFFBOARD_CUSTOM_MODE,
+        "px4-offboard", "px4", system_id, PX4_OFFBOARD_CUSTOM_MODE,
         ThrottleMap(pwm_min_us, pwm_max_us, *PX4_SPIN), pwm_map,
         (1.0 / PX4_ANGLE_P[0], 1.0 / PX4_ANGLE_P[1], 0.0),
     )  # fmt: skip

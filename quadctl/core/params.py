@@ -130,8 +130,17 @@ class SimParams:
     drag_n_per_m_s: float  # linear aerodynamic drag against the air-relative velocity
 
 
-FAILSAFE_ACTIONS = ("hold", "land", "cut")
-AUTOPILOT_DISARM_ACTIONS = ("land", "cut")  # the autopilot disarmed in flight: no hold
+# handover: quadctl goes silent and the autopilot's failover lands the vehicle (the shipped
+# script on ArduPilot, COM_OBL_RC_ACT on PX4), flying on the autopilot's own sensors.
+FAILSAFE_ACTIONS = ("hold", "land", "handover", "cut")
+# Keys of configs before the autopilots' failover (kept in old flight logs): read, no effect.
+# The autopilot owns the motors in every profile now: its disarm stops them, and a mode
+# change is its own flight (State.AUTOPILOT).
+RETIRED_FAILSAFE_KEYS = (
+    "on_autopilot_mode_change",
+    "on_autopilot_disarm",
+    "on_autopilot_failsafe_disarm",
+)
 AUDIT_MODES = ("refuse", "warn")
 
 
@@ -153,21 +162,17 @@ class FailsafeParams:
     heartbeat_timeout_s: float  # autopilot heartbeat older than this
     tilt_max_rad: float  # measured tilt beyond this
     land_timeout_s: float  # a landing that has not touched down by then cuts the motors
-    on_telemetry_loss: str  # each: hold | land | cut
+    on_telemetry_loss: str  # each: hold | land | handover | cut
     on_heartbeat_loss: str
     on_geofence: str
     # Beyond the fence by more than this (m) on any axis: cut, whatever on_geofence did
     # (a hard fence for a site where a fly-away is worse than a drop); None = never.
     fence_cut_margin_m: float | None
     on_tilt: str
-    on_autopilot_mode_change: str
     on_stop_request: str
-    # The autopilot disarmed while we fly: passthrough outputs still follow our overrides.
-    on_autopilot_disarm: str  # no reason given (a pilot's disarm, DISARM_DELAY): land | cut
-    on_autopilot_failsafe_disarm: str  # its own failsafe said so ("… Failsafe - Disarming")
     # The control loop's own health over the last second (daemon.loop.LoopHealth):
     loop_min_rate_fraction: float  # starved below this fraction of loop.rate_hz; 0 = off
-    on_loop_starved: str  # hold | land | cut
+    on_loop_starved: str  # hold | land | handover | cut
 
 
 @dataclass(frozen=True)

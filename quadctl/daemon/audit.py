@@ -2,9 +2,8 @@
 ``quadctl.autopilot.audit``).
 
 Run when an autopilot connects and again before every arm; a mismatch refuses the arm
-unless ``daemon.audit`` is ``warn``. The first run on a connection also reads the RC
-receiver on the motor channels (what the outputs fall back to when our overrides
-expire), before the output stage sends its first override.
+unless ``daemon.audit`` is ``warn``. ArduPilot's failover script counts as present when
+its report (``autopilot.failover``) came on the daemon's link within the last seconds.
 """
 
 from __future__ import annotations
@@ -14,10 +13,11 @@ import contextlib
 from collections.abc import Callable
 from typing import Any
 
-from quadctl.autopilot.audit import Finding, first_problem, full_audit
-from quadctl.autopilot.preflight import read_audit_params, read_rc_inputs
+from quadctl.autopilot.audit import Finding, audit, first_problem
+from quadctl.autopilot.failover import REPORT_FRESH_S, ScriptReport
+from quadctl.autopilot.preflight import read_audit_params
+from quadctl.autopilot.profiles import profile_autopilot
 from quadctl.core.params import Config
-from quadctl.daemon.output import OutputStage
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.params import NoAnswer, ParamReader
 
@@ -32,13 +32,13 @@ class AutopilotAudit:
         self,
         config: Config,
         link: MavlinkLink,
-        output: OutputStage,
+        script: ScriptReport,
         clock_s: Callable[[], float],
         emit: Callable[..., Any],
     ) -> None:
         self.config = config
         self.link = link
-        self.output = output
+        self.script = script  # the failover script's reports on this link (the daemon's)
         self.reader = ParamReader(link)
         self._clock_s = clock_s  # the flight clock, for the result's time
         self._emit = emit
@@ -53,7 +53,6 @@ class AutopilotAudit:
         """The autopilot went away: a new one (or the same, rebooted) is read afresh."""
         self.result = None
         self._last_read = None
-        self.output.receiver_read = False  # a rebooted autopilot holds none of our overrides
 
     def connected(self) -> None:
         self.absent.clear()
@@ -69,22 +68,30 @@ class AutopilotAudit:
         async with self._lock:  # an arm waits for the audit already running
             t = round(self._clock_s(), 3)
             try:
-                if not self.output.receiver_read and not self.output.streams_always:
-                    try:
-                        self.output.receiver_rc_us = await read_rc_inputs(self.link)
-                    finally:
-                        self.output.receiver_read = True  # overrides may go out now
                 values = await self._read(fresh)
             except NoAnswer as exc:
                 result: dict[str, Any] = {"ok": False, "t_s": t, "error": str(exc), "findings": []}
             else:
-                findings = full_audit(self.config, values, self.output.receiver_rc_us)
+                findings = audit(self.config, values, await self._script_version())
                 result = {"ok": first_problem(findings) is None, "t_s": t, "error": None,
                           "findings": [f.as_dict() for f in findings]}  # fmt: skip
         result["mode"] = self.config.daemon.audit
         self.result = result
         self._emit("audit", ok=result["ok"], error=result["error"], findings=result["findings"])
         return result
+
+    async def _script_version(self) -> float | None:
+        """ArduPilot's failover script as it reports itself: waits up to REPORT_FRESH_S for
+        a report when there is none yet (it reports once a second; an audit right after the
+        connection may come first). None for PX4, or when no script runs."""
+        if profile_autopilot(self.config.daemon.link.profile) != "ardupilot":
+            return None
+        deadline = self.link.clock() + REPORT_FRESH_S
+        while (version := self.script.fresh_version(self.link.clock())) is None:
+            if self.link.clock() >= deadline:
+                break
+            await asyncio.sleep(0.05)
+        return version
 
     async def _read(self, fresh: bool) -> dict[str, float | None]:
         """The audited parameters: a read of the last READ_REUSE_S again, if nothing has

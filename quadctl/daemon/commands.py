@@ -16,6 +16,7 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.autopilot import profiles
 from quadctl.autopilot.profiles import OutputProfile
 from quadctl.core.params import Config
 from quadctl.core.trajectory import Quintic, Trajectory, TrajectorySequence
@@ -40,14 +41,22 @@ PREARM_WAIT_S = 2.0  # a new mode's pre-arm verdict (PX4 re-runs its checks at ~
 ARM_RETRY_S = 0.25  # between arms PX4 answered TEMPORARILY_REJECTED, for PREARM_WAIT_S
 
 
-def mode_name(profile: Any) -> str:
-    return {"ardupilot-guided": "GUIDED_NOGPS (20)", "px4-offboard": "OFFBOARD (main mode 6)"}.get(
-        profile.name, str(profile.flight_mode)
-    )
+def mode_name(profile: OutputProfile) -> str:
+    """The profile's flight mode as its autopilot's ground stations name it."""
+    mode = profile.flight_mode
+    return "none" if mode is None else profiles.mode_name(profile.autopilot, mode)
 
 
 def _refuse(text: str) -> dict[str, Any]:
     return {"ok": False, "error": text}
+
+
+# Once the autopilot flies the vehicle itself (State.AUTOPILOT) quadctl takes no command but
+# a kill: a pilot takes over with the autopilot's own modes, quadctl only after the disarm.
+AUTOPILOT_FLIES = (
+    "the autopilot flies the vehicle ({reason}): quadctl commands nothing until it disarms; "
+    "a safety pilot takes over with the autopilot's modes, `quadctl kill` stops the motors"
+)
 
 
 class Daemon(Protocol):
@@ -259,6 +268,8 @@ class Commands:
         f = self.flight
         if f.state not in ARMED_STATES:
             return {"ok": True, "state": f.state.value}
+        if f.state == State.AUTOPILOT:
+            return _refuse(AUTOPILOT_FLIES.format(reason=f.state_reason))
         if f.state != State.ARMED and not f.landed and f.failsafe_action != "cut":
             return _refuse(
                 f"vehicle is flying ({f.state.value}): use land, or kill in an emergency"
@@ -351,6 +362,8 @@ class Commands:
 
     async def _cmd_hold(self, req: dict[str, Any]) -> dict[str, Any]:
         f = self.flight
+        if f.state == State.AUTOPILOT:
+            return _refuse(AUTOPILOT_FLIES.format(reason=f.state_reason))
         if f.state not in (State.TAKEOFF, State.TRACKING, State.LANDING, State.HOLD):
             return _refuse(f"hold needs a flying state, not {f.state.value}")
         f.begin_hold(self.d.clock())
@@ -364,6 +377,8 @@ class Commands:
         )
         if f.state == State.LANDING or (f.state == State.FAILSAFE and f.failsafe_action == "land"):
             return {"ok": True, "state": f.state.value}
+        if f.state == State.AUTOPILOT:
+            return _refuse(AUTOPILOT_FLIES.format(reason=f.state_reason))
         if not allowed:
             return _refuse(f"land needs a flying state, not {f.state.value}")
         f.begin_landing(self.d.clock())

@@ -31,6 +31,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 import quadctl
+from quadctl.autopilot.failover import REPORT_LOST_S, REPORT_NAME, ScriptReport
 from quadctl.control_socket import ControlServer
 from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller, position_controller
@@ -67,6 +68,10 @@ STATUSTEXT_KEEP = 32  # the autopilot's latest texts (STATUSTEXT, PX4's EVENTs)
 EVENT_LEVELS_KEPT = ("emergency", "alert", "critical", "error", "warning")
 EVENTS_KEEP = 200
 TELEMETRY_STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED")  # the events before an arm go into its log
+# A tick that took this many periods was stopped in the middle (the process frozen, the
+# machine in a swap storm): the autopilot may have taken over meanwhile, and what the tick
+# decided is that old. It sends nothing; the next tick judges afresh.
+STALE_TICK_PERIODS = 10
 
 
 class LinkSetupError(RuntimeError):
@@ -128,7 +133,8 @@ class FlightDaemon:
         self.link.subscribe(self._on_message)
         self.profile = profile_for(config, dry_run)
         self.output = OutputStage(self.link, self.profile)
-        self.audit = AutopilotAudit(config, self.link, self.output, self._t, self.event)
+        self.script = ScriptReport()  # ArduPilot's failover script, as it reports itself
+        self.audit = AutopilotAudit(config, self.link, self.script, self._t, self.event)
         self.limits = trajectory_limits(config)
         self.mixer = Mixer(config.vehicle)
         self.flight = Flight(
@@ -246,6 +252,8 @@ class FlightDaemon:
             self._autopilot_says(text)
         elif mtype == "EVENT":
             self._on_px4_event(msg.event)
+        elif mtype == "NAMED_VALUE_FLOAT" and msg.get_srcSystem() == self.link.target_system:
+            self.script.seen(msg, self.clock())
         elif mtype == "SYS_STATUS":
             bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
             passing = bool(msg.onboard_control_sensors_health & bit)
@@ -303,9 +311,12 @@ class FlightDaemon:
         )  # fmt: skip
         self.last_decision = decision
         pwm_cmd, pwm, out, ref = decision.pwm_cmd_us, decision.pwm_us, decision.out, decision.ref
-        self.output.send(
-            pwm, self.flight.state, out, obs.state.euler_rad[2] if obs.state is not None else 0.0
-        )
+        yaw_rad = obs.state.euler_rad[2] if obs.state is not None else 0.0
+        took_s = self.clock() - now
+        if took_s <= STALE_TICK_PERIODS * self.period_s:
+            self.output.send(pwm, self.flight.state, out, yaw_rad, obs.autopilot_armed)
+        else:  # stopped mid-tick (SIGSTOP, a swap storm): what it decided is old news
+            self.event("loop", reason=f"a tick took {took_s * 1e3:.0f} ms: its commands not sent")
         self.last_pwm_sent = pwm
         if self.flight.state in FLYING_STATES and out is not None:
             if (said := self.motor_watch.tick(now, pwm)) is not None:
@@ -373,6 +384,19 @@ class FlightDaemon:
             autopilot_mode=int(hb.value.custom_mode) if hb is not None else None,
             statustexts=self.statustexts,
             loop_starved=loop_starved if self.flight.state in ARMED_STATES else None,
+            failover_lost=self._failover_lost(now),
+        )
+
+    def _failover_lost(self, now: float) -> str | None:
+        """ArduPilot, armed by us: why its failover script is not there (its reports stopped
+        for REPORT_LOST_S), or None."""
+        if self.profile.autopilot != "ardupilot" or not self.flight.armed_confirmed:
+            return None
+        if self.script.fresh_version(now, REPORT_LOST_S) is not None:
+            return None
+        return (
+            f"the autopilot's failover script stopped reporting ({REPORT_NAME} older than "
+            f"{REPORT_LOST_S:g} s): nothing would land the vehicle if quadctl failed"
         )
 
     def _from_takeoff_point(self, raw: VehicleState) -> VehicleState:
@@ -509,6 +533,8 @@ class FlightDaemon:
             "log": str(self.log.path) if self.log.path else None,
             "dry_run": self.dry_run,
             "audit": self.audit.result,
+            # ArduPilot's failover script as it reports itself (None: no report lately)
+            "failover_script": self.script.fresh_version(self.clock()),
         }
 
     # ---- lifecycle -------------------------------------------------------------------
@@ -584,9 +610,11 @@ class FlightDaemon:
             for t in (control, stopper, *self._tasks):
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
-            # the last word to the motors is the minimum
+            # the last word to the motors is the minimum (if they are ours at all)
+            hb = self.link.autopilot_heartbeat
+            armed = hb is not None and bool(hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
             for _ in range(3):
-                self.output.send(f.pwm_min, f.state)
+                self.output.send(f.pwm_min, f.state, autopilot_armed=armed)
             self.close_log()
             for t in self._tasks:  # the log's writer finishing its file
                 with contextlib.suppress(asyncio.CancelledError, Exception):

@@ -9,7 +9,10 @@ States (every transition is an event with its reason)::
 
     DISCONNECTED → CONNECTED (heartbeat) → READY (fresh telemetry, checks pass)
     → ARMED (idle) → TAKEOFF → HOLD ⇄ TRACKING → LANDING → DISARMED → READY …
-    plus FAILSAFE (hold, land or cut, with its reason) from any armed state.
+    plus FAILSAFE (hold, land or cut, with its reason) from any armed state, and AUTOPILOT
+    from any armed state: the autopilot flies the vehicle (its failover lands it once quadctl
+    goes silent, or its own failsafe or a pilot's mode took over); quadctl sends nothing and
+    waits for the disarm, taking no command but a kill.
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ class State(StrEnum):
     HOLD = "hold"
     LANDING = "landing"
     FAILSAFE = "failsafe"
+    AUTOPILOT = "autopilot"
     DISARMED = "disarmed"
 
 
@@ -69,9 +73,13 @@ ARMED_STATES = {
     State.HOLD,
     State.LANDING,
     State.FAILSAFE,
+    State.AUTOPILOT,
 }
+# Armed, and this daemon's commands reach the motors (not the autopilot's own flight).
+FLOWN_STATES = ARMED_STATES - {State.AUTOPILOT}
 FLYING_STATES = {State.TAKEOFF, State.TRACKING, State.HOLD, State.LANDING}
-ACTION_RANK = {"hold": 1, "land": 2, "cut": 3}
+# handover: go silent, and the autopilot's failover lands the vehicle (State.AUTOPILOT).
+ACTION_RANK = {"hold": 1, "land": 2, "handover": 3, "cut": 4}
 
 Emit = Callable[..., Any]  # emit(kind, **fields): one event for the log and the journal
 Motors = tuple[float, ...]
@@ -127,13 +135,13 @@ class Flight:
         self.armed_mode: int | None = None
         self.armed_at_s = 0.0
         self.disarm_pending = False
-        self.landing_after_autopilot_disarm = False  # its failsafe disarmed it in the air
         self.arming = False  # an arm request owns the state until the autopilot answers
 
     # ---- states ----------------------------------------------------------------------
 
     def transition(self, new: State, reason: str) -> None:
         if new == self.state:
+            self.state_reason = reason  # the state's reason as it is now (no new event)
             return
         old = self.state
         self.state = new
@@ -143,18 +151,21 @@ class Flight:
             self.on_transition(old, new)
 
     def failsafe(self, now: float, action: str, reason: str) -> None:
-        """Act on a failsafe: the stronger action wins (hold < land < cut), once each."""
+        """Act on a failsafe: the stronger action wins (hold < land < handover < cut), once
+        each. Once the autopilot flies the vehicle only a cut (a kill) still acts."""
         if self.state == State.ARMED or self.landed:
             action = "cut"  # on the ground the only safe reaction is to stop
-        current = (
-            ACTION_RANK.get(self.failsafe_action or "", 0) if self.state == State.FAILSAFE else 0
-        )
+        in_failsafe = self.state in (State.FAILSAFE, State.AUTOPILOT)
+        current = ACTION_RANK.get(self.failsafe_action or "", 0) if in_failsafe else 0
         if ACTION_RANK[action] <= current:
             return
         self.failsafe_action = action
         self.failsafe_reason = reason
         self.last_failsafe = {"reason": reason, "action": action, "t_s": round(now - self.t0_s, 3)}
         self.emit("failsafe", reason=reason, action=action)
+        if action == "handover":  # silent from now on: the autopilot flies the vehicle down
+            self.transition(State.AUTOPILOT, reason)
+            return
         self.transition(State.FAILSAFE, f"{reason}: {action}")
         if action == "hold":
             self.begin_hold(now)
@@ -162,6 +173,11 @@ class Flight:
             self.begin_landing(now)
         else:
             self.request_disarm(force=True)
+
+    def autopilot_took_over(self, now: float, reason: str) -> None:
+        """The autopilot left our mode in flight: it flies (its failover, its failsafe or a
+        pilot); quadctl goes silent until it disarms (on the ground, idle: a cut)."""
+        self.failsafe(now, "handover", reason)
 
     def request_disarm(self, force: bool) -> None:
         self.disarm_pending = True
@@ -181,7 +197,6 @@ class Flight:
 
     def reset(self) -> None:
         self.armed_confirmed = False
-        self.landing_after_autopilot_disarm = False
         self.armed_mode = None
         self.disarm_pending = False
         self.landed = False

@@ -12,18 +12,19 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from quadctl.core.params import ATTITUDE_TARGET_PROFILES, Config, FailsafeParams
+from quadctl.autopilot.profiles import mode_name, profile_autopilot
+from quadctl.core.params import Config, FailsafeParams
 from quadctl.core.types import VehicleState
 from quadctl.daemon.flight import ARMED_STATES, Flight, State, tilt_rad
 from quadctl.trajectory_file import Limits
 
-# ArduPilot's own words when it disarms itself in the air believing it has landed
-# (events.cpp announce_failsafe, crash_check.cpp): an automatic disarm with a reason. A
-# pilot's disarm (stick, switch, a ground station) and DISARM_DELAY's say nothing.
+# ArduPilot's own words when it disarms itself in the air (events.cpp announce_failsafe,
+# crash_check.cpp): an automatic disarm with a reason. A pilot's disarm (stick, switch, a
+# ground station) says nothing.
 AUTOPILOT_FAILSAFE_DISARM_TEXTS = ("Failsafe - Disarming", "Crash: Disarming")
 DISARM_TEXT_WINDOW_S = 2.0  # a STATUSTEXT this long before the disarm is seen explains it
 
-Verdict = tuple[str, str]  # (hold | land | cut, reason)
+Verdict = tuple[str, str]  # (hold | land | handover | cut, reason)
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,9 @@ class Observation:
     autopilot_mode: int | None
     statustexts: Sequence[tuple[float, str]]  # (received s, text), newest last
     loop_starved: str | None = None  # LoopHealth's verdict: why the loop cannot keep its rate
+    # ArduPilot: why its failover script is not there any more (its reports stopped); None
+    # while it reports, and on PX4
+    failover_lost: str | None = None
 
 
 def telemetry_verdict(
@@ -64,8 +68,12 @@ def telemetry_verdict(
     return True, ""
 
 
-def readiness(fs: FailsafeParams, obs: Observation) -> tuple[State, str]:
-    """Not armed: the state the connection is in, and why not ready ("" when ready)."""
+def readiness(fs: FailsafeParams, obs: Observation, autopilot: str) -> tuple[State, str]:
+    """Not armed: the state the connection is in, and why not ready ("" when ready).
+
+    An autopilot armed without us (a daemon restarted by systemd in flight finds the
+    vehicle in the autopilot's failover; or another operator armed it) is left alone:
+    quadctl sends it nothing and waits for its disarm."""
     hb_age = obs.heartbeat_age_s
     if hb_age > fs.heartbeat_timeout_s:
         since = f" for {hb_age:.1f} s" if math.isfinite(hb_age) else " yet"
@@ -74,30 +82,26 @@ def readiness(fs: FailsafeParams, obs: Observation) -> tuple[State, str]:
     if not obs.fresh:
         return State.CONNECTED, obs.why_not_fresh
     if obs.autopilot_armed:
-        return State.CONNECTED, "autopilot is armed by someone else: disarm it first"
+        mode = obs.autopilot_mode
+        where = "" if mode is None else f" in {mode_name(autopilot, mode)}"
+        return State.CONNECTED, (
+            f"autopilot is armed{where}, not by this daemon: it flies (or idles) by itself; "
+            "quadctl sends nothing and waits for its disarm"
+        )
     return State.READY, ""
 
 
-def autopilot_disarm_verdict(fs: FailsafeParams, obs: Observation) -> Verdict:
-    """What to do now that the autopilot disarmed in flight, and why.
-
-    ArduPilot names the disarms it makes itself believing the vehicle landed (its RC,
-    battery or GCS failsafe, its crash check) in a STATUSTEXT; the configured
-    ``on_autopilot_failsafe_disarm`` applies (default land: ArduPilot was wrong about
-    the landing, and the passthrough outputs still obey us). Any other disarm comes
-    without a word: a pilot's stick or switch, another ground station, or DISARM_DELAY
-    (which the audit refuses to arm with). A pilot's disarm must stop the motors, so
-    ``on_autopilot_disarm`` defaults to cut.
-    """
+def autopilot_disarm_reason(obs: Observation) -> str:
+    """Why the autopilot disarmed in flight, as far as it said: the autopilot owns the
+    motors in every profile, so they stopped with it. ArduPilot names its own disarms
+    (its failsafes, its crash check) in a STATUSTEXT just before; a pilot's disarm (stick,
+    switch, another ground station) comes without a word."""
     since = obs.now_s - DISARM_TEXT_WINDOW_S
     texts = [t for ts, t in obs.statustexts if ts >= since]
     named = [t for t in texts if any(k in t for k in AUTOPILOT_FAILSAFE_DISARM_TEXTS)]
     if named:
-        return fs.on_autopilot_failsafe_disarm, f"autopilot disarmed itself in flight: {named[-1]}"
-    return (
-        fs.on_autopilot_disarm,
-        "autopilot disarmed under us, no reason given (a pilot's disarm, or DISARM_DELAY)",
-    )
+        return f"autopilot disarmed itself in flight: {named[-1]}; its motors stopped with it"
+    return "autopilot disarmed under us, no reason given (a pilot's disarm); its motors stopped"
 
 
 def heartbeat_rule(fs: FailsafeParams, obs: Observation) -> Verdict | None:
@@ -139,15 +143,21 @@ def loop_rule(fs: FailsafeParams, obs: Observation) -> Verdict | None:
     return None if obs.loop_starved is None else (fs.on_loop_starved, obs.loop_starved)
 
 
+def failover_rule(obs: Observation) -> Verdict | None:
+    """The autopilot's failover is gone in flight (ArduPilot's script stopped: SCR_ENABLE set
+    to 0, a Lua error): nothing would land the vehicle if quadctl died now. quadctl lands
+    it while it still can (passthrough: ArduPilot flies quadctl's attitude target once the
+    script no longer puts the pulse widths on)."""
+    return None if obs.failover_lost is None else ("land", obs.failover_lost)
+
+
 class Supervisor:
     """Runs the rules each tick, in order, and applies their verdicts to the flight."""
 
     def __init__(self, config: Config, limits: Limits) -> None:
         self.fs = config.daemon.failsafe
         self.limits = limits
-        # With an attitude target the autopilot drives the motors: disarmed, they stop,
-        # whatever its reason; there is nothing left to land with.
-        self.autopilot_owns_motors = config.daemon.link.profile in ATTITUDE_TARGET_PROFILES
+        self.autopilot = profile_autopilot(config.daemon.link.profile)
         self.not_ready_reason = "no autopilot heartbeat yet"
 
     def step(self, obs: Observation, flight: Flight) -> None:
@@ -155,37 +165,32 @@ class Supervisor:
         if flight.state not in ARMED_STATES:
             if flight.arming:
                 return  # the arm handler owns the state until the autopilot answers
-            state, self.not_ready_reason = readiness(fs, obs)
+            state, self.not_ready_reason = readiness(fs, obs, self.autopilot)
             flight.transition(state, self.not_ready_reason or "heartbeat and fresh telemetry")
             return
 
-        disarmed_under_us = flight.armed_confirmed and not obs.autopilot_armed
-        if disarmed_under_us and not flight.landing_after_autopilot_disarm:
+        if flight.armed_confirmed and not obs.autopilot_armed:
             if flight.disarm_pending or flight.landed or flight.state == State.ARMED:
                 flight.disarmed("autopilot disarmed")
-                return
-            action, reason = autopilot_disarm_verdict(fs, obs)
-            if self.autopilot_owns_motors and action != "cut":
-                action, reason = "cut", f"{reason}; its motors stopped with it"
-            flight.failsafe(now, action, reason)
-            if action == "cut":
+            elif flight.state == State.AUTOPILOT:
+                flight.disarmed("autopilot disarmed: its own flight ended")
+            else:
+                flight.failsafe(now, "cut", autopilot_disarm_reason(obs))
                 flight.disarmed("autopilot disarmed")
-                return
-            # Passthrough outputs follow our overrides whether it is armed or not: land.
-            flight.landing_after_autopilot_disarm = True
-        if flight.landing_after_autopilot_disarm and (flight.landed or flight.kill_requested):
-            flight.disarmed("autopilot disarmed (its failsafe), landed")
             return
-        verdicts = [heartbeat_rule(fs, obs)]
+        if flight.state == State.AUTOPILOT:
+            return  # it flies until it disarms; only a kill (commands) still acts
         mode = obs.autopilot_mode
         if flight.armed_mode is not None and mode is not None and mode != flight.armed_mode:
-            why = f"autopilot mode changed {flight.armed_mode} → {mode}"
-            verdicts.append((fs.on_autopilot_mode_change, why))
-            flight.armed_mode = mode  # report a further change again, not this one every tick
-        verdicts.append(telemetry_rule(fs, obs))
+            flight.autopilot_took_over(now, (
+                f"autopilot left {mode_name(self.autopilot, flight.armed_mode)} for "
+                f"{mode_name(self.autopilot, mode)}: it flies the vehicle (its failover, its "
+                "own failsafe or a pilot's switch)"))  # fmt: skip
+            return
+        verdicts = [heartbeat_rule(fs, obs), telemetry_rule(fs, obs)]
         if obs.fresh and obs.state is not None:
             verdicts += [tilt_rule(fs, obs.state), geofence_rule(fs, self.limits, obs.state)]
-        verdicts.append(loop_rule(fs, obs))
+        verdicts += [loop_rule(fs, obs), failover_rule(obs)]
         for verdict in verdicts:
             if verdict is not None:
                 flight.failsafe(now, *verdict)

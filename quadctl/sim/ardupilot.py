@@ -40,10 +40,19 @@ the vehicle fails in the sim with the same words.
   ArduCopter disarms ("Radio Failsafe - Disarming"), else it lands (RTL is not modelled).
 * A MAVLink disarm is refused while the land detector says flying, unless forced.
 
-What is not here: ArduPilot's position controller, and its attitude controller outside the
-guided modes (there the Motor outputs follow the throttle stick only; in GUIDED /
-GUIDED_NOGPS ``sim.inner_loop`` flies the attitude target on them, ``mixer_pwm_us``), its
-EKF (positions are exact), the no-pulse RC timeout, GPS and compass checks.
+* The failover script (``config/ardupilot/scripts/quadctl_failover.lua``, ``FailoverScript``)
+  when ``SCR_ENABLE`` was 1 at boot: armed in GUIDED_NOGPS, the companion's RC 9..12 (from
+  MAV_GCS_SYSID, component 191) on Motor1..4 for 0.1 s each; the companion silent 0.3 s →
+  LAND, latched until the disarm; NAMED_VALUE_FLOAT QCFO_VER once a second.
+* LAND (``mode_land.cpp``): ArduPilot's own controllers descend (``sim.inner_loop``'s hold
+  stand-in at ``LAND_SPEED``) and disarm once landed (the land detector's second on the
+  ground).
+
+What is not here: ArduPilot's position controller (LAND's is a stand-in), and its attitude
+controller outside the guided modes and LAND (there the Motor outputs follow the throttle
+stick only; in GUIDED / GUIDED_NOGPS ``sim.inner_loop`` flies the attitude target on them,
+``mixer_pwm_us``), its EKF (positions are exact), the no-pulse RC timeout, GPS and compass
+checks.
 """
 
 from __future__ import annotations
@@ -51,6 +60,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from quadctl.autopilot.failover import COMPANION_COMPONENT, SCRIPT_HOLD_S, SCRIPT_SILENT_S
 from quadctl.core.frames import Quat, rotation_from_quat
 from quadctl.core.vec import Vec3
 
@@ -84,6 +94,8 @@ MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 4: "GUIDED", 9: "LAND", 20: "GUIDED
 MANUAL_THROTTLE_MODES = {0}  # STABILIZE (ACRO is not simulated)
 NOT_ARMABLE_MODES = {9}  # LAND
 LAND_MODE = 9
+GUIDED_NOGPS_MODE = 20
+LAND_SPEED_M_S = 0.5  # LAND_SPEED (cm/s 50) below LAND_ALT_LOW
 
 # ArduCopter's defaults for every parameter these rules read. SITL --model quad sets the
 # frame (FRAME_CLASS 1, FRAME_TYPE 0 '+'); the motor library puts Motor1..4 on outputs 1..4.
@@ -126,6 +138,8 @@ DEFAULT_PARAMS: dict[str, float] = {
     # SITL's board has this parameter (no safety switch: 0), as ArduCopter 4.7 SITL answered
     # (tests/data/firmware/ardupilot.json): the audit's advice about it shows here too.
     "BRD_SAFETY_DEFLT": 0.0,
+    "SCR_ENABLE": 0.0,  # Lua scripting (read at boot)
+    "RC_SPEED": 490.0,  # Hz: the motor outputs' rate
 }
 GUIDED_THRUST_AS_THRUST = 1 << 3  # GUID_OPTIONS: SetAttitudeTarget_ThrustAsThrust
 # The simulated receiver, settable like SITL's SIM_ parameters.
@@ -212,6 +226,8 @@ class ArduCopterRules:
     # Motor1..4 outputs while ArduPilot's own attitude loop flies (guided attitude target):
     # the mixer's pulse widths, set by the peer each loop; None: the stick-throttle model.
     mixer_pwm_us: tuple[float, ...] | None = None
+    # Motor1..4 while the failover script holds the companion's pulse widths on them.
+    script_pwm_us: tuple[int, ...] | None = None
 
     def p(self, name: str) -> float:
         return self.params[name]
@@ -270,6 +286,8 @@ class ArduCopterRules:
         if func == RC_PASSTHRU:
             return self.radio_in(n)
         if MOTOR1 <= func < MOTOR1 + QUAD_MOTORS:
+            if self.script_pwm_us is not None:  # the script's override, armed or not
+                return self.script_pwm_us[func - MOTOR1]
             if not armed:
                 return round(self.p("MOT_PWM_MIN"))
             if self.mixer_pwm_us is not None:
@@ -431,3 +449,59 @@ class ArduCopterRules:
         if self._crash_timer_s >= CRASH_CHECK_TRIGGER_S:
             return Disarm("Crash: Disarming", "CRASH")
         return None
+
+
+# ---- the failover script ----------------------------------------------------------------
+SCRIPT_PWM_RANGE_US = (800, 2200)  # the script's PWM_MIN_US, PWM_MAX_US: else not a pulse width
+
+
+@dataclass
+class FailoverScript:
+    """quadctl_failover.lua on the simulated ArduPilot. ``command`` for each of the
+    companion's RC_CHANNELS_OVERRIDE / SET_ATTITUDE_TARGET as it arrives; ``update`` each
+    step: what the Motor outputs carry (``pwm_us``), and whether it switches to LAND."""
+
+    gcs_sysid: int
+    pwm_us: tuple[int, ...] | None = None  # on the outputs until hold_until_s
+    hold_until_s: float = -math.inf
+    failed_over: bool = False
+    _pending: tuple[int, ...] | None = None
+    _newest_s: float | None = None  # a command since the last update
+    _last_s: float | None = None  # the newest command while in control
+
+    def command(self, sysid: int, compid: int, now_s: float, rc9_12: tuple[int, ...] | None
+                ) -> None:  # fmt: skip
+        if sysid != self.gcs_sysid or compid != COMPANION_COMPONENT:
+            return
+        lo, hi = SCRIPT_PWM_RANGE_US
+        if rc9_12 is not None and all(lo <= v <= hi for v in rc9_12):
+            self._pending = rc9_12
+        self._newest_s = now_s
+
+    def update(self, now_s: float, armed: bool, mode: int) -> str | None:
+        """One run; returns the STATUSTEXT it sends when it lands the vehicle, else None."""
+        newest, self._newest_s = self._newest_s, None
+        said = None
+        if not armed:
+            self.failed_over, self._last_s, self._pending = False, None, None
+            self.release()
+        elif self.failed_over or mode != GUIDED_NOGPS_MODE:
+            self._last_s, self._pending = None, None
+            self.release()
+        else:
+            if newest is not None:
+                self._last_s = newest
+            if self._last_s is not None and now_s - self._last_s > SCRIPT_SILENT_S:
+                silent_ms = round((now_s - self._last_s) * 1000)
+                self.failed_over, self._last_s = True, None
+                self.release()
+                said = f"quadctl: companion silent {silent_ms} ms: LAND"
+            elif self._pending is not None:
+                self.pwm_us, self.hold_until_s = self._pending, now_s + SCRIPT_HOLD_S
+                self._pending = None
+        if self.pwm_us is not None and now_s > self.hold_until_s:
+            self.pwm_us = None  # the override timed out: ArduPilot's output again
+        return said
+
+    def release(self) -> None:
+        self.pwm_us = None

@@ -56,7 +56,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from quadctl.autopilot.parm import load_parm
+from quadctl.autopilot.failover import REPORT_NAME, SCRIPT_VERSION
+from quadctl.autopilot.parm import load_param_file
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
 from quadctl.core.frames import euler_from_quat
 from quadctl.core.params import Config
@@ -77,11 +78,16 @@ from quadctl.sim.ardupilot import (
     ARMING_DELAY_S,
     DEFAULT_PARAMS,
     GUIDED_THRUST_AS_THRUST,
+    LAND_DETECTOR_TRIGGER_S,
+    LAND_MODE,
+    LAND_SPEED_M_S,
     MODE_NAMES,
+    RC_OPTION_IGNORE_OVERRIDES,
     RECEIVER_PARAMS,
     SERVO_OUTPUTS,
     ArduCopterRules,
     Disarm,
+    FailoverScript,
 )
 from quadctl.sim.inner_loop import ARDUCOPTER_GAINS, PX4_GAINS, HoldStandIn, InnerLoop
 
@@ -122,9 +128,12 @@ class PeerOptions:
     battery_capacity_mah: float = 2200.0
     battery_start_fraction: float = 1.0
     paper_gust: bool = False  # add the paper's Sec. VII gust to the wind
-    param_file: Path | None = None  # a .parm loaded over ArduCopter's defaults at start
+    # a .parm (ArduPilot) or QGroundControl .params (PX4) loaded over the defaults at start
+    param_file: Path | None = None
     esc_outputs: tuple[int, ...] = (1, 2, 3, 4)  # servo output wired to motor 1..4's ESC
     autopilot: str = "ardupilot"  # personality: "ardupilot" (ArduCopter) or "px4"
+    # ArduPilot: quadctl_failover.lua is on the SD card (it runs if SCR_ENABLE is 1 at boot)
+    failover_script: bool = True
 
 
 @dataclass(frozen=True)
@@ -186,7 +195,8 @@ class SimulatedAutopilot:
         }
         self.unknown_params: list[str] = []  # in the .parm, not in this sim: skipped
         if options.param_file is not None:
-            for name, value in load_parm(options.param_file).items():
+            loaded = {n: v for n, (v, _) in load_param_file(options.param_file).items()}
+            for name, value in loaded.items():
                 if name in self.params:
                     self.params[name] = value
                 else:
@@ -198,6 +208,10 @@ class SimulatedAutopilot:
         self.rules = ArduCopterRules(
             {**DEFAULT_PARAMS, **RECEIVER_PARAMS} if self.px4 else self.params
         )
+        self.script: FailoverScript | None = None
+        self._boot_scripting()
+        self._script_report_due_s = 0.0
+        self._land_ground_s = 0.0  # ArduCopter LAND: on the ground this long
         # How the vehicle moves under what this autopilot puts on its ESCs (airframe.py).
         self.airframe = Airframe(
             config, start_pos_m=options.start_pos_m, paper_gust=options.paper_gust,
@@ -366,6 +380,12 @@ class SimulatedAutopilot:
         (``run`` calls it at ``sim.rate_hz``; tests/virtual.py on a virtual clock)."""
         now = self.clock()
         self._expire_overrides(now)
+        if self.script is not None:
+            said = self.script.update(now, self.armed, self.mode)
+            self.rules.script_pwm_us = self.script.pwm_us
+            if said is not None:
+                self._event(said, MAV.MAV_SEVERITY_CRITICAL)
+                self._set_mode(LAND_MODE)
         self._fly_inner(dt, now)
         # Only the outputs wired to ESCs every step; all sixteen when reported (servo_out_us).
         esc = tuple(float(self._servo_output(n)) for n in self.options.esc_outputs)
@@ -375,11 +395,14 @@ class SimulatedAutopilot:
             verdict = self._px4_update(dt, now)
         else:
             flown = self.target if self._guided() and self.hold is None else None
+            own_throttle = self._guided() or self.mode == LAND_MODE
             verdict = self.rules.update(
                 dt, self.armed, self.mode, t.vel_m_s, t.quat,
-                autopilot_throttle=self._throttle_out if self._guided() else None,
+                autopilot_throttle=self._throttle_out if own_throttle else None,
                 target_euler=flown.euler_rad if flown is not None else None,
             )  # fmt: skip
+            if verdict is None:
+                verdict = self._land_complete(dt, t.on_ground)
         if isinstance(verdict, Disarm):
             self.disarm(verdict)
         elif verdict is not None:
@@ -393,16 +416,29 @@ class SimulatedAutopilot:
     def _guided(self) -> bool:
         return not self.px4 and self.mode in (MODES["GUIDED"], MODES["GUIDED_NOGPS"])
 
+    def _land_complete(self, dt: float, on_ground: bool) -> Disarm | None:
+        """ArduCopter LAND: disarmed once the land detector has had the vehicle on the
+        ground for its trigger time (ModeLand::run, land_detector.cpp)."""
+        if not self.armed or self.mode != LAND_MODE or not on_ground:
+            self._land_ground_s = 0.0
+            return None
+        self._land_ground_s += dt
+        return Disarm(None, "LANDED") if self._land_ground_s >= LAND_DETECTOR_TRIGGER_S else None
+
     @property
     def _throttle_out(self) -> float:
         return self._last_target.throttle if self._last_target is not None else 0.0
 
     def _flown_target(self, now: float) -> AttitudeTarget | None:
         """What the autopilot's attitude loop flies now, or None (it does not fly one)."""
-        if not self.armed or not (self.px4 or self._guided()):
-            return None  # (ArduPilot outside its guided modes: before any work, every step)
+        ardupilot_land = not self.px4 and self.mode == LAND_MODE
+        if not self.armed or not (self.px4 or self._guided() or ardupilot_land):
+            return None  # (ArduPilot outside its own flying modes: before any work, every step)
         t = self.plant.truth()
         yaw = euler_from_quat(t.quat)[2]
+        if ardupilot_land:
+            return None if self.hold is None else self.hold.target(t.pos_m, t.vel_m_s, yaw,
+                                                                   self._step_s)  # fmt: skip
         if self.px4:
             if self.mode == px4.OFFBOARD and self.target is not None:
                 return self.target
@@ -491,6 +527,8 @@ class SimulatedAutopilot:
             self.offboard.received(now)
             self.target = attitude_target_from_fields(q, rates, min(max(msg.thrust, 0.0), 1.0))  # type: ignore[arg-type]
             return
+        if self.script is not None:
+            self.script.command(msg.get_srcSystem(), msg.get_srcComponent(), now, None)
         if not self._guided():
             return  # GCS_MAVLINK_Copter: only in a guided mode
         if int(self.params["GUID_OPTIONS"]) & GUIDED_THRUST_AS_THRUST:
@@ -658,6 +696,10 @@ class SimulatedAutopilot:
         """What the autopilot sends at ``now``: every stream that is due, events, delayed
         datagrams."""
         self._send_events()  # one raised outside a command's answer goes out now, not later
+        if self.script is not None and now >= self._script_report_due_s:
+            self._script_report_due_s = now + 1.0  # the script reports once a second
+            self._broadcast(MAV.MAVLink_named_value_float_message(
+                self._time_boot_ms(), REPORT_NAME.encode(), float(SCRIPT_VERSION)))  # fmt: skip
         for link in self.links:
             if not link.transport.connected:
                 continue
@@ -725,9 +767,29 @@ class SimulatedAutopilot:
             # GCS_MAVLINK::send_rc_channels: every channel's radio_in, overrides included.
             self._send(link, self._rc_channels())
             self._ack(link, cmd, MAV.MAV_RESULT_ACCEPTED, msg)
+        elif cmd == MAV.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and not self.px4 and msg.param1 == 1:
+            self._ack(link, cmd, self._reboot(), msg)
         else:
             self._ack(link, cmd, MAV.MAV_RESULT_UNSUPPORTED, msg)
         self._send_events()
+
+    def _reboot(self) -> int:
+        """ArduPilot's reboot (GCS_MAVLINK::handle_preflight_reboot), refused while armed. Of
+        a reboot only what the sim models as read at boot takes effect: scripting starts
+        when SCR_ENABLE is 1 (the vehicle stays where it is, its parameters are kept)."""
+        if self.armed:
+            return int(MAV.MAV_RESULT_FAILED)
+        self._boot_scripting()
+        running = ", failover script running" if self.script is not None else ""
+        self._event(f"sim: rebooted{running}", statustext=False)
+        return int(MAV.MAV_RESULT_ACCEPTED)
+
+    def _boot_scripting(self) -> None:
+        """ArduPilot starts scripting at boot, when SCR_ENABLE is 1; the script reads its
+        companion's system id as it loads."""
+        runs = not self.px4 and self.options.failover_script and self.params["SCR_ENABLE"] == 1
+        self.script = FailoverScript(int(self.params["MAV_GCS_SYSID"])) if runs else None
+        self.rules.script_pwm_us = None
 
     def _rc_channels(self) -> Any:
         count = int(self.params["SIM_RC_CHANCOUNT"]) if self.rules.has_receiver() else 0
@@ -748,6 +810,8 @@ class SimulatedAutopilot:
         if mode != self.mode:
             self.mode = mode
             self.target, self.hold = None, None  # a guided mode starts from no target
+            if mode == LAND_MODE:  # ArduPilot's own controllers land it
+                self.hold = self._hold_here(horizontal=True, land_speed_m_s=LAND_SPEED_M_S)
             name = next(k for k, v in MODES.items() if v == mode)
             self._event(f"mode {name}", statustext=False)
         return int(MAV.MAV_RESULT_ACCEPTED)
@@ -879,11 +943,16 @@ class SimulatedAutopilot:
     def _on_rc_channels_override(self, link: _Link, msg: Any) -> None:
         if self.px4:
             return  # not modelled for PX4 (it takes overrides as manual control input only)
+        now = self.clock()
+        if self.script is not None:  # scripting sees every message (GCS_MAVLINK::packetReceived)
+            rc9_12 = tuple(int(getattr(msg, f"chan{ch}_raw")) for ch in range(9, 13))
+            self.script.command(msg.get_srcSystem(), msg.get_srcComponent(), now, rc9_12)
         if msg.get_srcSystem() != int(self.params["MAV_GCS_SYSID"]):
             return  # ArduPilot ignores overrides from anyone but its GCS, silently
         if self.params["RC_OVERRIDE_TIME"] == 0:
             return  # overrides disabled
-        now = self.clock()
+        if int(self.params["RC_OPTIONS"]) & RC_OPTION_IGNORE_OVERRIDES:
+            return  # RC_Channels::gcs_overrides_enabled: not even recorded
         for ch in range(1, 19):
             value = int(getattr(msg, f"chan{ch}_raw"))
             if value == UINT16_MAX or (ch > 8 and value == 0):

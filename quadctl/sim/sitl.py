@@ -204,6 +204,8 @@ def start(
     workdir: Path | None = None,
     preset: dict[str, tuple[float, int]] | None = None,
     extra_args: tuple[str, ...] = (),
+    defaults: tuple[Path, ...] = (),
+    scripts: tuple[Path, ...] = (),
 ) -> Sitl:
     """Start the firmware with fresh default parameters in ``workdir`` (a new temporary
     directory if None). Must run inside a private network namespace (``netns_command``);
@@ -215,7 +217,12 @@ def start(
     while it ran sometimes stayed at "vertical velocity unstable" for minutes.
 
     ``extra_args`` (ArduPilot): more of its command line, e.g. ``("--serial2",
-    "udpclient:127.0.0.1:14560")`` for a MAVLink port on UDP beside the TCP ones."""
+    "udpclient:127.0.0.1:14560")`` for a MAVLink port on UDP beside the TCP ones.
+
+    ``defaults`` (ArduPilot): parameter files the firmware boots with, after the model's own
+    (SITL's --defaults takes several): a vehicle whose parameters were loaded and that was
+    then rebooted, as SCR_ENABLE and FRAME_TYPE need. ``scripts`` (ArduPilot): Lua scripts
+    copied to ``./scripts/`` of its working directory (a board's APM/scripts/)."""
     if autopilot not in AUTOPILOTS:
         raise SitlError(f"unknown autopilot {autopilot!r}: one of {', '.join(AUTOPILOTS)}")
     if not in_private_netns():
@@ -235,10 +242,15 @@ def start(
         # `--model quad` is the '+' quad; -w wipes stored parameters (fresh defaults);
         # --defaults is the file sim_vehicle.py loads for this model, beside the binary.
         argv = [str(build), "--model", "quad", "--speedup", "1", "-I0", "-w"]
-        defaults = build.parent / "copter.parm"
-        if defaults.is_file():
-            argv += ["--defaults", str(defaults)]
+        model_defaults = build.parent / "copter.parm"
+        files = [model_defaults, *defaults] if model_defaults.is_file() else list(defaults)
+        if files:
+            argv += ["--defaults", ",".join(str(f) for f in files)]
         argv += extra_args
+        if scripts:
+            (work / "scripts").mkdir(exist_ok=True)
+            for script in scripts:
+                shutil.copy(script, work / "scripts" / script.name)
     else:
         argv = [str(_px4_command_links(build, work)), "-d", str(build / "etc")]
         env |= {

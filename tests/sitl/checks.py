@@ -7,6 +7,7 @@ from typing import Any
 from quadctl.tools.client import EXIT_MISMATCH, EXIT_REFUSED
 from quadctl.tools.summary import summarize
 from tests.conftest import A_WHOLE_FLIGHT
+from tests.sitl.observer import judge
 
 
 def assert_mistake_named_and_refused(report: dict[str, Any], name: str, finding: str) -> None:
@@ -37,3 +38,65 @@ def assert_tracks_within(flight: Any, rms_max_m: float) -> None:
     s = summarize(flight)
     assert s.tracking_s > 15.0
     assert s.rms_err_m <= rms_max_m, s.rms_err_m
+
+
+# ---- the fault flights (session.FAULTS) -------------------------------------------------
+# The issue's bounds, judged from the autopilot's other link (observer.judge).
+FAULT_TILT_MAX_DEG = 30.0
+FAULT_TOUCHDOWN_WITHIN_S = 15.0
+FAULT_TOUCHDOWN_SPEED_MAX_M_S = 1.0
+FAULT_HORIZONTAL_MAX_M = 1.5  # in calm air
+FAULT_DISARM_WITHIN_S = 10.0
+# What reaches the motors (or asks the autopilot to arm, disarm or change mode).
+COMMANDS = ("RC_CHANNELS_OVERRIDE", "SET_ATTITUDE_TARGET")
+ARM_DISARM = 400  # MAV_CMD_COMPONENT_ARM_DISARM
+SET_MODE = 176  # MAV_CMD_DO_SET_MODE
+
+
+def fault_record(report: dict[str, Any], fault: str) -> dict[str, Any]:
+    return next(r for r in report["faults"] if r["fault"] == fault)
+
+
+def assert_the_autopilot_landed(report: dict[str, Any], fault: str, land_mode: int) -> None:
+    """After ``fault`` the autopilot switched to its landing mode and landed: upright,
+    slowly, near where the fault found the vehicle, then disarmed and stayed so."""
+    rec = fault_record(report, fault)
+    j = judge(rec["track"], rec["t_fault"], rec["ground_down_m"])
+    assert land_mode in j["modes"], j
+    assert j["tilt_max_deg"] is not None and j["tilt_max_deg"] <= FAULT_TILT_MAX_DEG, j
+    assert j["touchdown_s"] is not None and j["touchdown_s"] <= FAULT_TOUCHDOWN_WITHIN_S, j
+    assert j["touchdown_speed_m_s"] <= FAULT_TOUCHDOWN_SPEED_MAX_M_S, j
+    assert j["horizontal_max_m"] <= FAULT_HORIZONTAL_MAX_M, j
+    assert j["disarm_after_touchdown_s"] is not None, j
+    assert j["disarm_after_touchdown_s"] <= FAULT_DISARM_WITHIN_S, j
+    assert j["armed_again"] is False, j
+
+
+def armed_span_after_fault(rec: dict[str, Any]) -> float:
+    """Seconds from the fault to the observer's last heartbeat that showed the vehicle armed
+    (before its first disarmed one): the span it was surely armed. (The daemon may see the
+    disarm a heartbeat earlier and stream again, as it does to any disarmed autopilot.)"""
+    t_fault = rec["t_fault"]
+    hb = [(t, armed) for t, armed, _ in rec["track"]["hb"] if t >= t_fault]
+    disarmed = next(t for t, armed in hb if not armed)
+    return max(t for t, armed in hb if armed and t < disarmed) - t_fault
+
+
+def assert_the_daemon_stood_by(report: dict[str, Any], fault: str, since_s: float) -> None:
+    """The daemon (after a kill: the one systemd restarted) sent nothing that reaches the
+    motors, no arm or disarm and no mode change from ``since_s`` after the fault until the
+    autopilot disarmed, and ended ready: it left the vehicle to the autopilot's landing."""
+    rec = fault_record(report, fault)
+    until = armed_span_after_fault(rec)
+    sent = [m for m in rec["daemon_sent"] if since_s <= m[0] < until]
+    assert [m for m in sent if m[1] in COMMANDS] == [], sent[:5]
+    assert [m for m in sent if m[2] in (ARM_DISARM, SET_MODE)] == [], sent
+    assert rec["states"][-1][1] in ("ready", "disarmed"), rec["states"]
+
+
+def assert_the_restarted_daemon_waited(rec: dict[str, Any]) -> None:
+    """A daemon started against the vehicle in the autopilot's failover: while it flew, the
+    daemon was connecting or connected, saying the autopilot is armed without it."""
+    flying = [s for s in rec["states"] if s[0] <= armed_span_after_fault(rec)]
+    assert flying and {s[1] for s in flying} <= {"disconnected", "connected"}, flying
+    assert any(s[1] == "connected" and "not by this daemon" in s[2] for s in flying), flying

@@ -22,6 +22,7 @@ import os
 import signal
 import subprocess
 import sys
+import sysconfig
 import time
 import traceback
 from pathlib import Path
@@ -30,14 +31,16 @@ from typing import Any
 import yaml
 from pymavlink import mavutil
 
+from quadctl.autopilot.failover import SCRIPT_PATH
 from quadctl.autopilot.parm import load_param_file
 from quadctl.sim import sitl
+from tests.sitl.cutlink import CutLink
+from tests.sitl.observer import Track
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "config"
 TRAJECTORY = CONFIG / "trajectories" / "paper_circle.yaml"
 CIRCLE_S = 20.0  # half the paper's 40 s circle: the tier's wall time, one full lap at half speed
-STABILIZE = 0  # ArduCopter/mode.h
 
 # group → (autopilot, vehicle config, output profile, daemon system id, parameter file)
 GROUPS: dict[str, tuple[str, Path, str, int, Path | None]] = {
@@ -54,30 +57,43 @@ GROUPS: dict[str, tuple[str, Path, str, int, Path | None]] = {
         CONFIG / "ardupilot" / "quadctl-guided.parm",
     ),
 }  # fmt: skip
-# What a user sets on top of the shipped file because preflight asks for it (the vehicle's
-# own PWM range: SITL's motors reach full thrust at 1950 us).
-EXTRA_PARAMS: dict[str, dict[str, float]] = {"ardupilot-guided": {"MOT_PWM_MAX": 1950.0}}
+# What a user sets on top of the shipped file because preflight asks for it: the vehicle's
+# own PWM range (SITL's motors reach full thrust at 1950 us) and frame (SITL's quad is a
+# '+', the shipped file's an X). ArduPilot boots with them (a frame takes a reboot).
+VEHICLE_PARAMS = {"MOT_PWM_MAX": 1950.0, "FRAME_TYPE": 0.0}
+EXTRA_PARAMS: dict[str, dict[str, float]] = {
+    "ardupilot-guided": VEHICLE_PARAMS,
+    "ardupilot-passthrough": VEHICLE_PARAMS,
+}
 
 # The groups that fly the circle: all three. (px4-offboard flies on motion capture:
 # sitl.MocapBridge; on SIH's own GPS and baro its estimate wanders by a metre at rest.)
 FLYING_GROUPS = {"ardupilot-passthrough", "ardupilot-guided", "px4-offboard"}
 
-# The setup mistakes of issue "Fly a real ArduPilot as documented", each as the parameters
-# that make it on top of the shipped file: (name, {param: value}, the finding preflight
-# must name).
+# The setup mistakes, each as the parameters that make it on top of the shipped file:
+# (name, {param: value}, the finding preflight must name).
 ARDUPILOT_MISTAKES: list[tuple[str, dict[str, float], str]] = [
     # The old README: motors on RCIN1..4 (the pilot's sticks), no Motor1..4 outputs.
     ("old-readme-setup", {"SERVO1_FUNCTION": 51, "SERVO2_FUNCTION": 52, "SERVO3_FUNCTION": 53,
                           "SERVO4_FUNCTION": 54, "SERVO5_FUNCTION": 0, "SERVO6_FUNCTION": 0,
                           "SERVO7_FUNCTION": 0, "SERVO8_FUNCTION": 0}, "SERVO1_FUNCTION"),
-    ("disarm-delay-10", {"DISARM_DELAY": 10}, "DISARM_DELAY"),
-    ("stick-on-motor-channel", {"RCMAP_ROLL": 9}, "RCMAP_ROLL"),
-    ("mode-switch-on-motor-channel", {"FLTMODE_CH": 10}, "FLTMODE_CH"),
+    # The set-up before the failover: ESCs on RCIN9..12 (50 Hz, blind to arming), Motor1..4
+    # on outputs with nothing plugged in.
+    ("escs-on-rc-passthrough", {"SERVO1_FUNCTION": 59, "SERVO2_FUNCTION": 60,
+                                "SERVO3_FUNCTION": 61, "SERVO4_FUNCTION": 62,
+                                "SERVO5_FUNCTION": 33, "SERVO6_FUNCTION": 34,
+                                "SERVO7_FUNCTION": 35, "SERVO8_FUNCTION": 36}, "SERVO1_FUNCTION"),
+    ("overrides-not-ignored", {"RC_OPTIONS": 32}, "RC_OPTIONS"),
+    # (SCR_ENABLE 0 is not set here: on the running firmware it stops the script, "Scripting:
+    # stopped", and 1 again brings it back only if ArduPilot's 1 Hz check saw the 0 after the
+    # stop; tests/test_ardupilot_setup.py has the audit's rule.)
     ("gcs-sysid-wrong", {"MAV_GCS_SYSID": 254}, "MAV_GCS_SYSID"),
 ]  # fmt: skip
-# PX4's: the offboard-loss failsafe too late, or one that stops the motors in the air.
+# PX4's: the offboard-loss failsafe too late, one that waits for a pilot, or one that stops
+# the motors in the air.
 PX4_MISTAKES: list[tuple[str, dict[str, float], str]] = [
     ("offboard-loss-time-5s", {"COM_OF_LOSS_T": 5.0}, "COM_OF_LOSS_T"),
+    ("offboard-loss-position", {"COM_OBL_RC_ACT": 0}, "COM_OBL_RC_ACT"),
     ("offboard-loss-terminates", {"COM_OBL_RC_ACT": 6}, "COM_OBL_RC_ACT"),
     ("thrust-model-on", {"THR_MDL_FAC": 0.3}, "THR_MDL_FAC"),
 ]
@@ -88,6 +104,24 @@ PX4_TYPES = {"COM_OBL_RC_ACT": 6}
 # SERVO_OUTPUT_RAW on the ground station's link with --outputs: what the firmware itself
 # sent its motors (the attitude-target profiles' pulse widths are not in the daemon's log).
 OUTPUTS_INTERVAL_US = 20_000  # 50 Hz
+# The observer's streams on the ground station's link (observer.Track), 25 Hz each.
+OBSERVER_INTERVAL_US = 40_000
+
+# The fault flights after the circle: the paper's circle again, and the fault this long
+# after `quadctl start` (the transfer, then the circle at speed, at 1 m). "kill": SIGKILL,
+# and a new daemon RESTART_S later as systemd's Restart=on-failure / RestartSec=2s starts
+# it, against the vehicle in the autopilot's failover; "stop": SIGSTOP for FREEZE_S, then
+# SIGCONT; "cut": the link between daemon and firmware stops carrying anything (cutlink).
+FAULTS = ("kill", "stop", "cut")
+FAULT_AFTER_S = 6.0
+RESTART_S = 2.0
+FREEZE_S = 2.0
+# From the fault until the firmware disarms: its landing (15 s at most) and disarm (10 s).
+FAULT_OBSERVE_S = 40.0
+AFTER_DISARM_S = 4.0  # watched on: nothing arms it again
+# The restarted daemon's link (cutlink.CutLink): ArduCopter SITL's first TCP port again;
+# PX4's onboard link, the daemon behind it on another UDP port.
+CUT_LINK = {"ardupilot": ("tcp", 5770, 5760, None), "px4": ("udp", 14540, None, 14541)}
 
 
 class Session:
@@ -99,8 +133,27 @@ class Session:
         mistakes: bool = True,
         outputs: bool = False,
         telemetry_timeout_s: float | None = None,
+        faults: tuple[str, ...] = FAULTS,
+        circle_s: float = CIRCLE_S,
+        tree: Path | None = None,
+        gps: bool = False,
     ) -> None:
         self.group = group
+        self.gps = gps  # PX4: SIH's own GPS and barometer, as outdoors (no motion capture)
+        self.faults = faults
+        self.circle_s = circle_s
+        # Another checkout's daemon, CLI, config and parameter files, flown and watched by
+        # this session (bench_sitl.py --tree: the same flight and observer on older code).
+        self.tree = tree
+        # The venv's editable install of this tree finds `quadctl` before any PYTHONPATH; a
+        # Python without its site hooks (-S), the venv's packages on its path and the other
+        # tree as its working directory (the first place -m looks) does not.
+        self.env = None
+        self.python = [sys.executable]
+        if tree is not None:
+            packages = sysconfig.get_paths()["purelib"]
+            self.env = dict(os.environ, PYTHONPATH=f"{tree}{os.pathsep}{packages}")
+            self.python = [sys.executable, "-S"]
         self.out = out
         self.extra = extra or {}  # firmware parameters set after the shipped file (--set)
         self.with_mistakes = mistakes
@@ -108,6 +161,10 @@ class Session:
         (self.autopilot, base_config, self.profile, self.system_id, self.params_file) = GROUPS[
             group
         ]
+        if tree is not None:
+            base_config = tree / base_config.relative_to(REPO)
+            if self.params_file is not None:
+                self.params_file = tree / self.params_file.relative_to(REPO)
         self.report: dict[str, Any] = {"group": group, "steps": [], "statustexts": [],
                                        "set": self.extra, "outputs": []}  # fmt: skip
         self.sock = out / "control.sock"
@@ -123,17 +180,20 @@ class Session:
         self.mocap: sitl.MocapBridge | None = None
         self.daemon: subprocess.Popen[bytes] | None = None
         self.gcs: Any = None
+        self.track: Track | None = None  # recorded while set (drain_gcs)
+        self.link: CutLink | None = None  # the restarted daemon's, from the kill flight on
 
     # ---- processes -------------------------------------------------------------------
 
-    def start_daemon(self) -> None:
+    def start_daemon(self, url: str | None = None) -> None:
         self.daemon_err = (self.out / "daemon.log").open("ab")
         assert self.firmware is not None
         self.daemon = subprocess.Popen(
-            [sys.executable, "-m", "quadctl.cli", "run", "--config", str(self.config),
-             "--link", self.firmware.daemon_url, "--socket", str(self.sock),
+            [*self.python, "-m", "quadctl.cli", "run", "--config", str(self.config),
+             "--link", url or self.firmware.daemon_url, "--socket", str(self.sock),
              "--socket-group", "none", "--log-dir", str(self.logs), "--realtime", "50"],
-            stdout=subprocess.DEVNULL, stderr=self.daemon_err, start_new_session=True,
+            stdout=subprocess.DEVNULL, stderr=self.daemon_err, start_new_session=True, env=self.env,
+            cwd=self.tree,
         )  # fmt: skip
 
     def stop_daemon(self) -> int | None:
@@ -155,8 +215,8 @@ class Session:
         """One real ``quadctl`` call on the control socket: its exit code and output."""
         t0 = time.monotonic()
         proc = subprocess.run(
-            [sys.executable, "-m", "quadctl.cli", *args, "--socket", str(self.sock)],
-            capture_output=True, text=True, timeout=timeout_s,
+            [*self.python, "-m", "quadctl.cli", *args, "--socket", str(self.sock)],
+            capture_output=True, text=True, timeout=timeout_s, env=self.env, cwd=self.tree,
         )  # fmt: skip
         step = {"cli": list(args), "rc": proc.returncode, "stdout": proc.stdout,
                 "stderr": proc.stderr, "s": round(time.monotonic() - t0, 2)}  # fmt: skip
@@ -166,8 +226,8 @@ class Session:
 
     def status(self) -> dict[str, Any]:
         proc = subprocess.run(
-            [sys.executable, "-m", "quadctl.cli", "status", "--json", "--socket", str(self.sock)],
-            capture_output=True, text=True, timeout=20,
+            [*self.python, "-m", "quadctl.cli", "status", "--json", "--socket", str(self.sock)],
+            capture_output=True, text=True, timeout=20, env=self.env, cwd=self.tree,
         )  # fmt: skip
         if proc.returncode != 0 or not proc.stdout.strip():
             return {}
@@ -204,12 +264,25 @@ class Session:
                 self.gcs.target_system, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                 mavutil.mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, OUTPUTS_INTERVAL_US, 0, 0, 0, 0, 0,
             )  # fmt: skip
+        for msg_id, interval_us in (
+            (mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE, OBSERVER_INTERVAL_US),
+            (mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, OBSERVER_INTERVAL_US),
+            (mavutil.mavlink.MAVLINK_MSG_ID_HEARTBEAT, 250_000),  # ArduPilot; PX4 keeps 1 Hz
+        ):
+            self.gcs.mav.command_long_send(
+                self.gcs.target_system, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                msg_id, interval_us, 0, 0, 0, 0, 0,
+            )  # fmt: skip
 
     def drain_gcs(self) -> dict[str, Any]:
         """Read what the GCS link holds; STATUSTEXTs to the report; the latest SYS_STATUS."""
         latest: dict[str, Any] = {}
         while (msg := self.gcs.recv_match(blocking=False)) is not None:
             kind = msg.get_type()
+            if self.track is not None:
+                self.track.record(msg, time.monotonic())
+            if kind == "LOCAL_POSITION_NED":
+                latest["position"] = msg
             if kind == "STATUSTEXT":
                 self.report["statustexts"].append([round(time.monotonic(), 2), msg.text])
             elif kind == "SYS_STATUS":
@@ -270,13 +343,26 @@ class Session:
     def run(self) -> None:
         t_start = time.monotonic()
         preset = None
-        if self.autopilot == "px4":
+        if self.autopilot == "px4" and not self.gps:
             # The vehicle's estimator as in a motion-capture lab (sitl.MocapBridge), set
             # before the boot: SIH's own GPS and baro let PX4's estimate wander by a metre.
             self.mocap = sitl.MocapBridge()
             self.mocap.start()
             preset = sitl.PX4_MOCAP_PARAMS
-        self.firmware = sitl.start(self.autopilot, self.out / "firmware", preset)
+        boot: tuple[Path, ...] = ()
+        if self.autopilot == "ardupilot" and self.params_file is not None:
+            # The vehicle as its owner set it up: the shipped file and the vehicle's own
+            # lines loaded, the script on the SD card, then a reboot (SCR_ENABLE, FRAME_TYPE).
+            own = self.out / "vehicle.parm"
+            own.write_text(
+                "".join(f"{k} {v:g}\n" for k, v in EXTRA_PARAMS.get(self.group, {}).items())
+            )
+            boot = (self.params_file, own)
+        script = SCRIPT_PATH if self.tree is None else self.tree / SCRIPT_PATH.relative_to(REPO)
+        scripts = (script,) if self.autopilot == "ardupilot" and script.exists() else ()
+        self.firmware = sitl.start(
+            self.autopilot, self.out / "firmware", preset, defaults=boot, scripts=scripts
+        )
         self.report["firmware_log"] = str(self.firmware.log_path)
         self.start_daemon()  # ArduCopter SITL starts the vehicle once its first port has a client
         shipped = load_param_file(self.params_file) if self.params_file else {}
@@ -302,6 +388,8 @@ class Session:
         self.report["prearm_wait_s"] = round(self.wait_prearm_ok(sitl.READY_TIMEOUT_S), 1)
         if self.group in FLYING_GROUPS:
             self.fly()
+            for fault in self.faults:
+                self.fault_flight(fault)
         else:
             self.arm_and_disarm()
         self.report["daemon_exit"] = self.stop_daemon()
@@ -321,39 +409,12 @@ class Session:
             before = self.set_params(bad)
             pre = self.cli("preflight")
             arm = self.cli("arm")
-            # ArduPilot reads a moved mode switch after its debounce: give it time to show.
-            mode = self.mode_change(STABILIZE, 3.0) if "mode-switch" in name else self.mode()
             restore = {k: shipped.get(k, 0.0) for k in bad}
             self.set_params(restore)
             results.append({"name": name, "set": before, "finding": finding,
-                            "preflight": pre, "arm": arm, "mode_after": mode})  # fmt: skip
-            if self.autopilot == "ardupilot" and mode != STABILIZE:
-                # a mode switch on a motor channel moved it: back, as a pilot would
-                self.set_mode(STABILIZE)
+                            "preflight": pre, "arm": arm})  # fmt: skip
         self.report["mistakes"] = results
         self.save()
-
-    def mode(self) -> int:
-        hb = self.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
-        return int(hb.custom_mode) if hb is not None else -1
-
-    def mode_change(self, mode: int, timeout_s: float) -> int:
-        """The first heartbeat mode other than ``mode`` within ``timeout_s`` (else ``mode``)."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if (now := self.mode()) != mode:
-                return now
-        return mode
-
-    def set_mode(self, mode: int) -> None:
-        self.gcs.mav.command_long_send(self.gcs.target_system, 1,
-                                       mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, mode,
-                                       0, 0, 0, 0, 0)  # fmt: skip
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            if self.mode() == mode:
-                return
-        raise sitl.SitlError(f"the firmware did not enter mode {mode}")
 
     def arm_and_disarm(self) -> None:
         """Preflight, one arm (the profile's mode entered first), then a disarm on the ground:
@@ -369,13 +430,15 @@ class Session:
 
     def fly(self) -> None:
         doc = yaml.safe_load(TRAJECTORY.read_text())
-        doc["trajectory"]["duration_s"] = CIRCLE_S
+        doc["trajectory"]["duration_s"] = self.circle_s
         circle = self.out / "circle.yaml"
         circle.write_text(yaml.safe_dump(doc, sort_keys=False))
         flight: dict[str, Any] = {}
         self.report["flight"] = flight
         flight["preflight"] = self.cli("preflight")
         flight["upload"] = self.cli("upload", str(circle))
+        self.track = Track()  # the observer's view of the whole flight (observer.path_rms_m)
+        flight["rest_ned_m"] = self.resting_ned_m()
         flight["arm"] = self.cli("arm")
         if flight["arm"]["rc"] != 0:
             return
@@ -383,13 +446,102 @@ class Session:
             "log"
         )
         flight["armed_status"] = self.status()
+        flight["t_takeoff"] = time.monotonic()
         flight["takeoff"] = self.cli("takeoff", "--alt", "1")
         self.wait_state({"hold", "failsafe", "disarmed"}, 30)
         flight["start"] = self.cli("start")
-        self.wait_state({"hold", "failsafe", "disarmed"}, CIRCLE_S + 20)
+        self.wait_state({"hold", "failsafe", "disarmed"}, self.circle_s + 20)
         flight["land"] = self.cli("land")
         flight["end"] = self.wait_state({"disarmed", "ready", "connected"}, 40)
         self.drain_gcs()
+        flight["track"] = self.track.as_json()
+        self.track = None
+
+    # ---- the fault flights ---------------------------------------------------------------
+
+    def observe(self, seconds: float, until: Any = None) -> None:
+        """Read the ground station's link for ``seconds`` (or until ``until()`` holds)."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.drain_gcs()
+            if until is not None and until():
+                return
+            time.sleep(0.02)
+
+    def resting_ned_m(self) -> list[float]:
+        """The estimate's (north, east, down) where the vehicle rests now (0.5 s of it)."""
+        assert self.track is not None
+        t = time.monotonic()
+        self.observe(0.6)
+        recent = [p[1:4] for p in self.track.pos if p[0] >= t]
+        if not recent:
+            raise sitl.SitlError("no LOCAL_POSITION_NED on the ground station's link")
+        return [sum(c) / len(recent) for c in zip(*recent, strict=True)]
+
+    def fault_flight(self, fault: str) -> None:
+        """The paper's circle at 1 m, ``fault`` mid-circle, and what the autopilot did then,
+        seen from its other link (observer.Track), until it disarmed and a while after."""
+        rec: dict[str, Any] = {"fault": fault, "states": []}
+        self.report.setdefault("faults", []).append(rec)
+        self.track = Track()
+        self.wait_state({"ready"}, 120)
+        rec["rest_ned_m"] = self.resting_ned_m()
+        rec["ground_down_m"] = rec["rest_ned_m"][2]
+        rec["arm"] = self.cli("arm")
+        if rec["arm"]["rc"] != 0:
+            raise sitl.SitlError(f"{fault} flight: arm refused: {rec['arm']['stderr']}")
+        rec["takeoff"] = self.cli("takeoff", "--alt", "1")
+        self.wait_state({"hold", "failsafe", "autopilot", "disarmed"}, 30)
+        rec["start"] = self.cli("start")
+        self.observe(FAULT_AFTER_S)
+        assert self.daemon is not None
+        pid = self.daemon.pid
+        rec["t_fault"] = t_fault = time.monotonic()
+        if fault == "kill":
+            os.killpg(pid, signal.SIGKILL)
+            self.daemon.wait()
+            self.daemon_err.close()
+            self.daemon = None
+            kind, port, upstream, daemon_port = CUT_LINK[self.autopilot]
+            self.link = CutLink(kind, port, upstream, daemon_port)
+            self.observe(RESTART_S - (time.monotonic() - t_fault))
+            self.start_daemon(self.link.daemon_url)  # what systemd does, RestartSec later
+            rec["restarted_s"] = round(time.monotonic() - t_fault, 2)
+        elif fault == "stop":
+            os.killpg(pid, signal.SIGSTOP)
+            self.observe(FREEZE_S)
+            os.killpg(pid, signal.SIGCONT)
+            rec["resumed_s"] = round(time.monotonic() - t_fault, 2)
+        elif fault == "cut":
+            assert self.link is not None, "the cut flight follows the kill flight's restart"
+            self.link.cut()
+        else:
+            raise ValueError(f"no such fault {fault!r}")
+        deadline = t_fault + FAULT_OBSERVE_S
+        next_status = time.monotonic()
+        track = self.track
+        while time.monotonic() < deadline and not (track.hb and not track.hb[-1][1]):
+            self.observe(0.5)
+            if time.monotonic() >= next_status and self.daemon is not None:
+                next_status = time.monotonic() + 1.0
+                st = self.status()  # the daemon's own view (the restarted one after a kill)
+                if st:
+                    rec["states"].append([round(time.monotonic() - t_fault, 2), st.get("state"),
+                                          st.get("reason")])  # fmt: skip
+        rec["disarmed_s"] = round(time.monotonic() - t_fault, 2)
+        if fault == "cut" and self.link is not None:
+            self.link.restore()  # the cable back in, on the ground
+        self.observe(AFTER_DISARM_S)
+        end = self.wait_state({"ready", "disarmed", "connected", "disconnected"}, 30)
+        rec["states"].append([round(time.monotonic() - t_fault, 2), end.get("state"),
+                              end.get("reason")])  # fmt: skip
+        rec["last_failsafe"] = end.get("failsafe")
+        if self.link is not None:
+            rec["daemon_sent"] = [[round(t - t_fault, 3), kind, command]
+                                  for t, kind, command in self.link.sent_between(t_fault)]  # fmt: skip
+        rec["track"] = track.as_json()
+        self.track = None
+        self.save()
 
 
 def main() -> int:
@@ -416,6 +568,28 @@ def main() -> int:
         action="store_true",
         help="record the firmware's SERVO_OUTPUT_RAW in the report",
     )
+    parser.add_argument(
+        "--gps",
+        action="store_true",
+        help="PX4: fly on SIH's own GPS and barometer instead of motion capture",
+    )
+    parser.add_argument(
+        "--tree",
+        type=Path,
+        default=None,
+        help="fly another checkout's daemon, CLI, config and parameter files (its root)",
+    )
+    parser.add_argument(
+        "--circle-s",
+        type=float,
+        default=CIRCLE_S,
+        help=f"the circle's duration (default {CIRCLE_S:g} s)",
+    )
+    parser.add_argument(
+        "--faults",
+        default=",".join(FAULTS),
+        help=f"the fault flights after the circle, comma-separated ({','.join(FAULTS)}; '' none)",
+    )
     args = parser.parse_args()
     extra = {}
     for item in args.set:
@@ -428,8 +602,24 @@ def main() -> int:
     if not sitl.in_private_netns():
         print("session.py runs inside `unshare -n` (tests/sitl/conftest.py)", file=sys.stderr)
         return 2
+    faults = tuple(f for f in args.faults.split(",") if f)
+    if unknown := [f for f in faults if f not in FAULTS]:
+        parser.error(f"--faults: no such fault {unknown[0]!r} (one of {', '.join(FAULTS)})")
+    if faults and faults[0] != "kill":
+        parser.error(
+            "--faults: the kill flight comes first (its restart puts the link behind the cut)"
+        )
     session = Session(
-        args.group, out, extra, not args.no_mistakes, args.outputs, args.telemetry_timeout
+        args.group,
+        out,
+        extra,
+        not args.no_mistakes,
+        args.outputs,
+        args.telemetry_timeout,
+        faults,
+        args.circle_s,
+        args.tree.resolve() if args.tree else None,
+        args.gps,
     )
     try:
         session.run()
@@ -441,6 +631,8 @@ def main() -> int:
     finally:
         with contextlib.suppress(Exception):
             session.stop_daemon()
+        if session.link is not None:
+            session.link.stop()
         if session.mocap is not None:
             session.mocap.stop()
         if session.firmware is not None:

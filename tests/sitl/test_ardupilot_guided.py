@@ -20,11 +20,20 @@ from quadctl.config import load_config
 from quadctl.core.allocation import PwmMap
 from quadctl.recorder import read_log
 from quadctl.tools.summary import STATE_NAMES, touchdown_speed_m_s
-from tests.sitl.checks import assert_flew_end_to_end, assert_tracks_within
-from tests.sitl.session import GROUPS
+from tests.sitl.checks import (
+    assert_flew_end_to_end,
+    assert_the_autopilot_landed,
+    assert_the_daemon_stood_by,
+    assert_the_restarted_daemon_waited,
+    assert_tracks_within,
+    fault_record,
+)
+from tests.sitl.session import FAULTS, FREEZE_S, GROUPS
 
 GROUP = "ardupilot-guided"
 CONFIG = GROUPS[GROUP][1]
+
+LAND = 9  # ArduCopter/mode.h
 
 
 @pytest.fixture(scope="module")
@@ -80,3 +89,34 @@ def test_the_take_off_waits_for_the_motors_and_does_not_wind_up(
 def test_touchdown_is_gentle(flight: Any) -> None:
     # As the passthrough flight's bound: the landing reference peaks at 0.4 m/s.
     assert touchdown_speed_m_s(flight) <= 0.5
+
+
+@pytest.mark.parametrize("fault", FAULTS)
+def test_when_the_daemon_fails_mid_circle_arducopter_lands_the_vehicle_and_disarms(
+    report: dict[str, Any], fault: str
+) -> None:
+    assert_the_autopilot_landed(report, fault, LAND)
+
+
+def test_the_daemon_restarted_in_the_air_waits_for_the_disarm_and_commands_nothing(
+    report: dict[str, Any],
+) -> None:
+    rec = fault_record(report, "kill")
+    assert_the_daemon_stood_by(report, "kill", since_s=0.0)
+    assert_the_restarted_daemon_waited(rec)
+
+
+def test_a_daemon_woken_from_a_freeze_leaves_the_landing_to_arducopter(
+    report: dict[str, Any],
+) -> None:
+    rec = fault_record(report, "stop")
+    assert_the_daemon_stood_by(report, "stop", since_s=FREEZE_S)
+    assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]
+    assert rec["last_failsafe"]["action"] == "handover", rec["last_failsafe"]
+
+
+def test_a_daemon_cut_off_goes_silent_while_arducopter_lands(report: dict[str, Any]) -> None:
+    rec = fault_record(report, "cut")
+    # Until the telemetry timeout (the tier's 0.3 s) the daemon flies on, into the cut link.
+    assert_the_daemon_stood_by(report, "cut", since_s=0.5)
+    assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]

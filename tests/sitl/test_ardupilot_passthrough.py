@@ -1,5 +1,8 @@
-"""ardupilot-passthrough on ArduCopter SITL (4.7.0-dev), set up from the shipped .parm only:
-the README's set-up mistakes named before arming, then the paper's circle end to end.
+"""ardupilot-passthrough on ArduCopter SITL (4.7.0-dev), set up from the shipped .parm and
+failover script only: the set-up mistakes named before arming, the paper's circle end to
+end, then the circle again three times with the daemon killed (and restarted, as systemd
+does), frozen, and cut off from the autopilot mid-circle: each time ArduPilot lands the
+vehicle by itself, seen from its other link.
 
 One firmware start for the whole file (``session_report``): the mistakes are set on the
 running firmware one at a time and put back, then the vehicle flies."""
@@ -15,9 +18,15 @@ from quadctl.tools.summary import touchdown_speed_m_s
 from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_mistake_named_and_refused,
+    assert_the_autopilot_landed,
+    assert_the_daemon_stood_by,
+    assert_the_restarted_daemon_waited,
     assert_tracks_within,
+    fault_record,
 )
-from tests.sitl.session import ARDUPILOT_MISTAKES
+from tests.sitl.session import ARDUPILOT_MISTAKES, FAULTS, FREEZE_S
+
+LAND = 9  # ArduCopter/mode.h
 
 GROUP = "ardupilot-passthrough"
 
@@ -35,8 +44,9 @@ def flight(report: dict[str, Any]) -> Any:
 def test_the_shipped_parm_loads_onto_the_firmware_defaults(report: dict[str, Any]) -> None:
     load = report["param_load"]
     assert load["unconfirmed"] == []
-    assert load["confirmed"]["SERVO1_FUNCTION"] == 59
-    assert load["confirmed"]["DISARM_DELAY"] == 0
+    assert load["confirmed"]["SERVO1_FUNCTION"] == 33  # Motor1: the ESCs are ArduPilot's
+    assert load["confirmed"]["SCR_ENABLE"] == 1
+    assert load["confirmed"]["RC_OPTIONS"] == 34
 
 
 @pytest.mark.parametrize("name,finding", [(n, f) for n, _, f in ARDUPILOT_MISTAKES])
@@ -46,13 +56,8 @@ def test_each_setup_mistake_is_named_by_preflight_and_refused_before_arming(
     assert_mistake_named_and_refused(report, name, finding)
 
 
-def test_a_mode_switch_on_a_motor_channel_really_switches_the_firmware_out_of_its_mode(
-    report: dict[str, Any],
-) -> None:
-    # What the audit's FLTMODE_CH rule says would happen: with the mode channel on RC 10, the
-    # stop pulse width the daemon sends there (1000 us) selected another mode on the firmware.
-    case = next(c for c in report["mistakes"] if c["name"] == "mode-switch-on-motor-channel")
-    assert case["mode_after"] not in (0, -1), case
+def test_the_failover_script_runs_and_reports_itself(report: dict[str, Any]) -> None:
+    assert report["flight"]["armed_status"]["failover_script"] == 1
 
 
 def test_preflight_passes_and_the_first_arm_is_accepted(report: dict[str, Any]) -> None:
@@ -78,3 +83,37 @@ def test_touchdown_is_gentle(flight: Any) -> None:
     # The landing reference descends at 0.4 m/s at its peak and slows to the ground; 0.5 m/s
     # in the last half second before the landing ends leaves room for the estimate's noise.
     assert touchdown_speed_m_s(flight) <= 0.5
+
+
+@pytest.mark.parametrize("fault", FAULTS)
+def test_when_the_daemon_fails_mid_circle_arducopter_lands_the_vehicle_and_disarms(
+    report: dict[str, Any], fault: str
+) -> None:
+    assert_the_autopilot_landed(report, fault, LAND)
+
+
+def test_the_daemon_restarted_in_the_air_waits_for_the_disarm_and_commands_nothing(
+    report: dict[str, Any],
+) -> None:
+    rec = fault_record(report, "kill")
+    assert_the_daemon_stood_by(report, "kill", since_s=0.0)
+    assert_the_restarted_daemon_waited(rec)
+
+
+def test_a_daemon_woken_from_a_freeze_finds_arducopter_landing_and_leaves_it_to_it(
+    report: dict[str, Any],
+) -> None:
+    rec = fault_record(report, "stop")
+    assert_the_daemon_stood_by(report, "stop", since_s=FREEZE_S)
+    states = [s[1] for s in rec["states"]]
+    assert "autopilot" in states, rec["states"]
+    assert rec["last_failsafe"]["action"] == "handover", rec["last_failsafe"]
+
+
+def test_a_daemon_cut_off_from_arducopter_goes_silent_while_it_lands(
+    report: dict[str, Any],
+) -> None:
+    rec = fault_record(report, "cut")
+    # Until the telemetry timeout (the tier's 0.3 s) the daemon flies on, into the cut link.
+    assert_the_daemon_stood_by(report, "cut", since_s=0.5)
+    assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]

@@ -19,12 +19,17 @@ from quadctl.tools.summary import touchdown_speed_m_s
 from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_mistake_named_and_refused,
+    assert_the_autopilot_landed,
+    assert_the_daemon_stood_by,
+    assert_the_restarted_daemon_waited,
     assert_tracks_within,
+    fault_record,
 )
-from tests.sitl.session import PX4_MISTAKES
+from tests.sitl.session import FAULTS, FREEZE_S, PX4_MISTAKES
 
 GROUP = "px4-offboard"
 OFFBOARD = 6 << 16  # HEARTBEAT custom_mode of PX4's OFFBOARD (main mode 6)
+LAND = 4 << 16 | 6 << 24  # custom_mode of PX4 Auto.Land (px4_custom_mode.h)
 
 
 @pytest.fixture(scope="module")
@@ -101,3 +106,32 @@ def test_px4_keeps_its_heartbeat_at_1_hz_and_the_daemon_does_not_call_that_a_los
     # daemon's heartbeat timeout (5 s) is 4 lost beats at that rate: no failsafe while armed.
     status = report["flight"]["armed_status"]
     assert status["failsafe"] is None
+
+
+@pytest.mark.parametrize("fault", FAULTS)
+def test_when_the_daemon_fails_mid_circle_px4_lands_the_vehicle_and_disarms(
+    report: dict[str, Any], fault: str
+) -> None:
+    assert_the_autopilot_landed(report, fault, LAND)
+
+
+def test_the_daemon_restarted_in_the_air_waits_for_the_disarm_and_commands_nothing(
+    report: dict[str, Any],
+) -> None:
+    rec = fault_record(report, "kill")
+    assert_the_daemon_stood_by(report, "kill", since_s=0.0)
+    assert_the_restarted_daemon_waited(rec)
+
+
+def test_a_daemon_woken_from_a_freeze_leaves_the_landing_to_px4(report: dict[str, Any]) -> None:
+    rec = fault_record(report, "stop")
+    assert_the_daemon_stood_by(report, "stop", since_s=FREEZE_S)
+    assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]
+    assert rec["last_failsafe"]["action"] == "handover", rec["last_failsafe"]
+
+
+def test_a_daemon_cut_off_goes_silent_while_px4_lands(report: dict[str, Any]) -> None:
+    rec = fault_record(report, "cut")
+    # Until the telemetry timeout (the tier's 0.3 s) the daemon flies on, into the cut link.
+    assert_the_daemon_stood_by(report, "cut", since_s=0.5)
+    assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]
