@@ -41,6 +41,8 @@ gains:                              # placeholders (Table 2 lost): tuned on the 
   min_vertical_thrust_n: 2.5        # about 0.2 m g: U_z never commanded below this
   dist_filter_bw_rad_s: 0           # not in the paper: a low-pass of d-hat (rad/s; 0 = off). Cuts
                                     # EKF noise (README: "The realistic envelope")
+  velocity_bias_tau_s: 0            # not in the paper (s; 0 = off): correct the velocity by its slow
+                                    # bias against the position's rate (docs: configuration)
 
 attitude_target_gains:              # the position gains the attitude-target profiles fly with, over
                                     # `gains` (their autopilot's attitude loop is slower than the SMC);

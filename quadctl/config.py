@@ -39,6 +39,10 @@ from quadctl.core.vec import Vec3
 LOOP_RATE_RANGE_HZ = (50.0, 1000.0)
 
 
+# The velocity bias estimate must be slow against the position law (k1, k2 of 1-12 1/s).
+MIN_VELOCITY_BIAS_TAU_S = 1.0
+
+
 class ConfigError(ValueError):
     """A config file is unusable; the message names file, key and reason."""
 
@@ -316,11 +320,18 @@ def _gains(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Gains:
         min_vertical_thrust_n=sec.number("min_vertical_thrust_n", gt=0.0, lt=vehicle.weight_n),
         dist_filter_bw_rad_s=sec.number("dist_filter_bw_rad_s", ge=0.0, default=0.0),
         motor_lead_s=sec.number("motor_lead_s", ge=0.0, le=MAX_MOTOR_LEAD_S, default=0.0),
+        velocity_bias_tau_s=sec.number("velocity_bias_tau_s", ge=0.0, default=0.0),
         schedule=_schedule(sec.section("schedule"), loop_rate_hz) if sec.has("schedule") else None,
     )
     _check_rates(sec, loop_rate_hz, l_pos=gains.l_pos, l_att=gains.l_att,
                  dist_filter_bw_rad_s=gains.dist_filter_bw_rad_s,
                  cmd_filter_bw_rad_s=gains.cmd_filter_bw_rad_s)  # fmt: skip
+    if 0.0 < gains.velocity_bias_tau_s < MIN_VELOCITY_BIAS_TAU_S:
+        raise sec.error(
+            f"{gains.velocity_bias_tau_s:g} s would reshape the position law's dynamics (its "
+            f"poles are near k1 and k2, 1/s): 0 (off) or at least {MIN_VELOCITY_BIAS_TAU_S:g} s",
+            "velocity_bias_tau_s",
+        )
     if gains.schedule is not None and gains.schedule.quiet.motor_lead_s < gains.motor_lead_s:
         raise sec.error(
             f"the quiet set's motor_lead_s ({gains.schedule.quiet.motor_lead_s:g}) is below "

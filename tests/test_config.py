@@ -106,6 +106,11 @@ BAD = [
         r"gains\.dist_filter_bw_rad_s: ",
     ),
     (
+        "velocity bias estimate as fast as the position law",
+        _set("gains.velocity_bias_tau_s", 0.2),
+        r"gains\.velocity_bias_tau_s: 0\.2 s would reshape the position law's dynamics",
+    ),
+    (
         "observer too fast for loop",
         _set("gains.l_pos", [300.0, 300.0, 300.0]),
         r"gains\.l_pos: 300/s is too fast for a 250 Hz loop",

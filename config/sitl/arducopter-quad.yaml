@@ -51,6 +51,9 @@ gains:                              # placeholders (Table 2 lost): tuned on the 
   cmd_filter_bw_rad_s: 40.0
   tilt_max_deg: 45.0                # the paper gust alone needs ~34° (5.7 m/s² sideways, 1.5 up)
   min_vertical_thrust_n: 2.5        # about 0.2 m g: U_z never commanded below this
+  velocity_bias_tau_s: 5.0          # not in the paper (0 = off): the velocity corrected by its slow bias
+                                    # against the position's rate. ArduCopter SITL's estimate in 3 m/s wind
+                                    # runs 2.7 cm/s downwind of it, which the law holds as a 1.5 cm offset
 
 attitude_target_gains:              # the position gains the attitude-target profiles fly with, over
                                     # `gains` (their autopilot's attitude loop is slower than the SMC);

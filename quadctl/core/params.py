@@ -113,6 +113,10 @@ class Gains:
     # T_f s) with T this (0 = off) and T_f = schedule.LEAD_FILTER_S, so the torque the
     # motors deliver follows the law's (controller.py).
     motor_lead_s: float = 0.0
+    # Not in the paper: the time constant of the estimate of the velocity's bias against the
+    # position's own rate, which the laws' velocity is corrected by, s (0 = off, the paper's
+    # law fed the estimate as it comes; core/control/velocity_bias.py).
+    velocity_bias_tau_s: float = 0.0
     schedule: GainSchedule | None = None  # None: the fields above fly as they are
 
 

@@ -152,6 +152,7 @@ def fly(
     lead_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
     noise: tuple[float, float, float] = (0.0, 0.0, 0.0),
     noise_seed: int = 0,
+    velocity_bias_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> FlightRecord:
     """Fly ``trajectory`` for ``duration_s`` with the controller ticking at ``rate_hz``.
 
@@ -162,10 +163,17 @@ def fly(
     the profile's attitude ``lead_s`` (``core.attitude_target``). ``noise``: standard
     deviations of what the controller is told (position m, velocity 2× that in m/s, Euler
     angles rad, their rates rad/s), as the simulated peer's ``--noise-*``.
+    ``velocity_bias_m_s``: a constant error of the velocity it is told (world frame), as
+    ArduCopter SITL's estimate has in wind.
     """
     rng_noise = np.random.default_rng(noise_seed)
 
     def sense(s: VehicleState) -> VehicleState:
+        b = velocity_bias_m_s
+        if b != (0.0, 0.0, 0.0):
+            v = s.vel_m_s
+            s = VehicleState(s.pos_m, (v[0] + b[0], v[1] + b[1], v[2] + b[2]), s.euler_rad,
+                             s.euler_rate_rad_s)  # fmt: skip
         if noise == (0.0, 0.0, 0.0):
             return s
         n_pos, n_att, n_rate = noise

@@ -2,6 +2,8 @@
 
 One tick (``step``), in order:
 
+0. (not in the paper, ``gains.velocity_bias_tau_s``) the measured velocity corrected by its
+   slow bias against the position's rate (``velocity_bias.py``), for everything below;
 1. each observer whose subsystem has a new sample integrates over the interval since the
    previous one, with the model acceleration averaged over it under the inputs applied
    then, and gives d̂_p, d̂_Θ (a subsystem without a new sample holds its d̂);
@@ -42,11 +44,12 @@ from quadctl.core.control.command_filter import CommandFilter
 from quadctl.core.control.observer import DisturbanceObserver
 from quadctl.core.control.position import PositionBackstepping
 from quadctl.core.control.schedule import Blend, NoiseSchedule, TorqueLead
+from quadctl.core.control.velocity_bias import VelocityBias
 from quadctl.core.frames import thrust_axis
 from quadctl.core.model import RigidBodyModel
 from quadctl.core.params import Gains, VehicleParams
 from quadctl.core.types import ControlOutput, Reference, SampleTimes, VehicleState
-from quadctl.core.vec import ZERO3, Vec3, add, scale, wrap_pi
+from quadctl.core.vec import ZERO3, Vec3, add, scale, sub, wrap_pi
 
 # Longer than this between two measurements and the forcing held over the interval means
 # nothing (a link outage): the observer restarts at the new measurement, keeping its d̂.
@@ -58,6 +61,9 @@ INPUT_HISTORY = 64
 # Samples are carried forward to the tick by at most this (a few periods of a healthy
 # link); older telemetry is the failsafe's business, not the predictor's.
 MAX_PREDICTION_S = 0.02
+# The velocity bias the laws are corrected by at most, per axis: more is an estimator fault
+# to see (the tracking gets worse), not something to hide.
+VELOCITY_BIAS_LIMIT_M_S = 0.1
 
 
 class Controller(Protocol):
@@ -129,6 +135,11 @@ class NdoBacksteppingController:
         self._blend: Blend | None = None  # the blend in force
         self._lead_s = gains.motor_lead_s
         self.lead = TorqueLead() if gains.motor_lead_s > 0.0 or self.schedule is not None else None
+        self.velocity_bias = (
+            VelocityBias(gains.velocity_bias_tau_s, VELOCITY_BIAS_LIMIT_M_S)
+            if gains.velocity_bias_tau_s > 0.0
+            else None
+        )
 
     def reset(self, state: VehicleState, thrust_n: float | None = None) -> None:
         thrust = self.vehicle.weight_n if thrust_n is None else thrust_n
@@ -154,6 +165,8 @@ class NdoBacksteppingController:
             self._apply(self.schedule.current)
         if self.lead is not None:
             self.lead.reset()
+        if self.velocity_bias is not None:
+            self.velocity_bias.reset()
         self._ready = True
 
     def _apply(self, b: Blend) -> None:
@@ -335,6 +348,9 @@ class NdoBacksteppingController:
                 self._delivered.append((thrust, torque))
                 self._pos_last = (math.inf, axis)  # any interval to it reads as a restart
                 self._att_last = (math.inf, euler, drift)
+        if self.velocity_bias is not None:
+            bias = self.velocity_bias.update(times.pos_s, state.pos_m, state.vel_m_s)
+            state = VehicleState(state.pos_m, sub(state.vel_m_s, bias), euler, rate)
         if self.schedule is not None:
             self._apply(self.schedule.update(times.pos_s, state.pos_m, state.vel_m_s))
         if self.use_observer:
