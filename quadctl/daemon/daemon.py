@@ -379,8 +379,7 @@ class FlightDaemon:
             fresh=fresh,
             why_not_fresh=why,
             heartbeat_age_s=link.heartbeat_age_s(),
-            autopilot_armed=hb is not None
-            and bool(hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED),
+            autopilot_armed=link.autopilot_armed(),
             autopilot_mode=int(hb.value.custom_mode) if hb is not None else None,
             statustexts=self.statustexts,
             loop_starved=loop_starved if self.flight.state in ARMED_STATES else None,
@@ -611,8 +610,7 @@ class FlightDaemon:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
             # the last word to the motors is the minimum (if they are ours at all)
-            hb = self.link.autopilot_heartbeat
-            armed = hb is not None and bool(hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+            armed = self.link.autopilot_armed()
             for _ in range(3):
                 self.output.send(f.pwm_min, f.state, autopilot_armed=armed)
             self.close_log()

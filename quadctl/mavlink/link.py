@@ -466,6 +466,11 @@ class MavlinkLink:
         hb = self.autopilot_heartbeat
         return float("inf") if hb is None else self.clock() - hb.received_s
 
+    def autopilot_armed(self) -> bool:
+        """Whether the autopilot's latest heartbeat says it is armed (False before any)."""
+        hb = self.autopilot_heartbeat
+        return hb is not None and bool(hb.value.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+
     def health(self) -> dict[str, Any]:
         now = self.clock()
         return {
