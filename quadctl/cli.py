@@ -22,13 +22,34 @@ DESCRIPTION = (
     "backstepping + sliding-mode controller, per-motor PWM by ArduPilot RC passthrough)."
 )
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "s500.yaml"
-# What the daemon flies without --config: the realistic vehicle's gains (scheduled on the
-# EKF's noise), not the paper's, which chatter and tip a real S500 (docs/pages/tuning.md).
+# What a checkout's daemon flies without --config: the realistic vehicle's gains (scheduled
+# on the EKF's noise), not the paper's, which chatter and tip a real S500 (tuning.md).
 VEHICLE_CONFIG = DEFAULT_CONFIG.with_name("s500-realistic.yaml")
+# The installed companion's config (scripts/install-companion.sh writes it, the unit runs
+# with it). `run` and the operator's commands read it when neither --config nor
+# $QUADCTL_CONFIG names another: an operator's bare `quadctl kill` reaches the daemon.
+SYSTEM_CONFIG = Path("/etc/quadctl/quadctl.yaml")
+CONFIG_ENV = "QUADCTL_CONFIG"
+SOCKET_ENV = "QUADCTL_SOCKET"
+# The control socket every shipped config names (and the unit's RuntimeDirectory): where the
+# operator's commands that need nothing else try when no config can be read.
+DEFAULT_SOCKET = "/run/quadctl/control.sock"
 
 
 def _config_path(arg: str | None, default: Path = DEFAULT_CONFIG) -> Path:
     return Path(arg) if arg else default
+
+
+def _vehicle_config_path(arg: str | None) -> Path:
+    """The config of the vehicle this machine flies: --config, $QUADCTL_CONFIG, the
+    installed SYSTEM_CONFIG, else (a checkout) the bundled VEHICLE_CONFIG."""
+    import os
+
+    if arg:
+        return Path(arg)
+    if os.environ.get(CONFIG_ENV):
+        return Path(os.environ[CONFIG_ENV])
+    return SYSTEM_CONFIG if SYSTEM_CONFIG.exists() else VEHICLE_CONFIG
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -208,7 +229,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr
     )
     _realtime(args, "run")
-    config = load_config(_config_path(args.config, VEHICLE_CONFIG))
+    config = load_config(_vehicle_config_path(args.config))
     try:
         group = {None: "", "none": None}.get(args.socket_group, args.socket_group)
         daemon = FlightDaemon(
@@ -335,13 +356,23 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _socket_path(args: argparse.Namespace) -> str:
+    """--socket, $QUADCTL_SOCKET, else the vehicle config's. A command that needs nothing
+    but the socket (above all ``kill``) does not fail on a config it cannot read when no
+    --config named it: it says so and tries the shipped DEFAULT_SOCKET."""
     import os
 
     if args.socket:
         return str(args.socket)
-    if os.environ.get("QUADCTL_SOCKET"):
-        return os.environ["QUADCTL_SOCKET"]
-    return load_config(_config_path(args.config)).daemon.socket_path
+    if os.environ.get(SOCKET_ENV):
+        return os.environ[SOCKET_ENV]
+    path = _vehicle_config_path(args.config)
+    try:
+        return load_config(path).daemon.socket_path
+    except ConfigError as exc:
+        if args.config or args.command == "upload":
+            raise
+        print(f"quadctl {args.command}: {exc}; trying {DEFAULT_SOCKET}", file=sys.stderr)
+        return DEFAULT_SOCKET
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -389,7 +420,7 @@ def cmd_upload(args: argparse.Namespace) -> int:
     from quadctl.tools.client import EXIT_INVALID_FILE, ClientError, call
     from quadctl.trajectory_file import TrajectoryError, load_trajectory_file, validate
 
-    config = load_config(_config_path(args.config))
+    config = load_config(_vehicle_config_path(args.config))
     try:  # the daemon's own checks, before anything is sent
         traj = load_trajectory_file(args.file)
         validate(traj, trajectory_limits(config), args.file)
@@ -418,7 +449,7 @@ def cmd_preflight(args: argparse.Namespace) -> int:
         format_audit,
     )
 
-    config = load_config(_config_path(args.config))
+    config = load_config(_vehicle_config_path(args.config))
     if config.daemon.link.profile == "none":
         print(f"preflight: profile 'none' sends nothing; nothing to check ({config.source})")
         return 0
@@ -657,7 +688,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="the flight daemon (systemd runs this)")
     run.add_argument(
-        "--config", help="config file (default: the bundled s500-realistic.yaml, a real vehicle's)"
+        "--config",
+        help=f"config file (default: ${CONFIG_ENV}, else {SYSTEM_CONFIG} where installed, else "
+        f"the bundled {VEHICLE_CONFIG.name}, a real vehicle's)",
     )
     run.add_argument("--link", help="override daemon.link.url, e.g. udpout:127.0.0.1:14550")
     run.add_argument("--socket", help="override daemon.socket_path")
@@ -701,7 +734,11 @@ def build_parser() -> argparse.ArgumentParser:
     def operator(name: str, help_text: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text)
         p.add_argument("--socket", help="control socket (default: $QUADCTL_SOCKET or the config's)")
-        p.add_argument("--config", help="config file (for the socket path and upload limits)")
+        p.add_argument(
+            "--config",
+            help=f"config file, for the socket path and upload limits (default: ${CONFIG_ENV}, "
+            f"else {SYSTEM_CONFIG} where installed, else the bundled {VEHICLE_CONFIG.name})",
+        )
         return p
 
     st = operator("status", "state, link health, battery, trajectory, last failsafe")

@@ -153,3 +153,90 @@ def test_every_command_against_a_running_daemon(tmp_path: Path) -> None:
 def test_every_operator_command_has_help(cmd: str) -> None:
     res = q(cmd, "--help")
     assert res.returncode == 0 and "--socket" in res.stdout
+
+
+# ---- which daemon a bare command reaches ---------------------------------------------------
+
+
+def _one_request_server(path: Path) -> tuple[socket.socket, list[dict[str, object]]]:
+    """A real Unix socket that answers one request as the daemon does, keeping what came."""
+    srv = socket.socket(socket.AF_UNIX)
+    srv.bind(str(path))
+    srv.listen()
+    got: list[dict[str, object]] = []
+
+    def serve() -> None:
+        conn, _ = srv.accept()
+        with conn, conn.makefile("rb") as f:
+            got.append(json.loads(f.readline()))
+            conn.sendall(json.dumps({"ok": True, "state": "disarmed"}).encode() + b"\n")
+
+    threading.Thread(target=serve, daemon=True).start()
+    return srv, got
+
+
+def _env_without_overrides(**extra: str) -> dict[str, str]:
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("QUADCTL_SOCKET", "QUADCTL_CONFIG")}
+    return env | extra
+
+
+def test_a_bare_kill_reaches_the_daemon_of_the_vehicle_config(tmp_path: Path) -> None:
+    """No --socket, no --config: the socket is the vehicle config's ($QUADCTL_CONFIG here,
+    as /etc/quadctl/quadctl.yaml on an installed companion)."""
+    sock = tmp_path / "control.sock"
+    cfg = tmp_path / "quadctl.yaml"
+    cfg.write_text(
+        f"base: {REPO / 'config' / 's500-realistic.yaml'}\ndaemon:\n  socket_path: {sock}\n"
+    )
+    srv, got = _one_request_server(sock)
+    res = subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", "kill"],
+        capture_output=True, text=True, timeout=30,
+        env=_env_without_overrides(QUADCTL_CONFIG=str(cfg)), cwd=tmp_path,
+    )  # fmt: skip
+    srv.close()
+    assert res.returncode == 0, res.stderr
+    assert got == [{"cmd": "kill"}]
+    assert res.stdout.strip() == "kill: ok (disarmed)"
+
+
+def test_a_kill_without_a_readable_config_still_tries_the_shipped_socket(tmp_path: Path) -> None:
+    """An operator who cannot read the config (not in its group, or it is broken) is told so,
+    and the emergency stop goes to the socket every shipped config names."""
+    from quadctl.cli import DEFAULT_SOCKET
+
+    missing = tmp_path / "nowhere.yaml"
+    res = subprocess.run(
+        [sys.executable, "-m", "quadctl.cli", "kill"],
+        capture_output=True, text=True, timeout=30,
+        env=_env_without_overrides(QUADCTL_CONFIG=str(missing)), cwd=tmp_path,
+    )  # fmt: skip
+    lines = res.stderr.strip().splitlines()
+    assert (
+        lines[0]
+        == f"quadctl kill: {missing}: cannot read: No such file or directory; trying {DEFAULT_SOCKET}"
+    )
+    if not Path(DEFAULT_SOCKET).exists():  # a machine with a quadctl daemon of its own answers
+        assert res.returncode == 3
+        assert lines[1] == f"quadctl kill: daemon not running: no socket at {DEFAULT_SOCKET}"
+    # A config named on the command line is the operator's word: no guess past it.
+    named = q("kill", "--config", str(missing))
+    assert named.returncode == 2 and "cannot read" in named.stderr and "trying" not in named.stderr
+
+
+def test_the_installed_config_is_the_default_where_it_exists(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from quadctl import cli
+
+    monkeypatch.delenv("QUADCTL_CONFIG", raising=False)
+    installed = tmp_path / "etc-quadctl.yaml"
+    monkeypatch.setattr(cli, "SYSTEM_CONFIG", installed)
+    assert cli._vehicle_config_path(None) == cli.VEHICLE_CONFIG  # a checkout, not installed
+    installed.write_text("base: whatever.yaml\n")
+    assert cli._vehicle_config_path(None) == installed
+    monkeypatch.setenv("QUADCTL_CONFIG", str(tmp_path / "env.yaml"))
+    assert cli._vehicle_config_path(None) == tmp_path / "env.yaml"
+    assert cli._vehicle_config_path("given.yaml") == Path("given.yaml")

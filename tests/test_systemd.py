@@ -59,6 +59,34 @@ def test_unit_declares_notify_watchdog_hardening_and_realtime() -> None:
         assert line in text, line
 
 
+def test_the_unit_the_installed_cli_and_the_shipped_configs_agree_on_paths() -> None:
+    """The unit runs the config the operator's bare commands read, and the socket those
+    commands fall back to is the one the unit's RuntimeDirectory holds and every shipped
+    vehicle config names."""
+    from quadctl.cli import DEFAULT_SOCKET, SYSTEM_CONFIG, VEHICLE_CONFIG
+    from quadctl.config import load_config
+
+    text = UNIT.read_text()
+    assert f"--config {SYSTEM_CONFIG}\n" in text
+    assert (
+        Path(DEFAULT_SOCKET).parent == Path("/run/quadctl") and "RuntimeDirectory=quadctl" in text
+    )
+    for name in ("s500.yaml", VEHICLE_CONFIG.name):
+        assert load_config(REPO / "config" / name).daemon.socket_path == DEFAULT_SOCKET, name
+
+
+def test_the_unit_opens_the_uarts_of_the_boards_the_docs_name() -> None:
+    """DeviceAllow by driver group: a Pi's PL011 and mini UART, an Odroid's, a Jetson's, USB
+    adapters and a Pixhawk on USB (a group missing here is a UART the daemon cannot open)."""
+    allowed = {
+        line.split("=", 1)[1].split()[0]
+        for line in UNIT.read_text().splitlines()
+        if line.startswith("DeviceAllow=")
+    }
+    for group in ("ttyS", "ttyAMA", "ttySAC", "ttyTHS", "ttyUSB", "ttyACM"):
+        assert f"char-{group}" in allowed, group
+
+
 def test_daemon_sends_ready_status_and_watchdog(tmp_path: Path) -> None:
     notify = tmp_path / "notify.sock"
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:

@@ -73,11 +73,15 @@ def assert_the_autopilot_landed(report: dict[str, Any], fault: str, land_mode: i
 
 
 def armed_span_after_fault(rec: dict[str, Any]) -> float:
-    """Seconds from the fault to the observer's last heartbeat that showed the vehicle armed
-    (before its first disarmed one): the span it was surely armed. (The daemon may see the
-    disarm a heartbeat earlier and stream again, as it does to any disarmed autopilot.)"""
+    """Seconds from the fault to the autopilot's last heartbeat that showed it armed, before
+    its first disarmed one: the span it was surely armed. The heartbeats of both links count:
+    the observer's (dated when the session drains that link, late by whatever it did
+    meanwhile, e.g. a CLI call) and those towards the daemon (dated as they pass,
+    cutlink.CutLink). (The daemon sees the disarm on its own link and streams again, as it
+    does to any disarmed autopilot.)"""
     t_fault = rec["t_fault"]
-    hb = [(t, armed) for t, armed, _ in rec["track"]["hb"] if t >= t_fault]
+    both = [*rec["track"]["hb"], *rec.get("link_hb", [])]
+    hb = sorted((t, armed) for t, armed, _ in both if t >= t_fault)
     disarmed = next(t for t, armed in hb if not armed)
     return max(t for t, armed in hb if armed and t < disarmed) - t_fault
 

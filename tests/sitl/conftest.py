@@ -75,6 +75,8 @@ def session_report(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no
             pytest.fail(
                 f"session {group} failed: {report['error']}\n{report.get('traceback', '')}"
                 f"\nlast steps: {json.dumps(report['steps'][-3:], indent=1)}"
+                f"\nfirmware alive: {report.get('firmware_alive')}; its log ends:\n"
+                f"{report.get('firmware_log_tail', '')}"
             )
         return report
 

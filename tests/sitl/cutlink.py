@@ -2,7 +2,9 @@
 ``cut()`` drops every byte both ways and keeps the connections open; ``restore()`` forwards
 again. It also reads what the daemon sends (MAVLink 2, parsed as it passes), so a test can
 tell what a daemon commanded and when: ``sent`` holds (monotonic s, message type, command
-for COMMAND_LONG) of every message from the daemon.
+for COMMAND_LONG) of every message from the daemon. ``heartbeats`` holds (monotonic s, armed,
+custom mode) of the autopilot's HEARTBEATs towards the daemon, dated as they pass in this
+thread (a test's own reader of another link dates them when it next drains its socket).
 
 TCP (ArduCopter SITL): listens on ``port`` for the daemon, connects to the firmware's
 ``upstream_port``. UDP (PX4's onboard link, which sends to 14540 from 14580): binds
@@ -34,8 +36,11 @@ class CutLink:
         self.is_cut = False
         self.dropped_bytes = 0
         self.sent: list[tuple[float, str, int | None]] = []
+        self.heartbeats: list[tuple[float, bool, int]] = []
         self._parser = mavlink2.MAVLink(None)
         self._parser.robust_parsing = True
+        self._fw_parser = mavlink2.MAVLink(None)
+        self._fw_parser.robust_parsing = True
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="cutlink", daemon=True)
         self._lock = threading.Lock()
@@ -71,6 +76,25 @@ class CutLink:
     ) -> list[tuple[float, str, int | None]]:
         with self._lock:
             return [s for s in self.sent if t0 <= s[0] < t1]
+
+    def heartbeats_between(
+        self, t0: float, t1: float = float("inf")
+    ) -> list[tuple[float, bool, int]]:
+        with self._lock:
+            return [h for h in self.heartbeats if t0 <= h[0] < t1]
+
+    def _from_firmware(self, data: bytes) -> None:
+        """Parsed before a cut drops it: what the autopilot said, whether or not it arrived."""
+        try:
+            msgs: list[Any] = self._fw_parser.parse_buffer(data) or []
+        except Exception:  # as in _from_daemon
+            msgs = []
+        now = time.monotonic()
+        with self._lock:
+            for msg in msgs:
+                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                    armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+                    self.heartbeats.append((now, armed, int(msg.custom_mode)))
 
     def _from_daemon(self, data: bytes) -> None:
         try:
@@ -136,6 +160,8 @@ class CutLink:
                 return  # the daemon went (killed): the accept loop waits for the next one
             if from_daemon:
                 self._from_daemon(data)
+            else:
+                self._from_firmware(data)
             if self._pass(data):
                 try:
                     dst.sendall(data)
@@ -153,6 +179,7 @@ class CutLink:
                 data, addr = sock.recvfrom(65536)
                 if key.data == 0:  # from the firmware
                     firmware_addr = addr
+                    self._from_firmware(data)
                     if self._pass(data):
                         self._back.sendto(data, ("127.0.0.1", int(self.daemon_port or 0)))
                 else:

@@ -114,6 +114,7 @@ OBSERVER_INTERVAL_US = 40_000
 # SIGCONT; "cut": the link between daemon and firmware stops carrying anything (cutlink).
 FAULTS = ("kill", "stop", "cut")
 FAULT_AFTER_S = 6.0
+REST_SAMPLE_S = 0.5  # the estimate at rest before an arm: its mean over this long
 RESTART_S = 2.0
 FREEZE_S = 2.0
 # From the fault until the firmware disarms: its landing (15 s at most) and disarm (10 s).
@@ -407,6 +408,10 @@ class Session:
         results = []
         for name, bad, finding in cases:
             before = self.set_params(bad)
+            # What the test asks is the audit's finding, which needs the autopilot heard:
+            # PX4 SIH keeps its clock in lockstep with its simulation, so on a busy machine
+            # its streams (heartbeat included) can pause for seconds.
+            self.wait_state({"ready"}, sitl.READY_TIMEOUT_S)
             pre = self.cli("preflight")
             arm = self.cli("arm")
             restore = {k: shipped.get(k, 0.0) for k in bad}
@@ -435,6 +440,7 @@ class Session:
         circle.write_text(yaml.safe_dump(doc, sort_keys=False))
         flight: dict[str, Any] = {}
         self.report["flight"] = flight
+        self.wait_state({"ready"}, sitl.READY_TIMEOUT_S)  # as in mistakes()
         flight["preflight"] = self.cli("preflight")
         flight["upload"] = self.cli("upload", str(circle))
         self.track = Track()  # the observer's view of the whole flight (observer.path_rms_m)
@@ -468,14 +474,20 @@ class Session:
                 return
             time.sleep(0.02)
 
-    def resting_ned_m(self) -> list[float]:
-        """The estimate's (north, east, down) where the vehicle rests now (0.5 s of it)."""
+    def resting_ned_m(self, timeout_s: float = 30.0) -> list[float]:
+        """The estimate's (north, east, down) where the vehicle rests now: the mean of the
+        first REST_SAMPLE_S of LOCAL_POSITION_NED from now (waited for, up to ``timeout_s``)."""
         assert self.track is not None
         t = time.monotonic()
-        self.observe(0.6)
-        recent = [p[1:4] for p in self.track.pos if p[0] >= t]
+        track = self.track
+        self.observe(
+            timeout_s, until=lambda: bool(track.pos) and track.pos[-1][0] >= t + REST_SAMPLE_S
+        )
+        recent = [p[1:4] for p in track.pos if t <= p[0] <= t + REST_SAMPLE_S]
         if not recent:
-            raise sitl.SitlError("no LOCAL_POSITION_NED on the ground station's link")
+            raise sitl.SitlError(
+                f"no LOCAL_POSITION_NED on the ground station's link for {timeout_s:g} s"
+            )
         return [sum(c) / len(recent) for c in zip(*recent, strict=True)]
 
     def fault_flight(self, fault: str) -> None:
@@ -539,6 +551,7 @@ class Session:
         if self.link is not None:
             rec["daemon_sent"] = [[round(t - t_fault, 3), kind, command]
                                   for t, kind, command in self.link.sent_between(t_fault)]  # fmt: skip
+            rec["link_hb"] = self.link.heartbeats_between(t_fault)
         rec["track"] = track.as_json()
         self.track = None
         self.save()
@@ -626,6 +639,9 @@ def main() -> int:
     except BaseException as exc:
         session.report["error"] = f"{type(exc).__name__}: {exc}"
         session.report["traceback"] = traceback.format_exc()
+        if session.firmware is not None:  # what the firmware said last, for a failure's reader
+            session.report["firmware_alive"] = session.firmware.alive()
+            session.report["firmware_log_tail"] = session.firmware.log_text()[-3000:]
         session.save()
         return 1
     finally:
