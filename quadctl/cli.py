@@ -52,9 +52,22 @@ def _vehicle_config_path(arg: str | None) -> Path:
     return SYSTEM_CONFIG if SYSTEM_CONFIG.exists() else VEHICLE_CONFIG
 
 
+def _plots_wanted(wanted: object, hint: str = "") -> None:
+    """A command that will draw a figure says at once when it cannot, before its work."""
+    if wanted:
+        from quadctl.tools.client import EXIT_USAGE, ClientError
+        from quadctl.tools.plotting import PlotUnavailable, require_plotting
+
+        try:
+            require_plotting()
+        except PlotUnavailable as exc:
+            raise ClientError(EXIT_USAGE, f"{exc}{hint}") from exc
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from quadctl.sim.scenario import metrics, paper_scenario
 
+    _plots_wanted(not args.no_plot, " (or --no-plot)")
     config = load_config(_config_path(args.config))
     factor = 1.0 + args.mismatch
     records = {}
@@ -274,6 +287,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    _plots_wanted(args.plot)
     from quadctl.recorder import platform_id, read_log, rewrite_complete
     from quadctl.tools.client import EXIT_INVALID_FILE, ClientError
     from quadctl.tools.replay import (
@@ -486,6 +500,7 @@ def cmd_preflight(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    _plots_wanted(args.plot)
     import json
 
     from quadctl.tools.sweep import (
@@ -572,6 +587,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
+    _plots_wanted(args.plot)
     from quadctl.tools.client import EXIT_INVALID_FILE, ClientError
     from quadctl.tools.identify import IdentifyError, fit, load_bench_csv, plot_fit
 

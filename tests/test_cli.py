@@ -79,3 +79,31 @@ def test_the_demo_finds_every_file_it_loads() -> None:
     paths = [demo.TRAJECTORY, *(p for _, p, _, _ in demo.AUTOPILOTS.values() if p is not None)]
     paths += [demo.DEFAULT_CONFIG, *demo.SITL_CONFIGS.values()]
     assert all(p.exists() for p in paths), [p for p in paths if not p.exists()]
+
+
+def test_without_matplotlib_a_figure_is_refused_before_the_work(tmp_path: Path) -> None:
+    """A companion installed without the plot extra: `simulate` and `replay --plot` say what
+    is missing and exit 2 before they fly or read anything (no traceback, no table first);
+    `simulate --no-plot` still runs."""
+    import os
+
+    shadow = tmp_path / "shadow"  # a matplotlib that is not there, ahead of the real one
+    (shadow / "matplotlib").mkdir(parents=True)
+    (shadow / "matplotlib" / "__init__.py").write_text("raise ImportError('not installed')\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(shadow), str(REPO)]))
+
+    def run(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "quadctl.cli", *args],
+            capture_output=True, text=True, timeout=120, env=env,
+        )  # fmt: skip
+
+    need = "figures need matplotlib: pip install 'quadctl[plot]'"
+    sim = run("simulate", "--duration", "2", "--out", str(tmp_path / "out"))
+    assert (sim.returncode, sim.stdout) == (2, "")
+    assert sim.stderr.strip() == f"quadctl simulate: {need} (or --no-plot)"
+    log = REPO / "tests" / "data" / "flight-0.5.mcap"
+    rep = run("replay", str(log), "--plot", str(tmp_path / "f.png"))
+    assert (rep.returncode, rep.stdout, rep.stderr.strip()) == (2, "", f"quadctl replay: {need}")
+    table = run("simulate", "--duration", "2", "--no-plot")
+    assert table.returncode == 0 and "baseline / NDO position RMS" in table.stdout, table.stderr

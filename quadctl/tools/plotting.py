@@ -11,15 +11,24 @@ from quadctl.recorder import FlightLog
 from quadctl.sim.scenario import FlightRecord
 
 
+class PlotUnavailable(RuntimeError):
+    """No matplotlib: a companion computer's install leaves the plot extra out."""
+
+
 def _pyplot() -> Any:
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-    except ImportError as exc:  # pragma: no cover - depends on the install
-        raise RuntimeError("figures need matplotlib: pip install 'quadctl[plot]'") from exc
+    except ImportError as exc:
+        raise PlotUnavailable("figures need matplotlib: pip install 'quadctl[plot]'") from exc
     return plt
+
+
+def require_plotting() -> None:
+    """PlotUnavailable now, before a command's work, rather than after it."""
+    _pyplot()
 
 
 def scenario_figure(records: dict[str, FlightRecord], out_path: Path) -> Path:
