@@ -197,6 +197,28 @@ def test_a_vehicle_drifting_while_it_lands_keeps_landing_unless_a_hard_fence_is_
             assert len(v.failsafes()) == 1 and v.flight.landing()
 
 
+def test_a_height_that_drifts_below_the_floor_while_landing_is_no_failsafe() -> None:
+    """A barometer's height drifts: the landing goes on to the ground and disarms, with no
+    geofence failsafe and no cut even with a hard fence; in the air (hold) the same drift
+    below the floor still trips the fence."""
+    for margin in (None, 0.2):
+        v = VirtualFlight(config=config_with(fence_cut_margin_m=margin))
+        v.fly_to_hold()
+        v.land()
+        v.run(0.5)
+        v.sim.params["SIM_POS_OFS_Z"] = -1.5  # the estimate 1.5 m low: below the -0.5 m floor
+        v.run_until(v.on_ground_disarmed, 20.0)
+        assert v.failsafes() == [], (margin, v.failsafes())
+        # what the daemon saw is the truth 1.5 m low: below the floor for most of the descent
+        low = [t for t in v.ticks if t.controlled and t.pos_m[2] - 1.5 < -0.6]
+        assert len(low) > 100, "the estimate went below the floor while landing"
+    v = VirtualFlight(config=config_with(fence_cut_margin_m=0.2))
+    v.fly_to_hold()
+    v.sim.params["SIM_POS_OFS_Z"] = -1.6  # at 1 m: the estimate says -0.6 m
+    v.run(0.1)
+    assert v.failsafes()[0][0].startswith("geofence: z = -0.6"), v.failsafes()
+
+
 def test_the_failover_script_stopping_in_flight_lands_while_quadctl_still_can() -> None:
     """ArduPilot's script stops (SCR_ENABLE set to 0, a Lua error): its reports end, and
     nothing would land the vehicle if quadctl died now. quadctl lands it itself; with the

@@ -123,12 +123,22 @@ def tilt_rule(fs: FailsafeParams, state: VehicleState) -> Verdict | None:
     return None
 
 
-def geofence_rule(fs: FailsafeParams, limits: Limits, state: VehicleState) -> Verdict | None:
+def geofence_rule(
+    fs: FailsafeParams, limits: Limits, state: VehicleState, landing: bool = False
+) -> Verdict | None:
     """Outside the box: ``on_geofence`` (land where it is, by default). Further out than
-    ``fence_cut_margin_m`` (if set): cut, the hard fence."""
+    ``fence_cut_margin_m`` (if set): cut, the hard fence.
+
+    While the vehicle lands, the floor is not checked: it is going down to the ground
+    wherever the estimate puts it, and a barometer's height drifts by decimetres over a
+    flight (PX4 SIH on its own baro: 0.5 m below the take-off point by the touchdown), so
+    the floor would turn the landing into a failsafe, or with a hard fence into a cut, near
+    the ground. The sides and the ceiling hold while landing, and the floor everywhere else."""
     lo, hi = limits.fence_min_m, limits.fence_max_m
     for i, axis in enumerate("xyz"):
         p = state.pos_m[i]
+        if landing and axis == "z" and p < lo[i]:
+            continue
         if not lo[i] <= p <= hi[i]:
             where = f"geofence: {axis} = {p:.2f} m outside [{lo[i]:g}, {hi[i]:g}]"
             beyond_m = max(lo[i] - p, p - hi[i])
@@ -189,7 +199,10 @@ class Supervisor:
             return
         verdicts = [heartbeat_rule(fs, obs), telemetry_rule(fs, obs)]
         if obs.fresh and obs.state is not None:
-            verdicts += [tilt_rule(fs, obs.state), geofence_rule(fs, self.limits, obs.state)]
+            verdicts += [
+                tilt_rule(fs, obs.state),
+                geofence_rule(fs, self.limits, obs.state, flight.landing()),
+            ]
         verdicts += [loop_rule(fs, obs), failover_rule(obs)]
         for verdict in verdicts:
             if verdict is not None:

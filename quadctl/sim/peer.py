@@ -192,6 +192,7 @@ class SimulatedAutopilot:
             "SIM_HB_OFF": 0.0,  # 1: stop heartbeats
             "SIM_DISARM": 0.0,  # write 1: the autopilot disarms on its own at once
             "SIM_POS_OFS_X": 0.0,  # m added to the reported x (an EKF position jump)
+            "SIM_POS_OFS_Z": 0.0,  # m added to the reported height (a barometer's drift)
         }
         self.unknown_params: list[str] = []  # in the .parm, not in this sim: skipped
         if options.param_file is not None:
@@ -618,8 +619,9 @@ class SimulatedAutopilot:
             if o.noise_pos_m > 0:
                 pos = tuple(p + o.noise_pos_m * self.rng.standard_normal() for p in pos)  # type: ignore[assignment]
                 vel = tuple(v + 2 * o.noise_pos_m * self.rng.standard_normal() for v in vel)  # type: ignore[assignment]
-            if self.params["SIM_POS_OFS_X"] != 0:
-                pos = (pos[0] + self.params["SIM_POS_OFS_X"], pos[1], pos[2])
+            if self.params["SIM_POS_OFS_X"] != 0 or self.params["SIM_POS_OFS_Z"] != 0:
+                ofs_x, ofs_z = self.params["SIM_POS_OFS_X"], self.params["SIM_POS_OFS_Z"]
+                pos = (pos[0] + ofs_x, pos[1], pos[2] + ofs_z)
             f = position_fields(pos, vel)
             return MAV.MAVLink_local_position_ned_message(
                 self._sample_ms(), f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"]
