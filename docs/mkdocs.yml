@@ -51,6 +51,7 @@ nav:
       - ArduPilot set-up: ardupilot.md
       - PX4 set-up and attitude targets: attitude-targets.md
       - Configuration: configuration.md
+      - A first flight: first-flight.md
   - Flying:
       - Operating it: operating.md
       - States and failsafes: failsafes.md

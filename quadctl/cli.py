@@ -427,6 +427,38 @@ def cmd_simple(args: argparse.Namespace) -> int:
     return 0
 
 
+MOTOR_TEST_GAP_S = 1.0  # between two motors: each one's stop is seen before the next spins
+
+
+def cmd_motor_test(args: argparse.Namespace) -> int:
+    import time
+
+    from quadctl.tools.client import EXIT_USAGE, ClientError, call
+
+    if not args.props_off:
+        raise ClientError(EXIT_USAGE, "take the propellers off first, then run it with --props-off")
+    sock = _socket_path(args)
+    base = {"cmd": "motor_test", "props_off": True, "throttle_pct": args.throttle,
+            "seconds": args.seconds}  # fmt: skip
+    plan = call(sock, base)["plan"]
+    print("motor test, props off: each motor in turn at "
+          f"{args.throttle:g} % for {args.seconds:g} s. Expect:")  # fmt: skip
+    for line in plan:
+        print(f"  {line}")
+    if args.motor is not None and not 1 <= args.motor <= len(plan):
+        raise ClientError(EXIT_USAGE, f"--motor {args.motor}: one of 1..{len(plan)}")
+    motors = [args.motor] if args.motor else list(range(1, len(plan) + 1))
+    for i, m in enumerate(motors):
+        if i:
+            time.sleep(MOTOR_TEST_GAP_S)
+        print(f"spinning {plan[m - 1]}", flush=True)
+        call(sock, base | {"motor": m}, timeout_s=args.seconds + 10.0)
+        print(f"Motor {m} stopped", flush=True)
+    print("did each motor spin alone, where and the way it said? If not, do not fly: "
+          "fix the wiring or the frame and run it again")  # fmt: skip
+    return 0
+
+
 def cmd_upload(args: argparse.Namespace) -> int:
     import yaml
 
@@ -774,6 +806,16 @@ def build_parser() -> argparse.ArgumentParser:
     to = operator("takeoff", "take off from armed and hold")
     to.add_argument("--alt", type=float, default=None, help="height above the start point, m")
     to.set_defaults(func=cmd_simple)
+    mt = operator(
+        "motor-test",
+        "PROPS OFF: spin each motor in turn with the autopilot's motor test, saying where it "
+        "should be and which way it should turn",
+    )
+    mt.add_argument("--props-off", action="store_true", help="confirm the propellers are off")
+    mt.add_argument("--throttle", type=float, default=10.0, help="percent (default 10, at most 20)")
+    mt.add_argument("--seconds", type=float, default=2.0, help="per motor (default 2, at most 5)")
+    mt.add_argument("--motor", type=int, default=None, help="only the autopilot's Motor N")
+    mt.set_defaults(func=cmd_motor_test)
     pre = operator(
         "preflight",
         "check the autopilot's parameters against the config's profile (exit 0 all hold, "

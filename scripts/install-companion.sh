@@ -39,6 +39,8 @@ install -m 0644 "$src/README.md" "$prefix/README.md"
 # `quadctl` on every operator's PATH: `quadctl kill` from a bare shell. With no flags the
 # commands read /etc/quadctl/quadctl.yaml (below) for the daemon's socket.
 ln -sfn "$prefix/venv/bin/quadctl" /usr/local/bin/quadctl
+install -d -m 0755 "$prefix/trajectories"
+install -m 0644 "$src"/config/trajectories/*.yaml "$prefix/trajectories/"
 # The autopilot's half of the set-up: `param load` it from a ground station (README).
 install -d -m 0755 "$prefix/ardupilot"
 install -m 0644 "$src"/config/ardupilot/*.parm "$src"/config/ardupilot/scripts/quadctl_failover.lua "$prefix/ardupilot/"

@@ -40,7 +40,7 @@ def test_every_page_of_the_site_is_in_its_nav() -> None:
 USER_PAGES = [
     "README.md",
     *(f"docs/pages/{name}.md" for name in (
-        "index", "demo", "install", "ardupilot", "attitude-targets", "configuration",
+        "index", "demo", "install", "ardupilot", "attitude-targets", "configuration", "first-flight",
         "operating", "failsafes", "flight-log", "tuning", "simulators", "firmware",
     )),
 ]  # fmt: skip

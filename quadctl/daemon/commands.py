@@ -16,7 +16,7 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from quadctl.autopilot import profiles
+from quadctl.autopilot import motor_test, profiles
 from quadctl.autopilot.profiles import OutputProfile
 from quadctl.core.params import Config
 from quadctl.core.trajectory import Quintic, Trajectory, TrajectorySequence
@@ -26,6 +26,7 @@ from quadctl.daemon.flightlog import FlightLog
 from quadctl.daemon.loop import FixedRateLoop
 from quadctl.daemon.supervisor import Supervisor
 from quadctl.mavlink.link import MavlinkLink
+from quadctl.mavlink.params import NoAnswer
 from quadctl.trajectory_file import (
     Limits,
     TrajectoryError,
@@ -388,6 +389,79 @@ class Commands:
         else:
             f.transition(State.LANDING, "land by request")
         return {"ok": True, "state": f.state.value}
+
+    async def _cmd_motor_test(self, req: dict[str, Any]) -> dict[str, Any]:
+        """Props off, on the ground: without ``motor`` the plan (each of the autopilot's
+        motors, where it should be and which way it should turn); with ``motor`` m, the
+        autopilot's own motor test spins Motor m at ``throttle_pct`` for ``seconds``, and the
+        reply comes once it has stopped. Refused unless ready (connected, disarmed, quadctl
+        not flying) and ``props_off`` is true."""
+        d, f = self.d, self.flight
+        if req.get("props_off") is not True:
+            return _refuse("motor test: take the propellers off, then confirm with props_off")
+        if d.profile.autopilot not in ("ardupilot", "px4"):
+            return _refuse(f"motor test: profile {d.profile.name} has no autopilot")
+        if f.state != State.READY:
+            why = f": {d.supervisor.not_ready_reason}" if d.supervisor.not_ready_reason else ""
+            return _refuse(f"motor test needs state ready, not {f.state.value}{why}")
+        try:
+            throttle = float(req.get("throttle_pct", 10.0))
+            seconds = float(req.get("seconds", 2.0))
+        except (TypeError, ValueError):
+            return _refuse("motor test: throttle_pct and seconds must be numbers")
+        if not 0.0 < throttle <= motor_test.MAX_THROTTLE_PCT:
+            return _refuse(f"motor test: throttle_pct {throttle:g} outside (0, "
+                           f"{motor_test.MAX_THROTTLE_PCT:g}] %")  # fmt: skip
+        if not 0.0 < seconds <= motor_test.MAX_SPIN_S:
+            return _refuse(
+                f"motor test: seconds {seconds:g} outside (0, {motor_test.MAX_SPIN_S:g}]"
+            )
+        try:
+            plan = await self._motor_plan()
+        except (ValueError, NoAnswer) as exc:
+            return _refuse(f"motor test: {exc}")
+        lines = [c.line() for c in plan]
+        motor = req.get("motor")
+        if motor is None:
+            return {"ok": True, "plan": lines}
+        if not isinstance(motor, int) or not 1 <= motor <= len(plan):
+            return _refuse(f"motor test: motor {motor!r} is not one of 1..{len(plan)}")
+        if self._state() != State.READY:  # the parameter reads took a moment
+            return _refuse(f"state changed to {f.state.value} during the motor test's set-up")
+        check = plan[motor - 1]
+        t_ask = d.clock()
+        f.motor_testing = True
+        try:
+            command, params = motor_test.command(d.profile.autopilot, check, throttle, seconds)
+            try:
+                result = await d.link.command(command, *params)
+            except TimeoutError:
+                return _refuse(f"motor test: the autopilot did not answer command {command}")
+            if result != MAV.MAV_RESULT_ACCEPTED:
+                texts = [t for ts, t in d.statustexts if ts >= t_ask - 0.1]
+                detail = f": {'; '.join(dict.fromkeys(texts))}" if texts else ""
+                return _refuse(f"motor test: the autopilot refused (MAV_RESULT {result}){detail}")
+            d.event("motor_test", motor=motor, where=check.where, spin=check.spin,
+                    throttle_pct=throttle, seconds=seconds)  # fmt: skip
+            # ArduPilot arms its motors for the test (its heartbeat shows armed meanwhile):
+            # done at a heartbeat after the test's time that shows it disarmed again.
+            end = t_ask + seconds
+            deadline = end + d.config.daemon.failsafe.heartbeat_timeout_s
+            while d.clock() < deadline:
+                hb = d.link.autopilot_heartbeat
+                if hb is not None and hb.received_s >= end and not d.link.autopilot_armed():
+                    return {"ok": True, "motor": motor, "line": check.line()}
+                await asyncio.sleep(0.05)
+            return _refuse("motor test: no disarmed heartbeat from the autopilot after the test")
+        finally:
+            f.motor_testing = False
+
+    async def _motor_plan(self) -> list[motor_test.MotorCheck]:
+        d = self.d
+        if d.profile.autopilot == "px4":
+            return motor_test.px4_plan(await d.audit.reader.read(list(motor_test.PX4_ROTOR_PARAMS)))
+        frame = (await d.audit.reader.read(["FRAME_TYPE"]))["FRAME_TYPE"]
+        return motor_test.ardupilot_plan(d.config, frame)
 
     async def _cmd_kill(self, req: dict[str, Any]) -> dict[str, Any]:
         f = self.flight

@@ -136,6 +136,7 @@ class Flight:
         self.armed_at_s = 0.0
         self.disarm_pending = False
         self.arming = False  # an arm request owns the state until the autopilot answers
+        self.motor_testing = False  # a props-off motor test owns it until its motor stops
 
     # ---- states ----------------------------------------------------------------------
 

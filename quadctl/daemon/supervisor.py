@@ -173,8 +173,8 @@ class Supervisor:
     def step(self, obs: Observation, flight: Flight) -> None:
         fs, now = self.fs, obs.now_s
         if flight.state not in ARMED_STATES:
-            if flight.arming:
-                return  # the arm handler owns the state until the autopilot answers
+            if flight.arming or flight.motor_testing:
+                return  # the arm (or motor test) handler owns the state until it is done
             state, self.not_ready_reason = readiness(fs, obs, self.autopilot)
             flight.transition(state, self.not_ready_reason or "heartbeat and fresh telemetry")
             return

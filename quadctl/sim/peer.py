@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.autopilot.audit import ardupilot_motor_layout
 from quadctl.autopilot.failover import REPORT_NAME, SCRIPT_VERSION
 from quadctl.autopilot.parm import load_param_file
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
@@ -82,6 +83,8 @@ from quadctl.sim.ardupilot import (
     LAND_MODE,
     LAND_SPEED_M_S,
     MODE_NAMES,
+    MOTOR1,
+    QUAD_MOTORS,
     RC_OPTION_IGNORE_OVERRIDES,
     RECEIVER_PARAMS,
     SERVO_OUTPUTS,
@@ -225,6 +228,8 @@ class SimulatedAutopilot:
         self._apply_wind()
         self.links: list[_Link] = []
         self.armed = False
+        # A props-off motor test running: (Motor m, pulse width µs, until when, clock s).
+        self.motor_test: tuple[int, int, float] | None = None
         self.mode = px4.BOOT_MODE if self.px4 else MODES["STABILIZE"]
         # The autopilot's own attitude and rate loops, for SET_ATTITUDE_TARGET (and the
         # holds of its failsafes), on the same plant.
@@ -341,14 +346,30 @@ class SimulatedAutopilot:
 
     # ---- physics ---------------------------------------------------------------------
 
+    def _testing_motor(self) -> tuple[int, int] | None:
+        """(Motor m, its pulse width) while a motor test runs."""
+        test = self.motor_test
+        if test is None or self.clock() >= test[2]:
+            return None
+        return test[0], test[1]
+
     def _servo_output(self, n: int) -> int:
+        testing = None if self.armed else self._testing_motor()
         if self.px4:  # PX4 drives its motors on outputs 1..4, nothing passes through
             if n > 4:
                 return 0
+            if testing is not None and testing[0] == n:  # PWM_MAIN_FUNCn is Motor n
+                return testing[1]
             if not self.armed:
                 return px4.DISARMED_US
             mix = self.rules.mixer_pwm_us
             return round(mix[n - 1]) if mix is not None else int(px4.OUTPUT_RANGE_US[0])
+        func = int(self.params[f"SERVO{n}_FUNCTION"])
+        if testing is not None and MOTOR1 <= func < MOTOR1 + QUAD_MOTORS:
+            # ArduPilot's motor test: the motor at its pulse width, the others at their minimum
+            return (
+                testing[1] if func - MOTOR1 + 1 == testing[0] else int(self.params["MOT_PWM_MIN"])
+            )
         us = self.rules.servo_output(n, self.armed)
         if self.options.refuse_disarmed_motors and not self.armed and us:
             return int(self.params["MOT_PWM_MIN"])
@@ -642,7 +663,8 @@ class SimulatedAutopilot:
             )
         if name == "HEARTBEAT":
             base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
-            if self.armed:
+            # ArduCopter arms its motors for a motor test, and its heartbeat says so
+            if self.armed or (not self.px4 and self._testing_motor() is not None):
                 base |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
             if self.px4:
                 status = MAV.MAV_STATE_ACTIVE if self.armed else MAV.MAV_STATE_STANDBY
@@ -769,11 +791,46 @@ class SimulatedAutopilot:
             # GCS_MAVLINK::send_rc_channels: every channel's radio_in, overrides included.
             self._send(link, self._rc_channels())
             self._ack(link, cmd, MAV.MAV_RESULT_ACCEPTED, msg)
+        elif cmd == MAV.MAV_CMD_DO_MOTOR_TEST and not self.px4:  # PX4: UNSUPPORTED (1.15)
+            self._ack(link, cmd, self._ardupilot_motor_test(msg), msg)
+        elif cmd == MAV.MAV_CMD_ACTUATOR_TEST and self.px4:
+            self._ack(link, cmd, self._px4_actuator_test(msg), msg)
         elif cmd == MAV.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and not self.px4 and msg.param1 == 1:
             self._ack(link, cmd, self._reboot(), msg)
         else:
             self._ack(link, cmd, MAV.MAV_RESULT_UNSUPPORTED, msg)
         self._send_events()
+
+    def _ardupilot_motor_test(self, msg: Any) -> int:
+        """ArduCopter's motor_test.cpp, throttle in percent: refused unless landed and
+        disarmed; param1 is the motor's place in the frame's test order (clockwise from the
+        nose), the pulse width MOT_PWM_MIN + (MAX − MIN) · percent."""
+        if self.armed or not self.plant.on_ground:
+            self._event("Motor Test: vehicle not landed", MAV.MAV_SEVERITY_CRITICAL)
+            return int(MAV.MAV_RESULT_FAILED)
+        layout = ardupilot_motor_layout(int(self.params["FRAME_TYPE"]))
+        if layout is None or int(msg.param2) != MAV.MOTOR_TEST_THROTTLE_PERCENT:
+            return int(MAV.MAV_RESULT_FAILED)
+        order = sorted(range(len(layout)), key=lambda i: layout[i][0] % 360.0)
+        place = int(msg.param1)
+        if not 1 <= place <= len(order) or not 0 <= msg.param3 <= 100:
+            return int(MAV.MAV_RESULT_FAILED)
+        lo, hi = self.params["MOT_PWM_MIN"], self.params["MOT_PWM_MAX"]
+        pwm = round(lo + (hi - lo) * float(msg.param3) / 100.0)
+        self.motor_test = (order[place - 1] + 1, pwm, self.clock() + float(msg.param4))
+        self._event("starting motor test")
+        return int(MAV.MAV_RESULT_ACCEPTED)
+
+    def _px4_actuator_test(self, msg: Any) -> int:
+        """PX4's actuator test of a motor (commander: disarmed only, at most 3 s): the value
+        -1..1 onto the motor's PWM range, 0 idle."""
+        function = int(msg.param5)
+        if self.armed or not 1 <= function <= 4 or not -1.0 <= msg.param1 <= 1.0:
+            return int(MAV.MAV_RESULT_DENIED)
+        lo, hi = px4.OUTPUT_RANGE_US
+        pwm = round(lo + (hi - lo) * max(0.0, float(msg.param1)))
+        self.motor_test = (function, pwm, self.clock() + min(float(msg.param2), 3.0))
+        return int(MAV.MAV_RESULT_ACCEPTED)
 
     def _reboot(self) -> int:
         """ArduPilot's reboot (GCS_MAVLINK::handle_preflight_reboot), refused while armed. Of

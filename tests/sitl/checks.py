@@ -20,6 +20,25 @@ def assert_mistake_named_and_refused(report: dict[str, Any], name: str, finding:
     assert finding in case["arm"]["stderr"], case["arm"]
 
 
+def assert_the_motor_test_spun_one_motor_at_a_time(
+    report: dict[str, Any], idle_us: int, test_us: int
+) -> None:
+    """`quadctl motor-test --props-off` exited 0 having spun Motor 1..4 in turn, and the
+    firmware's own outputs 1..4 showed it: never two above ``idle_us`` at once, each at
+    ``test_us`` (10 %) in the order 1, 2, 3, 4, and all at idle at the end."""
+    mt = report["motor_test"]
+    assert mt["cli"]["rc"] == 0, mt["cli"]
+    assert "NOT this motor" not in mt["cli"]["stdout"], mt["cli"]["stdout"]
+    moving = [
+        tuple(i + 1 for i, us in enumerate(row[1:5]) if us > idle_us) for row in mt["outputs"]
+    ]
+    assert moving and all(len(m) <= 1 for m in moving), moving
+    assert {us for row in mt["outputs"] for us in row[1:5] if us > idle_us} == {test_us}
+    order = [m[0] for i, m in enumerate(moving) if m and (i == 0 or moving[i - 1] != m)]
+    assert order == [1, 2, 3, 4], order
+    assert moving[-1] == ()
+
+
 def assert_flew_end_to_end(report: dict[str, Any], flight: Any) -> None:
     """Take-off, the circle, landing and disarm in that order, no failsafe, a complete log
     and a daemon that exited cleanly."""

@@ -106,6 +106,9 @@ PX4_TYPES = {"COM_OBL_RC_ACT": 6}
 OUTPUTS_INTERVAL_US = 20_000  # 50 Hz
 # The observer's streams on the ground station's link (observer.Track), 25 Hz each.
 OBSERVER_INTERVAL_US = 40_000
+# The motor test (Session.motor_test): each motor this long, its outputs read at 20 Hz.
+MOTOR_TEST_S = 1.0
+MOTOR_TEST_INTERVAL_US = 50_000
 
 # The fault flights after the circle: the paper's circle again, and the fault this long
 # after `quadctl start` (the transfer, then the circle at speed, at 1 m). "kill": SIGKILL,
@@ -182,6 +185,7 @@ class Session:
         self.daemon: subprocess.Popen[bytes] | None = None
         self.gcs: Any = None
         self.track: Track | None = None  # recorded while set (drain_gcs)
+        self.motor_outputs: list[list[int]] | None = None  # SERVO_OUTPUT_RAW while set
         self.link: CutLink | None = None  # the restarted daemon's, from the kill flight on
 
     # ---- processes -------------------------------------------------------------------
@@ -293,9 +297,13 @@ class Session:
                 seen = self.report.setdefault("system_status", [])
                 if not seen or seen[-1][1] != status:  # MAV_STATE changes, with when
                     seen.append([round(time.monotonic(), 2), status])
-            elif kind == "SERVO_OUTPUT_RAW" and self.outputs:
-                self.report["outputs"].append([msg.time_usec, msg.servo1_raw, msg.servo2_raw,
-                                               msg.servo3_raw, msg.servo4_raw])  # fmt: skip
+            elif kind == "SERVO_OUTPUT_RAW":
+                row = [msg.time_usec, msg.servo1_raw, msg.servo2_raw, msg.servo3_raw,
+                       msg.servo4_raw]  # fmt: skip
+                if self.outputs:
+                    self.report["outputs"].append(row)
+                if self.motor_outputs is not None:
+                    self.motor_outputs.append(row)
         return latest
 
     def set_params(self, values: dict[str, float]) -> dict[str, float]:
@@ -387,6 +395,7 @@ class Session:
         elif self.autopilot == "px4":
             self.mistakes(PX4_MISTAKES, defaults | {"THR_MDL_FAC": 0.0})
         self.report["prearm_wait_s"] = round(self.wait_prearm_ok(sitl.READY_TIMEOUT_S), 1)
+        self.motor_test()
         if self.group in FLYING_GROUPS:
             self.fly()
             for fault in self.faults:
@@ -419,6 +428,42 @@ class Session:
             results.append({"name": name, "set": before, "finding": finding,
                             "preflight": pre, "arm": arm})  # fmt: skip
         self.report["mistakes"] = results
+        self.save()
+
+    def motor_test(self) -> None:
+        """`quadctl motor-test --props-off` on the vehicle at rest, the firmware's own motor
+        outputs (SERVO_OUTPUT_RAW, 20 Hz) read on the ground station's link meanwhile."""
+        self.wait_state({"ready"}, sitl.READY_TIMEOUT_S)
+        servo = mavutil.mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+        asked = OUTPUTS_INTERVAL_US if self.outputs else MOTOR_TEST_INTERVAL_US
+        self.gcs.mav.command_long_send(
+            self.gcs.target_system, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+            servo, asked, 0, 0, 0, 0, 0,
+        )  # fmt: skip
+        self.drain_gcs()
+        self.motor_outputs = []
+        # Read the link while the CLI runs: left unread for the test's ~10 s, the ground
+        # station's socket dropped most of what PX4 sent meanwhile.
+        args = ["motor-test", "--props-off", "--seconds", f"{MOTOR_TEST_S:g}"]
+        t0 = time.monotonic()
+        proc = subprocess.Popen(
+            [*self.python, "-m", "quadctl.cli", *args, "--socket", str(self.sock)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=self.env,
+            cwd=self.tree,
+        )  # fmt: skip
+        self.observe(60.0, until=lambda: proc.poll() is not None)
+        out, err = proc.communicate(timeout=10)
+        step = {"cli": args, "rc": proc.returncode, "stdout": out, "stderr": err,
+                "s": round(time.monotonic() - t0, 2)}  # fmt: skip
+        self.report["steps"].append(step)
+        self.observe(0.5)  # the last outputs, after the last motor stopped
+        self.report["motor_test"] = {"cli": step, "outputs": self.motor_outputs}
+        self.motor_outputs = None
+        if not self.outputs:  # back to the link's default rate
+            self.gcs.mav.command_long_send(
+                self.gcs.target_system, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                servo, 0, 0, 0, 0, 0, 0,
+            )  # fmt: skip
         self.save()
 
     def arm_and_disarm(self) -> None:

@@ -24,6 +24,7 @@ from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_the_autopilot_landed,
     assert_the_daemon_stood_by,
+    assert_the_motor_test_spun_one_motor_at_a_time,
     assert_the_restarted_daemon_waited,
     assert_tracks_within,
     fault_record,
@@ -120,3 +121,8 @@ def test_a_daemon_cut_off_goes_silent_while_arducopter_lands(report: dict[str, A
     # Until the telemetry timeout (the tier's 0.3 s) the daemon flies on, into the cut link.
     assert_the_daemon_stood_by(report, "cut", since_s=0.5)
     assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]
+
+
+def test_the_motor_test_spins_each_motor_alone_in_turn(report: dict[str, Any]) -> None:
+    """as for passthrough: the same firmware, motors and MOT_PWM_MIN/MAX."""
+    assert_the_motor_test_spun_one_motor_at_a_time(report, idle_us=1000, test_us=1095)

@@ -21,6 +21,7 @@ from tests.sitl.checks import (
     assert_mistake_named_and_refused,
     assert_the_autopilot_landed,
     assert_the_daemon_stood_by,
+    assert_the_motor_test_spun_one_motor_at_a_time,
     assert_the_restarted_daemon_waited,
     assert_tracks_within,
     fault_record,
@@ -135,3 +136,8 @@ def test_a_daemon_cut_off_goes_silent_while_px4_lands(report: dict[str, Any]) ->
     # Until the telemetry timeout (the tier's 0.3 s) the daemon flies on, into the cut link.
     assert_the_daemon_stood_by(report, "cut", since_s=0.5)
     assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]
+
+
+def test_the_motor_test_spins_each_motor_alone_in_turn(report: dict[str, Any]) -> None:
+    """PX4's actuator test (ACTUATOR_TEST: DO_MOTOR_TEST is UNSUPPORTED in 1.15): disarmed at PWM_MAIN_DIS 900 µs, 10 % of 1000..2000 µs is 1100."""
+    assert_the_motor_test_spun_one_motor_at_a_time(report, idle_us=900, test_us=1100)
