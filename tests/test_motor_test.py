@@ -90,7 +90,7 @@ def test_the_motor_test_spins_each_motor_alone_in_the_plans_order(tmp_path: Path
         )
         t = threading.Thread(target=watch, daemon=True)
         t.start()
-        res = subprocess.run([*base, "--props-off", "--seconds", "0.8"],
+        res = subprocess.run([*base, "--props-off", "--seconds", "0.5"],
                              capture_output=True, text=True, timeout=60)  # fmt: skip
         stop.set()
         t.join(2)
@@ -113,6 +113,27 @@ def test_the_motor_test_spins_each_motor_alone_in_the_plans_order(tmp_path: Path
         assert moving[-1] == ()
         st = r.wait_state({"ready"}, 10)  # the daemon ready again, nothing to fly
         assert st["state"] == "ready"
+
+        # During a test: no arm; a kill stops the spinning motor at once.
+        seen.clear()
+        stop.clear()
+        t = threading.Thread(target=watch, daemon=True)
+        t.start()
+        long = subprocess.Popen([*base, "--props-off", "--motor", "2", "--seconds", "3"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        deadline = time.monotonic() + 10
+        while not any(o[1] > 1000 for _, o in seen) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert any(o[1] > 1000 for _, o in seen), "Motor 2 never spun"
+        assert "a motor test is running" in r.call("arm")["error"]
+        t_kill = time.monotonic()
+        assert r.ok("kill")
+        long.communicate(timeout=20)
+        stop.set()
+        t.join(2)
+        after = [o for ts, o in seen if ts > t_kill + 0.3]  # 0.3 s: the kill's way through
+        assert after and all(o == (1000, 1000, 1000, 1000) for o in after), after[:5]
+        r.wait_state({"ready"}, 10)
         # while flying: refused
         r.arm()
         busy = subprocess.run([*base, "--props-off"], capture_output=True, text=True, timeout=30)

@@ -129,3 +129,15 @@ def command(
         float(check.test_instance), float(MAV.MOTOR_TEST_THROTTLE_PERCENT), throttle_pct,
         seconds, 1.0, float(MAV.MOTOR_TEST_ORDER_DEFAULT), 0.0,
     )  # fmt: skip
+
+
+def stop_command(autopilot: str, check: MotorCheck) -> tuple[int, tuple[float, ...]]:
+    """The COMMAND_LONG that ends ``check``'s test at once (a kill): a timeout of 0 (ArduCopter
+    stops the test at its next output; PX4 restores the output)."""
+    if autopilot == "px4":
+        function = MAV.ACTUATOR_OUTPUT_FUNCTION_MOTOR1 + check.motor - 1
+        return MAV.MAV_CMD_ACTUATOR_TEST, (0.0, 0.0, 0.0, 0.0, float(function), 0.0, 0.0)
+    return MAV.MAV_CMD_DO_MOTOR_TEST, (
+        float(check.test_instance), float(MAV.MOTOR_TEST_THROTTLE_PERCENT), 0.0, 0.0, 1.0,
+        float(MAV.MOTOR_TEST_ORDER_DEFAULT), 0.0,
+    )  # fmt: skip

@@ -95,6 +95,7 @@ class Commands:
     def __init__(self, daemon: Daemon) -> None:
         self.d = daemon
         self.flight = daemon.flight
+        self._testing: motor_test.MotorCheck | None = None  # the motor a test spins now
 
     async def handle(self, req: dict[str, Any]) -> dict[str, Any]:
         await self.d.loop.after_tick()  # in the tick's slack, never just before a deadline
@@ -136,6 +137,8 @@ class Commands:
             return _refuse(f"cannot arm in state {self.flight.state.value}{why}")
         if d.stop_requested:
             return _refuse("daemon is stopping")
+        if self.flight.motor_testing:
+            return _refuse("a motor test is running")
         refusal = d.audit.refusal(await d.audit.run())
         if refusal is not None:
             return _refuse(refusal)
@@ -424,13 +427,14 @@ class Commands:
         motor = req.get("motor")
         if motor is None:
             return {"ok": True, "plan": lines}
-        if not isinstance(motor, int) or not 1 <= motor <= len(plan):
+        if isinstance(motor, bool) or not isinstance(motor, int) or not 1 <= motor <= len(plan):
             return _refuse(f"motor test: motor {motor!r} is not one of 1..{len(plan)}")
         if self._state() != State.READY:  # the parameter reads took a moment
             return _refuse(f"state changed to {f.state.value} during the motor test's set-up")
         check = plan[motor - 1]
         t_ask = d.clock()
         f.motor_testing = True
+        self._testing = check
         try:
             command, params = motor_test.command(d.profile.autopilot, check, throttle, seconds)
             try:
@@ -455,6 +459,7 @@ class Commands:
             return _refuse("motor test: no disarmed heartbeat from the autopilot after the test")
         finally:
             f.motor_testing = False
+            self._testing = None
 
     async def _motor_plan(self) -> list[motor_test.MotorCheck]:
         d = self.d
@@ -468,4 +473,10 @@ class Commands:
         f.kill_requested = True  # the very next tick sends the minimum
         if f.state in ARMED_STATES:
             f.failsafe(self.d.clock(), "cut", "kill requested")
+        if self._testing is not None:  # the autopilot's own motor test: it stops it now
+            command, params = motor_test.stop_command(self.d.profile.autopilot, self._testing)
+            link = self.d.link  # sent, not awaited: a kill answers at once
+            link.send(MAV.MAVLink_command_long_message(
+                link.target_system or 1, link.target_component, command, 0, *params))  # fmt: skip
+            self.d.event("motor_test", motor=self._testing.motor, stopped="kill requested")
         return {"ok": True, "state": f.state.value}
