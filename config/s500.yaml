@@ -5,6 +5,9 @@
 # (`quadctl identify` for the motor maps, a pendulum or CAD model for the inertia).
 
 vehicle:
+  # quadctl run and check-config refuse a vehicle with this key (without --allow-placeholder):
+  # put in your own vehicle's numbers below, then delete it (a file over this one: `placeholder: null`).
+  placeholder: "the paper's S500: mass, inertia and thrust factor are placeholders (its Table 1 was lost), the motor curve is the paper's"
   mass_kg: 1.3                      # placeholder (Table 1 lost): S500 frame + 4 motors + 3S pack
   inertia_kg_m2: [0.0115, 0.0115, 0.021]  # placeholder (Table 1 lost): 0.8 kg core + 4 x 0.07 kg at 0.225 m
   arm_length_m: 0.225               # h, paper Sec. VII

@@ -15,6 +15,7 @@ import quadctl
 from quadctl.config import ConfigError, load_config
 
 if TYPE_CHECKING:
+    from quadctl.core.params import Config
     from quadctl.sim.scenario import Metrics
 
 DESCRIPTION = (
@@ -112,8 +113,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _refuse_placeholder(config: Config, allowed: bool) -> None:
+    """A vehicle whose numbers are not a real one's (``vehicle.placeholder``) flies only a
+    simulator, and only when asked for with --allow-placeholder."""
+    if config.vehicle.placeholder and not allowed:
+        raise ConfigError(
+            f"{config.source}: vehicle.placeholder: {config.vehicle.placeholder}. Put in your "
+            "vehicle's mass, inertia and motor curve and delete the key (--allow-placeholder "
+            "for a simulator)"
+        )
+
+
 def cmd_check_config(args: argparse.Namespace) -> int:
     config = load_config(args.file)
+    _refuse_placeholder(config, args.allow_placeholder)
     from quadctl.core.allocation import Mixer
 
     mixer = Mixer(config.vehicle)
@@ -243,6 +256,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     _realtime(args, "run")
     config = load_config(_vehicle_config_path(args.config))
+    _refuse_placeholder(config, args.allow_placeholder)
     try:
         group = {None: "", "none": None}.get(args.socket_group, args.socket_group)
         daemon = FlightDaemon(
@@ -740,6 +754,10 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"config file (default: ${CONFIG_ENV}, else {SYSTEM_CONFIG} where installed, else "
         f"the bundled {VEHICLE_CONFIG.name}, a real vehicle's)",
     )
+    run.add_argument(
+        "--allow-placeholder", action="store_true",
+        help="fly a vehicle.placeholder config (the paper's S500): simulators only",
+    )  # fmt: skip
     run.add_argument("--link", help="override daemon.link.url, e.g. udpout:127.0.0.1:14550")
     run.add_argument("--socket", help="override daemon.socket_path")
     run.add_argument("--log-dir", help="override daemon.log_dir")
@@ -898,6 +916,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     chk = sub.add_parser("check-config", help="validate a config file without flying")
     chk.add_argument("file")
+    chk.add_argument(
+        "--allow-placeholder", action="store_true",
+        help="accept a vehicle.placeholder (the paper's S500, for a simulator)",
+    )  # fmt: skip
     chk.set_defaults(func=cmd_check_config)
     return parser
 

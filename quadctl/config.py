@@ -269,6 +269,7 @@ def _vehicle(sec: Section) -> VehicleParams:
         frame=frame,
         motors=motors,
         motor_time_constant_s=sec.number("motor_time_constant_s", ge=0.0, le=0.5, default=0.0),
+        placeholder=_optional_str(sec, "placeholder"),
     )
     try:
         mixer = Mixer(vehicle)

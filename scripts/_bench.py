@@ -104,7 +104,8 @@ def hover_flight(
     # rt: SCHED_FIFO 50, as the systemd unit's CPUSchedulingPolicy gives the daemon.
     chrt = ["chrt", "-f", "50"] if rt else []
     daemon = subprocess.Popen(
-        [*chrt, *py, "run", *cfg, "--link", f"udpout:127.0.0.1:{daemon_port}",
+        [*chrt, *py, "run", *cfg, "--allow-placeholder",
+         "--link", f"udpout:127.0.0.1:{daemon_port}",
          "--socket", str(sock), "--socket-group", "none", "--log-dir", str(tmp / "logs")],
         **quiet,
     )  # fmt: skip

@@ -57,7 +57,12 @@ sys.stdout.write(load_config(sys.argv[1]).document)' "$src/config/s500-realistic
     rm -f "$whole"
     echo "installed /etc/quadctl/quadctl.yaml: edit daemon.link.url (e.g. serial:/dev/ttySAC0:921600)"
 fi
-"$prefix/venv/bin/quadctl" check-config /etc/quadctl/quadctl.yaml
+# The installed file is the paper's S500 until the user puts in their vehicle's numbers and
+# deletes vehicle.placeholder: until then `quadctl run` (the service) refuses to start.
+"$prefix/venv/bin/quadctl" check-config --allow-placeholder /etc/quadctl/quadctl.yaml
+if "$prefix/venv/bin/quadctl" check-config /etc/quadctl/quadctl.yaml >/dev/null 2>&1; then :; else
+    echo "edit /etc/quadctl/quadctl.yaml: your vehicle's mass, inertia, motor curve and frame, then delete vehicle.placeholder (the service refuses to start until then)"
+fi
 
 install -m 0644 "$src/systemd/quadctl.service" /etc/systemd/system/quadctl.service
 systemd-analyze verify /etc/systemd/system/quadctl.service

@@ -248,7 +248,8 @@ def rig(
         sim_cmd, stdout=subprocess.DEVNULL, stderr=(tmp / "sim.log").open("ab"), env=env
     )
     daemon = subprocess.Popen(
-        [*py, "run", "--config", str(cfg), "--link", f"udpout:127.0.0.1:{link_port}",
+        [*py, "run", "--config", str(cfg), "--allow-placeholder",
+         "--link", f"udpout:127.0.0.1:{link_port}",
          "--socket", str(sock), "--socket-group", "none", "--log-dir", str(log_dir),
          *(("--realtime", DAEMON_PRIORITY) if realtime else ()), *daemon_args],
         stdout=subprocess.DEVNULL, stderr=(tmp / "daemon.log").open("wb"), env=env,

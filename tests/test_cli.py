@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from quadctl.config import load_config
 from tests.conftest import DEFAULT_CONFIG, REPO
 
 
@@ -26,7 +27,7 @@ def test_simulate_prints_side_by_side_table_and_writes_figures(tmp_path: Path) -
 
 
 def test_check_config_accepts_default_and_rejects_broken(tmp_path: Path) -> None:
-    ok = _quadctl("check-config", str(DEFAULT_CONFIG))
+    ok = _quadctl("check-config", str(DEFAULT_CONFIG), "--allow-placeholder")
     assert ok.returncode == 0 and "hover 1629 us" in ok.stdout
     bad = tmp_path / "bad.yaml"
     bad.write_text(DEFAULT_CONFIG.read_text().replace("mass_kg: 1.3", "mass_kg: -1.3"))
@@ -107,3 +108,27 @@ def test_without_matplotlib_a_figure_is_refused_before_the_work(tmp_path: Path) 
     assert (rep.returncode, rep.stdout, rep.stderr.strip()) == (2, "", f"quadctl replay: {need}")
     table = run("simulate", "--duration", "2", "--no-plot")
     assert table.returncode == 0 and "baseline / NDO position RMS" in table.stdout, table.stderr
+
+
+def test_a_placeholder_vehicle_is_refused_unless_asked_for(tmp_path: Path) -> None:
+    """The paper's S500 (vehicle.placeholder) is no real vehicle: `check-config` and `run`
+    refuse it (exit 2, before any link or socket), --allow-placeholder is for simulators,
+    and a file over it that clears the key is a vehicle of its own."""
+    why = load_config(DEFAULT_CONFIG).vehicle.placeholder
+    assert why and "Table 1" in why
+    expected = (
+        f"quadctl: invalid config: {DEFAULT_CONFIG}: vehicle.placeholder: {why}. Put in your "
+        "vehicle's mass, inertia and motor curve and delete the key (--allow-placeholder "
+        "for a simulator)"
+    )
+    check = _quadctl("check-config", str(DEFAULT_CONFIG))
+    assert (check.returncode, check.stderr.strip()) == (2, expected)
+    sock = tmp_path / "c.sock"
+    run = _quadctl("run", "--config", str(DEFAULT_CONFIG), "--link", "udpout:127.0.0.1:9",
+                   "--socket", str(sock), "--socket-group", "none")  # fmt: skip
+    assert (run.returncode, run.stderr.strip().splitlines()[-1]) == (2, expected)
+    assert not sock.exists()
+    mine = tmp_path / "mine.yaml"
+    mine.write_text(f"base: {DEFAULT_CONFIG}\nvehicle:\n  placeholder: null\n  mass_kg: 1.45\n")
+    ok = _quadctl("check-config", str(mine))
+    assert ok.returncode == 0 and "mass 1.45 kg" in ok.stdout, ok.stderr

@@ -44,7 +44,7 @@ def test_cli_writes_a_config_fragment_that_loads(tmp_path: Path) -> None:
     config["vehicle"].update(frag)
     cfg_path = tmp_path / "c.yaml"
     cfg_path.write_text(yaml.safe_dump(config))
-    check = subprocess.run([sys.executable, "-m", "quadctl.cli", "check-config", str(cfg_path)],
+    check = subprocess.run([sys.executable, "-m", "quadctl.cli", "check-config", str(cfg_path), "--allow-placeholder"],
                            capture_output=True, text=True, timeout=60)  # fmt: skip
     assert check.returncode == 0, check.stderr
     assert png.read_bytes()[:4] == b"\x89PNG"

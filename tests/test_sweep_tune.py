@@ -155,7 +155,7 @@ def test_tune_resumes_from_its_storage_reproduces_by_seed_and_writes_a_loadable_
     assert [(t.number, t.params) for t in other.trials] == first  # same seed, same trials
     chosen = tu.choose(st, max_rms_m=1.0)
     path = tu.write_config(CONFIG, load_config(CONFIG).gains, chosen.params, tmp_path / "t.yaml")
-    check = subprocess.run([sys.executable, "-m", "quadctl.cli", "check-config", str(path)],
+    check = subprocess.run([sys.executable, "-m", "quadctl.cli", "check-config", str(path), "--allow-placeholder"],
                            capture_output=True, text=True, timeout=60)  # fmt: skip
     assert check.returncode == 0, check.stdout + check.stderr
     assert load_config(path).gains.k2[0] == pytest.approx(chosen.params["k2_xy"], rel=1e-3)

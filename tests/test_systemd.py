@@ -94,7 +94,7 @@ def test_daemon_sends_ready_status_and_watchdog(tmp_path: Path) -> None:
         s.settimeout(0.2)
         env = {**os.environ, "NOTIFY_SOCKET": str(notify), "WATCHDOG_USEC": "500000"}
         proc = subprocess.Popen(
-            [sys.executable, "-m", "quadctl.cli", "run", "--config", str(DEFAULT_CONFIG),
+            [sys.executable, "-m", "quadctl.cli", "run", "--config", str(DEFAULT_CONFIG), "--allow-placeholder",
              "--link", "udpout:127.0.0.1:9", "--socket", str(tmp_path / "c.sock"),
              "--socket-group", "none", "--log-dir", str(tmp_path / "logs")],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
@@ -114,7 +114,7 @@ def test_daemon_sends_ready_status_and_watchdog(tmp_path: Path) -> None:
 
 def test_missing_serial_device_is_a_clear_error(tmp_path: Path) -> None:
     res = subprocess.run(
-        [sys.executable, "-m", "quadctl.cli", "run", "--config", str(DEFAULT_CONFIG),
+        [sys.executable, "-m", "quadctl.cli", "run", "--config", str(DEFAULT_CONFIG), "--allow-placeholder",
          "--link", "serial:/dev/ttyNOPE0:921600", "--socket", str(tmp_path / "c.sock"),
          "--socket-group", "none", "--log-dir", str(tmp_path / "logs")],
         capture_output=True, text=True, timeout=30,
@@ -132,7 +132,7 @@ def test_the_daemon_flies_the_realistic_config_without_config(tmp_path: Path) ->
     (its gains scheduled on the noise: status has `gains`), not the paper's s500.yaml."""
     sock = tmp_path / "c.sock"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "quadctl.cli", "run", "--link", "udpout:127.0.0.1:9",
+        [sys.executable, "-m", "quadctl.cli", "run", "--allow-placeholder", "--link", "udpout:127.0.0.1:9",
          "--socket", str(sock), "--socket-group", "none", "--log-dir", str(tmp_path / "logs")],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip

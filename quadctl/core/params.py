@@ -50,6 +50,9 @@ class VehicleParams:
     # the controller's observers assume it (0: instant, the paper's model). Identified on
     # the vehicle; ``sim.motor_time_constant_s`` is the simulated plant's own.
     motor_time_constant_s: float = 0.0
+    # Why these are not a real vehicle's numbers (the paper's S500, whose Table 1 was lost):
+    # `quadctl run` and `check-config` refuse such a vehicle without --allow-placeholder.
+    placeholder: str | None = None
 
     @property
     def yaw_torque_per_thrust_m(self) -> float:

@@ -204,7 +204,7 @@ def run_demo(
         # Own sessions: a Ctrl-C reaches only this process, which then stops the daemon
         # first (it lands) and the simulator last, instead of both at once.
         daemon = subprocess.Popen(
-            [*py, "run", "--config", str(config), "--link", link,
+            [*py, "run", "--config", str(config), "--allow-placeholder", "--link", link,
              "--socket", str(sock), "--socket-group", "none", "--log-dir", str(logs),
              "--realtime", DAEMON_PRIORITY],
             stderr=daemon_err, stdout=subprocess.DEVNULL, start_new_session=True,
