@@ -16,7 +16,9 @@ base: s500.yaml
 
 vehicle:
   motor_time_constant_s: 0.03       # s: the observers integrate what lagging motors deliver, not
-                                    # the command (identify yours: `quadctl identify`)
+                                    # the command. Yours: a thrust step on a thrust stand, the time
+                                    # to 63 % of the step (`quadctl identify` fits the static curves
+                                    # only); 20-50 ms is usual for S500-class motors and props
 
 gains:
   # At s500.yaml's 12/s horizontally with l_pos 50/s, the position loop met 50 ms motors and

@@ -26,8 +26,8 @@ vehicle:
   motor_time_constant_s: 0.0        # the motors' first-order lag as the observers model it (0: instant,
                                     # the paper's model); identify it on the vehicle (README: "The
                                     # realistic envelope"). sim.motor_time_constant_s is the plant's own
-  output_channels: [9, 10, 11, 12]  # RC override channel of motor 1..4: RC 9..12, which ArduPilot
-                                    # passes to the ESC outputs (config/ardupilot/quadctl-passthrough.parm);
+  output_channels: [9, 10, 11, 12]  # RC override channel of motor 1..4: RC 8 + k, which the failover
+                                    # script puts on ArduPilot's Motor k (config/ardupilot/);
                                     # RC 1..4 are the pilot's sticks
 
 gains:                              # placeholders (Table 2 lost): tuned on the in-process paper scenario

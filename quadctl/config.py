@@ -269,7 +269,7 @@ def _vehicle(sec: Section) -> VehicleParams:
         frame=frame,
         motors=motors,
         motor_time_constant_s=sec.number("motor_time_constant_s", ge=0.0, le=0.5, default=0.0),
-        placeholder=_optional_str(sec, "placeholder"),
+        placeholder=_optional_str(sec, "placeholder") if sec.has("placeholder") else None,
     )
     try:
         mixer = Mixer(vehicle)

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from quadctl.config import ConfigError, load_config
-from tests.conftest import DEFAULT_CONFIG, REALISTIC_CONFIG
+from tests.conftest import DEFAULT_CONFIG, REALISTIC_CONFIG, REPO
 
 
 def test_default_config_loads_with_paper_values() -> None:
@@ -262,3 +262,15 @@ def test_a_bad_base_names_the_file_the_key_and_what_is_wrong(
     path.write_text(text)
     with pytest.raises(ConfigError, match=message):
         load_config(path)
+
+
+def test_every_shipped_config_loads_and_only_the_papers_vehicle_is_a_placeholder() -> None:
+    """Each file under config/ that is a vehicle config loads; vehicle.placeholder is
+    optional, set by s500.yaml (and so every file over it), absent from the SITL vehicles."""
+    configs = sorted((REPO / "config").glob("*.yaml")) + sorted(
+        (REPO / "config" / "sitl").glob("*.yaml")
+    )
+    assert len(configs) >= 4
+    for path in configs:
+        loaded = load_config(path)
+        assert bool(loaded.vehicle.placeholder) == (path.parent.name != "sitl"), path
