@@ -15,6 +15,9 @@
 base: s500.yaml
 
 vehicle:
+  frame: x                          # a stock S500 is an X: ArduPilot's Quad-X numbering (motor k on RC
+                                    # 8 + k is Motor k), the shipped .parm's FRAME_TYPE 1. The envelope
+                                    # flies as on the paper's '+' (sweep --envelope: the same to 0.01 cm)
   motor_time_constant_s: 0.03       # s: the observers integrate what lagging motors deliver, not
                                     # the command. Yours: a thrust step on a thrust stand, the time
                                     # to 63 % of the step (`quadctl identify` fits the static curves

@@ -222,9 +222,11 @@ def test_a_config_with_a_base_is_its_base_with_its_own_keys_over_it() -> None:
     assert variant.gains.k2 == (8.0, 8.0, 12.0) and variant.gains.l_pos == (10.0, 10.0, 10.0)
     assert variant.gains.cmd_filter_bw_rad_s == 15.0 and variant.gains.dist_filter_bw_rad_s == 20.0
     assert variant.vehicle.motor_time_constant_s == 0.03
+    assert (base.vehicle.frame, variant.vehicle.frame) == ("plus", "x")  # the paper's; a stock S500
     assert variant.gains.k1 == base.gains.k1 and variant.gains.k3 == base.gains.k3
     # everything else the base's: one physical fact, one file
-    assert replace(variant.vehicle, motor_time_constant_s=0.0) == base.vehicle
+    mine = ("motor_time_constant_s", "frame", "motors")
+    assert replace(variant.vehicle, **{k: getattr(base.vehicle, k) for k in mine}) == base.vehicle
     assert variant.daemon == base.daemon and variant.sim == base.sim
     assert variant.source == f"{REALISTIC_CONFIG} (over {DEFAULT_CONFIG})"
 
