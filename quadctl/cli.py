@@ -383,21 +383,24 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def _socket_path(args: argparse.Namespace) -> str:
-    """--socket, $QUADCTL_SOCKET, else the vehicle config's. A command that needs nothing
-    but the socket (above all ``kill``) does not fail on a config it cannot read when no
-    --config named it: it says so and tries the shipped DEFAULT_SOCKET."""
+def _socket_path(args: argparse.Namespace, config: Config | None = None) -> str:
+    """--socket, $QUADCTL_SOCKET, else the vehicle config's (``config`` when the command has
+    loaded it already). A command that needs nothing but the socket (above all ``kill``)
+    does not fail on a config it cannot read when no --config named it: it says so and
+    tries the shipped DEFAULT_SOCKET."""
     import os
 
     if args.socket:
         return str(args.socket)
     if os.environ.get(SOCKET_ENV):
         return os.environ[SOCKET_ENV]
+    if config is not None:
+        return config.daemon.socket_path
     path = _vehicle_config_path(args.config)
     try:
         return load_config(path).daemon.socket_path
     except ConfigError as exc:
-        if args.config or args.command == "upload":
+        if args.config:
             raise
         print(f"quadctl {args.command}: {exc}; trying {DEFAULT_SOCKET}", file=sys.stderr)
         return DEFAULT_SOCKET
@@ -488,7 +491,8 @@ def cmd_upload(args: argparse.Namespace) -> int:
         raise ClientError(EXIT_INVALID_FILE, f"invalid trajectory: {exc}") from exc
     doc = yaml.safe_load(Path(args.file).read_text())
     reply = call(
-        _socket_path(args), {"cmd": "upload", "trajectory": doc, "source": Path(args.file).name}
+        _socket_path(args, config),
+        {"cmd": "upload", "trajectory": doc, "source": Path(args.file).name},
     )
     print(f"upload: ok ({args.file}, {reply['duration_s']:.1f} s)")
     return 0
@@ -516,7 +520,7 @@ def cmd_preflight(args: argparse.Namespace) -> int:
     result = None
     checked = f"{config.daemon.link.profile} for {config.source}"
     if not args.link:  # a running daemon owns the link (a serial port has one owner)
-        sock = _socket_path(args)
+        sock = _socket_path(args, config)
         try:
             reply = call(sock, {"cmd": "preflight"}, timeout_s=30.0)
             result, via = reply["audit"], f"through the daemon on {sock}"

@@ -16,6 +16,7 @@ from quadctl.autopilot import motor_test
 from quadctl.config import load_config
 from tests.conftest import DEFAULT_CONFIG
 from tests.rig import rig
+from tests.sitl.checks import assert_the_motor_test_spun_one_motor_at_a_time
 
 
 def _x_config(tmp: Path) -> Path:
@@ -103,14 +104,13 @@ def test_the_motor_test_spins_each_motor_alone_in_the_plans_order(tmp_path: Path
         assert [line.split(":")[0] for line in out if line.startswith("spinning")] == [
             f"spinning Motor {m}" for m in (1, 2, 3, 4)
         ]
-        # the autopilot's outputs: at most one above MOT_PWM_MIN at a time, at 10 %
-        # (1000 + 1000 * 0.10 µs), each motor in turn, none left spinning
-        moving = [tuple(i + 1 for i, us in enumerate(o) if us > 1000) for _, o in seen]
-        assert all(len(m) <= 1 for m in moving), moving
+        # the autopilot's outputs, judged as the tier judges the firmware's: at most one
+        # above MOT_PWM_MIN at a time, at 10 % (1000 + 1000 * 0.10 µs), each motor in turn,
+        # none left spinning
+        as_report = {"motor_test": {"cli": {"rc": res.returncode, "stdout": res.stdout},
+                                    "outputs": [[t, *o] for t, o in seen]}}  # fmt: skip
+        assert_the_motor_test_spun_one_motor_at_a_time(as_report, idle_us=1000, test_us=1100)
         assert {us for _, o in seen for us in o} <= {1000, 1100}
-        order = [m[0] for i, m in enumerate(moving) if m and (i == 0 or moving[i - 1] != m)]
-        assert order == [1, 2, 3, 4], order
-        assert moving[-1] == ()
         st = r.wait_state({"ready"}, 10)  # the daemon ready again, nothing to fly
         assert st["state"] == "ready"
 

@@ -24,7 +24,7 @@ from quadctl.autopilot.failover import (
     SCRIPT_FIRST_CHANNEL,
     SCRIPT_VERSION,
 )
-from quadctl.core.params import Config
+from quadctl.core.params import Config, MotorSpec
 
 RCIN1 = 51  # SERVOn_FUNCTION of RCIN1; RCINn = 50 + n, n = 1..16
 RC_PASSTHRU = 1  # SERVOn_FUNCTION: output n copies RC input n
@@ -363,6 +363,18 @@ def ardupilot_motor_layout(frame_type: int) -> list[tuple[float, int]] | None:
     return None
 
 
+def motor_bearing_deg(spec: MotorSpec) -> float:
+    """Where a config's motor sits, as ArduPilot's layout says it: degrees from the nose,
+    positive to the right (quadctl's body y is left)."""
+    return math.degrees(math.atan2(-spec.y_m, spec.x_m))
+
+
+def motor_is_at(spec: MotorSpec, bearing_deg: float, spin: int) -> bool:
+    """The config's motor is the one at ``bearing_deg`` turning ``spin`` (within 10°)."""
+    off_deg = abs((motor_bearing_deg(spec) - bearing_deg + 180.0) % 360.0 - 180.0)
+    return off_deg <= 10.0 and spec.spin == spin
+
+
 def frame_findings(config: Config, params: dict[str, float | None]) -> list[Finding]:
     """ArduPilot's mixer flies the vehicle once the failover takes over: its frame must be
     quadctl's, motor for motor (RC 8 + k is ArduPilot's Motor k). Advice only: the paper's
@@ -377,10 +389,7 @@ def frame_findings(config: Config, params: dict[str, float | None]) -> list[Find
         k = m.output_channel - SCRIPT_FIRST_CHANNEL + 1
         if not 1 <= k <= QUAD_MOTORS:
             continue  # passthrough_audit names the channel
-        bearing_deg = math.degrees(math.atan2(-m.y_m, m.x_m))  # y is left: right is positive
-        want_deg, want_spin = layout[k - 1]
-        off_deg = abs((bearing_deg - want_deg + 180.0) % 360.0 - 180.0)
-        if off_deg > 10.0 or m.spin != want_spin:
+        if not motor_is_at(m, *layout[k - 1]):
             mismatches.append(f"motor {i} (RC {m.output_channel})")
     if not mismatches:
         return []

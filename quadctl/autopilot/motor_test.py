@@ -23,12 +23,18 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as MAV
 
-from quadctl.autopilot.audit import QUAD_MOTORS, ardupilot_motor_layout
+from quadctl.autopilot.audit import (
+    QUAD_MOTORS,
+    ardupilot_motor_layout,
+    motor_bearing_deg,
+    motor_is_at,
+)
 from quadctl.autopilot.failover import SCRIPT_FIRST_CHANNEL
 from quadctl.core.params import Config
 
 MAX_THROTTLE_PCT = 20.0  # a props-off check needs the motor to turn, nothing more
-MAX_SPIN_S = 3.0  # PX4 caps an actuator test's timeout at 3 s
+PX4_ACTUATOR_TEST_MAX_S = 3.0  # PX4's commander caps an actuator test's timeout here
+MAX_SPIN_S = PX4_ACTUATOR_TEST_MAX_S
 # PX4's motor geometry parameters of rotor i (0-based: Motor i + 1), FRD body frame (m)
 # and the moment coefficient, positive for a counter-clockwise rotor (control_allocator).
 PX4_ROTOR_PARAMS = tuple(
@@ -57,7 +63,7 @@ def where_on_frame(bearing_deg: float) -> str:
     return names[round((bearing_deg % 360.0) / 45.0) % 8]
 
 
-def _clockwise_rank(bearings_deg: list[float]) -> list[int]:
+def clockwise_rank(bearings_deg: list[float]) -> list[int]:
     """Each motor's place (1-based) going clockwise from the nose: ArduPilot's motor-test
     order (AP_MotorsMatrix's testing order for the quad frames), what param1 names."""
     order = sorted(range(len(bearings_deg)), key=lambda i: bearings_deg[i] % 360.0)
@@ -76,7 +82,7 @@ def ardupilot_plan(config: Config, frame_type: float | None) -> list[MotorCheck]
             f"FRAME_TYPE {frame_type}: quadctl knows the motor test order of '+' (0) and "
             "X (1) only; use the ground station's motor test"
         )
-    rank = _clockwise_rank([bearing for bearing, _ in layout])
+    rank = clockwise_rank([bearing for bearing, _ in layout])
     passthrough = config.daemon.link.profile == "ardupilot-passthrough"
     checks = []
     for m, (bearing, spin) in enumerate(layout, 1):
@@ -90,12 +96,11 @@ def _quadctl_motor(config: Config, motor: int, bearing_deg: float, spin: int) ->
     for k, spec in enumerate(config.vehicle.motors, 1):
         if spec.output_channel != channel:
             continue
-        own = math.degrees(math.atan2(-spec.y_m, spec.x_m))  # y is left: right is positive
-        off = abs((own - bearing_deg + 180.0) % 360.0 - 180.0)
-        if off > 10.0 or spec.spin != spin:
+        if not motor_is_at(spec, bearing_deg, spin):
             turn = "counter-clockwise" if spec.spin > 0 else "clockwise"
+            where = where_on_frame(motor_bearing_deg(spec))
             return (
-                f"quadctl's motor {k} (RC {channel}) is {where_on_frame(own)} turning {turn} "
+                f"quadctl's motor {k} (RC {channel}) is {where} turning {turn} "
                 "in the config: NOT this motor; fix vehicle.frame / output_channels or "
                 "FRAME_TYPE before flying"
             )
@@ -132,12 +137,6 @@ def command(
 
 
 def stop_command(autopilot: str, check: MotorCheck) -> tuple[int, tuple[float, ...]]:
-    """The COMMAND_LONG that ends ``check``'s test at once (a kill): a timeout of 0 (ArduCopter
-    stops the test at its next output; PX4 restores the output)."""
-    if autopilot == "px4":
-        function = MAV.ACTUATOR_OUTPUT_FUNCTION_MOTOR1 + check.motor - 1
-        return MAV.MAV_CMD_ACTUATOR_TEST, (0.0, 0.0, 0.0, 0.0, float(function), 0.0, 0.0)
-    return MAV.MAV_CMD_DO_MOTOR_TEST, (
-        float(check.test_instance), float(MAV.MOTOR_TEST_THROTTLE_PERCENT), 0.0, 0.0, 1.0,
-        float(MAV.MOTOR_TEST_ORDER_DEFAULT), 0.0,
-    )  # fmt: skip
+    """The COMMAND_LONG that ends ``check``'s test at once (a kill): the same test at 0 for
+    0 s (ArduCopter stops the test at its next output; PX4 restores the output)."""
+    return command(autopilot, check, 0.0, 0.0)

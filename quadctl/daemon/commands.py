@@ -115,6 +115,11 @@ class Commands:
             self.d.event("command", cmd=cmd, ok=reply.get("ok", False), error=reply.get("error"))
         return reply
 
+    def _autopilot_said(self, t_ask: float) -> str:
+        """ ": text; text" of the autopilot's STATUSTEXTs since ``t_ask`` (each once), or ""."""
+        texts = [t for ts, t in self.d.statustexts if ts >= t_ask - 0.1]
+        return f": {'; '.join(dict.fromkeys(texts))}" if texts else ""
+
     def _state(self) -> State:
         """The state now (after an await, when a handler's earlier check may be stale)."""
         return self.flight.state
@@ -234,8 +239,7 @@ class Commands:
         if result is not None and result != MAV.MAV_RESULT_ACCEPTED:
             d.close_log()
             # ArduPilot reports every failing check, one STATUSTEXT each; PX4 in EVENTs.
-            texts = [t for ts, t in d.statustexts if ts >= t_ask - 0.1]
-            detail = f": {'; '.join(dict.fromkeys(texts))}" if texts else ""
+            detail = self._autopilot_said(t_ask)
             return _refuse(f"autopilot refused to arm (MAV_RESULT {result}){detail}")
         # Heartbeats may come at 1 Hz: allow for a few lost on a bad link (as heartbeat_timeout_s).
         deadline = self.d.clock() + d.config.daemon.failsafe.heartbeat_timeout_s
@@ -442,8 +446,7 @@ class Commands:
             except TimeoutError:
                 return _refuse(f"motor test: the autopilot did not answer command {command}")
             if result != MAV.MAV_RESULT_ACCEPTED:
-                texts = [t for ts, t in d.statustexts if ts >= t_ask - 0.1]
-                detail = f": {'; '.join(dict.fromkeys(texts))}" if texts else ""
+                detail = self._autopilot_said(t_ask)
                 return _refuse(f"motor test: the autopilot refused (MAV_RESULT {result}){detail}")
             d.event("motor_test", motor=motor, where=check.where, spin=check.spin,
                     throttle_pct=throttle, seconds=seconds)  # fmt: skip

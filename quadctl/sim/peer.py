@@ -58,6 +58,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from quadctl.autopilot.audit import ardupilot_motor_layout
 from quadctl.autopilot.failover import REPORT_NAME, SCRIPT_VERSION
+from quadctl.autopilot.motor_test import PX4_ACTUATOR_TEST_MAX_S, clockwise_rank
 from quadctl.autopilot.parm import load_param_file
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
 from quadctl.core.frames import euler_from_quat
@@ -811,13 +812,13 @@ class SimulatedAutopilot:
         layout = ardupilot_motor_layout(int(self.params["FRAME_TYPE"]))
         if layout is None or int(msg.param2) != MAV.MOTOR_TEST_THROTTLE_PERCENT:
             return int(MAV.MAV_RESULT_FAILED)
-        order = sorted(range(len(layout)), key=lambda i: layout[i][0] % 360.0)
+        rank = clockwise_rank([bearing for bearing, _ in layout])
         place = int(msg.param1)
-        if not 1 <= place <= len(order) or not 0 <= msg.param3 <= 100:
+        if place not in rank or not 0 <= msg.param3 <= 100:
             return int(MAV.MAV_RESULT_FAILED)
         lo, hi = self.params["MOT_PWM_MIN"], self.params["MOT_PWM_MAX"]
         pwm = round(lo + (hi - lo) * float(msg.param3) / 100.0)
-        self.motor_test = (order[place - 1] + 1, pwm, self.clock() + float(msg.param4))
+        self.motor_test = (rank.index(place) + 1, pwm, self.clock() + float(msg.param4))
         self._event("starting motor test")
         return int(MAV.MAV_RESULT_ACCEPTED)
 
@@ -829,7 +830,8 @@ class SimulatedAutopilot:
             return int(MAV.MAV_RESULT_DENIED)
         lo, hi = px4.OUTPUT_RANGE_US
         pwm = round(lo + (hi - lo) * max(0.0, float(msg.param1)))
-        self.motor_test = (function, pwm, self.clock() + min(float(msg.param2), 3.0))
+        timeout_s = min(float(msg.param2), PX4_ACTUATOR_TEST_MAX_S)
+        self.motor_test = (function, pwm, self.clock() + timeout_s)
         return int(MAV.MAV_RESULT_ACCEPTED)
 
     def _reboot(self) -> int:

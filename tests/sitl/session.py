@@ -216,15 +216,26 @@ class Session:
         self.daemon = None
         return code
 
-    def cli(self, *args: str, timeout_s: float = 60.0) -> dict[str, Any]:
-        """One real ``quadctl`` call on the control socket: its exit code and output."""
+    def cli(self, *args: str, timeout_s: float = 60.0, drain: bool = False) -> dict[str, Any]:
+        """One real ``quadctl`` call on the control socket: its exit code and output. With
+        ``drain`` the ground station's link is read while it runs (a long call: left
+        unread for ~10 s, that socket dropped most of what PX4 sent meanwhile)."""
         t0 = time.monotonic()
-        proc = subprocess.run(
+        proc = subprocess.Popen(
             [*self.python, "-m", "quadctl.cli", *args, "--socket", str(self.sock)],
-            capture_output=True, text=True, timeout=timeout_s, env=self.env, cwd=self.tree,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=self.env,
+            cwd=self.tree,
         )  # fmt: skip
-        step = {"cli": list(args), "rc": proc.returncode, "stdout": proc.stdout,
-                "stderr": proc.stderr, "s": round(time.monotonic() - t0, 2)}  # fmt: skip
+        if drain:
+            self.observe(timeout_s, until=lambda: proc.poll() is not None)
+        try:  # as subprocess.run's timeout: the whole call, then killed and reaped
+            out, err = proc.communicate(timeout=max(0.1, timeout_s - (time.monotonic() - t0)))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+            raise
+        step = {"cli": list(args), "rc": proc.returncode, "stdout": out, "stderr": err,
+                "s": round(time.monotonic() - t0, 2)}  # fmt: skip
         self.report["steps"].append(step)
         self.save()
         return step
@@ -442,20 +453,7 @@ class Session:
         )  # fmt: skip
         self.drain_gcs()
         self.motor_outputs = []
-        # Read the link while the CLI runs: left unread for the test's ~10 s, the ground
-        # station's socket dropped most of what PX4 sent meanwhile.
-        args = ["motor-test", "--props-off", "--seconds", f"{MOTOR_TEST_S:g}"]
-        t0 = time.monotonic()
-        proc = subprocess.Popen(
-            [*self.python, "-m", "quadctl.cli", *args, "--socket", str(self.sock)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=self.env,
-            cwd=self.tree,
-        )  # fmt: skip
-        self.observe(60.0, until=lambda: proc.poll() is not None)
-        out, err = proc.communicate(timeout=10)
-        step = {"cli": args, "rc": proc.returncode, "stdout": out, "stderr": err,
-                "s": round(time.monotonic() - t0, 2)}  # fmt: skip
-        self.report["steps"].append(step)
+        step = self.cli("motor-test", "--props-off", "--seconds", f"{MOTOR_TEST_S:g}", drain=True)
         self.observe(0.5)  # the last outputs, after the last motor stopped
         self.report["motor_test"] = {"cli": step, "outputs": self.motor_outputs}
         self.motor_outputs = None
