@@ -3,7 +3,8 @@
 
     scripts/bench_sitl.py [--groups ardupilot-passthrough,ardupilot-guided] [--runs 1]
                           [--wind 3] [--turbulence 1] [--noisy] [--circle-s 40]
-                          [--faults kill,stop,cut] [--calm-only | --wind-only] [--out DIR]
+                          [--faults kill,stop,cut] [--calm-only | --wind-only] [--mavproxy]
+                          [--out DIR]
 
 Each run is one session of ``tests/sitl/session.py`` (the firmware started fresh in its own
 ``unshare -n`` namespace, the shipped parameter file loaded, the daemon and the CLI flying
@@ -22,7 +23,8 @@ tier), the firmware's motor outputs step to step during tracking
 (p99 of |ΔPWM| at 50 Hz: how smooth what the motors got was, for every profile alike), the
 daemon's own PWM step p99 (passthrough: what it commanded, per tick), touchdown speed, and
 failsafes; with ``--faults``, each fault flight after the circle (the daemon killed, frozen,
-cut off mid-circle) as the observer judged it. The builds come from
+cut off mid-circle) as the observer judged it; with ``--mavproxy``, each run without and
+then with MAVProxy connected beside the daemon (its column says which). The builds come from
 QUADCTL_ARDUCOPTER_SITL (scripts/_sitl_env.sh sets it to ../shared/sitl/ when there). Real
 time: about 100 s a run with the 40 s circle, 30 s more per fault.
 """
@@ -57,8 +59,11 @@ PATH_FROM_S, PATH_SPAN_S = 16.0, 30.0  # the observer's window, from the take-of
 
 
 def run_session(group: str, out: Path, extra: dict[str, float], circle_s: float, faults: str,
-                tree: Path | None = None, gps: bool = False) -> dict[str, Any]:  # fmt: skip
+                tree: Path | None = None, gps: bool = False, mavproxy: bool = False,
+                ) -> dict[str, Any]:  # fmt: skip
     sets = [f"--set={k}={v:g}" for k, v in extra.items()]
+    if mavproxy:
+        sets.append("--mavproxy")
     if tree is not None:
         sets.append(f"--tree={tree}")
     if gps:
@@ -201,6 +206,12 @@ def main() -> int:
         action="store_true",
         help="px4-offboard: SIH's own GPS and barometer instead of motion capture",
     )
+    parser.add_argument(
+        "--mavproxy",
+        action="store_true",
+        help="ArduPilot: each run flown twice, alternately without and with MAVProxy (a "
+        "ground station) connected beside the daemon",
+    )
     parser.add_argument("--out", type=Path, default=None, help="keep the sessions here")
     args = parser.parse_args()
     for autopilot in {
@@ -221,18 +232,21 @@ def main() -> int:
     elif args.wind_only:
         conditions.pop("calm")
     trees = [None if t == "." else Path(t).resolve() for t in args.trees.split(",") if t] or [None]
+    gcs = (False, True) if args.mavproxy else (False,)
+    variants = [(tree, beside) for tree in trees for beside in gcs]
     rows = []
     for group in args.groups.split(","):
         for condition, extra in conditions.items():
             for k in range(args.runs):
-                for i, tree in enumerate(trees):  # alternately: the machine drifts
+                for i, (tree, beside) in enumerate(variants):  # alternately: the machine drifts
                     out = base / f"{group}-{condition}-{k}-{i}"
                     out.mkdir(parents=True, exist_ok=True)
                     sets = extra | ({"SCR_DEBUG_OPTS": 8.0} if args.script_cost else {})
                     report = run_session(group, out, sets, args.circle_s, args.faults, tree,
-                                         args.px4_gps)  # fmt: skip
+                                         args.px4_gps, beside)  # fmt: skip
                     row = measure(group, condition, report)
                     row["tree"] = str(tree or ".")
+                    row["mavproxy"] = beside
                     rows.append(row)
                     print(json.dumps(row), flush=True)
     print(f"\nwind: SIM_WIND_SPD {args.wind:g} m/s from 45 deg, SIM_WIND_TURB {args.turbulence:g}")
@@ -246,7 +260,8 @@ def main() -> int:
             continue
         daemon = "—" if r["daemon_step_p99_us"] is None else f"{r['daemon_step_p99_us']:g}"
         path = f"{r['path_rms_cm']} ({r['path_rms_from_ekf_origin_cm']})"
-        print(f"| {r['group']} ({r['tree']}) | {r['air']} | {path} | {r['rms_cm']:g} / "
+        beside = ", MAVProxy beside" if r["mavproxy"] else ""
+        print(f"| {r['group']} ({r['tree']}{beside}) | {r['air']} | {path} | {r['rms_cm']:g} / "
               f"{r['max_cm']:g} | {r['firmware_step_p99_us']:g} | {daemon} | "
               f"{r['touchdown_m_s']:g} | {'; '.join(r['failsafes']) or 'none'} |")  # fmt: skip
     for r in rows:

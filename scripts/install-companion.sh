@@ -44,6 +44,8 @@ install -m 0644 "$src"/config/trajectories/*.yaml "$prefix/trajectories/"
 # The autopilot's half of the set-up: `param load` it from a ground station (README).
 install -d -m 0755 "$prefix/ardupilot"
 install -m 0644 "$src"/config/ardupilot/*.parm "$src"/config/ardupilot/scripts/quadctl_failover.lua "$prefix/ardupilot/"
+install -d -m 0755 "$prefix/px4"
+install -m 0644 "$src"/config/px4/*.params "$prefix/px4/"
 
 install -d -m 0750 -g quadctl /etc/quadctl
 if [ ! -e /etc/quadctl/quadctl.yaml ]; then
@@ -70,4 +72,4 @@ systemctl daemon-reload
 systemctl enable quadctl.service
 echo "enabled quadctl.service; start it with: systemctl start quadctl"
 echo "operators need the quadctl group for the control socket: usermod -aG quadctl USER"
-echo "set up the autopilot: ArduPilot with $prefix/ardupilot/quadctl-passthrough.parm (or quadctl-guided.parm for ardupilot-guided) and $prefix/ardupilot/quadctl_failover.lua on its SD card in APM/scripts/, then reboot it; PX4: see the README; then: quadctl preflight"
+echo "set up the autopilot: ArduPilot with $prefix/ardupilot/quadctl-passthrough.parm (or quadctl-guided.parm for ardupilot-guided) and $prefix/ardupilot/quadctl_failover.lua on its SD card in APM/scripts/, then reboot it; PX4 with $prefix/px4/quadctl-offboard.params and quadctl-telem2.params (the companion port), then reboot it; then: quadctl preflight"

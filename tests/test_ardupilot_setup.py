@@ -8,6 +8,8 @@ or, with `audit: warn`, by ArduPilot in its own words.
 
 from __future__ import annotations
 
+import contextlib
+import socket
 import subprocess
 import sys
 import time
@@ -194,3 +196,36 @@ def test_preflight_over_the_link_exit_codes(with_script: bool) -> None:
     assert silent.returncode == 8
     assert "no autopilot heartbeat" in silent.stderr
     assert time.monotonic() - t0 < 30
+
+
+def test_preflight_names_a_port_set_to_mavlink_1_and_a_link_that_never_frames(
+    tmp_path: Path,
+) -> None:
+    """Over the link: ArduPilot's port at SERIALn_PROTOCOL 1 answers in MAVLink 1 (the sim
+    does as the firmware, GCS_Common.cpp), and preflight refuses it (exit 7), naming the
+    fix. Bytes that never make a frame (a baud mismatch) are said beside 'no heartbeat'."""
+    parm = write_parm(tmp_path, AUTOPILOT_PARAMS.read_text() + "SERIAL0_PROTOCOL 1\n")
+    with sim_process("--params", str(parm)) as (port,):
+        out = preflight("--link", f"udpout:127.0.0.1:{port}")
+    assert out.returncode == 7, out.stdout + out.stderr
+    assert "MAVLink version of this link: found 1, needed MAVLink 2" in out.stdout, out.stdout
+    assert "SERIALn_PROTOCOL 2" in out.stdout
+    # A serial port at the wrong baud delivers noise: here a peer that sends only noise.
+    noise_port = free_loopback_port()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as noise:
+        noise.bind(("127.0.0.1", noise_port))
+        noise.settimeout(0.05)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "quadctl.cli", "preflight", "--link",
+             f"udpout:127.0.0.1:{noise_port}"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        peer = None
+        while proc.poll() is None:  # answer the preflight's heartbeats with garbage
+            with contextlib.suppress(TimeoutError):
+                _, peer = noise.recvfrom(2048)
+            if peer is not None:
+                noise.sendto(bytes(range(0x20, 0x7F)) * 4, peer)
+        stdout, stderr = proc.communicate()
+    assert proc.returncode == 8, stdout + stderr
+    assert "no autopilot heartbeat" in stderr and "baud rate" in stderr, stderr

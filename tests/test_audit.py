@@ -11,6 +11,7 @@ import pytest
 from quadctl.autopilot.audit import (
     ADVICE_PARAMS,
     GCS_SYSID_NAMES,
+    LINK_FINDING,
     Finding,
     audit,
     first_problem,
@@ -177,3 +178,18 @@ def test_no_profile_no_audit(config: Config) -> None:
     link = dataclasses.replace(config.daemon.link, profile="none")
     cfg = dataclasses.replace(config, daemon=dataclasses.replace(config.daemon, link=link))
     assert required_params(cfg) == [] and audit(cfg, {}) == []
+
+
+def test_an_autopilot_answering_in_mavlink_1_is_refused_with_its_port_setting(
+    config: Config,
+) -> None:
+    """The wire the audit ran on: MAVLink 2 passes, MAVLink 1 is required to change (named as
+    ArduPilot's SERIALn_PROTOCOL), unknown (no heartbeat's frame yet) says nothing."""
+    cfg = x_frame(config)
+    params = vehicle(cfg)
+    assert [f for f in audit(cfg, params, RUNNING, 2) if f.required] == []
+    assert [f for f in audit(cfg, params, RUNNING, None) if f.required] == []
+    (f,) = [f for f in audit(cfg, params, RUNNING, 1) if f.required]
+    assert (f.param, f.found, f.needed) == (LINK_FINDING, 1.0, "MAVLink 2")
+    assert f.fix.startswith("SERIALn_PROTOCOL 2") and "sign" in f.why
+    assert "SERIAL2_PROTOCOL 2" in AUTOPILOT_PARAMS.read_text()  # the shipped fix

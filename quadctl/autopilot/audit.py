@@ -37,6 +37,8 @@ RC_OPTION_IGNORE_OVERRIDES = 1 << 1
 GCS_SYSID_NAMES = ("MAV_GCS_SYSID", "SYSID_MYGCS")
 ADVICE_PARAMS = ("BRD_SAFETY_DEFLT",)  # only boards with a safety switch have it
 FRAME_TYPES = {0: "plus", 1: "x"}  # FRAME_TYPE → quadctl's vehicle.frame
+MAVLINK2 = 2
+LINK_FINDING = "MAVLink version of this link"  # a finding's "param": the wire, not a parameter
 
 
 @dataclass(frozen=True)
@@ -491,12 +493,36 @@ def passthrough_audit(
     return found + extra
 
 
+def link_findings(config: Config, link_version: int | None) -> list[Finding]:
+    """The link the audit runs on (the daemon's own): the autopilot's port speaks MAVLink 2.
+    ``link_version`` is what its heartbeats arrived in (None: not known)."""
+    if link_version is None or link_version == MAVLINK2:
+        return []
+    if profiles.profile_autopilot(config.daemon.link.profile) == "ardupilot":
+        fix = (
+            "SERIALn_PROTOCOL 2 for the companion's port n (SERIAL2 is TELEM2 on most "
+            "Pixhawks; the shipped .parm sets it), then reboot"
+        )
+    else:
+        fix = "MAV_PROTO_VER 0 (PX4's default: MAVLink 2 once quadctl speaks it), then reboot"
+    why = (
+        "the autopilot's port answers in MAVLink 1: it cannot sign (daemon.link."
+        "signing_key_file), sends no message above id 255 (PX4's EVENT, its arming reasons) "
+        "and drops extension fields (COMMAND_ACK's details, long STATUSTEXTs)"
+    )
+    return [Finding(LINK_FINDING, float(link_version), f"MAVLink {MAVLINK2}", why, fix)]
+
+
 def audit(
-    config: Config, params: dict[str, float | None], script_version: float | None = None
+    config: Config,
+    params: dict[str, float | None],
+    script_version: float | None = None,
+    link_version: int | None = None,
 ) -> list[Finding]:
-    """Findings for ``params`` (name → value, None when the autopilot has no such name)
-    and the failover script's reported version (None: no report), required ones first, in
-    the order a user should fix them."""
+    """Findings for ``params`` (name → value, None when the autopilot has no such name),
+    the failover script's reported version (None: no report) and the MAVLink version of
+    the autopilot's side of this link (None: not known), required ones first, in the order
+    a user should fix them."""
     profile = config.daemon.link.profile
     if profile == "ardupilot-guided":
         found = guided_audit(config, params, script_version)
@@ -506,6 +532,7 @@ def audit(
         found = passthrough_audit(config, params, script_version)
     else:
         return []
+    found = link_findings(config, link_version) + found
     return sorted(found, key=lambda f: not f.required)
 
 

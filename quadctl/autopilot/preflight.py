@@ -99,14 +99,16 @@ async def audit_over_link(config: Config, url: str | None = None) -> dict[str, A
             if time.monotonic() > deadline:
                 raise NoAnswer(
                     f"no autopilot heartbeat on {link.endpoint} in {HEARTBEAT_WAIT_S:g} s"
+                    + link.silence_hint()
                 )
             await asyncio.sleep(0.05)
         ardupilot = profile_autopilot(config.daemon.link.profile) == "ardupilot"
         script = await wait_script_report(link, ScriptReport()) if ardupilot else None
         values = await read_audit_params(reader, config, set())
+        link_version = link.autopilot_mavlink_version()
     finally:
         await link.close()
-    findings = audit(config, values, script)
+    findings = audit(config, values, script, link_version)
     return {
         "ok": first_problem(findings) is None,
         "error": None,

@@ -72,7 +72,8 @@ class AutopilotAudit:
             except NoAnswer as exc:
                 result: dict[str, Any] = {"ok": False, "t_s": t, "error": str(exc), "findings": []}
             else:
-                findings = audit(self.config, values, await self._script_version())
+                script = await self._script_version()
+                findings = audit(self.config, values, script, self.link.autopilot_mavlink_version())
                 result = {"ok": first_problem(findings) is None, "t_s": t, "error": None,
                           "findings": [f.as_dict() for f in findings]}  # fmt: skip
         result["mode"] = self.config.daemon.audit

@@ -384,6 +384,7 @@ class FlightDaemon:
             statustexts=self.statustexts,
             loop_starved=loop_starved if self.flight.state in ARMED_STATES else None,
             failover_lost=self._failover_lost(now),
+            link_hint=link.silence_hint() if hb is None else "",
         )
 
     def _failover_lost(self, now: float) -> str | None:

@@ -43,6 +43,7 @@ class Observation:
     # ArduPilot: why its failover script is not there any more (its reports stopped); None
     # while it reports, and on PX4
     failover_lost: str | None = None
+    link_hint: str = ""  # MavlinkLink.silence_hint(): what arrived on a link never heard
 
 
 def telemetry_verdict(
@@ -77,7 +78,7 @@ def readiness(fs: FailsafeParams, obs: Observation, autopilot: str) -> tuple[Sta
     hb_age = obs.heartbeat_age_s
     if hb_age > fs.heartbeat_timeout_s:
         since = f" for {hb_age:.1f} s" if math.isfinite(hb_age) else " yet"
-        why = "no autopilot heartbeat" + since
+        why = "no autopilot heartbeat" + since + obs.link_hint
         return State.DISCONNECTED, why
     if not obs.fresh:
         return State.CONNECTED, obs.why_not_fresh

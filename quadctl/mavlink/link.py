@@ -41,6 +41,7 @@ from quadctl.mavlink.transport import Endpoint, Transport, make_transport, parse
 log = logging.getLogger(__name__)
 
 MAV = mavlink2
+MAVLINK2_MAGIC = 0xFD  # a MAVLink 2 frame's first byte (MAVLink 1: 0xFE)
 Message = Any  # pymavlink's generated message classes are untyped
 
 RATE_WINDOW_S = 1.0  # stream rate = messages in the last second
@@ -465,6 +466,27 @@ class MavlinkLink:
     def heartbeat_age_s(self) -> float:
         hb = self.autopilot_heartbeat
         return float("inf") if hb is None else self.clock() - hb.received_s
+
+    def autopilot_mavlink_version(self) -> int | None:
+        """The MAVLink version the autopilot's heartbeats arrive in (1 or 2; None before
+        any): 1 means its port is set to MAVLink 1 (ArduPilot SERIALn_PROTOCOL 1, PX4
+        MAV_PROTO_VER 1), which answers quadctl's MAVLink 2 in MAVLink 1."""
+        hb = self.autopilot_heartbeat
+        if hb is None:
+            return None
+        return 2 if hb.value.get_msgbuf()[0] == MAVLINK2_MAGIC else 1
+
+    def silence_hint(self) -> str:
+        """Why a link that never heard the autopilot may be silent, from what did arrive:
+        bytes that never made a frame are what a baud rate other than the autopilot port's
+        gives ("" when none came, or once a heartbeat has)."""
+        garbled = self.counters.bad_data + self.counters.bad_crc
+        if not garbled or self.autopilot_heartbeat is not None:
+            return ""
+        return (
+            f"; {garbled} undecodable bytes or frames arrived: is the baud rate the one of "
+            "the autopilot's port (ArduPilot SERIALn_BAUD, PX4 SER_TELn_BAUD)?"
+        )
 
     def autopilot_armed(self) -> bool:
         """Whether the autopilot's latest heartbeat says it is armed (False before any)."""

@@ -140,6 +140,10 @@ DEFAULT_PARAMS: dict[str, float] = {
     "BRD_SAFETY_DEFLT": 0.0,
     "SCR_ENABLE": 0.0,  # Lua scripting (read at boot)
     "RC_SPEED": 490.0,  # Hz: the motor outputs' rate
+    # The companion's port (the sim's links are all one port): 2 MAVLink 2; 1 MAVLink 1,
+    # which ArduPilot answers in even when spoken to in MAVLink 2 (GCS_Common.cpp,
+    # packetReceived switches only a port set to 2)
+    "SERIAL0_PROTOCOL": 2.0,
 }
 GUIDED_THRUST_AS_THRUST = 1 << 3  # GUID_OPTIONS: SetAttitudeTarget_ThrustAsThrust
 # The simulated receiver, settable like SITL's SIM_ parameters.

@@ -146,7 +146,8 @@ class _RawFrame:
 
     event: px4_events.Event
 
-    def pack(self, mav: Any) -> bytes:
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        assert not force_mavlink1, "EVENT (id 410) has no MAVLink 1 frame"
         event = dataclasses.replace(self.event, system_id=mav.srcSystem,
                                     component_id=mav.srcComponent)  # fmt: skip
         return px4_events.encode_frame(mav.seq, event)
@@ -688,7 +689,8 @@ class SimulatedAutopilot:
     def _send(self, link: _Link, msg: Any) -> None:
         if self.options.signing_key is not None:
             advance_timestamp(link.mav)
-        buf = msg.pack(link.mav)
+        mavlink1 = not self.px4 and self.params["SERIAL0_PROTOCOL"] == 1
+        buf = msg.pack(link.mav, force_mavlink1=mavlink1)
         link.mav.seq = (link.mav.seq + 1) % 256
         if self.options.latency_s > 0:
             self._seq += 1

@@ -27,6 +27,9 @@ REPO = SESSION.parents[2]
 # A group's session: the firmware's start (~40 s), its setup checks and a 20 s circle;
 # generous for a machine that is busy with other work.
 SESSION_TIMEOUT_S = 900
+# The groups flown with MAVProxy, a pilot's ground station, beside the daemon (the paper's
+# profile: its pulse widths are overrides, which a ground station could send too).
+MAVPROXY_GROUPS = {"ardupilot-passthrough"}
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -45,7 +48,8 @@ def _run_group(group: str, out: Path) -> dict[str, Any]:
         pytest.skip(reason)
     argv = sitl.netns_command(
         [sys.executable, str(SESSION), "--group", group, "--out", str(out),
-         "--telemetry-timeout", str(RIG_TELEMETRY_TIMEOUT_S)]
+         "--telemetry-timeout", str(RIG_TELEMETRY_TIMEOUT_S),
+         *(["--mavproxy"] if group in MAVPROXY_GROUPS else [])]
     )  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=SESSION_TIMEOUT_S)

@@ -126,6 +126,10 @@ AFTER_DISARM_S = 4.0  # watched on: nothing arms it again
 # The restarted daemon's link (cutlink.CutLink): ArduCopter SITL's first TCP port again;
 # PX4's onboard link, the daemon behind it on another UDP port.
 CUT_LINK = {"ardupilot": ("tcp", 5770, 5760, None), "px4": ("udp", 14540, None, 14541)}
+# A pilot's ground station beside the daemon (--mavproxy, Session.start_mavproxy): MAVProxy
+# with its defaults (system 255, quadctl's own on ArduPilot) on ArduCopter SITL's third port,
+# SERIAL2, as a second telemetry radio would be, from before the first flight to the end.
+MAVPROXY_URL = f"tcp:127.0.0.1:{sitl.ARDUPILOT_PORTS[2]}"
 
 
 class Session:
@@ -141,8 +145,10 @@ class Session:
         circle_s: float = CIRCLE_S,
         tree: Path | None = None,
         gps: bool = False,
+        mavproxy: bool = False,
     ) -> None:
         self.group = group
+        self.with_mavproxy = mavproxy
         self.gps = gps  # PX4: SIH's own GPS and barometer, as outdoors (no motion capture)
         self.faults = faults
         self.circle_s = circle_s
@@ -187,6 +193,7 @@ class Session:
         self.track: Track | None = None  # recorded while set (drain_gcs)
         self.motor_outputs: list[list[int]] | None = None  # SERVO_OUTPUT_RAW while set
         self.link: CutLink | None = None  # the restarted daemon's, from the kill flight on
+        self.mavproxy: subprocess.Popen[bytes] | None = None
 
     # ---- processes -------------------------------------------------------------------
 
@@ -200,6 +207,33 @@ class Session:
             stdout=subprocess.DEVNULL, stderr=self.daemon_err, start_new_session=True, env=self.env,
             cwd=self.tree,
         )  # fmt: skip
+
+    def start_mavproxy(self) -> None:
+        """MAVProxy, a real ground station, connected beside the daemon with its default
+        modules and ids (it fetches the parameters, asks for its streams, heartbeats as
+        system 255): what it prints goes to ``mavproxy.log``."""
+        exe = Path(sys.executable).with_name("mavproxy.py")
+        state = self.out / "mavproxy"
+        state.mkdir(exist_ok=True)
+        self.mavproxy_log = (self.out / "mavproxy.log").open("wb")
+        self.mavproxy = subprocess.Popen(
+            [str(exe), f"--master={MAVPROXY_URL}", "--non-interactive",
+             f"--state-basedir={state}"],
+            stdin=subprocess.DEVNULL, stdout=self.mavproxy_log, stderr=subprocess.STDOUT,
+            cwd=state, start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
+
+    def stop_mavproxy(self) -> None:
+        """The ground station's end: whether it ran the whole session, and what it saw."""
+        if self.mavproxy is None:
+            return
+        alive = self.mavproxy.poll() is None
+        self.mavproxy.kill()
+        self.mavproxy.wait()
+        self.mavproxy_log.close()
+        text = (self.out / "mavproxy.log").read_text(errors="replace")
+        self.report["mavproxy"] = {"alive_at_end": alive, "log": text}
+        self.mavproxy = None
 
     def stop_daemon(self) -> int | None:
         if self.daemon is None:
@@ -407,6 +441,8 @@ class Session:
             self.mistakes(PX4_MISTAKES, defaults | {"THR_MDL_FAC": 0.0})
         self.report["prearm_wait_s"] = round(self.wait_prearm_ok(sitl.READY_TIMEOUT_S), 1)
         self.motor_test()
+        if self.with_mavproxy:
+            self.start_mavproxy()
         if self.group in FLYING_GROUPS:
             self.fly()
             for fault in self.faults:
@@ -414,6 +450,7 @@ class Session:
         else:
             self.arm_and_disarm()
         self.report["daemon_exit"] = self.stop_daemon()
+        self.stop_mavproxy()
         if self.mocap is not None:
             self.mocap.stop()
             # ground truth (monotonic s, north, east, down), for an independent measure
@@ -642,6 +679,11 @@ def main() -> int:
         help=f"the circle's duration (default {CIRCLE_S:g} s)",
     )
     parser.add_argument(
+        "--mavproxy",
+        action="store_true",
+        help="ArduPilot: MAVProxy connected beside the daemon from the first flight on",
+    )
+    parser.add_argument(
         "--faults",
         default=",".join(FAULTS),
         help=f"the fault flights after the circle, comma-separated ({','.join(FAULTS)}; '' none)",
@@ -676,7 +718,10 @@ def main() -> int:
         args.circle_s,
         args.tree.resolve() if args.tree else None,
         args.gps,
+        args.mavproxy,
     )
+    if args.mavproxy and session.autopilot != "ardupilot":
+        parser.error("--mavproxy: ArduCopter SITL's third port; PX4's are the tier's")
     try:
         session.run()
     except BaseException as exc:
@@ -690,6 +735,8 @@ def main() -> int:
     finally:
         with contextlib.suppress(Exception):
             session.stop_daemon()
+        with contextlib.suppress(Exception):
+            session.stop_mavproxy()
         if session.link is not None:
             session.link.stop()
         if session.mocap is not None:

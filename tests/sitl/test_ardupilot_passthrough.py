@@ -123,3 +123,17 @@ def test_a_daemon_cut_off_from_arducopter_goes_silent_while_it_lands(
 def test_the_motor_test_spins_each_motor_alone_in_turn(report: dict[str, Any]) -> None:
     """ArduPilot's DO_MOTOR_TEST in its clockwise test order: MOT_PWM_MIN 1000, 10 % of 1000..1950 µs (MOT_PWM_MAX 1950) is 1095."""
     assert_the_motor_test_spun_one_motor_at_a_time(report, idle_us=1000, test_us=1095)
+
+
+def test_a_ground_station_beside_the_daemon_watches_every_flight_and_changes_nothing(
+    report: dict[str, Any],
+) -> None:
+    """MAVProxy with its defaults (system 255, as quadctl; its own port, as a second radio)
+    connected from before the first flight to the session's end: it saw the vehicle armed,
+    in GUIDED_NOGPS and in the failovers' LAND, and stayed up. The flights' own tests in
+    this file (tracking, touchdown, every fault's landing) hold with it there."""
+    seen = report["mavproxy"]
+    assert seen["alive_at_end"], seen["log"][-2000:]
+    log = seen["log"]
+    for what in ("Detected vehicle", "ARMED", "GUIDED_NOGPS", "LAND"):
+        assert what in log, (what, log[-2000:])
