@@ -80,6 +80,17 @@ def test_px4_heartbeat_says_px4_in_hold_as_px4_sih_boots_without_rc(px4_sim: int
     assert hb.custom_mode == px4.HOLD == 4 << 16 | 3 << 24
 
 
+def test_px4_streams_its_land_detector_on_the_ground_at_5_hz(px4_sim: int) -> None:
+    """EXTENDED_SYS_STATE, as PX4 sends an onboard link: on the ground while disarmed."""
+    m = connect(px4_sim, 1)
+    first = wait_for(m, "EXTENDED_SYS_STATE")
+    assert first is not None and first.landed_state == MAV.MAV_LANDED_STATE_ON_GROUND
+    t0, count = time.monotonic(), 0
+    while time.monotonic() - t0 < 2.0:
+        count += wait_for(m, "EXTENDED_SYS_STATE", timeout=0.5) is not None
+    assert 5 <= count <= 15, count  # a 5 Hz stream over 2 s: not silence, not a flood
+
+
 def _event_texts(m: Any, timeout: float = 1.0, keep=None) -> list[str]:  # type: ignore[no-untyped-def]
     """The PX4 EVENTs (pymavlink's UNKNOWN_410) that come within ``timeout``, as text."""
     texts = []

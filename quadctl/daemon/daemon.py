@@ -64,6 +64,9 @@ from quadctl.trajectory_file import Limits
 
 log = logging.getLogger("quadctl.daemon")
 MAV = mavlink2
+# The autopilot's land detector (EXTENDED_SYS_STATE: PX4 sends it at 5 Hz to an onboard
+# link) counts while its latest report is this young.
+LANDED_STATE_FRESH_S = 1.0
 STATUSTEXT_KEEP = 32  # the autopilot's latest texts (STATUSTEXT, PX4's EVENTs)
 EVENT_LEVELS_KEPT = ("emergency", "alert", "critical", "error", "warning")
 EVENTS_KEEP = 200
@@ -183,6 +186,8 @@ class FlightDaemon:
         # The autopilot's own pre-arm verdict (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK):
         # (received s, True = passing; None = it does not report one).
         self.prearm: tuple[float, bool | None] | None = None
+        # EXTENDED_SYS_STATE's landed state (MAV_LANDED_STATE) and when it came
+        self.landed_state: tuple[float, int] = (-math.inf, mavlink2.MAV_LANDED_STATE_UNDEFINED)
         self.events: list[dict[str, Any]] = []
         self.telemetry_verdict = (False, "no telemetry yet")  # (fresh, why not) at the last tick
         # The take-off point in the autopilot's local frame (z up): where the vehicle rests,
@@ -254,6 +259,8 @@ class FlightDaemon:
             self._on_px4_event(msg.event)
         elif mtype == "NAMED_VALUE_FLOAT" and msg.get_srcSystem() == self.link.target_system:
             self.script.seen(msg, self.clock())
+        elif mtype == "EXTENDED_SYS_STATE" and msg.get_srcSystem() == self.link.target_system:
+            self.landed_state = (self.clock(), int(msg.landed_state))
         elif mtype == "SYS_STATUS":
             bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
             passing = bool(msg.onboard_control_sensors_health & bit)
@@ -305,6 +312,9 @@ class FlightDaemon:
         self._note_pause(self.paused.tick(now))
         obs = self._observe(now, self.health.tick(now, lateness_s))
         self.last_observation = obs
+        landed_s, landed = self.landed_state
+        fresh_landed = now - landed_s < LANDED_STATE_FRESH_S
+        self.flight.autopilot_on_ground = fresh_landed and landed == MAV.MAV_LANDED_STATE_ON_GROUND
         decision = decide(
             self.config, self.flight, self.supervisor, obs, dt_s, self._sample_times(now),
             stages.lap, self._close_log_if_disarmed,

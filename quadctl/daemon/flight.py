@@ -41,6 +41,11 @@ BLIND_LIMIT_S = 5.0  # blind flight longer than this cuts the motors
 TOUCHDOWN_HEIGHT_M = 0.05
 TOUCHDOWN_SPEED_M_S = 0.15
 TOUCHDOWN_HOLD_S = 0.3
+# The autopilot's own land detector (EXTENDED_SYS_STATE on the ground) stands for "near the
+# ground" while landing, as long as the estimate puts the vehicle at most this high: a
+# barometer's drift moves the estimate's ground by tens of cm, the land detector reads the
+# thrust and the motion. Above it, a false detection would drop the vehicle too far.
+AUTOPILOT_LANDED_TRUSTED_M = 1.0
 LAND_BELOW_GROUND_M = 0.2  # the landing reference ends this far below the ground: a firm touchdown
 # A take-off is complete when the vehicle, not the reference, is near the top. A vehicle that
 # has not climbed this share of the height by the end of the climb's reference plus the grace
@@ -129,6 +134,9 @@ class Flight:
         self.ground_z = 0.0
         self.touchdown_since: float | None = None
         self.landed = False
+        # Whether the autopilot's land detector says the vehicle is on the ground (fresh):
+        # set by the daemon each tick.
+        self.autopilot_on_ground = False
         self.blind_since: float | None = None
         self.kill_requested = False
         self.armed_confirmed = False
@@ -349,8 +357,13 @@ class Flight:
             self.active_t0 = now
 
     def _touchdown(self, now: float, state: VehicleState) -> bool:
-        """True from the first tick near the ground and slow; landed (and disarm) after a hold."""
-        near = state.pos_m[2] - self.ground_z < TOUCHDOWN_HEIGHT_M
+        """True from the first tick near the ground and slow; landed (and disarm) after a hold.
+        Near: by the estimate's height, or by the autopilot's land detector when the
+        estimate is within AUTOPILOT_LANDED_TRUSTED_M of the ground."""
+        height_m = state.pos_m[2] - self.ground_z
+        near = height_m < TOUCHDOWN_HEIGHT_M or (
+            self.autopilot_on_ground and height_m < AUTOPILOT_LANDED_TRUSTED_M
+        )
         slow = abs(state.vel_m_s[2]) < TOUCHDOWN_SPEED_M_S
         if not (near and slow):
             self.touchdown_since = None
@@ -359,7 +372,11 @@ class Flight:
             self.touchdown_since = now
         elif now - self.touchdown_since > TOUCHDOWN_HOLD_S and not self.landed:
             self.landed = True
-            self.emit("landed", z_m=round(state.pos_m[2], 3))
+            self.emit(
+                "landed",
+                z_m=round(state.pos_m[2], 3),
+                by="height" if height_m < TOUCHDOWN_HEIGHT_M else "autopilot",
+            )
             self.request_disarm(force=False)
         return True
 

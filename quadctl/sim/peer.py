@@ -108,7 +108,10 @@ DEFAULT_STREAMS_HZ = {
     "SYS_STATUS": 1.0,
     "SERVO_OUTPUT_RAW": 2.0,
 }
-STREAMABLE = set(DEFAULT_STREAMS_HZ)
+# PX4 streams its land detector's verdict to an onboard link at 5 Hz (mavlink_main.cpp,
+# the Onboard mode's EXTENDED_SYS_STATE); the sim's ArduPilot sends none.
+PX4_EXTENDED_SYS_STATE_HZ = 5.0
+STREAMABLE = {*DEFAULT_STREAMS_HZ, "EXTENDED_SYS_STATE"}
 
 
 @dataclass
@@ -311,6 +314,8 @@ class SimulatedAutopilot:
         for name, hz in DEFAULT_STREAMS_HZ.items():
             link.intervals_s[name] = 1.0 / hz
         link.intervals_s["HEARTBEAT"] = 1.0
+        if self.px4:
+            link.intervals_s["EXTENDED_SYS_STATE"] = 1.0 / PX4_EXTENDED_SYS_STATE_HZ
         await transport.open(functools.partial(self._on_bytes, link))
         self.links.append(link)
 
@@ -659,6 +664,10 @@ class SimulatedAutopilot:
                 sensors, sensors, healthy, 100, int(a.battery_voltage_v() * 1000),
                 int(a.current_a * 100), int(a.battery_remaining * 100), 0, 0, 0, 0, 0, 0,
             )  # fmt: skip
+        if name == "EXTENDED_SYS_STATE":
+            on_ground = not self.armed or (self.px4 and self._px4_landed)
+            landed = MAV.MAV_LANDED_STATE_ON_GROUND if on_ground else MAV.MAV_LANDED_STATE_IN_AIR
+            return MAV.MAVLink_extended_sys_state_message(MAV.MAV_VTOL_STATE_UNDEFINED, landed)
         if name == "SERVO_OUTPUT_RAW":
             return MAV.MAVLink_servo_output_raw_message(
                 int((self.clock() - self.boot_s) * 1e6) & 0xFFFFFFFF, 0, *self.servo_out_us

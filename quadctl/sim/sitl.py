@@ -386,6 +386,15 @@ def set_params(
 PX4_SIH_DISPLAY_URL = "udpin:127.0.0.1:19410"
 MOCAP_RATE_HZ = 100.0  # a motion-capture system's usual rate to the autopilot (100-250 Hz)
 EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial; over a few metres, flat earth is exact enough
+# EKF2 told of SIH's own sensors, whatever it fuses (motion capture or SIH's GPS and baro).
+PX4_SIH_IMU_PARAMS: dict[str, tuple[float, int]] = {
+    # m/s²: PX4 1.15's SIH adds noise of (0.5, 1.7, 1.4) m/s² (body x, y, z) to each 250 Hz
+    # accelerometer sample while its motors thrust (sih.cpp reconstruct_sensors_signals;
+    # later PX4 turned it off); the flight's sensor_combined shows 0.36 / 1.21 / 1.09. At
+    # EKF2's default 0.35 the estimate trusted the body-y axis 3x too much: its north
+    # velocity was 7-8 cm/s off the truth at 0.3-3 Hz, and the daemon flew after it.
+    "EKF2_ACC_NOISE": (1.0, PARAM_TYPE_REAL32),
+}
 # PX4's EKF2 set up for external vision as with motion capture (PX4 user guide, "Using
 # Vision or Motion Capture Systems"): position and yaw from vision, height from vision,
 # GPS, baro and magnetometer not fused. Name → (value, MAV_PARAM_TYPE).
@@ -401,12 +410,7 @@ PX4_MOCAP_PARAMS: dict[str, tuple[float, int]] = {
     # truth (ulog, 3 flights). Fused at all: without velocity, EKF2's velocity sometimes
     # diverged before the first vision fix and every position was then rejected.
     "EKF2_EVV_NOISE": (0.01, PARAM_TYPE_REAL32),
-    # m/s²: PX4 1.15's SIH adds noise of (0.5, 1.7, 1.4) m/s² (body x, y, z) to each 250 Hz
-    # accelerometer sample while its motors thrust (sih.cpp reconstruct_sensors_signals;
-    # later PX4 turned it off); the flight's sensor_combined shows 0.36 / 1.21 / 1.09. At
-    # EKF2's default 0.35 the estimate trusted the body-y axis 3x too much: its north
-    # velocity was 7-8 cm/s off the truth at 0.3-3 Hz, and the daemon flew after it.
-    "EKF2_ACC_NOISE": (1.0, PARAM_TYPE_REAL32),
+    **PX4_SIH_IMU_PARAMS,
     "EKF2_EVA_NOISE": (0.02, PARAM_TYPE_REAL32),  # rad
     "EKF2_EV_DELAY": (5.0, PARAM_TYPE_REAL32),  # ms: the bridge's latency (loopback, no queue)
     # What LOCAL_POSITION_NED carries is EKF2's output predictor: its state at the delayed

@@ -403,6 +403,8 @@ class Session:
             self.mocap = sitl.MocapBridge()
             self.mocap.start()
             preset = sitl.PX4_MOCAP_PARAMS
+        elif self.autopilot == "px4":
+            preset = sitl.PX4_SIH_IMU_PARAMS  # EKF2 on SIH's GPS and baro, told of its IMU
         boot: tuple[Path, ...] = ()
         if self.autopilot == "ardupilot" and self.params_file is not None:
             # The vehicle as its owner set it up: the shipped file and the vehicle's own
