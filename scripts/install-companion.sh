@@ -27,9 +27,12 @@ python3 -m venv "${venv_opts[@]}" "$prefix/venv"
 "$prefix/venv/bin/pip" install --quiet "$src"
 # The flight core compiled with mypyc in the installed copy: Controller.step ~2.5x faster,
 # the same bits (tests/test_compiled_core.py). Without a compiler it stays interpreted.
-# -I: the installed copy, never a quadctl/ in the current directory.
+# -I: the installed copy, never a quadctl/ in the current directory. QUADCTL_COMPILE_CORE=0
+# skips it (the booted-container test, scripts/container_test.py).
 site=$("$prefix/venv/bin/python" -I -c 'import pathlib, quadctl; print(pathlib.Path(quadctl.__file__).parents[1])')
-if "$prefix/venv/bin/pip" install --quiet "mypy>=1.10" \
+if [ "${QUADCTL_COMPILE_CORE:-1}" = 0 ]; then
+    echo "QUADCTL_COMPILE_CORE=0: quadctl/core stays interpreted"
+elif "$prefix/venv/bin/pip" install --quiet "mypy>=1.10" \
         && "$src/scripts/compile-core" "$prefix/venv/bin/python" "$site"; then
     :
 else
