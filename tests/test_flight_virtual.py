@@ -23,6 +23,7 @@ from quadctl.daemon.loop import (
     PHASE_WINDOW_S,
     LoopHealth,
 )
+from quadctl.sim.peer import MODES
 from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG, REALISTIC_CONFIG, REPO
 from tests.virtual import T0_S, VirtualFlight, close_all
 
@@ -524,3 +525,60 @@ def test_the_ticks_follow_the_telemetrys_arrivals_and_use_each_sample_at_once() 
     ages = [t.telemetry_age_s for t in v.ticks if t.t_s >= hold_s]
     # virtual arrivals are exact; the tick runs at the sim step at or before its deadline
     assert max(ages) <= PHASE_LEAD_S
+
+
+def test_a_stream_below_50_hz_hands_over() -> None:
+    """ATTITUDE at 30 Hz, whatever the daemon asks (a saturated link): every sample is younger
+    than the 100 ms timeout, so only the rate rule sees it. Handover within a second and a
+    half (the rate is counted over the last second), the daemon silent after it."""
+    v = VirtualFlight()
+    v.fly_to_hold()
+    t = v.now - T0_S
+    link = v.sim.links[0]
+
+    def saturated() -> bool:
+        link.intervals_s["ATTITUDE"] = 1.0 / 30  # re-asked by the daemon: still 30 Hz
+        return bool(v.failsafes())
+
+    v.run_until(saturated, 1.5)
+    ((reason, action),) = v.failsafes()
+    assert reason.startswith("ATTITUDE at ") and reason.endswith("Hz, below 50 Hz"), reason
+    assert int(reason.split()[2]) < 50, reason  # counted over the last second as it falls
+    assert action == "handover" and v.flight.state == State.AUTOPILOT
+    found = next(e["t_s"] for e in v.events if e["kind"] == "failsafe")
+    assert found > t + 0.3  # not at once: a rate needs samples to count
+    v.run(0.5)
+    assert not any(k.controlled for k in v.ticks if k.t_s > found)
+
+
+def test_the_autopilot_leaving_the_mode_in_flight_is_left_the_vehicle() -> None:
+    """ArduPilot switches to LAND by itself (its own failsafe, or a pilot's switch): the
+    daemon goes to state autopilot, naming both modes (logged once, as a handover), sends
+    nothing from that tick on, and waits for the disarm; ArduPilot lands and disarms."""
+    v = VirtualFlight()
+    v.fly_to_hold()
+    v.sim._set_mode(MODES["LAND"])
+    v.run_until(lambda: v.flight.state == State.AUTOPILOT, HEARTBEAT_PERIOD_S + 2 * PERIOD_S)
+    (reason,) = [e["reason"] for e in v.events if e.get("to") == "autopilot"]
+    assert reason.startswith("autopilot left GUIDED_NOGPS (20) for LAND (9)"), reason
+    handed = v.now - T0_S
+    v.run_until(v.on_ground_disarmed, 15.0)
+    assert not any(k.controlled for k in v.ticks if k.t_s > handed)
+    assert v.failsafes() == [(reason, "handover")]  # logged once, as a handover
+    assert ("autopilot", "disarmed") in v.transitions()
+
+
+def test_any_failsafe_while_armed_on_the_ground_cuts() -> None:
+    """Armed, not yet taken off: the telemetry goes stale. On the ground there is nothing to
+    land or hand over: the motors go to their minimum and the vehicle is disarmed."""
+    v = VirtualFlight()
+    v.arm()
+    v.run(0.5)
+    t = v.now - T0_S
+    v.telemetry_off = [(t, t + 1.0)]
+    v.run_until(lambda: bool(v.failsafes()), 0.5)
+    ((reason, action),) = v.failsafes()
+    assert reason.startswith("telemetry stale") and action == "cut", v.failsafes()
+    v.run_until(lambda: not v.sim.armed, 2.0)
+    found = next(e["t_s"] for e in v.events if e["kind"] == "failsafe")
+    assert all(k.pwm_us == v.flight.pwm_min for k in v.ticks if k.t_s > found + PERIOD_S)
