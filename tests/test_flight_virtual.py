@@ -25,7 +25,7 @@ from quadctl.daemon.loop import (
 )
 from quadctl.sim.peer import MODES
 from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG, REALISTIC_CONFIG, REPO
-from tests.virtual import T0_S, VirtualFlight, close_all
+from tests.virtual import EKF_SETTLE_S, T0_S, VirtualFlight, close_all
 
 PERIOD_S = 0.004
 HEARTBEAT_PERIOD_S = 0.25  # daemon.link.heartbeat_rate_hz = 4, asked of the sim
@@ -582,3 +582,21 @@ def test_any_failsafe_while_armed_on_the_ground_cuts() -> None:
     v.run_until(lambda: not v.sim.armed, 2.0)
     found = next(e["t_s"] for e in v.events if e["kind"] == "failsafe")
     assert all(k.pwm_us == v.flight.pwm_min for k in v.ticks if k.t_s > found + PERIOD_S)
+
+
+def test_an_autopilot_armed_by_someone_else_is_not_ready_and_is_left_alone() -> None:
+    """Another ground station (or a pilot's switch) arms the autopilot: the daemon leaves
+    ready for connected, saying why, refuses its own arm, and sends the motors nothing."""
+    v = VirtualFlight()
+    v.run_until(lambda: v.flight.state == State.READY, 5.0)
+    v.run_until(lambda: v.now - T0_S > EKF_SETTLE_S, 5.0)
+    assert v.sim._arm_disarm(True, force=False) == 0  # MAV_RESULT_ACCEPTED, not ours
+    v.run_until(lambda: v.flight.state == State.CONNECTED, HEARTBEAT_PERIOD_S + 2 * PERIOD_S)
+    why = v.flight.state_reason
+    assert why.startswith("autopilot is armed") and "not by this daemon" in why, why
+    reply = v.request("arm")
+    assert not reply["ok"] and "cannot arm in state connected" in reply["error"], reply
+    since = v.now - T0_S
+    v.run(1.0)
+    assert not any(k.controlled for k in v.ticks if k.t_s >= since)
+    assert v.flight.state == State.CONNECTED and v.failsafes() == []
