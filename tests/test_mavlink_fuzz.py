@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import struct
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -129,6 +130,23 @@ def test_telemetry_from_another_vehicle_is_not_ours_and_counted() -> None:
     assert link.counters.other_vehicle == 3
     link._on_bytes(_attitude(ours, {"roll": 0.1}))
     assert link.attitude is not None and link.counters.other_vehicle == 3
+
+
+def test_telemetry_before_the_autopilots_first_heartbeat_is_no_ones_and_dropped() -> None:
+    """Before any autopilot heartbeat a sample's vehicle is not known: another vehicle's
+    telemetry then (a shared radio) must not become the state the first ticks fly on."""
+    link = MavlinkLink("udpin:127.0.0.1:0", system_id=255)
+    ours, other = _peer(), MAV.MAVLink(None, srcSystem=7, srcComponent=1)
+    link._on_bytes(_attitude(other, {"roll": 0.2}))
+    position = MAV.MAVLink_local_position_ned_message(1, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0)
+    link._on_bytes(bytes(position.pack(other)))
+    assert link.attitude is None and link.position is None and link.counters.other_vehicle == 2
+    heartbeat = MAV.MAVLink_heartbeat_message(
+        MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, MAV.MAV_STATE_STANDBY, 3
+    )
+    link._on_bytes(bytes(heartbeat.pack(ours)))
+    link._on_bytes(_attitude(ours, {"roll": 0.1}))
+    assert link.attitude is not None and abs(link.attitude.value.euler_rad[0]) == pytest.approx(0.1)
 
 
 def test_replayed_signed_packet_is_rejected_and_counted() -> None:

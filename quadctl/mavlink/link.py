@@ -106,7 +106,8 @@ class LinkCounters:
     unsigned_rejected: int = 0  # unsigned packet while signing is required
     bad_signature: int = 0  # signed with another key, or a replayed (stale) timestamp
     wrong_target: int = 0  # addressed to another system/component
-    other_vehicle: int = 0  # telemetry or an autopilot heartbeat from another system: dropped
+    other_vehicle: int = 0  # telemetry or an autopilot heartbeat from another system (or
+    # telemetry before the first autopilot heartbeat, whose system is not known yet): dropped
     invalid_telemetry: int = 0  # NaN/Inf or impossible values in ATTITUDE/LOCAL_POSITION_NED
     reordered_telemetry: int = 0  # older than the latest sample: dropped
     unstamped_telemetry: int = 0  # a new sample under the last one's stamp: timed by arrival
@@ -376,8 +377,10 @@ class MavlinkLink:
             if fut is not None and not fut.done():
                 fut.set_result(msg)
         elif mtype in ("ATTITUDE", "LOCAL_POSITION_NED"):
-            if self.target_system is not None and src != self.target_system:
-                self.counters.other_vehicle += 1  # another vehicle on a shared link
+            if src != self.target_system:
+                # Another vehicle's on a shared link, or any before the autopilot's first
+                # heartbeat: until then no sample can be told from another vehicle's.
+                self.counters.other_vehicle += 1
                 return
             try:
                 value = decode_attitude(msg) if mtype == "ATTITUDE" else decode_position(msg)
