@@ -600,3 +600,16 @@ def test_an_autopilot_armed_by_someone_else_is_not_ready_and_is_left_alone() -> 
     v.run(1.0)
     assert not any(k.controlled for k in v.ticks if k.t_s >= since)
     assert v.flight.state == State.CONNECTED and v.failsafes() == []
+
+
+def test_a_refused_disarm_is_insisted_on_with_the_forced_one() -> None:
+    """A disarm the autopilot refuses (its land detector still says flying, though quadctl
+    has stopped the motors): the daemon sends the forced disarm (21196) and the autopilot
+    disarms. Asked in the air here, where ArduPilot refuses a plain one."""
+    v = VirtualFlight()
+    v.fly_to_hold()
+    v.loop.call_soon(v.daemon._send_disarm, False)  # as the flight asks it, in the loop
+    v.run_until(lambda: not v.sim.armed, 2.0)
+    said = [e for e in v.sim.events if "disarm" in e]
+    assert said[:2] == ["MAVLink disarm refused: the land detector says flying",
+                        "disarmed by MAVLINK (forced)"], said  # fmt: skip
