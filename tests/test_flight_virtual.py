@@ -15,7 +15,7 @@ import pytest
 from quadctl.config import load_config
 from quadctl.core.params import Config
 from quadctl.core.trajectory import Circle
-from quadctl.daemon.flight import BLIND_LIMIT_S, State
+from quadctl.daemon.flight import BLIND_DESCENT_FRACTION, BLIND_LIMIT_S, State
 from quadctl.daemon.loop import (
     HEALTH_WINDOW_S,
     PHASE_LEAD_S,
@@ -613,3 +613,24 @@ def test_a_refused_disarm_is_insisted_on_with_the_forced_one() -> None:
     said = [e for e in v.sim.events if "disarm" in e]
     assert said[:2] == ["MAVLink disarm refused: the land detector says flying",
                         "disarmed by MAVLINK (forced)"], said  # fmt: skip
+
+
+def test_blind_under_land_descends_at_nine_tenths_of_the_weight_then_cuts_at_the_limit() -> None:
+    """on_telemetry_loss: land, and the telemetry never returns: every blind tick sends the
+    level thrust of BLIND_DESCENT_FRACTION x weight (a slow sink, not a hover), and the
+    motors go to their minimum BLIND_LIMIT_S after the first blind tick."""
+    v = VirtualFlight(config=config_with(on_telemetry_loss="land"))
+    v.fly_to_hold()
+    t = v.now - T0_S
+    v.telemetry_off = [(t + 0.5, t + 20.0)]
+    v.run_until(lambda: v.flight.failsafe_action == "cut", 10.0)
+    v.run(0.1)
+    (stale, land), (blind, cut) = v.failsafes()
+    assert stale.startswith("telemetry stale") and land == "land"
+    assert (blind, cut) == (f"no usable telemetry for {BLIND_LIMIT_S:g} s", "cut")
+    found, cut_s = (e["t_s"] for e in v.events if e["kind"] == "failsafe")
+    assert cut_s == pytest.approx(found + BLIND_LIMIT_S, abs=2 * PERIOD_S)
+    sink = v.mixer.pwm.thrust_to_pwm_us(BLIND_DESCENT_FRACTION * v.config.vehicle.weight_n / 4)
+    blind_ticks = [k for k in v.ticks if found < k.t_s < cut_s - PERIOD_S]
+    assert blind_ticks and all(k.pwm_us == (sink,) * 4 for k in blind_ticks)
+    assert all(k.pwm_us == v.flight.pwm_min for k in v.ticks if k.t_s > cut_s + PERIOD_S)
