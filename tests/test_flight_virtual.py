@@ -634,3 +634,20 @@ def test_blind_under_land_descends_at_nine_tenths_of_the_weight_then_cuts_at_the
     blind_ticks = [k for k in v.ticks if found < k.t_s < cut_s - PERIOD_S]
     assert blind_ticks and all(k.pwm_us == (sink,) * 4 for k in blind_ticks)
     assert all(k.pwm_us == v.flight.pwm_min for k in v.ticks if k.t_s > cut_s + PERIOD_S)
+
+
+@pytest.mark.parametrize(("stall_s", "hands_over"), [(0.25, False), (0.35, True)])
+def test_a_single_stall_over_0_3_s_hands_over(stall_s: float, hands_over: bool) -> None:
+    """One stall of the daemon in hold: 0.25 s leaves 75 % of a second's ticks and rides
+    through; 0.35 s leaves 65 %, below loop_min_rate_fraction (70 %): handover."""
+    v = VirtualFlight()
+    v.fly_to_hold()
+    t = v.now - T0_S
+    v.stalls = [(t + 1.5, t + 1.5 + stall_s)]
+    v.run(3.0)
+    if hands_over:
+        ((reason, action),) = v.failsafes()
+        assert reason.startswith("control loop starved") and action == "handover", reason
+        assert v.flight.state == State.AUTOPILOT
+    else:
+        assert v.failsafes() == [] and v.flight.state == State.HOLD
