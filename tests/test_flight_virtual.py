@@ -651,3 +651,21 @@ def test_a_single_stall_over_0_3_s_hands_over(stall_s: float, hands_over: bool) 
         assert v.flight.state == State.AUTOPILOT
     else:
         assert v.failsafes() == [] and v.flight.state == State.HOLD
+
+
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGINT"])
+def test_a_stop_while_armed_on_the_ground_cuts_and_in_the_air_lands(signame: str) -> None:
+    """systemd's stop (SIGTERM) or a Ctrl-C (SIGINT), as the daemon's signal handler calls
+    it: armed on the ground the motors go to their minimum and the autopilot disarms; in
+    hold the daemon lands first (failsafe.on_stop_request), then disarms."""
+    v = VirtualFlight()
+    v.arm()
+    v.loop.call_soon(v.daemon.request_stop, signame)  # in the loop, as a signal handler
+    v.run_until(lambda: not v.sim.armed, 2.0)
+    assert v.failsafes() == [(f"stop requested ({signame})", "cut")]
+    v = VirtualFlight()
+    v.fly_to_hold()
+    v.loop.call_soon(v.daemon.request_stop, signame)  # in the loop, as a signal handler
+    v.run_until(v.on_ground_disarmed, 20.0)
+    assert v.failsafes() == [(f"stop requested ({signame})", "land")]
+    assert v.max_tilt_deg(from_s=v.ticks[0].t_s) < 10.0
