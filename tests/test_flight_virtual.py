@@ -4,6 +4,7 @@ them, on one virtual clock."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -11,10 +12,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as MAV
 
 from quadctl.config import load_config
 from quadctl.core.params import Config
 from quadctl.core.trajectory import Circle
+from quadctl.daemon.commands import ARM_RETRY_S, PREARM_WAIT_S
 from quadctl.daemon.flight import BLIND_DESCENT_FRACTION, BLIND_LIMIT_S, State
 from quadctl.daemon.loop import (
     HEALTH_WINDOW_S,
@@ -669,3 +672,36 @@ def test_a_stop_while_armed_on_the_ground_cuts_and_in_the_air_lands(signame: str
     v.run_until(v.on_ground_disarmed, 20.0)
     assert v.failsafes() == [(f"stop requested ({signame})", "land")]
     assert v.max_tilt_deg(from_s=v.ticks[0].t_s) < 10.0
+
+
+@pytest.mark.parametrize(("rejections", "armed"), [(2, True), (1000, False)])
+def test_an_arm_answered_temporarily_rejected_is_retried_and_a_lasting_one_refused(
+    rejections: int, armed: bool
+) -> None:
+    """TEMPORARILY_REJECTED is MAVLink's "retry later" (PX4 while it re-runs its checks for
+    a mode just entered): the daemon asks again every ARM_RETRY_S and arms on the first
+    ACCEPTED; an autopilot that keeps the answer past PREARM_WAIT_S is refused, in its code."""
+    v = VirtualFlight()
+    v.run_until(lambda: v.flight.state == State.READY, 5.0)
+    v.run_until(lambda: v.now - T0_S > EKF_SETTLE_S, 5.0)
+    asked: list[float] = []
+    real = v.sim._arm_disarm
+
+    def answer(arm: bool, force: bool) -> int:
+        if arm:
+            asked.append(v.now)
+            if len(asked) <= rejections:
+                return int(MAV.MAV_RESULT_TEMPORARILY_REJECTED)
+        return real(arm, force)
+
+    v.sim._arm_disarm = answer  # type: ignore[method-assign]
+    reply = v.request("arm")
+    assert reply["ok"] is armed, (reply, asked)
+    gaps = [b - a for a, b in itertools.pairwise(asked)]
+    assert all(g >= ARM_RETRY_S - PERIOD_S for g in gaps), gaps
+    if armed:
+        assert len(asked) == rejections + 1 and v.sim.armed
+    else:
+        assert f"MAV_RESULT {MAV.MAV_RESULT_TEMPORARILY_REJECTED}" in reply["error"]
+        assert not v.sim.armed
+        assert asked[-1] - asked[0] <= PREARM_WAIT_S + ARM_RETRY_S + 0.5, asked
