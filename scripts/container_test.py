@@ -46,6 +46,7 @@ SERIAL = "/dev/serial0"  # the daemon's end of the null modem (a Pi's name for i
 BOOT_TIMEOUT_S = 120.0
 READY_TIMEOUT_S = 60.0
 CIRCLE_S = 8.0  # of the circle flown before the kill
+TELEMETRY_TIMEOUT_S = 0.3  # as the rig's (tests/conftest.py), for a busy machine
 
 
 class CannotBoot(Exception):
@@ -239,6 +240,9 @@ def fly(c: Container, out: Path) -> dict[str, Any]:
         "doc = yaml.safe_load(open(p))\n"
         "doc['vehicle'].pop('placeholder', None)\n"
         f"doc['daemon']['link']['url'] = 'serial:{SERIAL}:921600'\n"
+        # the rig's timeout (tests/conftest.py RIG_TELEMETRY_TIMEOUT_S): the sim, the null
+        # modem and the daemon share a busy 2-core machine here, not an autopilot's UART
+        f"doc['daemon']['failsafe']['telemetry_timeout_s'] = {TELEMETRY_TIMEOUT_S}\n"
         "open(p, 'w').write(yaml.safe_dump(doc, sort_keys=False))\n"
         "EOF\n"
         "rm -rf /etc/systemd/system/quadctl.service.d && systemctl daemon-reload && "
@@ -283,6 +287,15 @@ def fly(c: Container, out: Path) -> dict[str, Any]:
         # kill from a second shell: its own nsenter, an operator's login shell
         step("kill", "quadctl kill", user="pilot")
         step("after kill", _wait_state("disarmed|ready", 15) + " && quadctl status --json")
+        # A frozen daemon (a stalled kernel, a swap storm): its loop stops pinging systemd's
+        # watchdog, and systemd kills it and starts a new one (WatchdogSec, Restart).
+        step("watchdog", (
+            "pid=$(systemctl show -p MainPID --value quadctl); kill -STOP $pid; sleep 5; "
+            "systemctl show -p NRestarts --value quadctl; "
+            "journalctl -u quadctl --no-pager | grep -i 'watchdog timeout'; "
+            + _wait_state("ready", 30)
+            + " && test $(systemctl show -p MainPID --value quadctl) != $pid"
+        ), timeout_s=60)  # fmt: skip
         step("log", (
             "systemctl stop quadctl; /opt/quadctl/venv/bin/python - <<'EOF'\n"
             "import glob, json\n"
@@ -350,6 +363,8 @@ def checks(r: dict[str, Any]) -> dict[str, bool]:
         "circle uploaded and flying": ok("circle")
         and '"state": "tracking"' in steps["circle"]["out"],
         "kill from a second shell": ok("kill") and ok("after kill"),
+        "a frozen daemon is restarted by the watchdog": ok("watchdog")
+        and steps["watchdog"]["out"].split()[0] != "0",
         "the log ends at the motor minimum": bool(log) and log["complete"]
         and set(log["last_pwm_us"]) == {log["pwm_min_us"]},
     }  # fmt: skip
