@@ -82,3 +82,20 @@ def test_the_history_check_sees_what_it_is_for() -> None:
         assert [w for p, w in HISTORY if p.search(line)] == [what], line
     for clean in ("a GCS issues a command", "PX4 1.15.4", "20 s circles", "issues the arm"):
         assert not [w for p, w in HISTORY if p.search(clean)], clean
+
+
+def test_every_test_the_failsafe_table_names_exists() -> None:
+    """failsafes.md names each rule's test: each name is a test in the file it names (a
+    ``::name`` with no file is in the row's previous file)."""
+    text = (REPO / "docs" / "pages" / "failsafes.md").read_text()
+    rows = [line for line in text.splitlines() if "`tests/" in line and line.startswith("|")]
+    assert len(rows) >= 15, len(rows)
+    for row in rows:
+        current = None
+        for ref in re.findall(r"`(tests/[\w/]+\.py)?(?:::(\w+))?`", row):
+            path, name = ref
+            current = path or current
+            assert current is not None, row
+            source = (REPO / current).read_text()
+            if name:
+                assert f"def {name}(" in source, (current, name)
