@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
-NAME = "quadctl-companion"
+NAME = f"quadctl-companion-{os.getpid()}"  # nspawn keeps per-name state in /run
 SUITE = "bookworm"
 MIRROR = "http://deb.debian.org/debian"
 # What install-companion.sh apt-installs (present, it installs nothing), plus what boots.
