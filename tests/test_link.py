@@ -318,3 +318,35 @@ def test_a_datagram_read_late_carries_its_kernel_arrival_time() -> None:
         assert read - arrival >= 0.025
 
     asyncio.run(scenario())
+
+
+def test_a_ticks_messages_leave_in_one_write() -> None:
+    """The passthrough tick's pulse widths and attitude target go in one datagram: a daemon
+    frozen between two writes would send the second seconds later, stale (seen in the
+    real-firmware tier: a SET_ATTITUDE_TARGET 2.035 s after a SIGSTOP, its RC override
+    before it)."""
+    from quadctl.config import load_config
+    from quadctl.daemon.flight import State
+    from quadctl.daemon.output import OutputStage, profile_for
+    from tests.conftest import DEFAULT_CONFIG
+
+    config = load_config(DEFAULT_CONFIG)
+    assert config.daemon.link.profile == "ardupilot-passthrough"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer:
+        peer.bind(("127.0.0.1", 0))
+        peer.settimeout(2.0)
+        link = MavlinkLink(f"udpout:127.0.0.1:{peer.getsockname()[1]}", system_id=255,
+                           target_system=1)  # fmt: skip
+
+        async def tick() -> None:
+            await link.transport.open(lambda data: None)
+            OutputStage(link, profile_for(config, dry_run=False)).send(
+                (1500.0,) * 4, State.HOLD, None, 0.0, autopilot_armed=True
+            )
+            link.transport.close()
+
+        asyncio.run(tick())
+        datagram = peer.recv(4096)
+    frames = mavlink2.MAVLink(None).parse_buffer(datagram)
+    assert [f.get_type() for f in frames] == ["RC_CHANNELS_OVERRIDE", "SET_ATTITUDE_TARGET"]
+    assert link.counters.sent == 2

@@ -81,7 +81,10 @@ class OutputStage:
             return
         if state not in ARMED_STATES and (autopilot_armed or not self.streams_disarmed):
             return
-        for msg in self.profile.motor_messages(
-            pwm_us, self.link.target_system, self.link.target_component, out, yaw_rad
-        ):
-            self.link.send(msg)
+        # One write for the tick's messages (passthrough: pulse widths and attitude target):
+        # a daemon frozen between them would send the second one after waking, stale.
+        self.link.send_all(
+            self.profile.motor_messages(
+                pwm_us, self.link.target_system, self.link.target_component, out, yaw_rad
+            )
+        )

@@ -19,7 +19,7 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -204,12 +204,21 @@ class MavlinkLink:
     # ---- sending ---------------------------------------------------------------------
 
     def send(self, msg: Message) -> None:
-        if self.signing:
-            advance_timestamp(self.mav)
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        self.transport.write(buf)
-        self.counters.sent += 1
+        self.send_all([msg])
+
+    def send_all(self, msgs: Sequence[Message]) -> None:
+        """``msgs`` in one write: a process stopped between two of them (SIGSTOP, a swap
+        storm) cannot send the rest seconds later, when they are stale. One datagram may
+        carry several MAVLink frames; a stream carries them back to back."""
+        buf = bytearray()
+        for msg in msgs:
+            if self.signing:
+                advance_timestamp(self.mav)
+            buf += msg.pack(self.mav)
+            self.mav.seq = (self.mav.seq + 1) % 256
+        if buf:
+            self.transport.write(bytes(buf))
+            self.counters.sent += len(msgs)
 
     def poll(self) -> None:
         """Parse what the transport already holds, so a tick sees the freshest telemetry."""
