@@ -12,10 +12,14 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.config import load_config
+from quadctl.daemon.flight import State
+from quadctl.daemon.output import OutputStage, profile_for
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.signing import SigningKeyError, load_key
 from quadctl.mavlink.transport import EndpointError, parse_endpoint
 from quadctl.sim.ports import free_loopback_port
+from tests.conftest import DEFAULT_CONFIG
 from tests.simproc import sim_process
 
 MAV = mavlink2
@@ -325,11 +329,6 @@ def test_a_ticks_messages_leave_in_one_write() -> None:
     frozen between two writes would send the second seconds later, stale (seen in the
     real-firmware tier: a SET_ATTITUDE_TARGET 2.035 s after a SIGSTOP, its RC override
     before it)."""
-    from quadctl.config import load_config
-    from quadctl.daemon.flight import State
-    from quadctl.daemon.output import OutputStage, profile_for
-    from tests.conftest import DEFAULT_CONFIG
-
     config = load_config(DEFAULT_CONFIG)
     assert config.daemon.link.profile == "ardupilot-passthrough"
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer:
