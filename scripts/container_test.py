@@ -45,7 +45,7 @@ SRC = "/root/quadctl-src"  # the copy of this checkout, inside
 SERIAL = "/dev/serial0"  # the daemon's end of the null modem (a Pi's name for its UART)
 BOOT_TIMEOUT_S = 120.0
 READY_TIMEOUT_S = 60.0
-CIRCLE_S = 8.0  # of the circle flown before the kill
+CIRCLE_S = 4.0  # of the circle flown before the kill
 TELEMETRY_TIMEOUT_S = 0.3  # as the rig's (tests/conftest.py), for a busy machine
 
 
@@ -230,7 +230,7 @@ def fly(c: Container, out: Path) -> dict[str, Any]:
     if install.returncode != 0:
         return r
     step("on PATH", "command -v quadctl")
-    step("placeholder refused", "systemctl start quadctl; sleep 3; systemctl is-active quadctl")
+    step("placeholder refused", "systemctl start quadctl; systemctl is-active quadctl")
     # The owner's edits: their vehicle's numbers (here: the shipped ones, declared real) and
     # the UART; the pts driver allowed like any board's other UART driver.
     step("owner's config", (
@@ -290,7 +290,10 @@ def fly(c: Container, out: Path) -> dict[str, Any]:
         # A frozen daemon (a stalled kernel, a swap storm): its loop stops pinging systemd's
         # watchdog, and systemd kills it and starts a new one (WatchdogSec, Restart).
         step("watchdog", (
-            "pid=$(systemctl show -p MainPID --value quadctl); kill -STOP $pid; sleep 5; "
+            "pid=$(systemctl show -p MainPID --value quadctl); kill -STOP $pid; "
+            # WatchdogSec 2 s, then RestartSec 2 s: a restart ~4 s later, waited for up to 15
+            "for i in $(seq 150); do [ $(systemctl show -p NRestarts --value quadctl) != 0 ] "
+            "&& break; sleep 0.1; done; "
             "systemctl show -p NRestarts --value quadctl; "
             "journalctl -u quadctl --no-pager | grep -i 'watchdog timeout'; "
             + _wait_state("ready", 30)

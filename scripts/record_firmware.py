@@ -56,8 +56,19 @@ def audited_names(autopilot: str) -> list[str]:
     return list(dict.fromkeys([*names, "MAV_GCS_SYSID", "SYSID_MYGCS", "BRD_SAFETY_DEFLT"]))
 
 
-def record(autopilot: str, url: str, names: list[str]) -> dict[str, Any]:
-    """On ``url`` (the companion's link to a running firmware or sim): what it answers."""
+def record(
+    autopilot: str,
+    url: str,
+    names: list[str],
+    read_tries: int = 10,
+    settle_s: float | None = None,
+) -> dict[str, Any]:
+    """On ``url`` (the companion's link to a running firmware or sim): what it answers.
+
+    ``read_tries`` reads of a parameter before it counts as absent, and up to ``settle_s``
+    (RATE_SETTLE_S) for the streams to reach their rates: a firmware still booting needs
+    both; the built-in sim answers a read within milliseconds and streams at its rate from
+    the first request, so its test asks with fewer."""
     from pymavlink import mavutil
 
     sysid = 1 if autopilot == "px4" else 255
@@ -74,7 +85,7 @@ def record(autopilot: str, url: str, names: list[str]) -> dict[str, Any]:
         params: dict[str, Any] = {}
         for name in names:
             got = None
-            for _ in range(10):
+            for _ in range(read_tries):
                 conn.mav.param_request_read_send(conn.target_system, 1, name.encode(), -1)
                 msg = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.3)
                 while msg is not None and str(msg.param_id).rstrip("\x00") != name:
@@ -86,9 +97,10 @@ def record(autopilot: str, url: str, names: list[str]) -> dict[str, Any]:
                     break
             params[name] = got
         acks = ask_intervals(conn)
+        settle = RATE_SETTLE_S if settle_s is None else settle_s
         return {"heartbeat": {"autopilot": int(hb.autopilot), "type": int(hb.type)},
                 "params": params, "set_message_interval": acks,
-                "refusals": refusals(conn, autopilot), "rates_hz": rates(conn)}  # fmt: skip
+                "refusals": refusals(conn, autopilot), "rates_hz": rates(conn, settle)}  # fmt: skip
     finally:
         conn.close()
 
@@ -133,13 +145,13 @@ def _count(conn: Any, seconds: float) -> dict[str, float]:
     return {name: n / seconds for name, n in counts.items()}
 
 
-def rates(conn: Any) -> dict[str, float]:
+def rates(conn: Any, settle_s: float) -> dict[str, float]:
     """How often each of the daemon's streams comes once the estimator is up, asked as the
     daemon asks: every second, a stream under REREQUEST_FRACTION of its rate is asked again
     (ArduCopter has no LOCAL_POSITION_NED before its EKF origin is set). Up to
-    RATE_SETTLE_S of that, then RATE_WINDOW_S counted."""
+    ``settle_s`` of that, then RATE_WINDOW_S counted."""
     wanted = dict(INTERVALS)
-    end = time.monotonic() + RATE_SETTLE_S
+    end = time.monotonic() + settle_s
     while time.monotonic() < end:
         short = [n for n, hz in _count(conn, 1.0).items() if hz < REREQUEST_FRACTION * wanted[n]]
         if not [n for n in short if n != "HEARTBEAT"]:  # PX4's stays at 1 Hz, asked or not

@@ -30,7 +30,11 @@ def answers(request: pytest.FixtureRequest) -> tuple[str, dict[str, Any], dict[s
     autopilot = request.param
     with sim_process("--config", str(DEFAULT_CONFIG), "--autopilot", autopilot,
                      *(["--sysid", "1"] if autopilot == "px4" else [])) as (port,):  # fmt: skip
-        sim = record(autopilot, f"udpout:127.0.0.1:{port}", audited_names(autopilot))
+        # The same questions as of the firmware, with less patience: the sim answers a read
+        # within milliseconds on loopback (two tries, not ten of 0.3 s, for each parameter
+        # it rightly lacks) and its streams need no boot to settle (3 s, not 20).
+        sim = record(autopilot, f"udpout:127.0.0.1:{port}", audited_names(autopilot),
+                     read_tries=2, settle_s=3.0)  # fmt: skip
     return autopilot, _fixture(autopilot), sim
 
 

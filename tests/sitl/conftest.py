@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -32,6 +33,13 @@ SESSION_TIMEOUT_S = 900
 MAVPROXY_GROUPS = {"ardupilot-passthrough"}
 
 
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """The groups whose tests this run selected: only they fly (see TOGETHER)."""
+    _selected.update(
+        getattr(getattr(item, "module", None), "GROUP", None) for item in session.items
+    )
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     here = Path(__file__).parent
     for item in items:
@@ -39,7 +47,13 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.sitl)
 
 
-def _run_group(group: str, out: Path) -> dict[str, Any]:
+# Groups whose sessions fly at the same time, each firmware in its own network namespace:
+# the two ArduCopter SITL groups (one SITL, a daemon and a ground station each, under a core
+# together). PX4 SIH flies alone: its lockstep clock pauses its streams on a busy machine.
+TOGETHER = ({"ardupilot-passthrough", "ardupilot-guided"},)
+
+
+def _start_group(group: str, out: Path) -> subprocess.Popen[bytes]:
     autopilot = GROUPS[group][0]
     if sitl.binary_for(autopilot) is None:
         reason = sitl.missing_reason(autopilot)
@@ -52,28 +66,46 @@ def _run_group(group: str, out: Path) -> dict[str, Any]:
          *(["--mavproxy"] if group in MAVPROXY_GROUPS else [])]
     )  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=SESSION_TIMEOUT_S)
+    with (out / "session.stdout").open("wb") as so, (out / "session.stderr").open("wb") as se:
+        # its own process group, so that a run that ends before its tests can stop it all
+        return subprocess.Popen(argv, env=env, stdout=so, stderr=se, start_new_session=True)
+
+
+def _finish_group(group: str, proc: subprocess.Popen[bytes], out: Path) -> dict[str, Any]:
+    try:
+        rc = proc.wait(timeout=SESSION_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        rc = proc.wait()
     report_path = out / "report.json"
     if not report_path.exists():
-        pytest.fail(
-            f"session {group} wrote no report (exit {proc.returncode}): {proc.stderr[-2000:]}"
-        )
+        stderr = (out / "session.stderr").read_text(errors="replace")
+        pytest.fail(f"session {group} wrote no report (exit {rc}): {stderr[-2000:]}")
     report: dict[str, Any] = json.loads(report_path.read_text())
-    report["session_rc"] = proc.returncode
+    report["session_rc"] = rc
     report["out"] = str(out)
     return report
 
 
 _reports: dict[str, dict[str, Any]] = {}
+_running: dict[str, tuple[subprocess.Popen[bytes], Path]] = {}
+_selected: set[str | None] = set()
 
 
 @pytest.fixture(scope="session")
 def session_report(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
-    """``session_report(group)``: the group's session, run on the first ask."""
+    """``session_report(group)``: the group's session, run on the first ask (together with
+    the groups it flies beside, see TOGETHER)."""
 
     def get(group: str) -> dict[str, Any]:
         if group not in _reports:
-            _reports[group] = _run_group(group, tmp_path_factory.mktemp(group))
+            partners = next((t & _selected for t in TOGETHER if group in t), set()) | {group}
+            for g in sorted(partners, key=lambda g: g != group):
+                if g not in _reports and g not in _running:
+                    out = tmp_path_factory.mktemp(g)
+                    _running[g] = (_start_group(g, out), out)
+            proc, out = _running.pop(group)
+            _reports[group] = _finish_group(group, proc, out)
         report = _reports[group]
         if report.get("error"):
             pytest.fail(
@@ -84,4 +116,12 @@ def session_report(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no
             )
         return report
 
-    return get
+    yield get
+    for proc, _ in _running.values():  # a partner whose tests this run did not reach
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    _running.clear()

@@ -122,7 +122,9 @@ RESTART_S = 2.0
 FREEZE_S = 2.0
 # From the fault until the firmware disarms: its landing (15 s at most) and disarm (10 s).
 FAULT_OBSERVE_S = 40.0
-AFTER_DISARM_S = 4.0  # watched on: nothing arms it again
+# Watched on after the disarm: nothing arms it again (a daemon that would re-arm, or send
+# anything, does so within its first ticks).
+AFTER_DISARM_S = 2.0
 # The restarted daemon's link (cutlink.CutLink): ArduCopter SITL's first TCP port again;
 # PX4's onboard link, the daemon behind it on another UDP port.
 CUT_LINK = {"ardupilot": ("tcp", 5770, 5760, None), "px4": ("udp", 14540, None, 14541)}
