@@ -63,6 +63,13 @@ class FaultProxy:
         from the sim's side of the proxy (so they pass the daemon's peer-address filter)."""
         self._flood = (datagrams, rate_hz, time.monotonic() + seconds)
 
+    def wait_flood_over(self, timeout_s: float) -> None:
+        """Until the flood asked for has been sent to its end (the proxy's thread ends it)."""
+        deadline = time.monotonic() + timeout_s
+        while self._flood is not None:
+            assert time.monotonic() < deadline, "the flood did not end"
+            time.sleep(0.02)
+
     def outage(self, seconds: float) -> None:
         self._outage_until = time.monotonic() + seconds
 

@@ -45,11 +45,9 @@ def test_nan_in_telemetry_is_dropped_and_triggers_the_failsafe(tmp_path: Path) -
     with rig(tmp_path) as r:
         log_path = r.fly_to_hold()
         r.set_sim_param("SIM_NAN_ATT", 1)
-        time.sleep(0.6)
-        status = r.call("status")
-        assert status["link"]["counters"]["invalid_telemetry"] > 50
         # handed over: the autopilot's failover (its own estimate, no NaN in it) lands it
-        assert status["state"] == "autopilot"
+        status = r.wait_state({"autopilot"}, 10)
+        assert status["link"]["counters"]["invalid_telemetry"] > 50
         r.set_sim_param("SIM_NAN_ATT", 0)
         r.wait_state({"disarmed", "ready"}, 30)
     log = read_log(log_path)
@@ -153,12 +151,24 @@ def test_dry_run_computes_but_sends_no_motor_commands(tmp_path: Path) -> None:
     with rig(tmp_path, daemon_args=("--dry-run",)) as r:
         reply = r.arm()
         r.ok("takeoff", alt_m=1.0)
-        time.sleep(1.5)
-        servo = r.gcs.recv_match(type="SERVO_OUTPUT_RAW", blocking=True, timeout=2)
-        # Nothing sent: the ESCs carry ArduPilot's own spin-arm (MOT_SPIN_ARM 0.1: 1100 us),
+        # Nothing sent: from ArduPilot's spin-up on, every sample of the ESC outputs over the
+        # take-off's first 1.5 s is ArduPilot's own spin-arm (MOT_SPIN_ARM 0.1: 1100 us),
         # while the controller asks for over 1500 us (below).
-        outputs = [servo.servo1_raw, servo.servo2_raw, servo.servo3_raw, servo.servo4_raw]
-        assert outputs == [1100] * 4
+        spin_arm = (1100,) * 4
+        outputs: list[tuple[int, ...]] = []
+        spin_by = time.monotonic() + 5.0  # ArduPilot's spin-up, generously
+        end: float | None = None
+        while end is None or time.monotonic() < end:
+            servo = r.gcs.recv_match(type="SERVO_OUTPUT_RAW", blocking=True, timeout=3)
+            assert servo is not None, "no SERVO_OUTPUT_RAW"
+            out = (servo.servo1_raw, servo.servo2_raw, servo.servo3_raw, servo.servo4_raw)
+            assert max(out) <= 1100, out  # never more than ArduPilot's own spin-arm
+            if end is None and out == spin_arm:
+                end = time.monotonic() + 1.5
+            assert end is not None or time.monotonic() < spin_by, "no spin-arm"
+            if end is not None:
+                outputs.append(out)
+        assert len(outputs) >= 3 and set(outputs) == {spin_arm}, outputs
         assert r.call("status")["dry_run"] is True
         r.ok("kill")
         r.wait_state({"disarmed", "ready"}, 5)

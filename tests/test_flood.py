@@ -36,7 +36,7 @@ def test_flood_at_five_times_the_rate_changes_nothing_in_flight(tmp_path: Path) 
         log_path = r.fly_to_hold()
         time.sleep(1.0)
         r.proxy.flood(hostile(), rate_hz=5 * EXPECTED_HZ, seconds=4.0)
-        time.sleep(4.0)
+        r.proxy.wait_flood_over(10.0)
         st = r.call("status")
         assert st["state"] == "hold" and st["failsafe"] is None
         c = st["link"]["counters"]
