@@ -55,8 +55,7 @@ def test_short_outage_rides_through_and_long_outage_hands_over(tmp_path: Path) -
         time.sleep(1.0)
         assert r.call("status")["failsafe"] is None
         r.proxy.outage(1.0)  # 1 s: the daemon goes silent, the autopilot's failover lands
-        time.sleep(1.5)
-        st = r.call("status")
+        st = r.wait_state({"autopilot"}, 5.0)
         assert st["failsafe"]["action"] == "handover" and st["state"] == "autopilot", st
         r.wait_state({"ready", "disarmed"}, 30)
     fs = _failsafes(log_path)
