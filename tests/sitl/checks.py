@@ -8,6 +8,7 @@ from quadctl.tools.client import EXIT_MISMATCH, EXIT_REFUSED
 from quadctl.tools.summary import summarize
 from tests.conftest import A_WHOLE_FLIGHT
 from tests.sitl.observer import judge
+from tests.sitl.session import FREEZE_S
 
 
 def assert_mistake_named_and_refused(report: dict[str, Any], name: str, finding: str) -> None:
@@ -123,3 +124,23 @@ def assert_the_restarted_daemon_waited(rec: dict[str, Any]) -> None:
     flying = [s for s in rec["states"] if s[0] <= armed_span_after_fault(rec)]
     assert flying and {s[1] for s in flying} <= {"disconnected", "connected"}, flying
     assert any(s[1] == "connected" and "not by this daemon" in s[2] for s in flying), flying
+
+
+# From when after each fault the daemon must send nothing: a killed one at once (the one
+# systemd restarts starts later); a frozen one once it wakes; a cut-off one after its
+# telemetry timeout (the tier's 0.3 s), until which it flies on, into the cut link.
+STANDS_BY_FROM_S = {"kill": 0.0, "stop": FREEZE_S, "cut": 0.5}
+
+
+def assert_the_daemon_left_the_landing_to_the_autopilot(report: dict[str, Any], fault: str) -> None:
+    """After ``fault`` the daemon commanded nothing while the autopilot landed: a restarted
+    one waited, saying the autopilot is armed without it; a woken or cut-off one handed over
+    (state ``autopilot``)."""
+    rec = fault_record(report, fault)
+    assert_the_daemon_stood_by(report, fault, since_s=STANDS_BY_FROM_S[fault])
+    if fault == "kill":
+        assert_the_restarted_daemon_waited(rec)
+        return
+    assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]
+    if fault == "stop":
+        assert rec["last_failsafe"]["action"] == "handover", rec["last_failsafe"]

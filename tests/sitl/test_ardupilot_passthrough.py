@@ -19,13 +19,11 @@ from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_mistake_named_and_refused,
     assert_the_autopilot_landed,
-    assert_the_daemon_stood_by,
+    assert_the_daemon_left_the_landing_to_the_autopilot,
     assert_the_motor_test_spun_one_motor_at_a_time,
-    assert_the_restarted_daemon_waited,
     assert_tracks_within,
-    fault_record,
 )
-from tests.sitl.session import ARDUPILOT_MISTAKES, FAULTS, FREEZE_S
+from tests.sitl.session import ARDUPILOT_MISTAKES, FAULTS
 
 LAND = 9  # ArduCopter/mode.h
 
@@ -93,31 +91,13 @@ def test_when_the_daemon_fails_mid_circle_arducopter_lands_the_vehicle_and_disar
     assert_the_autopilot_landed(report, fault, LAND)
 
 
-def test_the_daemon_restarted_in_the_air_waits_for_the_disarm_and_commands_nothing(
-    report: dict[str, Any],
+@pytest.mark.parametrize("fault", FAULTS)
+def test_after_the_fault_the_daemon_commands_nothing_while_arducopter_lands(
+    report: dict[str, Any], fault: str
 ) -> None:
-    rec = fault_record(report, "kill")
-    assert_the_daemon_stood_by(report, "kill", since_s=0.0)
-    assert_the_restarted_daemon_waited(rec)
-
-
-def test_a_daemon_woken_from_a_freeze_finds_arducopter_landing_and_leaves_it_to_it(
-    report: dict[str, Any],
-) -> None:
-    rec = fault_record(report, "stop")
-    assert_the_daemon_stood_by(report, "stop", since_s=FREEZE_S)
-    states = [s[1] for s in rec["states"]]
-    assert "autopilot" in states, rec["states"]
-    assert rec["last_failsafe"]["action"] == "handover", rec["last_failsafe"]
-
-
-def test_a_daemon_cut_off_from_arducopter_goes_silent_while_it_lands(
-    report: dict[str, Any],
-) -> None:
-    rec = fault_record(report, "cut")
-    # Until the telemetry timeout (the tier's 0.3 s) the daemon flies on, into the cut link.
-    assert_the_daemon_stood_by(report, "cut", since_s=0.5)
-    assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]
+    """Killed (and restarted, as systemd would), frozen 2 s, or cut off: the daemon then sends
+    nothing that reaches the motors, no arm, disarm or mode, until ArduCopter has disarmed."""
+    assert_the_daemon_left_the_landing_to_the_autopilot(report, fault)
 
 
 def test_the_motor_test_spins_each_motor_alone_in_turn(report: dict[str, Any]) -> None:

@@ -20,13 +20,11 @@ from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_mistake_named_and_refused,
     assert_the_autopilot_landed,
-    assert_the_daemon_stood_by,
+    assert_the_daemon_left_the_landing_to_the_autopilot,
     assert_the_motor_test_spun_one_motor_at_a_time,
-    assert_the_restarted_daemon_waited,
     assert_tracks_within,
-    fault_record,
 )
-from tests.sitl.session import FAULTS, FREEZE_S, PX4_MISTAKES
+from tests.sitl.session import FAULTS, PX4_MISTAKES
 
 GROUP = "px4-offboard"
 OFFBOARD = 6 << 16  # HEARTBEAT custom_mode of PX4's OFFBOARD (main mode 6)
@@ -116,26 +114,13 @@ def test_when_the_daemon_fails_mid_circle_px4_lands_the_vehicle_and_disarms(
     assert_the_autopilot_landed(report, fault, LAND)
 
 
-def test_the_daemon_restarted_in_the_air_waits_for_the_disarm_and_commands_nothing(
-    report: dict[str, Any],
+@pytest.mark.parametrize("fault", FAULTS)
+def test_after_the_fault_the_daemon_commands_nothing_while_px4_lands(
+    report: dict[str, Any], fault: str
 ) -> None:
-    rec = fault_record(report, "kill")
-    assert_the_daemon_stood_by(report, "kill", since_s=0.0)
-    assert_the_restarted_daemon_waited(rec)
-
-
-def test_a_daemon_woken_from_a_freeze_leaves_the_landing_to_px4(report: dict[str, Any]) -> None:
-    rec = fault_record(report, "stop")
-    assert_the_daemon_stood_by(report, "stop", since_s=FREEZE_S)
-    assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]
-    assert rec["last_failsafe"]["action"] == "handover", rec["last_failsafe"]
-
-
-def test_a_daemon_cut_off_goes_silent_while_px4_lands(report: dict[str, Any]) -> None:
-    rec = fault_record(report, "cut")
-    # Until the telemetry timeout (the tier's 0.3 s) the daemon flies on, into the cut link.
-    assert_the_daemon_stood_by(report, "cut", since_s=0.5)
-    assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]
+    """Killed (and restarted, as systemd would), frozen 2 s, or cut off: the daemon then sends
+    nothing that reaches the motors, no arm, disarm or mode, until PX4 has disarmed."""
+    assert_the_daemon_left_the_landing_to_the_autopilot(report, fault)
 
 
 def test_the_motor_test_spins_each_motor_alone_in_turn(report: dict[str, Any]) -> None:
