@@ -15,8 +15,9 @@ PID 1 is systemd, as on the companion computer.
    for a board's other UART.
 4. ``systemctl start quadctl``, then the installed ``quadctl`` commands with no flags, from a
    bare login shell: status, preflight, arm, takeoff, upload, start. Mid-circle, ``quadctl
-   kill`` from a second shell, as an operator in the ``quadctl`` group. Then the flight log
-   the service wrote is read back.
+   kill`` from a second shell, as an operator in the ``quadctl`` group. Then the daemon is
+   frozen (SIGSTOP) and systemd's watchdog must restart it ready, and the flight log the
+   service wrote is read back.
 
 Prints what each step found as JSON. Exit 0 when every check held; 1 when one failed; 3 when
 this machine cannot boot a container (not root, no network for debootstrap, no nspawn boot),

@@ -207,11 +207,9 @@ def copy_tree(dst: Path) -> Path:
 
 
 def _apply(tree: Path, m: Mutation) -> None:
+    """``m`` in the copy ``tree`` (main checked its line is there exactly once)."""
     path = tree / m.path
-    text = path.read_text()
-    if text.count(m.old) != 1:
-        raise SystemExit(f"{m.rule}: the line to mutate is not in {m.path} exactly once")
-    path.write_text(text.replace(m.old, m.new))
+    path.write_text(path.read_text().replace(m.old, m.new))
 
 
 def outcomes(tree: Path, tests: list[str]) -> tuple[dict[str, str], str]:
@@ -291,8 +289,8 @@ def main() -> int:
                 return 2
         tests = list(dict.fromkeys(m.test for m in chosen))
         got, tail = outcomes(base, tests)
-        bad = {t: _of(got, t) or {"": "not run"} for t in tests
-               if not _of(got, t) or set(_of(got, t).values()) != {"passed"}}  # fmt: skip
+        each = {t: _of(got, t) for t in tests}
+        bad = {t: o or {"": "not run"} for t, o in each.items() if set(o.values()) != {"passed"}}
         if bad:
             print(f"mutation check: the rules' tests do not pass unmutated: {bad}\n{tail}",
                   file=sys.stderr)  # fmt: skip
