@@ -28,7 +28,7 @@ from quadctl.daemon.loop import (
 )
 from quadctl.sim.peer import MODES
 from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG, REALISTIC_CONFIG, REPO
-from tests.virtual import EKF_SETTLE_S, T0_S, VirtualFlight, close_all
+from tests.virtual import T0_S, VirtualFlight, close_all
 
 PERIOD_S = 0.004
 HEARTBEAT_PERIOD_S = 0.25  # daemon.link.heartbeat_rate_hz = 4, asked of the sim
@@ -591,8 +591,7 @@ def test_an_autopilot_armed_by_someone_else_is_not_ready_and_is_left_alone() -> 
     """Another ground station (or a pilot's switch) arms the autopilot: the daemon leaves
     ready for connected, saying why, refuses its own arm, and sends the motors nothing."""
     v = VirtualFlight()
-    v.run_until(lambda: v.flight.state == State.READY, 5.0)
-    v.run_until(lambda: v.now - T0_S > EKF_SETTLE_S, 5.0)
+    v.wait_armable()
     assert v.sim._arm_disarm(True, force=False) == 0  # MAV_RESULT_ACCEPTED, not ours
     v.run_until(lambda: v.flight.state == State.CONNECTED, HEARTBEAT_PERIOD_S + 2 * PERIOD_S)
     why = v.flight.state_reason
@@ -682,8 +681,7 @@ def test_an_arm_answered_temporarily_rejected_is_retried_and_a_lasting_one_refus
     a mode just entered): the daemon asks again every ARM_RETRY_S and arms on the first
     ACCEPTED; an autopilot that keeps the answer past PREARM_WAIT_S is refused, in its code."""
     v = VirtualFlight()
-    v.run_until(lambda: v.flight.state == State.READY, 5.0)
-    v.run_until(lambda: v.now - T0_S > EKF_SETTLE_S, 5.0)
+    v.wait_armable()
     asked: list[float] = []
     real = v.sim._arm_disarm
 

@@ -326,9 +326,13 @@ class VirtualFlight:
         assert reply.get("ok"), f"{cmd}: {reply}"
         return reply
 
-    def arm(self) -> None:
+    def wait_armable(self) -> None:
+        """Until the daemon is ready and the sim's pre-arm checks pass (its EKF settled)."""
         self.run_until(lambda: self.flight.state == State.READY, 5.0)
-        self.run_until(lambda: self.now - T0_S > EKF_SETTLE_S, 5.0)  # the sim's pre-arm
+        self.run_until(lambda: self.now - T0_S > EKF_SETTLE_S, 5.0)
+
+    def arm(self) -> None:
+        self.wait_armable()
         self.ok("arm")
 
     def take_off(self, alt_m: float = 1.0) -> None:
