@@ -50,6 +50,16 @@ PENDING_LIMIT = 4 * 1024 * 1024  # bytes waiting for the pipe before frames are 
 HANDOFF_BYTES = 4096
 F_SETPIPE_SZ = 1031  # Linux fcntl: grow the pipe so the writer can fall ~8 s behind
 
+# /timing ``state``: the daemon's flight state as its index in this list (the order of
+# daemon.flight.State, which the daemon checks at import). Each log names them in its
+# "quadctl" metadata ("states", comma-separated); a log without that is from before the
+# "autopilot" state, and its 9 is "disarmed" (FlightLog.state_names).
+STATE_NAMES = (
+    "disconnected", "connected", "ready", "armed", "takeoff", "tracking", "hold", "landing",
+    "failsafe", "autopilot", "disarmed",
+)  # fmt: skip
+_STATE_NAMES_BEFORE_AUTOPILOT = tuple(n for n in STATE_NAMES if n != "autopilot")
+
 # topic → [(field, width, type)]. One flat tuple of values per tick, in this order. The
 # controller's inputs and its commands are float64, so that ``replay --rerun`` reproduces
 # them bit for bit; diagnostics are float32 (7 significant digits, half the bytes).
@@ -631,6 +641,15 @@ class FlightLog:
 
     def topic(self, name: str) -> list[dict[str, Any]]:
         return [m for _, m in self.messages.get(name, [])]
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """What each /timing ``state`` index means in this log (STATE_NAMES)."""
+        named = self.metadata.get("quadctl", {}).get("states")
+        return tuple(named.split(",")) if named else _STATE_NAMES_BEFORE_AUTOPILOT
+
+    def state_index(self, name: str) -> int:
+        return self.state_names.index(name)
 
 
 class _Collect:

@@ -47,7 +47,7 @@ sys.path.insert(0, str(REPO))
 
 from quadctl.recorder import read_log  # noqa: E402
 from quadctl.sim import sitl  # noqa: E402
-from quadctl.tools.summary import STATE_NAMES, summarize, touchdown_speed_m_s  # noqa: E402
+from quadctl.tools.summary import summarize, touchdown_speed_m_s  # noqa: E402
 from tests.sitl.observer import at_arm_ned_m, judge, path_rms_m  # noqa: E402
 
 SESSION = REPO / "tests" / "sitl" / "session.py"
@@ -90,7 +90,7 @@ def firmware_output_step_p99_us(report: dict[str, Any], log: Any) -> float:
     n = min(len(state), len(timing))
     code = np.array([r["state"] for r in timing[:n]])
     t_ap = np.array([r["pos_time_s"] for r in state[:n]], dtype=float)  # autopilot's clock
-    tracking = np.flatnonzero(code == STATE_NAMES.index("tracking"))
+    tracking = np.flatnonzero(code == log.state_index("tracking"))
     if tracking.size == 0:
         return float("nan")
     lo, hi = t_ap[tracking[0]] + SKIP_TRACKING_S, t_ap[tracking[-1]]

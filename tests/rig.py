@@ -139,6 +139,18 @@ class Rig:
             time.sleep(0.5)
             self.wait_state({"ready"}, 10.0)
 
+    def wait_ticks(self, ticks: int, timeout_s: float = 30.0) -> dict[str, Any]:
+        """Until the loop has run ``ticks`` more ticks than now: a flight of a known length
+        in the loop's own count, however slow the machine."""
+        until = self.call("status")["loop"]["ticks"] + ticks
+        deadline = time.monotonic() + timeout_s
+        while (status := self.call("status"))["loop"]["ticks"] < until:
+            assert time.monotonic() < deadline, (
+                f"{ticks} ticks not run in {timeout_s:g} s: {status}"
+            )
+            time.sleep(0.05)
+        return status
+
     def fly_to_hold(self, alt_m: float = HOLD_ALT_M) -> str:
         """Arm, take off, wait for hold; returns the flight's log path."""
         reply = self.arm()

@@ -132,7 +132,7 @@ def test_every_command_against_a_running_daemon(tmp_path: Path) -> None:
         res = q("takeoff", *sock)
         assert res.returncode == 5 and "take-off needs state armed, not hold" in res.stderr
         assert q("start", *sock).returncode == 0
-        time.sleep(1.0)
+        r.wait_state({"tracking"}, 5)
         assert q("hold", *sock).stdout.strip() == "hold: ok (hold)"
         assert q("land", *sock).returncode == 0
         r.wait_state({"disarmed", "ready"}, 30)
@@ -141,10 +141,14 @@ def test_every_command_against_a_running_daemon(tmp_path: Path) -> None:
         # --watch refreshes in place until interrupted
         watch = subprocess.Popen([sys.executable, "-m", "quadctl.cli", "status", "--watch", "--interval", "0.2", *sock],
                                  stdout=subprocess.PIPE, text=True)  # fmt: skip
-        time.sleep(1.5)
+        assert watch.stdout is not None
+        out, deadline = "", time.monotonic() + 30
+        while out.count("state      ") < 3:  # three refreshes drawn, each a whole screen
+            assert watch.poll() is None and time.monotonic() < deadline, out
+            out += watch.stdout.readline()
         watch.terminate()
-        out, _ = watch.communicate(5)
-        assert out.count("\x1b[H\x1b[2J") >= 3 and out.count("state      ") >= 3
+        out += watch.communicate(5)[0]
+        assert out.count("\x1b[H\x1b[2J") >= 3
 
 
 @pytest.mark.parametrize(

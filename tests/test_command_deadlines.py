@@ -53,10 +53,17 @@ def test_an_arm_after_a_preflight_reuses_its_read_and_a_client_that_gives_up_can
              str(r.socket)], capture_output=True, text=True, timeout=30,
         )  # fmt: skip
         assert gave_up.returncode == 3, gave_up.stdout + gave_up.stderr
-        # The audit's retries would have ended by now; nothing armed afterwards.
-        time.sleep(5.0)  # longer than the whole read's retries (3 s): the arm would be done
-        status = r.call("status")
-        assert status["state"] == "ready", status
-        # The daemon's journal (its stderr) says why.
-        journal = (tmp_path / "daemon.log").read_text()
-        assert '"cmd": "arm", "ok": false, "error": "abandoned by its client"' in journal
+        # The daemon's journal (its stderr) says why, once it has cancelled the arm.
+        abandoned = '"cmd": "arm", "ok": false, "error": "abandoned by its client"'
+        journal = tmp_path / "daemon.log"
+        deadline = time.monotonic() + 10.0
+        while abandoned not in journal.read_text():
+            assert time.monotonic() < deadline, journal.read_text()[-2000:]
+            time.sleep(0.05)
+        # Nothing arms afterwards: watched for as long as the arm's read would have taken to
+        # end (the preflight's above, the same reads unanswered) and half as long again.
+        watch_until = time.monotonic() + 1.5 * preflight_s
+        while time.monotonic() < watch_until:
+            status = r.call("status")
+            assert status["state"] == "ready", status
+            time.sleep(0.1)

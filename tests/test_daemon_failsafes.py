@@ -115,7 +115,7 @@ def test_tilt_failsafe_action_is_configurable(tmp_path: Path) -> None:
 def test_sigkill_mid_flight_leaves_a_log_with_ticks_to_the_end(tmp_path: Path) -> None:
     with rig(tmp_path) as r:
         log_path = r.fly_to_hold()
-        time.sleep(1.0)
+        r.wait_ticks(250)  # a second of hold at 250 Hz
         t_kill = time.time_ns()
         r.kill_daemon()  # and waits for the writer, which sees end-of-file and finishes the file
     log = read_log(log_path)
@@ -127,7 +127,7 @@ def test_sigkill_mid_flight_leaves_a_log_with_ticks_to_the_end(tmp_path: Path) -
 def test_sigkill_of_daemon_and_writer_is_read_by_streaming(tmp_path: Path) -> None:
     with rig(tmp_path) as r:
         log_path = r.fly_to_hold()
-        time.sleep(2.0)
+        r.wait_ticks(500)  # two seconds of hold at 250 Hz, more than the 250 asserted below
         t_kill = time.time_ns()
         r.kill_daemon_and_writer()
     log = read_log(log_path)

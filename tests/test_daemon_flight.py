@@ -9,7 +9,8 @@ import numpy as np
 from mcap.reader import make_reader
 
 from quadctl.config import load_config
-from quadctl.daemon.flight import STATE_INDEX, State
+from quadctl.daemon.flight import State
+from quadctl.daemon.flightlog import STATE_INDEX
 from quadctl.recorder import read_log
 from quadctl.tools.summary import summarize
 from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG

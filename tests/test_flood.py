@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -34,7 +33,7 @@ def hostile() -> list[bytes]:
 def test_flood_at_five_times_the_rate_changes_nothing_in_flight(tmp_path: Path) -> None:
     with rig(tmp_path, faults=Faults()) as r:
         log_path = r.fly_to_hold()
-        time.sleep(1.0)
+        r.wait_ticks(250)  # a second of steady hold before it
         r.proxy.flood(hostile(), rate_hz=5 * EXPECTED_HZ, seconds=4.0)
         r.proxy.wait_flood_over(10.0)
         st = r.call("status")

@@ -7,6 +7,7 @@ import itertools
 import os
 import socket
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -32,9 +33,17 @@ def _key_file(tmp_path: Path, name: str, key: bytes, mode: int = 0o600) -> Path:
     return p
 
 
-async def _run_for(link: MavlinkLink, seconds: float) -> None:
+async def _until(done: Callable[[], bool], what: str, timeout_s: float = 10.0) -> None:
+    """Until ``done()`` holds (a busy machine reads late); ``what`` names it if it never does."""
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        assert time.monotonic() < deadline, f"not within {timeout_s:g} s: {what}"
+        await asyncio.sleep(0.01)
+
+
+async def _run_until(link: MavlinkLink, done: Callable[[MavlinkLink], bool], what: str) -> None:
     async with link:
-        await asyncio.sleep(seconds)
+        await _until(lambda: done(link), what)
 
 
 def test_endpoint_strings() -> None:
@@ -66,7 +75,10 @@ def test_streams_are_requested_tracked_and_timesync_measured() -> None:
 
         async def run() -> None:
             async with link:
-                await asyncio.sleep(1.5)  # the requests answered, the streams running
+                # the requests answered, the streams running at the asked rates
+                await _until(lambda: link.streams["ATTITUDE"].rate_hz(time.monotonic()) >= 150
+                             and link.streams["LOCAL_POSITION_NED"].rate_hz(time.monotonic()) >= 75,
+                             "the streams at 200 and 100 Hz")  # fmt: skip
                 counts.update({n: (s.count, time.monotonic()) for n, s in link.streams.items()})
                 await asyncio.sleep(2.5)
 
@@ -96,17 +108,16 @@ def test_signing_with_shared_key_works_and_wrong_key_is_rejected(tmp_path: Path)
         good = MavlinkLink(
             f"udpout:127.0.0.1:{port}", system_id=255, streams={"ATTITUDE": 50.0}, signing_key=key
         )
-        asyncio.run(_run_for(good, 2.5))
+        # Our signed SET_MESSAGE_INTERVAL accepted: far more than the default 4 Hz arrives.
+        asyncio.run(_run_until(good, lambda k: k.streams["ATTITUDE"].count >= 40, "40 ATTITUDE"))
         wrong = MavlinkLink(
             f"udpout:127.0.0.1:{port}",
             system_id=255,
             streams={"ATTITUDE": 50.0},
             signing_key=os.urandom(32),
         )
-        asyncio.run(_run_for(wrong, 2.0))
+        asyncio.run(_run_until(wrong, lambda k: k.counters.bad_signature >= 2, "2 rejected"))
     assert good.autopilot_heartbeat is not None
-    # Our signed SET_MESSAGE_INTERVAL was accepted: far more than the default 4 Hz arrived.
-    assert good.streams["ATTITUDE"].count >= 40
     assert good.counters.bad_signature == 0
     # With the wrong key nothing gets through, and each rejected packet is counted.
     assert wrong.autopilot_heartbeat is None and wrong.attitude is None
@@ -116,7 +127,7 @@ def test_signing_with_shared_key_works_and_wrong_key_is_rejected(tmp_path: Path)
 def test_unsigned_packets_are_rejected_when_signing_is_required() -> None:
     with sim_process("--ekf-settle", "0") as (port,):
         link = MavlinkLink(f"udpout:127.0.0.1:{port}", system_id=255, signing_key=os.urandom(32))
-        asyncio.run(_run_for(link, 1.5))
+        asyncio.run(_run_until(link, lambda k: k.counters.unsigned_rejected >= 1, "a rejection"))
     assert link.autopilot_heartbeat is None
     assert link.counters.unsigned_rejected >= 1
 
@@ -148,7 +159,8 @@ def test_bad_crc_unknown_and_wrong_target_packets_are_counted() -> None:
             unknown[7:10] = (60000).to_bytes(3, "little")  # a message id no dialect knows
             for data in (bytes(bad), nan, other, bytes(unknown), b"\x00garbage", good):
                 sock.sendto(data, ("127.0.0.1", port))
-            await asyncio.sleep(0.3)
+            # the good one is sent last, and a socket's datagrams are read in order
+            await _until(lambda: link.latest_attitude() is not None, "the good ATTITUDE")
             sock.close()
         return link
 
@@ -173,7 +185,7 @@ def test_serial_transport_over_a_pty() -> None:
         async with link:
             peer = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
             os.write(master, MAV.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3).pack(peer))
-            await asyncio.sleep(0.2)
+            await _until(lambda: link.autopilot_heartbeat is not None, "the peer's heartbeat")
             out = os.read(master, 4096)  # our heartbeat (sent at start) arrives at the far end
         parsed = MAV.MAVLink(None).parse_buffer(out) or []
         assert any(
@@ -208,7 +220,7 @@ def test_tcp_client_transport_reconnects_to_a_tcp_peer() -> None:
         port = server.sockets[0].getsockname()[1]
         link = MavlinkLink(f"tcp:127.0.0.1:{port}", system_id=255)
         async with link:
-            await asyncio.sleep(1.5)
+            await _until(lambda: connections >= 2 and b"\xfd" in received, "a reconnection")
         server.close()
         assert connections >= 2
         parsed = MAV.MAVLink(None).parse_buffer(bytes(received)) or []

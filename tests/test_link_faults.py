@@ -38,8 +38,7 @@ def test_loss_jitter_duplication_and_reordering_ride_through(tmp_path: Path) -> 
         for loss in (0.10, 0.30):
             r.proxy.faults = Faults(loss=loss, jitter_s=0.003, duplicate=0.05, reorder=0.05)
             dropped, duplicated = r.proxy.dropped, r.proxy.duplicated
-            time.sleep(3.0)
-            st = r.call("status")
+            st = r.wait_ticks(750)  # three seconds of hold at 250 Hz through it
             assert st["state"] == "hold" and st["failsafe"] is None, (loss, st["failsafe"])
             assert abs(st["position_m"][2] - HOLD_ALT_M) < 0.05, (loss, st["position_m"])
             assert r.proxy.dropped - dropped > 100 and r.proxy.duplicated - duplicated > 20
@@ -52,8 +51,8 @@ def test_short_outage_rides_through_and_long_outage_hands_over(tmp_path: Path) -
     with rig(tmp_path, faults=Faults()) as r:
         log_path = r.fly_to_hold()
         r.proxy.outage(0.05)  # 50 ms: under the limit (0.1 s shipped, 0.3 s in the rig)
-        time.sleep(1.0)
-        assert r.call("status")["failsafe"] is None
+        # a second of the loop from the outage on: past the outage and the timeout after it
+        assert r.wait_ticks(250)["failsafe"] is None
         r.proxy.outage(1.0)  # 1 s: the daemon goes silent, the autopilot's failover lands
         st = r.wait_state({"autopilot"}, 5.0)
         assert st["failsafe"]["action"] == "handover" and st["state"] == "autopilot", st
@@ -61,6 +60,12 @@ def test_short_outage_rides_through_and_long_outage_hands_over(tmp_path: Path) -
     fs = _failsafes(log_path)
     assert len(fs) == 1 and fs[0]["reason"].startswith("telemetry stale"), fs
     assert fs[0]["action"] == "handover"
+    # The ticks name the state they were in, by the names the log carries: hold, then the
+    # autopilot's landing to its end.
+    log = read_log(log_path)
+    names = [log.state_names[t["state"]] for t in log.topic("/timing")]
+    assert "autopilot" in names and set(names[names.index("autopilot"):]) <= {
+        "autopilot", "disarmed"}, sorted(set(names))  # fmt: skip
 
 
 def test_peer_restarted_mid_flight_ends_safe(tmp_path: Path) -> None:
@@ -94,10 +99,12 @@ def test_arming_with_every_ack_lost_follows_the_heartbeat(tmp_path: Path) -> Non
     faults = Faults(drop_from_sim=frozenset({MAV.MAVLINK_MSG_ID_COMMAND_ACK}))
     with rig(tmp_path, faults=faults) as r:
         r.wait_state({"ready"}, 20.0)
-        time.sleep(1.2)  # a full one-second rate window after the request
-        st = r.call("status")
-        # daemon.link.heartbeat_rate_hz = 4, asked of the sim: ≥ 3 in a one-second window
-        assert st["link"]["streams"]["HEARTBEAT"]["rate_hz"] >= 3, st["link"]["streams"]
+        # daemon.link.heartbeat_rate_hz = 4, asked of the sim: ≥ 3 in a one-second window,
+        # once a whole window has passed since the request
+        deadline = time.monotonic() + 10.0
+        while (st := r.call("status"))["link"]["streams"]["HEARTBEAT"]["rate_hz"] < 3:
+            assert time.monotonic() < deadline, st["link"]["streams"]
+            time.sleep(0.1)
         r.set_sim_param("BATT_ARM_VOLT", 20.0)
         reply = r.call("arm")
         assert not reply["ok"] and "did not answer" in reply["error"], reply
@@ -140,8 +147,7 @@ def test_a_pause_of_the_whole_machine_is_not_a_link_loss(tmp_path: Path) -> None
         r.daemon.send_signal(signal.SIGCONT)
         time.sleep(0.03)  # the autopilot comes back a moment later: nothing reaches us meanwhile
         r.sim.send_signal(signal.SIGCONT)
-        time.sleep(1.0)
-        st = r.call("status")
+        st = r.wait_ticks(250)  # a second of the loop after both woke
         assert st["state"] == "hold" and st["failsafe"] is None, st["failsafe"]
         assert st["loop"]["paused_s"] > pause_s - 0.05, st["loop"]  # less a period, less noise
 

@@ -6,6 +6,7 @@ standard MAVLink client sees from ArduPilot.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -52,6 +53,19 @@ def servo_outputs(m: Any) -> list[int]:
     msg = wait_for(m, "SERVO_OUTPUT_RAW")
     assert msg is not None
     return [msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw]
+
+
+_TOKENS = itertools.count(1_000_001)
+
+
+def outputs_now(m: Any) -> list[int]:
+    """SERVO1..4 once the peer has handled everything ``m`` sent before: a TIMESYNC it
+    answers in turn (one socket, read in order), then its next SERVO_OUTPUT_RAW, made
+    after that (the peer computes its outputs as it reports them)."""
+    token = next(_TOKENS)
+    m.mav.timesync_send(0, token)
+    assert wait_for(m, "TIMESYNC", lambda t: t.ts1 == token) is not None
+    return servo_outputs(m)
 
 
 def override(m: Any, values: list[int], first: int = 9) -> None:
@@ -121,10 +135,9 @@ def test_requested_250hz_attitude_stream_arrives_within_10_percent(sim: int) -> 
 
 def test_overrides_from_a_wrong_system_id_are_ignored(sim: int) -> None:
     stranger = connect(sim, sysid=200)
-    before = servo_outputs(stranger)
+    before = outputs_now(stranger)
     override(stranger, [1300, 1300, 1300, 1300])
-    time.sleep(0.3)
-    assert servo_outputs(stranger) == before != [1300] * 4
+    assert outputs_now(stranger) == before != [1300] * 4
     gcs = connect(sim)
     # The shipped RC_OVERRIDE_TIME (1 s) would expire channels 9, 11, 12 while a busy
     # machine delays the reads below: this test is about who may override, not expiry.
@@ -133,11 +146,9 @@ def test_overrides_from_a_wrong_system_id_are_ignored(sim: int) -> None:
     assert wait_for(gcs, "PARAM_VALUE", lambda p: p.param_id == "RC_OVERRIDE_TIME") is not None
     try:
         override(gcs, [1100, 1110, 1120, 1130])
-        time.sleep(0.3)
-        assert servo_outputs(gcs) == [1100, 1110, 1120, 1130]
+        assert outputs_now(gcs) == [1100, 1110, 1120, 1130]
         override(gcs, [65535, 1200, 65535, 65535])  # UINT16_MAX leaves a channel alone
-        time.sleep(0.3)
-        assert servo_outputs(gcs) == [1100, 1200, 1120, 1130]
+        assert outputs_now(gcs) == [1100, 1200, 1120, 1130]
         override(gcs, [1000, 1000, 1000, 1000])
     finally:
         gcs.mav.param_set_send(1, 1, b"RC_OVERRIDE_TIME", 1.0, MAV.MAV_PARAM_TYPE_REAL32)
@@ -149,8 +160,7 @@ def test_passthrough_follows_overrides_while_disarmed(sim: int) -> None:
     gcs = connect(sim)
     assert not wait_for(gcs, "HEARTBEAT").base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
     override(gcs, [1150, 1150, 1150, 1150])
-    time.sleep(0.3)
-    assert servo_outputs(gcs) == [1150] * 4
+    assert outputs_now(gcs) == [1150] * 4
     override(gcs, [1000, 1000, 1000, 1000])
 
 
@@ -184,12 +194,10 @@ def test_changed_gcs_sysid_takes_effect_at_once(sim: int) -> None:
     assert wait_for(gcs, "PARAM_VALUE", lambda p: p.param_id == "MAV_GCS_SYSID").param_value == 200
     try:
         override(gcs, [1250] * 4)  # from 255: now ignored
-        time.sleep(0.3)
-        assert servo_outputs(gcs) != [1250] * 4
+        assert outputs_now(gcs) != [1250] * 4
         other = connect(sim, sysid=200)
         override(other, [1260] * 4)
-        time.sleep(0.3)
-        assert servo_outputs(other) == [1260] * 4
+        assert outputs_now(other) == [1260] * 4
         override(other, [1000] * 4)
     finally:
         gcs.mav.param_set_send(1, 1, b"MAV_GCS_SYSID", 255, MAV.MAV_PARAM_TYPE_REAL32)
@@ -213,8 +221,8 @@ def test_with_the_shipped_parm_the_script_reports_and_arducopter_ignores_overrid
                                      0, 0, 0)  # fmt: skip
         override(companion, [1300] * 4)
         override(m, [1300] * 4)
-        time.sleep(0.3)
-        assert servo_outputs(m) == [1000] * 4  # MOT_PWM_MIN: disarmed
+        outputs_now(companion)  # both overrides handled
+        assert outputs_now(m) == [1000] * 4  # MOT_PWM_MIN: disarmed
         m.mav.command_long_send(1, 1, MAV.MAV_CMD_REQUEST_MESSAGE, 0,
                                 MAV.MAVLINK_MSG_ID_RC_CHANNELS, 0, 0, 0, 0, 0, 0)  # fmt: skip
         rc = wait_for(m, "RC_CHANNELS")
@@ -237,8 +245,7 @@ def test_override_timeout_falls_back_to_the_receiver_and_is_logged(tmp_path) -> 
         m.mav.param_set_send(1, 1, b"RC_OVERRIDE_TIME", 0.5, MAV.MAV_PARAM_TYPE_REAL32)
         assert wait_for(m, "PARAM_VALUE", lambda p: p.param_id == "RC_OVERRIDE_TIME") is not None
         override(m, [1400] * 4)
-        time.sleep(0.2)
-        assert servo_outputs(m) == [1400] * 4
+        assert outputs_now(m) == [1400] * 4
         deadline = time.monotonic() + 3
         while servo_outputs(m) != [0] * 4:
             assert time.monotonic() < deadline
@@ -271,16 +278,14 @@ def test_refuse_disarmed_motors_setting_holds_minimum() -> None:
     with sim_process("--ekf-settle", "0", "--refuse-disarmed-motors", *RC_PASSTHROUGH) as (port,):
         m = connect(port)
         override(m, [1300] * 4)
-        time.sleep(0.3)
-        assert servo_outputs(m) == [1000] * 4
+        assert outputs_now(m) == [1000] * 4
         assert command(m, MAV.MAV_CMD_DO_SET_MODE, 1, 9).result == MAV.MAV_RESULT_ACCEPTED  # LAND
         m.mav.command_long_send(1, 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         assert wait_for(m, "STATUSTEXT", lambda s: s.text == "Arm: LAND mode not armable")
         command(m, MAV.MAV_CMD_DO_SET_MODE, 1, 0)
         assert command(m, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == MAV.MAV_RESULT_ACCEPTED
         override(m, [1300] * 4)
-        time.sleep(0.3)
-        assert servo_outputs(m) == [1300] * 4
+        assert outputs_now(m) == [1300] * 4
         override(m, [1000] * 4)
 
 
@@ -317,7 +322,10 @@ def test_ground_truth_mcap_and_fixed_latency(tmp_path) -> None:  # type: ignore[
         m.mav.timesync_send(0, 42)
         assert wait_for(m, "TIMESYNC", lambda t: t.ts1 == 42) is not None
         rtt = time.monotonic() - t0
-        time.sleep(1.0)
+        # a second of the peer's own clock past this point: 100 truth rows at least
+        since_boot_us = wait_for(m, "SERVO_OUTPUT_RAW").time_usec
+        assert wait_for(m, "SERVO_OUTPUT_RAW", lambda o: o.time_usec >= since_boot_us + 1_000_000,
+                        timeout=10.0) is not None  # fmt: skip
     assert 0.05 <= rtt < 0.2, rtt
     log = read_log(truth)  # the sim finished the file on SIGTERM
     rows = log.topic("/sim/truth")

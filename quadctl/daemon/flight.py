@@ -70,7 +70,6 @@ class State(StrEnum):
     DISARMED = "disarmed"
 
 
-STATE_INDEX = {s: i for i, s in enumerate(State)}
 ARMED_STATES = {
     State.ARMED,
     State.TAKEOFF,

@@ -19,11 +19,14 @@ from typing import Any
 import quadctl
 from quadctl.core.params import Config
 from quadctl.core.types import ControlOutput, Reference, VehicleState
-from quadctl.daemon.flight import STATE_INDEX, Motors, State
+from quadctl.daemon.flight import Motors, State
 from quadctl.mavlink.link import Stamped
-from quadctl.recorder import KIND_LINK, LogWriter, platform_id
+from quadctl.recorder import KIND_LINK, STATE_NAMES, LogWriter, platform_id
 
 NAN3 = (math.nan,) * 3
+# The log's encoding of the flight state (recorder.STATE_NAMES): a State it does not name
+# stops the daemon here, at import, not a flight's log at its first tick in that state.
+STATE_INDEX = {s: STATE_NAMES.index(s.value) for s in State}
 
 
 class FlightLog:
@@ -69,6 +72,7 @@ class FlightLog:
                 "dry_run": str(self.dry_run),
                 # what `replay --rerun` needs to know to expect the same bits (replay.py)
                 "platform": platform_id(),
+                "states": ",".join(STATE_NAMES),  # /timing state's meaning
             },
         )
         writer.metadata("vehicle", {k: json.dumps(v) for k, v in asdict(c.vehicle).items()})

@@ -11,19 +11,6 @@ import numpy as np
 from quadctl.core.params import ATTITUDE_TARGET_PROFILES
 from quadctl.recorder import FlightLog
 
-STATE_NAMES = [
-    "disconnected",
-    "connected",
-    "ready",
-    "armed",
-    "takeoff",
-    "tracking",
-    "hold",
-    "landing",
-    "failsafe",
-    "disarmed",
-]  # fmt: skip  (the order of daemon.State)
-TRACKING = STATE_NAMES.index("tracking")
 # A single-tick PWM excursion: a step of more than this that the next tick reverses.
 SPIKE_US = 100.0
 
@@ -123,7 +110,7 @@ def summarize(log: FlightLog, skip_tracking_s: float = 10.0) -> Summary:
     lateness = _arr(timing[:n], "lateness_s") * 1e3
     age = np.maximum(_arr(timing[:n], "att_age_s"), _arr(timing[:n], "pos_age_s")) * 1e3
     st = _arr(timing[:n], "state").astype(int)
-    tracking = np.flatnonzero(st == TRACKING)
+    tracking = np.flatnonzero(st == log.state_index("tracking"))
     sel = np.zeros(n, dtype=bool)
     tracking_s = 0.0
     if tracking.size:
@@ -187,7 +174,7 @@ def touchdown_speed_m_s(log: FlightLog, window_s: float = 0.5) -> float:
     t = _arr(timing[:n], "t_s")
     code = _arr(timing[:n], "state").astype(int)
     vz = np.array([r["vel_m_s"][2] for r in state[:n]], dtype=float)
-    landing = np.flatnonzero(code == STATE_NAMES.index("landing"))
+    landing = np.flatnonzero(code == log.state_index("landing"))
     if landing.size == 0:
         return math.nan
     end = t[landing[-1]]

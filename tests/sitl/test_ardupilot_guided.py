@@ -19,7 +19,7 @@ import pytest
 from quadctl.config import load_config
 from quadctl.core.allocation import PwmMap
 from quadctl.recorder import read_log
-from quadctl.tools.summary import STATE_NAMES, touchdown_speed_m_s
+from quadctl.tools.summary import touchdown_speed_m_s
 from tests.sitl.checks import (
     assert_flew_end_to_end,
     assert_the_autopilot_landed,
@@ -78,7 +78,7 @@ def test_the_take_off_waits_for_the_motors_and_does_not_wind_up(
     vehicle = load_config(CONFIG).vehicle
     full_n = 4.0 * PwmMap(vehicle.pwm).pwm_to_thrust_n(vehicle.pwm_max_us)
     wrench, timing = flight.topic("/wrench"), flight.topic("/timing")
-    takeoff = STATE_NAMES.index("takeoff")
+    takeoff = flight.state_index("takeoff")
     takeoff_u1 = [w["thrust_cmd_n"] for w, t in zip(wrench, timing, strict=False)
                   if t["state"] == takeoff and np.isfinite(w["thrust_cmd_n"])]  # fmt: skip
     assert takeoff_u1, "no take-off ticks"
