@@ -52,8 +52,8 @@ F_SETPIPE_SZ = 1031  # Linux fcntl: grow the pipe so the writer can fall ~8 s be
 
 # /timing ``state``: the daemon's flight state as its index in this list (the order of
 # daemon.flight.State, which the daemon checks at import). Each log names them in its
-# "quadctl" metadata ("states", comma-separated); a log without that is from before the
-# "autopilot" state, and its 9 is "disarmed" (FlightLog.state_names).
+# "quadctl" metadata ("states", comma-separated); a log of 0.8.0 without that has these,
+# one of an earlier version has no "autopilot" and its 9 is "disarmed" (FlightLog.state_names).
 STATE_NAMES = (
     "disconnected", "connected", "ready", "armed", "takeoff", "tracking", "hold", "landing",
     "failsafe", "autopilot", "disarmed",
@@ -645,8 +645,12 @@ class FlightLog:
     @property
     def state_names(self) -> tuple[str, ...]:
         """What each /timing ``state`` index means in this log (STATE_NAMES)."""
-        named = self.metadata.get("quadctl", {}).get("states")
-        return tuple(named.split(",")) if named else _STATE_NAMES_BEFORE_AUTOPILOT
+        meta = self.metadata.get("quadctl", {})
+        if meta.get("states"):
+            return tuple(meta["states"].split(","))
+        version = meta.get("version", "0.0").split(".")[:2]
+        major_minor = tuple(int(x) for x in version if x.isdigit())
+        return STATE_NAMES if major_minor >= (0, 8) else _STATE_NAMES_BEFORE_AUTOPILOT
 
     def state_index(self, name: str) -> int:
         return self.state_names.index(name)

@@ -60,6 +60,37 @@ def assert_tracks_within(flight: Any, rms_max_m: float) -> None:
     assert s.rms_err_m <= rms_max_m, s.rms_err_m
 
 
+FLYING = ("takeoff", "hold", "tracking", "landing")
+
+
+def assert_flew_in(report: dict[str, Any], custom_mode: int) -> None:
+    """Every heartbeat of the autopilot from the first armed one to the disarm showed the
+    profile's mode (``custom_mode``), as a ground station on its other link saw it."""
+    armed = [h for h in report["flight"]["track"]["hb"] if h[1]]
+    assert len(armed) >= 10, armed  # 30 s armed, heartbeats at 1-4 Hz
+    assert {h[2] for h in armed} == {custom_mode}, sorted({h[2] for h in armed})
+
+
+def link_records_in_flight(flight: Any) -> list[dict[str, Any]]:
+    """The daemon's own link record (/link, 1 Hz: each stream's arrivals over the last
+    second, the heartbeat's age) from a second after the take-off began to the touchdown."""
+    names = flight.state_names
+    flying = [t for t, m in flight.messages["/timing"] if names[m["state"]] in FLYING]
+    assert flying, "no tick in flight"
+    records = [m for t, m in flight.messages["/link"] if flying[0] + 1e9 <= t <= flying[-1]]
+    assert len(records) >= 20, len(records)  # the 20 s circle at least
+    return records
+
+
+def assert_streams_granted(flight: Any, min_hz: dict[str, float], max_hz: dict[str, float]) -> None:
+    """The firmware kept the streams at the rates it granted all through the flight: every
+    second of it (link_records_in_flight) within [min_hz, max_hz] per stream."""
+    records = link_records_in_flight(flight)
+    for stream, low in min_hz.items():
+        rates = [r["streams"][stream]["rate_hz"] for r in records]
+        assert low <= min(rates) and max(rates) <= max_hz[stream], (stream, rates)
+
+
 # ---- the fault flights (session.FAULTS) -------------------------------------------------
 # The issue's bounds, judged from the autopilot's other link (observer.judge).
 FAULT_TILT_MAX_DEG = 30.0
@@ -128,8 +159,9 @@ def assert_the_restarted_daemon_waited(rec: dict[str, Any]) -> None:
 
 # From when after each fault the daemon must send nothing: a killed one at once (the one
 # systemd restarts starts later); a frozen one once it wakes; a cut-off one after its
-# telemetry timeout (the tier's 0.3 s), until which it flies on, into the cut link.
-STANDS_BY_FROM_S = {"kill": 0.0, "stop": FREEZE_S, "cut": 0.5}
+# telemetry timeout (the shipped 0.1 s, which the tier flies), until which it flies on, into
+# the cut link: its last command went 0.097-0.103 s after the cut; bound 1.5 times that.
+STANDS_BY_FROM_S = {"kill": 0.0, "stop": FREEZE_S, "cut": 0.15}
 
 
 def assert_the_daemon_left_the_landing_to_the_autopilot(report: dict[str, Any], fault: str) -> None:

@@ -22,6 +22,8 @@ from quadctl.recorder import read_log
 from quadctl.tools.summary import touchdown_speed_m_s
 from tests.sitl.checks import (
     assert_flew_end_to_end,
+    assert_flew_in,
+    assert_streams_granted,
     assert_the_autopilot_landed,
     assert_the_daemon_left_the_landing_to_the_autopilot,
     assert_the_motor_test_spun_one_motor_at_a_time,
@@ -33,6 +35,7 @@ GROUP = "ardupilot-guided"
 CONFIG = GROUPS[GROUP][1]
 
 LAND = 9  # ArduCopter/mode.h
+GUIDED_NOGPS = 20  # the mode both ArduPilot profiles fly in
 
 
 @pytest.fixture(scope="module")
@@ -83,6 +86,21 @@ def test_the_take_off_waits_for_the_motors_and_does_not_wind_up(
                   if t["state"] == takeoff and np.isfinite(w["thrust_cmd_n"])]  # fmt: skip
     assert takeoff_u1, "no take-off ticks"
     assert max(takeoff_u1) < full_n, (max(takeoff_u1), full_n)
+
+
+def test_the_whole_flight_flies_in_guided_nogps(report: dict[str, Any]) -> None:
+    assert_flew_in(report, GUIDED_NOGPS)
+
+
+def test_arducopter_keeps_the_granted_stream_rates_all_flight(flight: Any) -> None:
+    # Asked: ATTITUDE and LOCAL_POSITION_NED at 250 Hz, HEARTBEAT at 4 Hz (daemon.link);
+    # measured 248-252 Hz and 4 Hz in every second of three flights. The bounds: ArduPilot's
+    # 250 Hz less a fifth (the 50 Hz failsafe is far below), a second's count a little over.
+    assert_streams_granted(
+        flight,
+        min_hz={"ATTITUDE": 200, "LOCAL_POSITION_NED": 200, "HEARTBEAT": 3},
+        max_hz={"ATTITUDE": 260, "LOCAL_POSITION_NED": 260, "HEARTBEAT": 5},
+    )
 
 
 def test_touchdown_is_gentle(flight: Any) -> None:

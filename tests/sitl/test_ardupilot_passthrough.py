@@ -17,7 +17,9 @@ from quadctl.recorder import read_log
 from quadctl.tools.summary import touchdown_speed_m_s
 from tests.sitl.checks import (
     assert_flew_end_to_end,
+    assert_flew_in,
     assert_mistake_named_and_refused,
+    assert_streams_granted,
     assert_the_autopilot_landed,
     assert_the_daemon_left_the_landing_to_the_autopilot,
     assert_the_motor_test_spun_one_motor_at_a_time,
@@ -26,6 +28,7 @@ from tests.sitl.checks import (
 from tests.sitl.session import ARDUPILOT_MISTAKES, FAULTS
 
 LAND = 9  # ArduCopter/mode.h
+GUIDED_NOGPS = 20  # the mode both ArduPilot profiles fly in
 
 GROUP = "ardupilot-passthrough"
 
@@ -76,6 +79,21 @@ def test_tracking_from_the_autopilot_estimate_is_within_2_cm_rms(flight: Any) ->
     # The bound: 2 cm RMS in calm air. Measured here 1.7-1.8 cm (20 s circle, the
     # first 10 s of tracking skipped, from the autopilot's own LOCAL_POSITION_NED).
     assert_tracks_within(flight, 0.02)
+
+
+def test_the_whole_flight_flies_in_guided_nogps(report: dict[str, Any]) -> None:
+    assert_flew_in(report, GUIDED_NOGPS)
+
+
+def test_arducopter_keeps_the_granted_stream_rates_all_flight(flight: Any) -> None:
+    # Asked: ATTITUDE and LOCAL_POSITION_NED at 250 Hz, HEARTBEAT at 4 Hz (daemon.link);
+    # measured 248-252 Hz and 4 Hz in every second of three flights. The bounds: ArduPilot's
+    # 250 Hz less a fifth (the 50 Hz failsafe is far below), a second's count a little over.
+    assert_streams_granted(
+        flight,
+        min_hz={"ATTITUDE": 200, "LOCAL_POSITION_NED": 200, "HEARTBEAT": 3},
+        max_hz={"ATTITUDE": 260, "LOCAL_POSITION_NED": 260, "HEARTBEAT": 5},
+    )
 
 
 def test_touchdown_is_gentle(flight: Any) -> None:

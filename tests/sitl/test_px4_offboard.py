@@ -18,11 +18,14 @@ from quadctl.recorder import read_log
 from quadctl.tools.summary import touchdown_speed_m_s
 from tests.sitl.checks import (
     assert_flew_end_to_end,
+    assert_flew_in,
     assert_mistake_named_and_refused,
+    assert_streams_granted,
     assert_the_autopilot_landed,
     assert_the_daemon_left_the_landing_to_the_autopilot,
     assert_the_motor_test_spun_one_motor_at_a_time,
     assert_tracks_within,
+    link_records_in_flight,
 )
 from tests.sitl.session import FAULTS, PX4_MISTAKES
 
@@ -98,13 +101,31 @@ def test_touchdown_is_seen_and_gentle(flight: Any) -> None:
     assert touchdown_speed_m_s(flight) <= 0.5
 
 
+def test_the_whole_flight_flies_in_offboard(report: dict[str, Any]) -> None:
+    assert_flew_in(report, OFFBOARD)
+
+
+def test_px4_keeps_the_granted_stream_rates_all_flight(flight: Any) -> None:
+    # Asked: ATTITUDE and LOCAL_POSITION_NED at 250 Hz. PX4 grants ATTITUDE at 234-247 Hz
+    # and LOCAL_POSITION_NED at EKF2's 124-125 Hz (every second of a flight); bounds a fifth
+    # under, a little over.
+    assert_streams_granted(
+        flight,
+        min_hz={"ATTITUDE": 190, "LOCAL_POSITION_NED": 100},
+        max_hz={"ATTITUDE": 260, "LOCAL_POSITION_NED": 140},
+    )
+
+
 def test_px4_keeps_its_heartbeat_at_1_hz_and_the_daemon_does_not_call_that_a_loss(
-    report: dict[str, Any],
+    flight: Any,
 ) -> None:
-    # PX4 answers MAV_RESULT_FAILED to a faster HEARTBEAT; 1 Hz is what the link sees. The
-    # daemon's heartbeat timeout (5 s) is 4 lost beats at that rate: no failsafe while armed.
-    status = report["flight"]["armed_status"]
-    assert status["failsafe"] is None
+    # PX4 answers MAV_RESULT_FAILED to a faster HEARTBEAT: every second of the flight the
+    # link counted at most 2 (1 measured), none older than 1.5 s (0.49 s measured, /link
+    # reads it once a second); the daemon's heartbeat timeout (5 s) is 4 lost beats at that
+    # rate, and the flight had no failsafe (assert_flew_end_to_end).
+    assert_streams_granted(flight, min_hz={"HEARTBEAT": 0}, max_hz={"HEARTBEAT": 2})
+    ages = [r["heartbeat_age_s"] for r in link_records_in_flight(flight)]
+    assert max(ages) < 1.5, max(ages)
 
 
 @pytest.mark.parametrize("fault", FAULTS)
