@@ -51,8 +51,6 @@ def circle_flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Two real flights, flown once for the suite (the end-to-end test and replay's tests
     read them): the paper's circle for 22 s under the gust, landed and disarmed
     ("complete"); then a second take-off, its daemon and writer SIGKILLed in hold ("cut")."""
-    import time
-
     from tests.rig import rig
 
     tmp = tmp_path_factory.mktemp("circle")
@@ -66,6 +64,6 @@ def circle_flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         r.ok("land")
         r.wait_state({"disarmed", "ready"}, 30)
         cut = Path(r.fly_to_hold())
-        time.sleep(1.0)
+        r.wait_ticks(250)  # a second of hold logged
         r.kill_daemon_and_writer()
     return {"complete": complete, "cut": cut, "tmp": tmp}

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from pymavlink.dialects.v20 import ardupilotmega as MAV
 
 from quadctl.config import load_config
@@ -27,6 +28,8 @@ from quadctl.daemon.loop import (
     LoopHealth,
 )
 from quadctl.sim.peer import MODES
+from quadctl.tools.demo import TRAJECTORY as DEMO_TRAJECTORY
+from quadctl.tools.summary import summarize
 from tests.conftest import A_WHOLE_FLIGHT, DEFAULT_CONFIG, REALISTIC_CONFIG, REPO
 from tests.virtual import T0_S, VirtualFlight, close_all
 
@@ -87,6 +90,29 @@ def test_a_whole_flight_goes_through_every_phase_tracks_the_circle_and_lands() -
     # Every tick after the landing was confirmed sent the motor minimum.
     landed = next(e["t_s"] for e in v.events if e["kind"] == "landed")
     assert all(t.pwm_us == v.flight.pwm_min for t in v.ticks if t.t_s > landed + PERIOD_S)
+
+
+def test_the_guided_demo_flies_the_paper_circle_at_the_rms_its_page_states() -> None:
+    """`quadctl demo --autopilot ardupilot-guided`: the shipped config and circle, the paper
+    gust, the sim as ArduCopter in GUIDED_NOGPS with quadctl-guided.parm, attitude targets
+    at k2 6 (docs/pages/demo.md: 3.8 cm). The demo through real sockets measured 3.78 cm;
+    here, seeded and in virtual time, 3.79 cm every run. Bounds: ±5 %, so the page's
+    number changes with the law's."""
+    base = load_config(DEFAULT_CONFIG)
+    link = replace(base.daemon.link, profile="ardupilot-guided")
+    v = VirtualFlight(
+        config=replace(base, daemon=replace(base.daemon, link=link)), gust=True,
+        param_file=REPO / "config" / "ardupilot" / "quadctl-guided.parm",
+    )  # fmt: skip
+    v.fly_to_hold()
+    circle_doc = yaml.safe_load(DEMO_TRAJECTORY.read_text())["trajectory"]
+    v.track(circle_doc)
+    v.run_until(lambda: v.flight.state == State.HOLD, circle_doc["duration_s"] + 20.0)
+    v.land()
+    v.run_until(v.on_ground_disarmed, 15.0)
+    assert v.failsafes() == []
+    rms_m = summarize(v.finished_log()).rms_err_m  # what the demo prints: the same summary
+    assert 0.036 <= rms_m <= 0.040, rms_m
 
 
 def test_a_50ms_outage_rides_through() -> None:

@@ -112,15 +112,17 @@ def test_the_realistic_config_holds_the_envelope_its_quiet_goal_and_the_paper() 
     the quiet vehicle's motors meet the smoothness goal, ≤ 20 µs PWM step RMS and ≤ 1
     spike/s (measured 5.4 µs, none), and the paper's scenario stays within the issue's
     1.5 cm (measured 1.33 cm: its telemetry is noise-free, so the quiet set flies it). One
-    seed: the corners' and the quiet flight's bounds sit 3x and more above what it gives,
-    the paper's 13 % (three seeds give the same 1.33 cm: it has no random part)."""
+    seed, so the same numbers on any load: each bound is the tighter of the goal and 1.5x
+    what this seed gives (the paper's 13 %: three seeds give the same 1.33 cm, it has no
+    random part)."""
     names = ["worst-heavy", "worst-light", "worst-gps", "lag-50ms", "quiet"]
     tasks = [Task(str(REALISTIC_CONFIG), ENVELOPE[n], 0) for n in names]
     tasks.append(Task(str(REALISTIC_CONFIG), SCENARIOS["paper"], 0))
     got = {r.scenario: r for r in run(tasks, workers=2)}
     assert not [r for r in got.values() if r.failed], [r.failed for r in got.values()]
-    assert max(got[n].rms_m for n in names if n.startswith("worst")) <= 0.03
-    assert got["quiet"].pwm_step_rms_us <= 20.0 and got["quiet"].spikes_per_s <= 1.0
+    assert max(got[n].rms_m for n in names if n.startswith("worst")) <= 0.0145  # 1.5 × 0.96 cm
+    assert got["lag-50ms"].rms_m <= 0.020  # 1.5 × 1.32 cm
+    assert got["quiet"].pwm_step_rms_us <= 8.0 and got["quiet"].spikes_per_s <= 1.0  # 1.5 × 5.4
     assert got["paper"].rms_m <= 0.015
 
 

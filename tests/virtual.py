@@ -41,6 +41,7 @@ from quadctl.core.params import Config
 from quadctl.daemon import FlightDaemon
 from quadctl.daemon.flight import Flight, State, tilt_rad
 from quadctl.mavlink.transport import Transport
+from quadctl.recorder import FlightLog, read_log
 from quadctl.sim.ardupilot import Disarm
 from quadctl.sim.peer import PeerOptions, SimulatedAutopilot
 from quadctl.sim.plant import Plant
@@ -201,6 +202,12 @@ class VirtualFlight:
             self.loop.run_until_complete(self._finish())
         self.loop.close()
         shutil.rmtree(self.tmp, ignore_errors=True)
+
+    def finished_log(self) -> FlightLog:
+        """The newest flight's log, finished (its writer waited for) and read back with the
+        stock reader: the flight ends here, as a daemon's does at its exit."""
+        self.loop.run_until_complete(self._finish())
+        return read_log(sorted((self.tmp / "logs").glob("*.mcap"))[-1])
 
     async def _finish(self) -> None:
         d = self.daemon
