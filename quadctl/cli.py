@@ -247,7 +247,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     import logging
 
     from quadctl.control_socket import SocketSetupError
-    from quadctl.daemon import FlightDaemon, LinkSetupError
+    from quadctl.daemon import ControlLoopFailed, FlightDaemon, LinkSetupError
     from quadctl.daemon.loop import precise_event_loop
     from quadctl.mavlink.signing import SigningKeyError
 
@@ -276,6 +276,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     except (SocketSetupError, LinkSetupError) as exc:
         print(f"quadctl run: {exc}", file=sys.stderr)
         return 2
+    except ControlLoopFailed as exc:
+        print(f"quadctl run: {exc}; the vehicle was left to the autopilot (the journal has "
+              "the traceback, the flight's log the failsafe)", file=sys.stderr)  # fmt: skip
+        return 1
     return 0
 
 

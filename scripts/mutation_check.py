@@ -148,6 +148,17 @@ MUTATIONS = (
              "                await self.link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)\n",
              "                pass\n",
              FV + "test_a_refused_disarm_is_insisted_on_with_the_forced_one"),
+    Mutation("a tick that raises: no minimum as the last word on the ground", DMN,
+             "            for _ in range(3):\n"
+             "                self.output.send(f.pwm_min, f.state, autopilot_armed=armed)\n",
+             "            pass\n",
+             "tests/test_daemon_failsafes.py::"
+             "test_a_tick_that_raises_armed_on_the_ground_leaves_the_motors_at_their_minimum"),
+    Mutation("a tick that raises: no handover (the minimum sent in the air)", DMN,
+             "            if failure is not None:\n                self._control_loop_failed(failure)\n",
+             "            pass\n",
+             "tests/test_daemon_failsafes.py::"
+             "test_a_tick_that_raises_in_the_air_hands_over_and_the_daemon_exits_1"),
     # ---- the output gate ----
     Mutation("gate: thrust before the arm is confirmed", OUT,
              "        or not flight.armed_confirmed\n", "",

@@ -41,6 +41,8 @@ def message_id(datagram: bytes) -> int | None:
 class FaultProxy:
     def __init__(self, upstream_port: int, faults: Faults | None = None, seed: int = 0) -> None:
         self.faults = faults or Faults()
+        # every datagram the daemon sent, with when it arrived here (monotonic s)
+        self.from_daemon: list[tuple[float, bytes]] = []
         self.rng = random.Random(seed)
         self.upstream = ("127.0.0.1", upstream_port)
         self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -119,6 +121,7 @@ class FaultProxy:
                 data, addr = sock.recvfrom(65536)
                 if key.data == 0:
                     self.client = addr
+                    self.from_daemon.append((time.monotonic(), data))
                 self._schedule(key.data, data)
             now = time.monotonic()
             while self._queue and self._queue[0][0] <= now:

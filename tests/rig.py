@@ -227,13 +227,15 @@ def rig(
     params: Path | None = AUTOPILOT_PARAMS,
     realtime: bool = True,
     telemetry_timeout_s: float | None = RIG_TELEMETRY_TIMEOUT_S,
+    daemon_program: tuple[str, ...] = ("-m", "quadctl.cli"),
 ) -> Iterator[Rig]:
     """Sim and daemon as processes; ``faults`` (tests.faultproxy.Faults) puts a
     fault-injecting proxy on the daemon's link. The sim starts with ArduCopter's defaults
     and ``params`` loaded over them (the shipped .parm; None: the defaults alone);
     ``realtime=False`` runs the daemon at normal priority. The daemon's telemetry timeout
     is ``telemetry_timeout_s`` (why: tests.conftest.RIG_TELEMETRY_TIMEOUT_S); None keeps
-    the config's own."""
+    the config's own. ``daemon_program``: what runs ``quadctl run`` (tests/planted_bug.py:
+    the daemon with a bug planted in its tick)."""
     port, gcs_port = free_loopback_port(), free_loopback_port()
     proxy = None
     link_port = port
@@ -260,7 +262,7 @@ def rig(
         sim_cmd, stdout=subprocess.DEVNULL, stderr=(tmp / "sim.log").open("ab"), env=env
     )
     daemon = subprocess.Popen(
-        [*py, "run", "--config", str(cfg), "--allow-placeholder",
+        [sys.executable, *daemon_program, "run", "--config", str(cfg), "--allow-placeholder",
          "--link", f"udpout:127.0.0.1:{link_port}",
          "--socket", str(sock), "--socket-group", "none", "--log-dir", str(log_dir),
          *(("--realtime", DAEMON_PRIORITY) if realtime else ()), *daemon_args],

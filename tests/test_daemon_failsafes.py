@@ -188,3 +188,83 @@ def test_unwritable_log_directory_refuses_to_arm(tmp_path: Path) -> None:
         assert reply["error"].startswith(f"log directory {not_a_dir / 'logs'} is not writable")
         assert reply["error"].endswith("(log_required is true)")
         assert r.call("status")["state"] == "ready"
+
+
+# ---- a bug in a tick (tests/planted_bug.py) ---------------------------------------------
+PLANTED_BUG = Path(__file__).parent / "planted_bug.py"
+MOTOR_COMMANDS = ("RC_CHANNELS_OVERRIDE", "SET_ATTITUDE_TARGET")
+
+
+def _motor_commands(datagrams: list[tuple[float, bytes]]) -> list[tuple[float, list[int]]]:
+    """The daemon's RC overrides of quadctl's motor channels (RC 9..12), with when each
+    left it (as the proxy between it and the sim received them)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    parser = mav.MAVLink(None)
+    out = []
+    for t, data in datagrams:
+        for msg in parser.parse_buffer(data) or []:
+            if msg.get_type() == "RC_CHANNELS_OVERRIDE":
+                out.append((t, [getattr(msg, f"chan{ch}_raw") for ch in range(9, 13)]))
+    return out
+
+
+def test_a_tick_that_raises_in_the_air_hands_over_and_the_daemon_exits_1(tmp_path: Path) -> None:
+    """A bug in a tick ends the control loop. In the air the daemon hands the vehicle to
+    the autopilot (its failover script lands it) and sends its motors nothing more, least
+    of all their minimum; it logs the failsafe, finishes its log and exits 1 (systemd's
+    Restart=on-failure), the traceback in its journal."""
+    from tests.faultproxy import Faults
+
+    trigger = tmp_path / "raise-now"
+    with rig(tmp_path, faults=Faults(), daemon_program=(str(PLANTED_BUG), str(trigger))) as r:
+        log_path = r.fly_to_hold()
+        trigger.touch()
+        t_bug = time.monotonic()
+        assert r.daemon.wait(20) == 1
+        r.daemon_killed = True  # its exit is judged here
+        deadline = time.monotonic() + 30
+        while r.sim_armed():  # the autopilot lands and disarms it
+            assert time.monotonic() < deadline, "the autopilot did not land the vehicle"
+    journal = (tmp_path / "daemon.log").read_text()
+    assert "control loop failed" in journal and "Traceback" in journal
+    assert "quadctl run: the control loop failed" in journal
+    assert "companion silent" in (tmp_path / "sim.log").read_text()
+    commands = _motor_commands(r.proxy.from_daemon)
+    hovering = [pwm for t, pwm in commands if t < t_bug]
+    assert hovering and all(min(pwm) > MIN_PWM for pwm in hovering[-50:])
+    # after the bug: at most the tick already under way, and never the minimum in the air
+    after = [pwm for t, pwm in commands if t >= t_bug]
+    assert len(after) <= 2 and all(min(pwm) > MIN_PWM for pwm in after), after
+    log = read_log(log_path)
+    assert log.complete
+    ((_, fs),) = _events(log, "failsafe")
+    assert fs["action"] == "handover", fs
+    assert fs["reason"].startswith("control loop failed: ZeroDivisionError: a bug planted"), fs
+
+
+def test_a_tick_that_raises_armed_on_the_ground_leaves_the_motors_at_their_minimum(
+    tmp_path: Path,
+) -> None:
+    """Armed on the ground (idle) the same bug is a cut: the daemon's last word to the
+    motors is their minimum, and the autopilot, its commands gone, disarms."""
+    from tests.faultproxy import Faults
+
+    trigger = tmp_path / "raise-now"
+    with rig(tmp_path, faults=Faults(), daemon_program=(str(PLANTED_BUG), str(trigger))) as r:
+        log_path = r.arm()["log"]
+        r.wait_ticks(50)
+        trigger.touch()
+        t_bug = time.monotonic()
+        assert r.daemon.wait(20) == 1
+        r.daemon_killed = True
+        deadline = time.monotonic() + 30
+        while r.sim_armed():
+            assert time.monotonic() < deadline, "still armed"
+    commands = _motor_commands(r.proxy.from_daemon)
+    idle = [pwm for t, pwm in commands if t < t_bug][-10:]
+    assert idle and all(min(pwm) > MIN_PWM for pwm in idle), idle  # idle spins above minimum
+    last = [pwm for t, pwm in commands if t >= t_bug]
+    assert last and last[-1] == [MIN_PWM] * 4, last
+    ((_, fs),) = _events(read_log(log_path), "failsafe")
+    assert fs["action"] == "cut" and fs["reason"].startswith("control loop failed"), fs

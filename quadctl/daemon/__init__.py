@@ -8,8 +8,20 @@ top-level modules (``config``, ``recorder``, ``control_socket``, ``trajectory_fi
 only the CLI imports it (tests/test_architecture.py).
 """
 
-from quadctl.daemon.daemon import FlightDaemon, LinkSetupError, trajectory_limits
+from quadctl.daemon.daemon import (
+    ControlLoopFailed,
+    FlightDaemon,
+    LinkSetupError,
+    trajectory_limits,
+)
 from quadctl.daemon.flight import State
 from quadctl.daemon.loop import PausedTime
 
-__all__ = ["FlightDaemon", "LinkSetupError", "PausedTime", "State", "trajectory_limits"]
+__all__ = [
+    "ControlLoopFailed",
+    "FlightDaemon",
+    "LinkSetupError",
+    "PausedTime",
+    "State",
+    "trajectory_limits",
+]

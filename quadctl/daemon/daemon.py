@@ -81,6 +81,10 @@ class LinkSetupError(RuntimeError):
     """The MAVLink endpoint cannot be opened (no such serial device, port in use, …)."""
 
 
+class ControlLoopFailed(RuntimeError):
+    """A tick raised: the daemon handed the vehicle over (or, on the ground, cut) and exited."""
+
+
 def trajectory_limits(config: Config) -> Limits:
     """What an upload must respect: the geofence, the speed limit, tilt and thrust margins."""
     f = config.daemon.flight
@@ -611,16 +615,24 @@ class FlightDaemon:
         self.link.transport.tick_driven(True)
         control = asyncio.create_task(self.loop.run(self.exit_event), name="control loop")
         stopper = asyncio.create_task(self._stopper(), name="stopper")
+        exiting = asyncio.create_task(self.exit_event.wait(), name="exit")
+        failure: BaseException | None = None
         try:
-            await self.exit_event.wait()
+            await asyncio.wait((control, exiting), return_when=asyncio.FIRST_COMPLETED)
+            if control.done() and not control.cancelled():
+                failure = control.exception()
+            if failure is not None:
+                self._control_loop_failed(failure)
         finally:
             control.cancel()
             stopper.cancel()
+            exiting.cancel()
             self.link.transport.tick_driven(False)  # the last commands' replies: read them
             for t in (control, stopper, *self._tasks):
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
-            # the last word to the motors is the minimum (if they are ours at all)
+            # The last word to the motors is the minimum (if they are ours at all; in state
+            # autopilot the output stage sends nothing: the autopilot flies the vehicle down).
             armed = self.link.autopilot_armed()
             for _ in range(3):
                 self.output.send(f.pwm_min, f.state, autopilot_armed=armed)
@@ -631,3 +643,18 @@ class FlightDaemon:
             await self.link.close()
             await self.server.close()
             self.event("exited")
+        if failure is not None:
+            raise ControlLoopFailed(f"the control loop failed: {failure!r}") from failure
+
+    def _control_loop_failed(self, exc: BaseException) -> None:
+        """A tick raised (a bug): nothing flies the vehicle from here. Armed, the daemon hands
+        it to the autopilot, whose failover lands it (in the air: silent from here on), or
+        cuts on the ground (the last word in ``run`` is then the minimum). The traceback
+        goes to the journal, the failsafe to the flight's log; the daemon then exits 1, and
+        systemd's restart finds the autopilot flying and stands by."""
+        log.error("control loop failed", exc_info=exc)
+        reason = f"control loop failed: {type(exc).__name__}: {exc}"
+        if self.flight.state in ARMED_STATES:
+            self.flight.failsafe(self.clock(), "handover", reason)
+        else:
+            self.event("loop", reason=reason)
