@@ -57,7 +57,8 @@ def test_summary_matches_an_independent_computation(flights: dict[str, Path]) ->
         [ticks[i].state.pos_m for i in sel]
     )
     assert s.rms_err_m == pytest.approx(float(np.sqrt(np.mean(np.sum(err**2, axis=1)))), rel=1e-12)
-    assert s.rms_err_m < 0.05
+    # the flight itself: 1.54 cm in three runs beside two busy loops; bound 1.5 times that
+    assert s.rms_err_m < 0.023
 
 
 def test_rerun_with_the_flights_config_is_bit_for_bit(flights: dict[str, Path]) -> None:
