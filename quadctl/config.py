@@ -19,6 +19,7 @@ from quadctl.core.params import (
     ATTITUDE_TARGET_PROFILES,
     AUDIT_MODES,
     FAILSAFE_ACTIONS,
+    LIVE_OFF,
     RETIRED_FAILSAFE_KEYS,
     Config,
     DaemonParams,
@@ -27,6 +28,7 @@ from quadctl.core.params import (
     Gains,
     GainSchedule,
     LinkParams,
+    LiveParams,
     LoopParams,
     MotorSpec,
     PwmPolynomial,
@@ -401,7 +403,7 @@ def _string(sec: Section, key: str) -> str:
     return value
 
 
-def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
+def _daemon(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> DaemonParams:
     from quadctl.mavlink.transport import EndpointError, parse_endpoint
 
     link_sec = sec.section("link")
@@ -484,9 +486,21 @@ def _daemon(sec: Section, vehicle: VehicleParams) -> DaemonParams:
         log_dir=_string(sec, "log_dir"),
         log_required=_boolean(sec, "log_required"),
         audit=sec.choice("audit", AUDIT_MODES),
+        live=_live(sec.section("live"), loop_rate_hz) if sec.has("live") else LIVE_OFF,
     )
     sec.finish()
     return daemon
+
+
+def _live(sec: Section, loop_rate_hz: float) -> LiveParams:
+    live = LiveParams(
+        enabled=_boolean(sec, "enabled"),
+        host=_string(sec, "host"),
+        port=sec.integer("port", ge=1, le=65535),
+        tick_rate_hz=sec.number("tick_rate_hz", gt=0.0, le=loop_rate_hz),
+    )
+    sec.finish()
+    return live
 
 
 def _boolean(sec: Section, key: str) -> bool:
@@ -533,7 +547,7 @@ def parse_config(data: object, source: str, document: str = "") -> Config:
         drag_n_per_m_s=sim_sec.number("drag_n_per_m_s", ge=0.0, le=100.0),
     )
     sim_sec.finish()
-    daemon = _daemon(top.section("daemon"), vehicle)
+    daemon = _daemon(top.section("daemon"), vehicle, loop.rate_hz)
     top.finish()
     return Config(vehicle=vehicle, gains=gains, loop=loop, sim=sim, daemon=daemon, source=source,
                   attitude_target_gains=attitude_target_gains, document=document)  # fmt: skip

@@ -37,7 +37,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from quadctl.core.frames import quat_from_euler
 
@@ -274,36 +274,60 @@ def foxglove_log(event: dict[str, Any], log_time_ns: int) -> dict[str, Any]:
             "name": "quadctl", "file": "", "line": 0}  # fmt: skip
 
 
-class LogChannels:
-    """A flight log's channels on an ``mcap`` Writer, and what goes on each."""
+class Sink(Protocol):
+    """Where a flight's channels go: an MCAP file (``McapSink``) or the live view's server
+    (quadctl.live). Both get the same channels, schemas and messages (``LogChannels``)."""
 
-    def __init__(self, writer: Any) -> None:
-        self.writer = writer
-        self.ids: dict[str, int] = {}
-        tick_sid = writer.register_schema(
-            name=TICK_SCHEMA_NAME, encoding="ros2msg", data=tick_schema_text().encode()
-        )
-        self.ids[TICK_TOPIC] = writer.register_channel(
-            topic=TICK_TOPIC, message_encoding="cdr", schema_id=tick_sid
-        )
+    def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes]) -> Any:
+        """A channel; ``schema`` = (name, schema encoding, schema data)."""
+
+    def add(self, channel: Any, data: bytes, log_time_ns: int) -> None: ...
+
+
+# topic → (message encoding, (schema name, schema encoding, schema data)): the log's
+# channels, in the log and in the live view alike
+CHANNELS: dict[str, tuple[str, tuple[str, str, bytes]]] = {
+    TICK_TOPIC: ("cdr", (TICK_SCHEMA_NAME, "ros2msg", tick_schema_text().encode())),
+    **{
+        topic: ("json", (schema["title"], "jsonschema", json.dumps(schema).encode()))
         for topic, schema in (
             ("/events", EVENT_SCHEMA),
             ("/link", LINK_SCHEMA),
             (TF_TOPIC, FRAME_TRANSFORM_SCHEMA),
             (FOXGLOVE_LOG_TOPIC, FOXGLOVE_LOG_SCHEMA),
-        ):
-            sid = writer.register_schema(
-                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-            self.ids[topic] = writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=sid
-            )
+        )
+    },
+}
+
+
+class McapSink:
+    """An ``mcap`` Writer as a Sink (one schema record per schema)."""
+
+    def __init__(self, writer: Any) -> None:
+        self.writer = writer
+
+    def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes]) -> Any:
+        name, schema_encoding, data = schema
+        sid = self.writer.register_schema(name=name, encoding=schema_encoding, data=data)
+        return self.writer.register_channel(topic=topic, message_encoding=encoding, schema_id=sid)
+
+    def add(self, channel: Any, data: bytes, log_time_ns: int) -> None:
+        self.writer.add_message(channel, log_time=log_time_ns, data=data, publish_time=log_time_ns)
+
+
+class LogChannels:
+    """A flight's channels on a Sink, and what goes on each: a tick on /tick and, at 50 Hz,
+    its frames on /tf; an event on /events and as a line of /log; the link's health."""
+
+    def __init__(self, sink: Sink) -> None:
+        self.sink = sink
+        self.ids = {
+            topic: sink.channel(topic, enc, schema) for topic, (enc, schema) in CHANNELS.items()
+        }
         self._next_tf_ns = 0
 
     def _add(self, topic: str, data: bytes, log_time_ns: int) -> None:
-        self.writer.add_message(
-            self.ids[topic], log_time=log_time_ns, data=data, publish_time=log_time_ns
-        )
+        self.sink.add(self.ids[topic], data, log_time_ns)
 
     def tick(self, cdr: bytes, log_time_ns: int) -> None:
         self._add(TICK_TOPIC, cdr, log_time_ns)
@@ -399,15 +423,16 @@ class RecorderStats:
     errors: list[str] = field(default_factory=list)
 
 
-class LogWriter:
-    """The daemon's handle on the writer process. Every method returns at once."""
+class FramePipe:
+    """The daemon's handle on a process that takes frames on its stdin: the log's writer
+    (``LogWriter``), the live view's server (quadctl.live). Every method returns at once;
+    a full pipe drops whole frames (counted), never blocks."""
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
+    def __init__(self, module_args: list[str]) -> None:
         self.stats = RecorderStats()
         self._pending = bytearray()
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "quadctl.recorder", "write", str(path)],
+            [sys.executable, "-m", *module_args],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=None,
@@ -468,8 +493,9 @@ class LogWriter:
                 raise
             del self._pending[:n]
 
-    def tick(self, values: list[Any], log_time_ns: int) -> None:
-        self._frame(KIND_TICK, encode_tick(values), log_time_ns, now=False)
+    def tick(self, cdr: bytes, log_time_ns: int) -> None:
+        """One tick (``encode_tick``'s CDR message)."""
+        self._frame(KIND_TICK, cdr, log_time_ns, now=False)
 
     def json(self, kind: int, record: dict[str, Any], log_time_ns: int | None = None) -> None:
         self._frame(kind, strict_json(record), log_time_ns or time.time_ns())
@@ -477,14 +503,8 @@ class LogWriter:
     def event(self, record: dict[str, Any], log_time_ns: int | None = None) -> None:
         self.json(KIND_EVENT, record, log_time_ns)
 
-    def metadata(self, name: str, data: dict[str, str]) -> None:
-        self.json(KIND_METADATA, {"name": name, "data": data})
-
-    def attachment(self, name: str, media_type: str, text: str) -> None:
-        self.json(KIND_ATTACHMENT, {"name": name, "media_type": media_type, "text": text})
-
     def close(self, timeout_s: float = 10.0) -> None:
-        """Hand over what is pending, close the pipe and let the writer finish the file."""
+        """Hand over what is pending, close the pipe, let the process finish (a writer its file)."""
         os.set_blocking(self._fd, True)
         with contextlib.suppress(OSError):
             if self._pending and not self.broken:
@@ -503,11 +523,29 @@ class LogWriter:
             assert self._proc.stdout is not None
             self._proc.stdout.close()
 
+    @property
+    def running(self) -> bool:
+        return self._proc.poll() is None
+
+
+class LogWriter(FramePipe):
+    """The daemon's handle on the writer process of one flight's MCAP file."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        super().__init__(["quadctl.recorder", "write", str(path)])
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self.json(KIND_METADATA, {"name": name, "data": data})
+
+    def attachment(self, name: str, media_type: str, text: str) -> None:
+        self.json(KIND_ATTACHMENT, {"name": name, "media_type": media_type, "text": text})
+
 
 # ---- writer process ---------------------------------------------------------------------
 
 
-def _read_exact(stream: IO[bytes], n: int) -> bytes | None:
+def read_exact(stream: IO[bytes], n: int) -> bytes | None:
     buf = bytearray()
     while len(buf) < n:
         chunk = stream.read(n - len(buf))
@@ -531,7 +569,7 @@ def writer_main(path: str) -> int:
         out = open(path, "wb")  # noqa: SIM115 - closed below, after finish()
         writer = Writer(out, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         writer.start(profile="", library="quadctl")  # no profile: JSON channels too
-        channels = LogChannels(writer)
+        channels = LogChannels(McapSink(writer))
     except OSError as exc:
         print(f"ERROR log cannot be written: {exc}", file=status, flush=True)
         while stdin.read(65536):
@@ -541,11 +579,11 @@ def writer_main(path: str) -> int:
     failed = False
     last_flush = time.monotonic()
     while True:
-        header = _read_exact(stdin, HEADER.size)
+        header = read_exact(stdin, HEADER.size)
         if header is None:
             break
         kind, length, log_time = HEADER.unpack(header)
-        payload = _read_exact(stdin, length)
+        payload = read_exact(stdin, length)
         if payload is None:
             break
         if failed:
@@ -744,7 +782,7 @@ def rewrite_complete(log: FlightLog, out_path: str | Path) -> Path:
     with out.open("wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile="", library="quadctl-replay")
-        channels = LogChannels(w)
+        channels = LogChannels(McapSink(w))
         lists = [log.messages.get(t, []) for t in topics]
         for i in range(min(len(x) for x in lists)):
             tick = join_tick({t: x[i][1] for t, x in zip(topics, lists, strict=True)})

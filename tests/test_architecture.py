@@ -64,7 +64,7 @@ def test_only_the_cli_imports_the_daemon() -> None:
 # The roles of the tree (each subpackage's __init__ docstring says the same). The shared
 # top-level modules are the config, the flight log's format, the control socket's protocol
 # and the trajectory files: read by the daemon and the tools alike.
-SHARED = {"config", "recorder", "control_socket", "trajectory_file"}
+SHARED = {"config", "recorder", "live", "control_socket", "trajectory_file"}
 MAY_IMPORT = {
     "core": {"core"},
     "mavlink": {"core", "mavlink"},

@@ -110,3 +110,9 @@ daemon:                             # `quadctl run`
   log_required: true                # refuse to arm without a writable log
   audit: refuse                     # the autopilot's parameters against the profile, before every arm:
                                     # refuse to arm on a mismatch | warn (log it and arm)
+  live:                             # the live view: the flight log's channels served to Foxglove
+    enabled: false                  # needs foxglove-sdk (the `live` extra); never stops a flight
+    host: 127.0.0.1                 # this computer only; the companion's field-network address
+                                    # (or 0.0.0.0) to watch from a laptop: no password on it
+    port: 8765                      # Foxglove's default (Open connection > Foxglove WebSocket)
+    tick_rate_hz: 50                # ticks served a second (3D pose, plots); events all, link 1 Hz

@@ -194,6 +194,20 @@ class FlightParams:
 
 
 @dataclass(frozen=True)
+class LiveParams:
+    """The live view (quadctl.live): the flight log's channels served to Foxglove as they
+    are made, from a process of its own."""
+
+    enabled: bool
+    host: str  # 127.0.0.1: this computer only; the field network's address to watch from it
+    port: int  # Foxglove's default is 8765
+    tick_rate_hz: float  # ticks served a second (at most the loop's rate); /tf at 50 Hz
+
+
+LIVE_OFF = LiveParams(enabled=False, host="127.0.0.1", port=8765, tick_rate_hz=50.0)
+
+
+@dataclass(frozen=True)
 class DaemonParams:
     link: LinkParams
     failsafe: FailsafeParams
@@ -203,6 +217,7 @@ class DaemonParams:
     log_dir: str  # one MCAP per flight
     log_required: bool  # refuse to arm when the log cannot be written
     audit: str  # the autopilot's setup against the profile: refuse (arming) | warn
+    live: LiveParams = LIVE_OFF  # a config without a ``live`` section: off
 
 
 # The output profiles that send an attitude target (the autopilot flies the attitude).

@@ -42,7 +42,7 @@ from quadctl.daemon.audit import AutopilotAudit
 from quadctl.daemon.commands import Commands
 from quadctl.daemon.decide import Decision, decide
 from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
-from quadctl.daemon.flightlog import FlightLog
+from quadctl.daemon.flightlog import FlightLog, tick_record
 from quadctl.daemon.loop import (
     PHASE_RATE_SPAN_S,
     FixedRateLoop,
@@ -56,6 +56,7 @@ from quadctl.daemon.motors import MotorWatch
 from quadctl.daemon.output import OutputStage, profile_for
 from quadctl.daemon.sdnotify import Notifier
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
+from quadctl.live import LiveFeed
 from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import vehicle_state
 from quadctl.mavlink.link import MavlinkLink
@@ -210,6 +211,7 @@ class FlightDaemon:
         self._last_tick_t_s: float | None = None
         self._last_link_log = 0.0
         self._tasks: list[asyncio.Task[Any]] = []
+        self.live: LiveFeed | None = None  # started by run() when daemon.live is on
 
     # ---- events ----------------------------------------------------------------------
 
@@ -222,6 +224,8 @@ class FlightDaemon:
         del self.events[:-EVENTS_KEEP]
         log.info("%s", json.dumps(record))
         self.log.event(record)
+        if self.live is not None:
+            self.live.event(record)
 
     def _gains_status(self) -> dict[str, Any] | None:
         """Which of a gain schedule's sets flies (core.control.schedule); None without one."""
@@ -339,9 +343,10 @@ class FlightDaemon:
         else:
             self.motor_watch.restart()
         stages.lap("output")
-        if self.log.open:
-            loop = self.loop
-            self.log.tick(
+        loop = self.loop
+        live = self.live is not None and self.live.due(loop.ticks)
+        if self.log.open or live:
+            cdr = tick_record(
                 t_s,
                 (loop.ticks, lateness_s, loop.last_compute_s, loop.overruns, dt_s),
                 self.link.attitude,
@@ -355,6 +360,10 @@ class FlightDaemon:
                 pwm_cmd,
                 pwm,
             )
+            log_time_ns = time.time_ns()
+            self.log.tick(cdr, log_time_ns)
+            if live and self.live is not None:
+                self.live.tick(cdr, log_time_ns)
         stages.lap("log")
 
     def _close_log_if_disarmed(self) -> None:
@@ -465,10 +474,13 @@ class FlightDaemon:
         """After each tick, in its slack: what changes at most once a second or so (what
         drives the tick's phase, the link's health in the log)."""
         self._say_driver(end)
-        if self.log.open and end - self._last_link_log > 1.0:
+        if end - self._last_link_log > 1.0 and (self.log.open or self.live is not None):
             self._last_link_log = end
-            for line in self.log.link_health(self.link.health()):
+            health = self.link.health()
+            for line in self.log.link_health(health):
                 self.event("log", message=line)
+            if self.live is not None:
+                self.live.link(health)
 
     # ---- to the autopilot ------------------------------------------------------------
 
@@ -546,6 +558,7 @@ class FlightDaemon:
             "gains": self._gains_status(),  # a gain schedule's blend (None: no schedule)
             "log": str(self.log.path) if self.log.path else None,
             "dry_run": self.dry_run,
+            "live": self.live.status() if self.live is not None else None,
             "audit": self.audit.result,
             # ArduPilot's failover script as it reports itself (None: no report lately)
             "failover_script": self.script.fresh_version(self.clock()),
@@ -593,6 +606,11 @@ class FlightDaemon:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self.request_stop, sig.name)
+        if self.config.daemon.live.enabled:
+            self.live = LiveFeed(
+                self.config.daemon.live, 1.0 / self.period_s,
+                lambda message: self.event("live", message=message),
+            )  # fmt: skip
         self.event(
             "started",
             version=quadctl.__version__,
@@ -643,6 +661,8 @@ class FlightDaemon:
             await self.link.close()
             await self.server.close()
             self.event("exited")
+            if self.live is not None:
+                self.live.close()
         if failure is not None:
             raise ControlLoopFailed(f"the control loop failed: {failure!r}") from failure
 
