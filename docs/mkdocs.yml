@@ -56,6 +56,7 @@ nav:
       - Operating it: operating.md
       - States and failsafes: failsafes.md
       - The flight log and Foxglove: flight-log.md
+      - The live view: live.md
   - Analysis:
       - Replay, sweeps and tuning: tuning.md
       - The simulators: simulators.md

@@ -301,7 +301,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 print(f"quadctl demo --sitl: {exc}", file=sys.stderr)
                 return 2
             return subprocess.call(argv)
-    return run_demo(config, Path(args.out), args.duration, args.autopilot, sitl=args.sitl)
+    return run_demo(
+        config, Path(args.out), args.duration, args.autopilot, sitl=args.sitl, live=args.live
+    )
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -792,6 +794,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="ardupilot",
         help="ardupilot: per-motor passthrough (default); ardupilot-guided: attitude target in "
         "GUIDED_NOGPS; px4: attitude target in OFFBOARD (the sim as PX4)",
+    )
+    demo.add_argument(
+        "--live",
+        action="store_true",
+        help="serve the flight live to Foxglove (ws://127.0.0.1:8765 unless the config says "
+        "otherwise; needs foxglove-sdk)",
     )
     demo.add_argument(
         "--sitl",

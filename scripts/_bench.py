@@ -74,6 +74,20 @@ class Flight:
     writer_pid: int
     sock: Path
     log_path: Path
+    live_pid: int | None = None  # the live view's server (daemon.live on)
+
+
+def _children(pid: int) -> dict[str, int]:
+    """The daemon's child processes by what they run: "write" (the log's writer), "serve"
+    (the live view's server)."""
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    found = {}
+    for child in map(int, out.split()):
+        argv = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
+        for role in ("write", "serve"):
+            if role.encode() in argv:
+                found[role] = child
+    return found
 
 
 @contextlib.contextmanager
@@ -120,10 +134,8 @@ def hover_flight(
             wait_state(sock, {"ready"}, 10)
         request_sync(sock, {"cmd": "takeoff", "alt_m": 1.0})
         wait_state(sock, {"hold"}, 20)
-        writer = subprocess.run(
-            ["pgrep", "-P", str(daemon.pid)], capture_output=True, text=True, check=True
-        )
-        yield Flight(daemon.pid, int(writer.stdout.split()[0]), sock, Path(reply["log"]))
+        children = _children(daemon.pid)
+        yield Flight(daemon.pid, children["write"], sock, Path(reply["log"]), children.get("serve"))
         request_sync(sock, {"cmd": "land"})
         wait_state(sock, {"ready", "disarmed"}, 30)
     finally:

@@ -100,6 +100,9 @@ class FoxgloveClient:
                     frame = await asyncio.wait_for(ws.recv(), 0.2)
                 except TimeoutError:
                     continue
+                except websockets.exceptions.ConnectionClosed as exc:
+                    self.got.errors.append(f"closed by the server: {exc}")
+                    return
                 if isinstance(frame, str):
                     msg = json.loads(frame)
                     if msg["op"] == "serverInfo":

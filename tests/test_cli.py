@@ -77,7 +77,8 @@ def test_the_demo_finds_every_file_it_loads() -> None:
     (quadctl/tools/ moved it a level down once, and only a demo run would have said so)."""
     from quadctl.tools import demo
 
-    paths = [demo.TRAJECTORY, *(p for _, p, _, _ in demo.AUTOPILOTS.values() if p is not None)]
+    paths = [demo.TRAJECTORY, demo.FOXGLOVE_LAYOUT]
+    paths += [p for _, p, _, _ in demo.AUTOPILOTS.values() if p is not None]
     paths += [demo.DEFAULT_CONFIG, *demo.SITL_CONFIGS.values()]
     assert all(p.exists() for p in paths), [p for p in paths if not p.exists()]
 

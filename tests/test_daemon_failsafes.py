@@ -74,11 +74,13 @@ def test_kill_sends_motor_minimum_at_the_next_tick(tmp_path: Path) -> None:
     assert fs["reason"] == "kill requested"
     assert np.all(pwm[times > t_fs] == MIN_PWM)
     assert len(after) > 0
-    # How soon: the request crosses the socket, the next tick sends the minimum. A few ms
-    # when idle; the bound is a tick and a socket round trip plus one host stall of the
-    # ~0.1 s measured on this VM under load (tests.conftest.RIG_TELEMETRY_TIMEOUT_S).
+    # How soon: the request crosses the socket, the next tick sends the minimum: 6.6-7.3 ms
+    # in four runs beside two busy loops (the daemon runs SCHED_FIFO, as under systemd). The
+    # bound is not 1.5 times that (11 ms) but 50 ms: a VM's host holds a vCPU for tens of ms
+    # now and then (up to ~0.1 s seen: tests.conftest.RIG_TELEMETRY_TIMEOUT_S), which no
+    # priority inside the VM can help; 50 ms is still a dozen ticks, not a landing.
     first_min_s = (times[(times > t_kill) & (pwm == MIN_PWM).all(axis=1)][0] - t_kill) / 1e9
-    assert first_min_s < 0.15, first_min_s
+    assert first_min_s < 0.05, first_min_s
 
 
 def test_sigterm_in_flight_lands_and_leaves_a_readable_log(tmp_path: Path) -> None:

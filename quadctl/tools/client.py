@@ -158,4 +158,6 @@ def format_status(st: dict[str, Any]) -> str:
     lines.append(f"audit      {_audit_line(st.get('audit'))}")
     if st.get("log"):
         lines.append(f"log        {st['log']}")
+    if live := st.get("live"):  # daemon.live on: where Foxglove connects, or why not
+        lines.append(f"live       {live['said'] or 'starting'}")
     return "\n".join(lines)

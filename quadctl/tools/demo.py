@@ -18,6 +18,7 @@ import yaml
 from quadctl.autopilot.parm import load_param_file
 from quadctl.config import load_config
 from quadctl.control_socket import request_sync
+from quadctl.core.params import LIVE_OFF
 from quadctl.recorder import read_log
 from quadctl.sim.ports import free_loopback_port
 from quadctl.sim.sitl import (
@@ -34,6 +35,7 @@ from quadctl.tools.summary import format_summary, summarize
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"  # the repo's config/
 TRAJECTORY = CONFIG_DIR / "trajectories" / "paper_circle.yaml"
+FOXGLOVE_LAYOUT = CONFIG_DIR / "foxglove" / "quadctl-flight.json"
 # The simulated autopilot is set up as the README tells a user to set up theirs:
 # --autopilot → (the sim's personality, its parameter file, the daemon's output profile,
 # the daemon's system id: ArduPilot listens to its GCS id 255 for overrides, PX4 records a
@@ -118,12 +120,18 @@ def _stop(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
             proc.wait()
 
 
-def daemon_config(config: Path, profile: str, system_id: int, into: Path) -> Path:
+def daemon_config(
+    config: Path, profile: str, system_id: int, into: Path, live: bool = False
+) -> Path:
     """``config`` with the output profile and system id of ``--autopilot`` (what a user
-    edits in their own file), written to ``into``: the whole config, a ``base`` merged in."""
+    edits in their own file), and with ``live`` its live view on (the file's host and port,
+    else this computer's 8765), written to ``into``: the whole config, a ``base`` merged in."""
     doc = yaml.safe_load(load_config(config).document)
     doc["daemon"]["link"]["profile"] = profile
     doc["daemon"]["link"]["system_id"] = system_id
+    if live:
+        off = {"host": LIVE_OFF.host, "port": LIVE_OFF.port, "tick_rate_hz": LIVE_OFF.tick_rate_hz}
+        doc["daemon"]["live"] = {**off, **doc["daemon"].get("live", {}), "enabled": True}
     path = into / "config.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
@@ -148,6 +156,21 @@ def _load_autopilot_params(
     return f"{params.name} loaded ({len(result.confirmed)} parameters)"
 
 
+def _live_said(sock: Path, timeout_s: float = 5.0) -> str:
+    """What the live view said on starting (its address, or why it is off), and where to
+    point Foxglove."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        said = str((_call(sock, {"cmd": "status"}).get("live") or {}).get("said") or "")
+        if said:
+            if "serving" not in said:
+                return said
+            return (f"{said}: in Foxglove, Open connection > Foxglove WebSocket at that address,"
+                    f" then Layouts > Import from file > {FOXGLOVE_LAYOUT}")  # fmt: skip
+        time.sleep(0.1)
+    return "live view: no word from its server"
+
+
 def run_demo(
     config: Path | None,
     out: Path,
@@ -155,6 +178,7 @@ def run_demo(
     autopilot: str = "ardupilot",
     sitl: bool = False,
     sim_args: tuple[str, ...] = (),
+    live: bool = False,
 ) -> int:
     """Fly the paper's circle through the daemon, against the built-in simulator or (with
     ``sitl``) the real firmware, which needs a private network namespace (the CLI makes
@@ -168,7 +192,7 @@ def run_demo(
     if sitl:
         params = SITL_PARAMS.get(autopilot, params)
     base = config or (SITL_CONFIGS[personality] if sitl else DEFAULT_CONFIG)
-    config = daemon_config(base, profile, system_id, tmp)
+    config = daemon_config(base, profile, system_id, tmp, live)
     py = [sys.executable, "-m", "quadctl.cli"]
     world_err = (out / ("sitl.log" if sitl else "sim.log")).open("wb")
     daemon_err = (out / "daemon.log").open("wb")
@@ -223,6 +247,8 @@ def run_demo(
             if mocap is not None:
                 setup += ", motion capture from SIH's truth"
         _wait_state(sock, {"ready"}, READY_TIMEOUT_S if sitl else 20.0)
+        if live:
+            print(_live_said(sock))
         audit = _call(sock, {"cmd": "preflight"})["audit"]
         print(f"preflight ({profile}, {setup}): " + format_audit(audit).splitlines()[-1])
         doc = yaml.safe_load(TRAJECTORY.read_text())
