@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import socket
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,10 @@ def test_a_client_gets_every_channel_of_a_flight_decoded_by_its_advertised_schem
         stalled.wait_for({"/tick"}, 10.0)
         stalled.stall()  # a laptop whose Wi-Fi jammed: it reads nothing for the whole flight
         log_path = r.fly_to_hold()
+        brief = FoxgloveClient(f"ws://127.0.0.1:{port}")  # comes and goes in the air
+        assert brief.connected.wait(20)
+        brief.wait_for({"/tick"}, 10.0)
+        assert brief.close().errors == []
         r.wait_ticks(500)
         r.ok("land")
         r.wait_state({"disarmed", "ready"}, 30)
@@ -77,7 +82,8 @@ def test_a_client_gets_every_channel_of_a_flight_decoded_by_its_advertised_schem
     kinds = {e["kind"] for _, e in got.messages["/events"]}
     assert {"transition", "landed"} <= kinds, kinds
     assert "ATTITUDE" in got.messages["/link"][-1][1]["streams"]
-    # the stalled client changed nothing: no failsafe, nothing dropped from the log
+    # the stalled client and the one that came and went changed nothing: no failsafe,
+    # nothing dropped from the log
     log = read_log(log_path)
     assert log.complete
     assert [e for e in log.topic("/events") if e["kind"] == "failsafe"] == []
@@ -103,3 +109,22 @@ def test_a_port_already_taken_is_a_warning_and_the_vehicle_still_flies(tmp_path:
             r.wait_state({"disarmed", "ready"}, 30)
     finally:
         taken.close()
+
+
+def test_without_foxglove_sdk_the_daemon_says_what_to_install_and_serves_nothing(
+    monkeypatch: Any,
+) -> None:
+    """``sys.modules[name] = None`` is Python's own way to make a package absent."""
+    import sys
+
+    from quadctl.core.params import LIVE_OFF
+    from quadctl.live import LiveFeed
+
+    monkeypatch.setitem(sys.modules, "foxglove", None)
+    said: list[str] = []
+    feed = LiveFeed(replace(LIVE_OFF, enabled=True), 250.0, said.append)
+    assert feed.pipe is None and not feed.due(0)
+    assert said == [
+        "live view off: daemon.live is on but foxglove-sdk is not installed: "
+        f"{sys.executable} -m pip install 'foxglove-sdk>=0.30' (the 'live' extra)"
+    ]
