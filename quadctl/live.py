@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
-import json
 import os
 import sys
 from collections.abc import Callable
@@ -28,9 +27,7 @@ from typing import Any
 from quadctl.core.params import LiveParams
 from quadctl.recorder import (
     HEADER,
-    KIND_EVENT,
     KIND_LINK,
-    KIND_TICK,
     FramePipe,
     LogChannels,
     read_exact,
@@ -151,12 +148,7 @@ def serve_main(host: str, port: int) -> int:
             payload = read_exact(stdin, length)
             if payload is None:
                 break
-            if kind == KIND_TICK:
-                channels.tick(payload, log_time)
-            elif kind == KIND_EVENT:
-                channels.event(json.loads(payload), log_time)
-            elif kind == KIND_LINK:
-                channels.link(payload, log_time)
+            channels.frame(kind, payload, log_time)  # metadata, attachments: the file's only
     finally:
         server.stop()
     return 0

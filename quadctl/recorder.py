@@ -344,6 +344,19 @@ class LogChannels:
     def link(self, data: bytes, log_time_ns: int) -> None:
         self._add("/link", data, log_time_ns)
 
+    def frame(self, kind: int, payload: bytes, log_time_ns: int) -> bool:
+        """A frame from the daemon's pipe onto its channels; False: not a channel's kind
+        (metadata and attachments, which only a file has)."""
+        if kind == KIND_TICK:
+            self.tick(payload, log_time_ns)
+        elif kind == KIND_EVENT:
+            self.event(json.loads(payload), log_time_ns)
+        elif kind == KIND_LINK:
+            self.link(payload, log_time_ns)
+        else:
+            return False
+        return True
+
 
 # A value the tick did not have (a reference or an output on a tick no controller ran, a
 # telemetry age before the first sample) is NaN, in memory and in the CDR tick. JSON has no
@@ -589,12 +602,8 @@ def writer_main(path: str) -> int:
         if failed:
             continue  # keep draining so the daemon never blocks
         try:
-            if kind == KIND_TICK:
-                channels.tick(payload, log_time)
-            elif kind == KIND_EVENT:
-                channels.event(json.loads(payload), log_time)
-            elif kind == KIND_LINK:
-                channels.link(payload, log_time)
+            if channels.frame(kind, payload, log_time):
+                pass  # a tick, an event, the link's health: on their channels
             elif kind == KIND_METADATA:
                 rec = json.loads(payload)
                 writer.add_metadata(rec["name"], {str(k): str(v) for k, v in rec["data"].items()})

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.mavlink.params import READ_TIMEOUT_S
 from tests.faultproxy import Faults
 from tests.rig import rig, write_config
 
@@ -33,7 +34,7 @@ def test_an_arm_after_a_preflight_reuses_its_read_and_a_client_that_gives_up_can
         preflight_s = time.monotonic() - t0
         assert pre.returncode == 8, pre.stdout + pre.stderr  # no answer
         # The read just made (its NoAnswer) is reused: the arm does not pay the retries
-        # again (measured: preflight ~3 s, the arm after it well under 1 s).
+        # again (measured: preflight ~20 s, the arm after it well under 1 s).
         t0 = time.monotonic()
         arm = _cli(r.socket, "arm")
         arm_s = time.monotonic() - t0
@@ -42,7 +43,7 @@ def test_an_arm_after_a_preflight_reuses_its_read_and_a_client_that_gives_up_can
         assert _cli(r.socket, "disarm").returncode == 0
         r.wait_state({"ready"}, 20)
 
-        # Past the reuse window the next arm reads afresh (~3 s of retries); a client that
+        # Past the reuse window the next arm reads afresh (the retries again); a client that
         # gives up after 0.5 s hangs up, and the daemon cancels the arm.
         time.sleep(10.5)  # READ_REUSE_S = 10: let the read age out (the behaviour under test)
         gave_up = subprocess.run(
@@ -60,10 +61,14 @@ def test_an_arm_after_a_preflight_reuses_its_read_and_a_client_that_gives_up_can
         while abandoned not in journal.read_text():
             assert time.monotonic() < deadline, journal.read_text()[-2000:]
             time.sleep(0.05)
-        # Nothing arms afterwards: watched for as long as the arm's read would have taken to
-        # end (the preflight's above, the same reads unanswered) and half as long again.
-        watch_until = time.monotonic() + 1.5 * preflight_s
-        while time.monotonic() < watch_until:
-            status = r.call("status")
-            assert status["state"] == "ready", status
-            time.sleep(0.1)
+        t_abandoned = time.monotonic()
+        # The arm's read went with it, so nothing can arm later: no parameter request leaves
+        # the daemon after the abandon, over five of the read's retry periods (a read still
+        # running asks again every READ_TIMEOUT_S; left running, it would take the
+        # preflight's ~20 s before arming).
+        time.sleep(5 * READ_TIMEOUT_S)
+        parser = mavlink2.MAVLink(None)
+        asked = [t for t, data in r.proxy.from_daemon for m in parser.parse_buffer(data) or []
+                 if m.get_type() == "PARAM_REQUEST_READ"]  # fmt: skip
+        assert asked and max(asked) < t_abandoned + READ_TIMEOUT_S, (max(asked), t_abandoned)
+        assert r.call("status")["state"] == "ready"

@@ -157,7 +157,11 @@ BAD = [
         r"vehicle\.mass_kg: weight 49\.05 N needs more than",
     ),
     ("tilt limit", _set("gains.tilt_max_deg", 80), r"gains\.tilt_max_deg: must be <= 60"),
-    ("live port", _set("daemon.live.port", 0), r"daemon\.live\.port: must be in \[1, 65535\], got 0"),
+    (
+        "live port",
+        _set("daemon.live.port", 0),
+        r"daemon\.live\.port: must be in \[1, 65535\], got 0",
+    ),
     (
         "live faster than the loop",
         _set("daemon.live.tick_rate_hz", 1000),

@@ -71,6 +71,16 @@ def assert_flew_in(report: dict[str, Any], custom_mode: int) -> None:
     assert {h[2] for h in armed} == {custom_mode}, sorted({h[2] for h in armed})
 
 
+# ArduCopter SITL, both profiles: asked ATTITUDE and LOCAL_POSITION_NED at 250 Hz, HEARTBEAT
+# at 4 Hz (daemon.link); measured 248-252 Hz and 4 Hz in every second of three flights. The
+# bounds: ArduPilot's 250 Hz less a fifth (the 50 Hz failsafe is far below), a second's count
+# a little over. (min_hz, max_hz) for assert_streams_granted.
+ARDUCOPTER_STREAMS_HZ = (
+    {"ATTITUDE": 200, "LOCAL_POSITION_NED": 200, "HEARTBEAT": 3},
+    {"ATTITUDE": 260, "LOCAL_POSITION_NED": 260, "HEARTBEAT": 5},
+)
+
+
 def link_records_in_flight(flight: Any) -> list[dict[str, Any]]:
     """The daemon's own link record (/link, 1 Hz: each stream's arrivals over the last
     second, the heartbeat's age) from a second after the take-off began to the touchdown."""

@@ -16,6 +16,7 @@ import pytest
 from quadctl.recorder import read_log
 from quadctl.tools.summary import touchdown_speed_m_s
 from tests.sitl.checks import (
+    ARDUCOPTER_STREAMS_HZ,
     assert_flew_end_to_end,
     assert_flew_in,
     assert_mistake_named_and_refused,
@@ -86,14 +87,7 @@ def test_the_whole_flight_flies_in_guided_nogps(report: dict[str, Any]) -> None:
 
 
 def test_arducopter_keeps_the_granted_stream_rates_all_flight(flight: Any) -> None:
-    # Asked: ATTITUDE and LOCAL_POSITION_NED at 250 Hz, HEARTBEAT at 4 Hz (daemon.link);
-    # measured 248-252 Hz and 4 Hz in every second of three flights. The bounds: ArduPilot's
-    # 250 Hz less a fifth (the 50 Hz failsafe is far below), a second's count a little over.
-    assert_streams_granted(
-        flight,
-        min_hz={"ATTITUDE": 200, "LOCAL_POSITION_NED": 200, "HEARTBEAT": 3},
-        max_hz={"ATTITUDE": 260, "LOCAL_POSITION_NED": 260, "HEARTBEAT": 5},
-    )
+    assert_streams_granted(flight, *ARDUCOPTER_STREAMS_HZ)
 
 
 def test_touchdown_is_gentle(flight: Any) -> None:
