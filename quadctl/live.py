@@ -64,7 +64,10 @@ class LiveFeed:
         if missing is not None:
             self.say(f"live view off: {missing}")
             return
-        self.pipe = FramePipe(["quadctl.live", "serve", params.host, str(params.port)])
+        try:
+            self.pipe = FramePipe(["quadctl.live", "serve", params.host, str(params.port)])
+        except OSError as exc:  # no process to be had (memory, a process limit)
+            self.say(f"live view off: its server did not start: {exc}")
 
     def due(self, tick: int) -> bool:
         return self.pipe is not None and tick % self.every == 0
@@ -91,8 +94,11 @@ class LiveFeed:
 
     def status(self) -> dict[str, Any]:
         p = self.params
+        # frames_dropped: a server too slow for its pipe (the daemon never waits for it)
+        dropped = self.pipe.stats.dropped if self.pipe is not None else 0
         return {"host": p.host, "port": p.port, "tick_rate_hz": p.tick_rate_hz,
-                "running": self.pipe is not None, "said": self.said}  # fmt: skip
+                "running": self.pipe is not None, "said": self.said,
+                "frames_dropped": dropped}  # fmt: skip
 
     def close(self) -> None:
         if self.pipe is not None:

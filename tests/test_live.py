@@ -52,6 +52,8 @@ def test_a_client_gets_every_channel_of_a_flight_decoded_by_its_advertised_schem
         r.ok("land")
         r.wait_state({"disarmed", "ready"}, 30)
         client.wait_for({"/events", "/log"}, 10.0)
+        live = r.call("status")["live"]
+        assert live["running"] and live["frames_dropped"] == 0, live
         got = client.close()
         stalled.close()
     assert got.errors == []
