@@ -8,9 +8,10 @@ docs/pages/failsafes.md, the output gate, the tick's order, the observation) in 
 the tree, never in the checkout, and runs the one test that names the rule. A mutation is
 *caught* only when that test fails on an assertion: an error, an import failure or another
 test's failure is not a catch. First the same tests run on the unmutated copy, and must
-pass there, so a flaky or broken test cannot pass for a catch. The tests are all in virtual
-time or pure, so the check costs CPU, not wall-clock waits; ``scripts/test`` runs it beside
-the suite at nice 19. Exit 0 when every mutation is caught, 1 when one is not, 2 when the
+pass there, so a flaky or broken test cannot pass for a catch. The tests are in virtual time
+or pure, so the check costs CPU, not wall-clock waits, but two (a bug planted in the real
+daemon's tick) fly the rig in real time; ``scripts/test`` runs the check beside the suite at
+nice 19 and, with ``--after``, those two once the real-firmware tier is done. Exit 0 when every mutation is caught, 1 when one is not, 2 when the
 unmutated tests fail or a mutation's line is not in its file exactly once.
 """
 
@@ -43,6 +44,9 @@ class Mutation:
     old: str  # exactly once in the file
     new: str
     test: str  # the test that names the rule (a node id; all its parameters count)
+    # its test flies the rig in real time (a SCHED_FIFO daemon and sim): run after the
+    # real-firmware tier (--after), whose PX4 SIH flew 2.9 cm instead of 1.3 beside it
+    realtime: bool = False
 
 
 def _never(line: str) -> str:
@@ -153,12 +157,14 @@ MUTATIONS = (
              "                self.output.send(f.pwm_min, f.state, autopilot_armed=armed)\n",
              "            pass\n",
              "tests/test_daemon_failsafes.py::"
-             "test_a_tick_that_raises_armed_on_the_ground_leaves_the_motors_at_their_minimum"),
+             "test_a_tick_that_raises_armed_on_the_ground_leaves_the_motors_at_their_minimum",
+             realtime=True),
     Mutation("a tick that raises: no handover (the minimum sent in the air)", DMN,
              "            if failure is not None:\n                self._control_loop_failed(failure)\n",
              "            pass\n",
              "tests/test_daemon_failsafes.py::"
-             "test_a_tick_that_raises_in_the_air_hands_over_and_the_daemon_exits_1"),
+             "test_a_tick_that_raises_in_the_air_hands_over_and_the_daemon_exits_1",
+             realtime=True),
     # ---- the output gate ----
     Mutation("gate: thrust before the arm is confirmed", OUT,
              "        or not flight.armed_confirmed\n", "",
@@ -276,6 +282,14 @@ def run(m: Mutation, workdir: Path) -> tuple[str, float, str]:
     return ("broken" if others else "survived"), seconds, (others[0] if others else "")
 
 
+def _wait_for(path: Path, timeout_s: float) -> None:
+    """Until ``path`` exists, or ``timeout_s`` has passed (a run that never reaches the
+    tier's end still gets its mutations checked)."""
+    deadline = time.monotonic() + timeout_s
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(1.0)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", help="run the mutations whose rule contains this")
@@ -283,6 +297,10 @@ def main() -> int:
     parser.add_argument("--jobs", type=int, default=2, help="mutations tried at once")
     parser.add_argument("--table", action="store_true",
                         help="print the result as the Markdown table of reliability.md")  # fmt: skip
+    parser.add_argument("--after", help="run the real-time mutations once this file exists "
+                        "(scripts/test: the real-firmware tier's end)")  # fmt: skip
+    parser.add_argument("--after-timeout", type=float, default=900.0,
+                        help="seconds to wait for --after at most (default 900)")  # fmt: skip
     args = parser.parse_args()
     chosen = [m for m in MUTATIONS if args.only is None or args.only in m.rule]
     if args.list:
@@ -298,18 +316,28 @@ def main() -> int:
                 print(f"{m.rule}: the line to mutate is not in {m.path} exactly once",
                       file=sys.stderr)  # fmt: skip
                 return 2
-        tests = list(dict.fromkeys(m.test for m in chosen))
-        got, tail = outcomes(base, tests)
-        each = {t: _of(got, t) for t in tests}
-        bad = {t: o or {"": "not run"} for t, o in each.items() if set(o.values()) != {"passed"}}
-        if bad:
-            print(f"mutation check: the rules' tests do not pass unmutated: {bad}\n{tail}",
-                  file=sys.stderr)  # fmt: skip
-            return 2
-        print(f"mutation check: {len(tests)} tests pass unmutated "
-              f"({time.monotonic() - t0:.0f} s); {len(chosen)} mutations", flush=True)  # fmt: skip
-        with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-            results = list(pool.map(lambda m: run(m, work), chosen))
+        done: dict[Mutation, tuple[str, float, str]] = {}
+        for phase in (False, True):  # the real-time ones last, after --after appears
+            batch = [m for m in chosen if m.realtime == phase]
+            if not batch:
+                continue
+            if phase and args.after:
+                _wait_for(Path(args.after), args.after_timeout)
+            tests = list(dict.fromkeys(m.test for m in batch))
+            got, tail = outcomes(base, tests)
+            each = {t: _of(got, t) for t in tests}
+            bad = {
+                t: o or {"": "not run"} for t, o in each.items() if set(o.values()) != {"passed"}
+            }
+            if bad:
+                print(f"mutation check: the rules' tests do not pass unmutated: {bad}\n{tail}",
+                      file=sys.stderr)  # fmt: skip
+                return 2
+            print(f"mutation check: {len(tests)} tests pass unmutated "
+                  f"({time.monotonic() - t0:.0f} s); {len(batch)} mutations", flush=True)  # fmt: skip
+            with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+                done.update(zip(batch, pool.map(lambda m: run(m, work), batch), strict=True))
+        results = [done[m] for m in chosen]
     missed = [(m, r) for m, r in zip(chosen, results, strict=True) if r[0] != "caught"]
     if args.table:
         print("| rule broken | caught by | s |\n| --- | --- | --- |")

@@ -37,6 +37,16 @@ def pytest_collection_finish(session: pytest.Session) -> None:
     _selected.update(
         getattr(getattr(item, "module", None), "GROUP", None) for item in session.items
     )
+    _note_tier_progress()
+
+
+def _note_tier_progress() -> None:
+    """Once every selected group has flown or was skipped (or none was selected), touch the
+    file QUADCTL_TIER_DONE names: scripts/test's mutation check waits for it before its
+    real-time mutations, which would otherwise share the cores with the firmware."""
+    path = os.environ.get("QUADCTL_TIER_DONE")
+    if path and {g for g in _selected if g is not None} <= set(_reports) | _skipped:
+        Path(path).touch()
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -56,6 +66,8 @@ def _start_group(group: str, out: Path) -> subprocess.Popen[bytes]:
     autopilot = GROUPS[group][0]
     if sitl.binary_for(autopilot) is None:
         reason = sitl.missing_reason(autopilot)
+        _skipped.add(group)
+        _note_tier_progress()
         if os.environ.get("QUADCTL_REQUIRE_SITL") == "1":
             pytest.fail(f"QUADCTL_REQUIRE_SITL=1 but {reason}")
         pytest.skip(reason)
@@ -88,6 +100,7 @@ def _finish_group(group: str, proc: subprocess.Popen[bytes], out: Path) -> dict[
 _reports: dict[str, dict[str, Any]] = {}
 _running: dict[str, tuple[subprocess.Popen[bytes], Path]] = {}
 _selected: set[str | None] = set()
+_skipped: set[str] = set()  # no firmware for them here
 
 
 @pytest.fixture(scope="session")
@@ -104,6 +117,7 @@ def session_report(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no
                     _running[g] = (_start_group(g, out), out)
             proc, out = _running.pop(group)
             _reports[group] = _finish_group(group, proc, out)
+            _note_tier_progress()
         report = _reports[group]
         if report.get("error"):
             pytest.fail(
