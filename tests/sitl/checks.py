@@ -177,12 +177,12 @@ STANDS_BY_FROM_S = {"kill": 0.0, "stop": FREEZE_S, "cut": 0.15}
 def assert_the_daemon_left_the_landing_to_the_autopilot(report: dict[str, Any], fault: str) -> None:
     """After ``fault`` the daemon commanded nothing while the autopilot landed: a restarted
     one waited, saying the autopilot is armed without it; a woken or cut-off one handed over
-    (state ``autopilot``)."""
+    (its failsafe record, which outlives the state ``autopilot``: status, polled once a
+    second, can miss that state when the landing is quick, as after a 2 s freeze)."""
     rec = fault_record(report, fault)
     assert_the_daemon_stood_by(report, fault, since_s=STANDS_BY_FROM_S[fault])
     if fault == "kill":
         assert_the_restarted_daemon_waited(rec)
         return
-    assert "autopilot" in [s[1] for s in rec["states"]], rec["states"]
-    if fault == "stop":
-        assert rec["last_failsafe"]["action"] == "handover", rec["last_failsafe"]
+    fs = rec["last_failsafe"]
+    assert fs != rec["failsafe_before"] and fs["action"] == "handover", (fs, rec["failsafe_before"])

@@ -588,6 +588,8 @@ class Session:
             raise sitl.SitlError(f"{fault} flight: arm refused: {rec['arm']['stderr']}")
         rec["takeoff"] = self.cli("takeoff", "--alt", "1")
         self.wait_state({"hold", "failsafe", "autopilot", "disarmed"}, 30)
+        # the daemon's failsafe record before the fault (it keeps its last one, flight to flight)
+        rec["failsafe_before"] = (self.status() or {}).get("failsafe")
         rec["start"] = self.cli("start")
         self.observe(FAULT_AFTER_S)
         assert self.daemon is not None
