@@ -184,7 +184,7 @@ class Session:
         doc = yaml.safe_load(base_config.read_text())
         doc["daemon"]["link"]["profile"] = self.profile
         doc["daemon"]["link"]["system_id"] = self.system_id
-        if telemetry_timeout_s is not None:  # --telemetry-timeout; the tier flies the config's
+        if telemetry_timeout_s is not None:  # the tier's: tests.conftest.RIG_TELEMETRY_TIMEOUT_S
             doc["daemon"]["failsafe"]["telemetry_timeout_s"] = telemetry_timeout_s
         self.config = out / "config.yaml"
         self.config.write_text(yaml.safe_dump(doc, sort_keys=False))
