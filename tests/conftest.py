@@ -20,8 +20,9 @@ PX4_PARAMS = REPO / "config" / "px4" / "quadctl-offboard.params"  # the same, fo
 # session's daemon handed over mid-flight, 303 ms silent, as the 0.1 s rule is meant to).
 # On a busy 2-vCPU VM the host holds one vCPU for up to ~0.1 s (measured with a spinner
 # per core: a SCHED_FIFO sleeper woke 99.5 ms late, steal 3.5 %; in another hour the same
-# load gave 1.1 ms and 0.1 %). The peer on the held vCPU goes silent while the daemon on the other one is awake to see it, and the 0.1 s rule fires as
-# designed, on a stall that a Pixhawk's UART does not have. 0.3 s rides three such stalls.
+# load gave 1.1 ms and 0.1 %). The peer on the held vCPU goes silent while the daemon on
+# the other one is awake to see it, and the 0.1 s rule fires as designed, on a stall that
+# a Pixhawk's UART does not have. 0.3 s rides three such stalls.
 # The tests about the timeout itself fly the shipped value (``telemetry_timeout_s=None``),
 # and tests/test_flight_virtual.py pins it in virtual time, where no host can stall.
 RIG_TELEMETRY_TIMEOUT_S = 0.3
