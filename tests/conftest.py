@@ -15,14 +15,14 @@ REALISTIC_CONFIG = REPO / "config" / "s500-realistic.yaml"
 # What the README tells a user to load into ArduPilot; the simulated one gets it too.
 AUTOPILOT_PARAMS = REPO / "config" / "ardupilot" / "quadctl-passthrough.parm"
 PX4_PARAMS = REPO / "config" / "px4" / "quadctl-offboard.params"  # the same, for PX4
-# The telemetry timeout the real-time flights run with (tests.rig, the real-firmware tier),
-# where the shipped config has 0.1 s (the tier flew it in two whole runs; in a third a guided
-# session's daemon handed over mid-flight, 303 ms silent, as the 0.1 s rule is meant to).
-# On a busy 2-vCPU VM the host holds one vCPU for up to ~0.1 s (measured with a spinner
-# per core: a SCHED_FIFO sleeper woke 99.5 ms late, steal 3.5 %; in another hour the same
-# load gave 1.1 ms and 0.1 %). The peer on the held vCPU goes silent while the daemon on
-# the other one is awake to see it, and the 0.1 s rule fires as designed, on a stall that
-# a Pixhawk's UART does not have. 0.3 s rides three such stalls.
+# The telemetry timeout the real-time flights on the built-in sim run with (tests.rig), where
+# the shipped config has 0.1 s. (The real-firmware tier flies the shipped 0.1 s, its firmware
+# at SCHED_FIFO as an autopilot's own board: tests/sitl/session.py.) On a busy 2-vCPU VM the
+# host holds one vCPU for up to ~0.1 s (measured with a spinner per core: a SCHED_FIFO
+# sleeper woke 99.5 ms late, steal 3.5 %; in another hour the same load gave 1.1 ms and
+# 0.1 %). The peer on the held vCPU goes silent while the daemon on the other one is awake
+# to see it, and the 0.1 s rule fires as designed, on a stall that a Pixhawk's UART does not
+# have. 0.3 s rides three such stalls.
 # The tests about the timeout itself fly the shipped value (``telemetry_timeout_s=None``),
 # and tests/test_flight_virtual.py pins it in virtual time, where no host can stall.
 RIG_TELEMETRY_TIMEOUT_S = 0.3

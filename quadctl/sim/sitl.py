@@ -206,6 +206,7 @@ def start(
     extra_args: tuple[str, ...] = (),
     defaults: tuple[Path, ...] = (),
     scripts: tuple[Path, ...] = (),
+    realtime_priority: int | None = None,
 ) -> Sitl:
     """Start the firmware with fresh default parameters in ``workdir`` (a new temporary
     directory if None). Must run inside a private network namespace (``netns_command``);
@@ -222,7 +223,12 @@ def start(
     ``defaults`` (ArduPilot): parameter files the firmware boots with, after the model's own
     (SITL's --defaults takes several): a vehicle whose parameters were loaded and that was
     then rebooted, as SCR_ENABLE and FRAME_TYPE need. ``scripts`` (ArduPilot): Lua scripts
-    copied to ``./scripts/`` of its working directory (a board's APM/scripts/)."""
+    copied to ``./scripts/`` of its working directory (a board's APM/scripts/).
+
+    ``realtime_priority``: the firmware runs at SCHED_FIFO with it (its threads inherit it),
+    as an autopilot on its own board is never held up by the companion's other work; on a
+    shared machine without it, a compile beside the firmware pauses its streams and the
+    daemon's telemetry timeout fires on a stall a flight controller does not have."""
     if autopilot not in AUTOPILOTS:
         raise SitlError(f"unknown autopilot {autopilot!r}: one of {', '.join(AUTOPILOTS)}")
     if not in_private_netns():
@@ -262,6 +268,7 @@ def start(
     proc = subprocess.Popen(
         argv, cwd=work, env=env, stdin=subprocess.DEVNULL, stdout=log,
         stderr=subprocess.STDOUT, start_new_session=True,
+        preexec_fn=None if realtime_priority is None else _fifo(realtime_priority),
     )  # fmt: skip
     sitl = Sitl(autopilot, proc, work, log_path, log)
     try:
@@ -281,8 +288,15 @@ def start(
             _set_and_save(preset)
         finally:
             sitl.stop()
-        return start(autopilot, work)
+        return start(autopilot, work, realtime_priority=realtime_priority)
     return sitl
+
+
+def _fifo(priority: int) -> Callable[[], None]:
+    def set_scheduler() -> None:  # in the child, before exec: the firmware starts real-time
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+    return set_scheduler
 
 
 def _set_and_save(preset: dict[str, tuple[float, int]]) -> None:

@@ -169,10 +169,9 @@ def assert_the_restarted_daemon_waited(rec: dict[str, Any]) -> None:
 
 # From when after each fault the daemon must send nothing: a killed one at once (the one
 # systemd restarts starts later); a frozen one once it wakes; a cut-off one after its
-# telemetry timeout (the tier's 0.3 s: tests.conftest.RIG_TELEMETRY_TIMEOUT_S), until which it
-# flies on, into the cut link. (At the shipped 0.1 s its last command went 0.097-0.103 s after
-# the cut, but a session then handed over mid-flight on a host stall: see RIG_TELEMETRY_TIMEOUT_S.)
-STANDS_BY_FROM_S = {"kill": 0.0, "stop": FREEZE_S, "cut": 0.5}
+# telemetry timeout (the shipped 0.1 s, which the tier flies), until which it flies on, into
+# the cut link: its last command went 0.097-0.103 s after the cut; bound 1.5 times that.
+STANDS_BY_FROM_S = {"kill": 0.0, "stop": FREEZE_S, "cut": 0.15}
 
 
 def assert_the_daemon_left_the_landing_to_the_autopilot(report: dict[str, Any], fault: str) -> None:

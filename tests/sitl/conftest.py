@@ -20,7 +20,6 @@ from typing import Any
 import pytest
 
 from quadctl.sim import sitl
-from tests.conftest import RIG_TELEMETRY_TIMEOUT_S
 from tests.sitl.session import GROUPS
 
 SESSION = Path(__file__).with_name("session.py")
@@ -74,7 +73,6 @@ def _start_group(group: str, out: Path) -> subprocess.Popen[bytes]:
         pytest.skip(reason)
     argv = sitl.netns_command(
         [sys.executable, str(SESSION), "--group", group, "--out", str(out),
-         "--telemetry-timeout", str(RIG_TELEMETRY_TIMEOUT_S),
          *(["--mavproxy"] if group in MAVPROXY_GROUPS else [])]
     )  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(REPO))

@@ -127,6 +127,11 @@ FAULT_OBSERVE_S = 40.0
 AFTER_DISARM_S = 2.0
 # The restarted daemon's link (cutlink.CutLink): ArduCopter SITL's first TCP port again;
 # PX4's onboard link, the daemon behind it on another UDP port.
+# The firmware at SCHED_FIFO above the daemon's 50 (its --realtime, as the systemd unit runs
+# it): on a vehicle the autopilot is a board of its own that the companion's load never
+# holds up; here, at normal priority, the rest of the suite beside the tier paused its
+# streams past the shipped 0.1 s telemetry timeout.
+FIRMWARE_REALTIME_PRIORITY = 60
 CUT_LINK = {"ardupilot": ("tcp", 5770, 5760, None), "px4": ("udp", 14540, None, 14541)}
 # A pilot's ground station beside the daemon (--mavproxy, Session.start_mavproxy): MAVProxy
 # with its defaults (system 255, quadctl's own on ArduPilot) on ArduCopter SITL's third port,
@@ -184,7 +189,7 @@ class Session:
         doc = yaml.safe_load(base_config.read_text())
         doc["daemon"]["link"]["profile"] = self.profile
         doc["daemon"]["link"]["system_id"] = self.system_id
-        if telemetry_timeout_s is not None:  # the tier's: tests.conftest.RIG_TELEMETRY_TIMEOUT_S
+        if telemetry_timeout_s is not None:  # the tier flies the config's (the shipped 0.1 s)
             doc["daemon"]["failsafe"]["telemetry_timeout_s"] = telemetry_timeout_s
         self.config = out / "config.yaml"
         self.config.write_text(yaml.safe_dump(doc, sort_keys=False))
@@ -419,8 +424,9 @@ class Session:
         script = SCRIPT_PATH if self.tree is None else self.tree / SCRIPT_PATH.relative_to(REPO)
         scripts = (script,) if self.autopilot == "ardupilot" and script.exists() else ()
         self.firmware = sitl.start(
-            self.autopilot, self.out / "firmware", preset, defaults=boot, scripts=scripts
-        )
+            self.autopilot, self.out / "firmware", preset, defaults=boot, scripts=scripts,
+            realtime_priority=FIRMWARE_REALTIME_PRIORITY,
+        )  # fmt: skip
         self.report["firmware_log"] = str(self.firmware.log_path)
         self.start_daemon()  # ArduCopter SITL starts the vehicle once its first port has a client
         shipped = load_param_file(self.params_file) if self.params_file else {}
