@@ -508,6 +508,7 @@ def cmd_preflight(args: argparse.Namespace) -> int:
     import asyncio
 
     from quadctl.autopilot.preflight import audit_over_link
+    from quadctl.autopilot.profiles import facts
     from quadctl.mavlink.params import NoAnswer
     from quadctl.mavlink.signing import SigningKeyError
     from quadctl.tools.client import (
@@ -520,8 +521,9 @@ def cmd_preflight(args: argparse.Namespace) -> int:
     )
 
     config = load_config(_vehicle_config_path(args.config))
-    if config.daemon.link.profile == "none":
-        print(f"preflight: profile 'none' sends nothing; nothing to check ({config.source})")
+    if not facts(config.daemon.link.profile).sends:
+        print(f"preflight: profile {config.daemon.link.profile!r} sends nothing; nothing to "
+              f"check ({config.source})")  # fmt: skip
         return 0
     result = None
     checked = f"{config.daemon.link.profile} for {config.source}"

@@ -14,9 +14,9 @@ from typing import Any
 
 import yaml
 
+from quadctl.autopilot.profiles import PROFILES
 from quadctl.core.allocation import Mixer, PwmMap
 from quadctl.core.params import (
-    ATTITUDE_TARGET_PROFILES,
     AUDIT_MODES,
     FAILSAFE_ACTIONS,
     LIVE_OFF,
@@ -414,9 +414,7 @@ def _daemon(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Daemon
         raise link_sec.error(str(exc), "url") from exc
     link = LinkParams(
         url=url,
-        profile=link_sec.choice(
-            "profile", ("ardupilot-passthrough", *ATTITUDE_TARGET_PROFILES, "none")
-        ),
+        profile=link_sec.choice("profile", tuple(PROFILES)),
         system_id=link_sec.integer("system_id", ge=1, le=255),
         component_id=link_sec.integer("component_id", ge=1, le=255),
         telemetry_rate_hz=link_sec.number("telemetry_rate_hz", ge=10.0, le=500.0),
@@ -523,7 +521,7 @@ def parse_config(data: object, source: str, document: str = "") -> Config:
     attitude_target_gains: dict[str, Gains] = {}
     if top.has("attitude_target_gains"):
         per_profile = top.section("attitude_target_gains")
-        for profile in ATTITUDE_TARGET_PROFILES:
+        for profile in (name for name, f in PROFILES.items() if f.attitude_targets):
             if not per_profile.has(profile):
                 continue
             over = per_profile.section(profile)

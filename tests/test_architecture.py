@@ -73,6 +73,8 @@ MAY_IMPORT = {
     "sim": {"core", "mavlink", "autopilot", "sim"},
     "tools": {"core", "mavlink", "autopilot", "sim", "tools"} | SHARED,
     **{name: {"core", "mavlink"} | SHARED for name in SHARED},
+    # the config checks a profile's name against the profiles' own table
+    "config": {"core", "mavlink", "autopilot"} | SHARED,
 }
 
 
@@ -107,3 +109,52 @@ def test_commands_reach_the_daemon_through_their_narrow_interface() -> None:
     """``daemon/commands.py`` takes ``commands.Daemon`` (what a command may touch), not the
     ``FlightDaemon``: no import of ``daemon.py``, no import circle."""
     assert "quadctl.daemon.daemon" not in _imports(PKG / "daemon" / "commands.py")
+
+
+def _profile_names_compared(path: Path, names: set[str]) -> list[str]:
+    """Lines of ``path`` that compare something with an output profile's name (``==``,
+    ``!=``, ``in`` a literal collection of them, a ``match`` case on one)."""
+
+    def named(node: ast.AST) -> bool:
+        if isinstance(node, ast.Constant):
+            return node.value in names
+        if isinstance(node, ast.Tuple | ast.List | ast.Set):
+            return any(named(e) for e in node.elts)
+        return False
+
+    def compares(node: ast.AST) -> bool:
+        if isinstance(node, ast.Compare):
+            return any(named(x) for x in (node.left, *node.comparators))
+        return isinstance(node, ast.MatchValue) and named(node.value)
+
+    return [
+        f"{path.relative_to(PKG.parent)}:{node.lineno}"  # type: ignore[attr-defined]
+        for node in ast.walk(ast.parse(path.read_text()))
+        if compares(node)
+    ]
+
+
+def test_only_the_profiles_own_module_decides_anything_by_a_profiles_name() -> None:
+    """What each place needs of an output profile is a fact of the profile object
+    (``autopilot.profiles.ProfileFacts``) or a method of it: a fourth autopilot path is one
+    new entry in ``PROFILES`` and one class, not a hunt for string comparisons."""
+    from quadctl.autopilot.profiles import PROFILES
+
+    own = PKG / "autopilot" / "profiles.py"
+    # "none" is a word other options use too (a scenario's link times, a socket group)
+    names = set(PROFILES) - {"none"}
+    found = [
+        line
+        for path in sorted(PKG.rglob("*.py"))
+        if path != own
+        for line in _profile_names_compared(path, names)
+    ]
+    assert found == [], f"profile names compared outside autopilot/profiles.py: {found}"
+
+
+def test_the_profile_rule_sees_a_comparison_where_one_is() -> None:
+    """The rule above would pass on a tree it cannot read: it must find the comparisons its
+    own module makes (``for_config`` builds by name)."""
+    from quadctl.autopilot.profiles import PROFILES
+
+    assert len(_profile_names_compared(PKG / "autopilot" / "profiles.py", set(PROFILES))) >= 2

@@ -13,9 +13,10 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.autopilot.profiles import for_config
 from quadctl.config import load_config
 from quadctl.daemon.flight import State
-from quadctl.daemon.output import OutputStage, profile_for
+from quadctl.daemon.output import OutputStage
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.signing import SigningKeyError, load_key
 from quadctl.mavlink.transport import EndpointError, parse_endpoint
@@ -351,7 +352,7 @@ def test_a_ticks_messages_leave_in_one_write() -> None:
 
         async def tick() -> None:
             await link.transport.open(lambda data: None)
-            OutputStage(link, profile_for(config, dry_run=False)).send(
+            OutputStage(link, for_config(config)).send(
                 (1500.0,) * 4, State.HOLD, None, 0.0, autopilot_armed=True
             )
             link.transport.close()

@@ -338,13 +338,13 @@ def px4_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
 def required_params(config: Config) -> list[str]:
     """The parameters every audit of this config reads (besides the GCS system id, which
     has two names, and the advice-only ones)."""
-    profile = config.daemon.link.profile
-    if profile == "ardupilot-guided":
-        return _guided_params()
-    if profile == "px4-offboard":
+    profile = profiles.facts(config.daemon.link.profile)
+    if profile.autopilot == "px4":
         return _px4_params()
-    if profile != "ardupilot-passthrough":
+    if profile.autopilot != "ardupilot":
         return []
+    if not profile.motors_on_overrides:
+        return _guided_params()
     return [
         *_guided_params(),
         "FRAME_TYPE",
@@ -498,7 +498,7 @@ def link_findings(config: Config, link_version: int | None) -> list[Finding]:
     ``link_version`` is what its heartbeats arrived in (None: not known)."""
     if link_version is None or link_version == MAVLINK2:
         return []
-    if profiles.profile_autopilot(config.daemon.link.profile) == "ardupilot":
+    if profiles.facts(config.daemon.link.profile).autopilot == "ardupilot":
         fix = (
             "SERIALn_PROTOCOL 2 for the companion's port n (SERIAL2 is TELEM2 on most "
             "Pixhawks; the shipped .parm sets it), then reboot"
@@ -523,15 +523,15 @@ def audit(
     the failover script's reported version (None: no report) and the MAVLink version of
     the autopilot's side of this link (None: not known), required ones first, in the order
     a user should fix them."""
-    profile = config.daemon.link.profile
-    if profile == "ardupilot-guided":
-        found = guided_audit(config, params, script_version)
-    elif profile == "px4-offboard":
+    profile = profiles.facts(config.daemon.link.profile)
+    if profile.autopilot == "px4":
         found = px4_audit(config, params)
-    elif profile == "ardupilot-passthrough":
+    elif profile.autopilot != "ardupilot":
+        return []
+    elif profile.motors_on_overrides:
         found = passthrough_audit(config, params, script_version)
     else:
-        return []
+        found = guided_audit(config, params, script_version)
     found = link_findings(config, link_version) + found
     return sorted(found, key=lambda f: not f.required)
 

@@ -30,6 +30,7 @@ from quadctl.autopilot.audit import (
     motor_is_at,
 )
 from quadctl.autopilot.failover import SCRIPT_FIRST_CHANNEL
+from quadctl.autopilot.profiles import facts
 from quadctl.core.params import Config
 
 MAX_THROTTLE_PCT = 20.0  # a props-off check needs the motor to turn, nothing more
@@ -83,7 +84,7 @@ def ardupilot_plan(config: Config, frame_type: float | None) -> list[MotorCheck]
             "X (1) only; use the ground station's motor test"
         )
     rank = clockwise_rank([bearing for bearing, _ in layout])
-    passthrough = config.daemon.link.profile == "ardupilot-passthrough"
+    passthrough = facts(config.daemon.link.profile).motors_on_overrides
     checks = []
     for m, (bearing, spin) in enumerate(layout, 1):
         note = _quadctl_motor(config, m, bearing, spin) if passthrough else ""
@@ -119,6 +120,20 @@ def px4_plan(params: dict[str, float | None]) -> list[MotorCheck]:
         bearing = math.degrees(math.atan2(py, px))  # FRD: y is right
         checks.append(MotorCheck(i + 1, i + 1, where_on_frame(bearing), 1 if km > 0 else -1))
     return checks
+
+
+def plan_params(autopilot: str) -> list[str]:
+    """The parameters ``plan`` needs of this autopilot: PX4's rotor geometry, ArduPilot's
+    frame type."""
+    return list(PX4_ROTOR_PARAMS) if autopilot == "px4" else ["FRAME_TYPE"]
+
+
+def plan(autopilot: str, config: Config, params: dict[str, float | None]) -> list[MotorCheck]:
+    """The autopilot's motors in test order, from ``plan_params``' values. Raises
+    ValueError (the geometry did not read, a frame whose layout quadctl does not know)."""
+    if autopilot == "px4":
+        return px4_plan(params)
+    return ardupilot_plan(config, params.get("FRAME_TYPE"))
 
 
 def command(

@@ -17,7 +17,7 @@ from quadctl.autopilot.audit import (
     required_params,
 )
 from quadctl.autopilot.failover import REPORT_FRESH_S, ScriptReport
-from quadctl.autopilot.profiles import profile_autopilot
+from quadctl.autopilot.profiles import facts
 from quadctl.core.params import Config
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.params import NoAnswer, ParamReader
@@ -35,7 +35,8 @@ async def read_audit_params(
     are not asked again, since a name not answered costs every retry. Raises NoAnswer."""
     names = [n for n in required_params(config) if n not in absent]
     values = await reader.read(names) if names else {}
-    if config.daemon.link.profile == "px4-offboard":
+    autopilot = facts(config.daemon.link.profile).autopilot
+    if autopilot == "px4":
         ranges = [n for n in px4_range_params(values) if n not in absent]
         if ranges:  # a PWM driver's; absent on simulated and DShot outputs
             got = await reader.read(ranges, retries=ADVICE_RETRIES, require_answer=False)
@@ -43,7 +44,7 @@ async def read_audit_params(
             values.update(got)
         values.update({n: None for n in absent if n not in values})
         return values
-    if profile_autopilot(config.daemon.link.profile) != "ardupilot":
+    if autopilot != "ardupilot":
         return values
     for name in GCS_SYSID_NAMES:  # ArduPilot (the script's sender): the first name it has
         if name not in absent:
@@ -102,8 +103,8 @@ async def audit_over_link(config: Config, url: str | None = None) -> dict[str, A
                     + link.silence_hint()
                 )
             await asyncio.sleep(0.05)
-        ardupilot = profile_autopilot(config.daemon.link.profile) == "ardupilot"
-        script = await wait_script_report(link, ScriptReport()) if ardupilot else None
+        failover = facts(config.daemon.link.profile).failover_script
+        script = await wait_script_report(link, ScriptReport()) if failover else None
         values = await read_audit_params(reader, config, set())
         link_version = link.autopilot_mavlink_version()
     finally:

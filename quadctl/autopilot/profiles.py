@@ -39,6 +39,7 @@ from quadctl.core.attitude_target import (
     attitude_target,
     level_target,
 )
+from quadctl.core.params import Config
 from quadctl.core.types import ControlOutput
 from quadctl.core.vec import Vec3
 from quadctl.mavlink.codec import attitude_target_fields
@@ -78,9 +79,52 @@ PX4_ANGLE_P = (6.5, 6.5)
 ARDUCOPTER_MOTOR_START_S = 2.0 + 0.5
 
 
-def profile_autopilot(profile: str) -> str:
-    """Whose rules an output profile's name implies: "px4", "ardupilot" or "none"."""
-    return profile.split("-", 1)[0] if profile != "none" else "none"
+@dataclass(frozen=True)
+class ProfileFacts:
+    """What the rest of quadctl asks of an output profile besides its messages. ``PROFILES``
+    holds one per name: the only place a profile's name decides anything (the config checks
+    a name against it, a log's reader looks the name it recorded up in it)."""
+
+    name: str
+    autopilot: str  # whose rules: "ardupilot", "px4" or "none"
+    # The autopilot's attitude and rate loops fly quadctl's attitude targets: the position
+    # law alone runs (with the profile's attitude_target_gains), and the targets stream from
+    # the connection on, before the arm (PX4 enters OFFBOARD only with them running).
+    attitude_targets: bool
+    # The paper's pulse widths as RC overrides, which the failover script puts on Motor1..4.
+    motors_on_overrides: bool
+    # The shipped failover script (ArduPilot's Lua) reports once a second and lands the
+    # vehicle when quadctl falls silent; its absence is a finding and, armed, a failsafe.
+    failover_script: bool
+    # The autopilot's own motor test (props off) spins one motor at a time.
+    motor_test: bool
+    sends: bool = True  # False: a dry run's profile, which sends nothing and checks nothing
+
+
+PROFILES = {
+    f.name: f
+    for f in (
+        ProfileFacts("ardupilot-passthrough", "ardupilot", attitude_targets=False,
+                     motors_on_overrides=True, failover_script=True, motor_test=True),
+        ProfileFacts("ardupilot-guided", "ardupilot", attitude_targets=True,
+                     motors_on_overrides=False, failover_script=True, motor_test=True),
+        ProfileFacts("px4-offboard", "px4", attitude_targets=True,
+                     motors_on_overrides=False, failover_script=False, motor_test=True),
+        ProfileFacts("none", "none", attitude_targets=False, motors_on_overrides=False,
+                     failover_script=False, motor_test=False, sends=False),
+    )
+}  # fmt: skip
+
+
+def facts(profile: str) -> ProfileFacts:
+    """The facts of the profile named ``profile`` (a config's ``daemon.link.profile``, or
+    what a flight log recorded). Raises ValueError naming the known profiles."""
+    try:
+        return PROFILES[profile]
+    except KeyError:
+        raise ValueError(
+            f"unknown output profile {profile!r}: one of {', '.join(PROFILES)}"
+        ) from None
 
 
 def mode_name(autopilot: str, custom_mode: int) -> str:
@@ -96,6 +140,12 @@ def mode_name(autopilot: str, custom_mode: int) -> str:
 
 
 class OutputProfile(Protocol):
+    """An output profile as the daemon holds it, built once from the config (``for_config``):
+    its facts, and the messages it turns the output stage's pulse widths into."""
+
+    @property
+    def facts(self) -> ProfileFacts: ...
+
     @property
     def name(self) -> str: ...
 
@@ -112,7 +162,7 @@ class OutputProfile(Protocol):
 
     @property
     def autopilot(self) -> str:
-        """Whose rules: "ardupilot", "px4" (or "none")."""
+        """Whose rules: "ardupilot", "px4" (or "none"); the same as ``facts.autopilot``."""
         ...
 
     @property
@@ -145,10 +195,17 @@ class NoOutput:
     """Dry run: compute everything, command nothing."""
 
     system_id: int = 255
-    name: str = "none"
-    autopilot: str = "none"
+    facts: ProfileFacts = PROFILES["none"]
     flight_mode: int | None = None
     motor_start_delay_s: float = 0.0
+
+    @property
+    def name(self) -> str:
+        return self.facts.name
+
+    @property
+    def autopilot(self) -> str:
+        return self.facts.autopilot
 
     def motor_messages(
         self,
@@ -174,14 +231,21 @@ class AttitudeTargetProfile:
     vehicle's yaw with the throttle of the gated pulse widths. A stop is throttle 0.
     """
 
-    name: str
-    autopilot: str
+    facts: ProfileFacts
     system_id: int
     flight_mode: int
     throttle_map: ThrottleMap
     pwm_map: PwmMap
     lead_s: Vec3 = (0.0, 0.0, 0.0)
     motor_start_delay_s: float = 0.0
+
+    @property
+    def name(self) -> str:
+        return self.facts.name
+
+    @property
+    def autopilot(self) -> str:
+        return self.facts.autopilot
 
     def target(
         self, pwm_us: tuple[float, ...], out: ControlOutput | None, yaw_rad: float
@@ -221,12 +285,19 @@ class ArduPilotPassthrough:
     pwm_max_us: float
     shadow: AttitudeTargetProfile
     system_id: int = 255
-    name: str = "ardupilot-passthrough"
-    autopilot: str = "ardupilot"
+    facts: ProfileFacts = PROFILES["ardupilot-passthrough"]
     flight_mode: int = ARDUPILOT_GUIDED_NOGPS
     # ArduCopter's background flight starts with its motors (the land detector and the
     # altitude controller follow its spool state): the take-off waits as in guided.
     motor_start_delay_s: float = ARDUCOPTER_MOTOR_START_S
+
+    @property
+    def name(self) -> str:
+        return self.facts.name
+
+    @property
+    def autopilot(self) -> str:
+        return self.facts.autopilot
 
     def __post_init__(self) -> None:
         if len(set(self.channels)) != len(self.channels) or not all(
@@ -282,7 +353,7 @@ class ArduPilotPassthrough:
 def ardupilot_guided(pwm_min_us: float, pwm_max_us: float, pwm_map: PwmMap, system_id: int
                      ) -> AttitudeTargetProfile:  # fmt: skip
     return AttitudeTargetProfile(
-        "ardupilot-guided", "ardupilot", system_id, ARDUPILOT_GUIDED_NOGPS,
+        PROFILES["ardupilot-guided"], system_id, ARDUPILOT_GUIDED_NOGPS,
         ThrottleMap(pwm_min_us, pwm_max_us, *ARDUPILOT_SPIN), pwm_map,
         motor_start_delay_s=ARDUCOPTER_MOTOR_START_S,
     )  # fmt: skip
@@ -297,7 +368,25 @@ def ardupilot_passthrough(channels: tuple[int, ...], pwm_min_us: float, pwm_max_
 def px4_offboard(pwm_min_us: float, pwm_max_us: float, pwm_map: PwmMap, system_id: int
                  ) -> AttitudeTargetProfile:  # fmt: skip
     return AttitudeTargetProfile(
-        "px4-offboard", "px4", system_id, PX4_OFFBOARD_CUSTOM_MODE,
+        PROFILES["px4-offboard"], system_id, PX4_OFFBOARD_CUSTOM_MODE,
         ThrottleMap(pwm_min_us, pwm_max_us, *PX4_SPIN), pwm_map,
         (1.0 / PX4_ANGLE_P[0], 1.0 / PX4_ANGLE_P[1], 0.0),
+    )  # fmt: skip
+
+
+def for_config(config: Config, dry_run: bool = False) -> OutputProfile:
+    """The output profile ``config`` names, built from its vehicle (``dry_run``: sends
+    nothing, whatever the config names)."""
+    d, v = config.daemon, config.vehicle
+    name = facts(d.link.profile).name
+    if dry_run or name == "none":
+        return NoOutput(system_id=d.link.system_id)
+    pwm_map = PwmMap(v.pwm)
+    if name == "ardupilot-guided":
+        return ardupilot_guided(v.pwm_min_us, v.pwm_max_us, pwm_map, d.link.system_id)
+    if name == "px4-offboard":
+        return px4_offboard(v.pwm_min_us, v.pwm_max_us, pwm_map, d.link.system_id)
+    return ardupilot_passthrough(
+        tuple(m.output_channel for m in v.motors), v.pwm_min_us, v.pwm_max_us, pwm_map,
+        d.link.system_id,
     )  # fmt: skip

@@ -220,10 +220,6 @@ class DaemonParams:
     live: LiveParams = LIVE_OFF  # a config without a ``live`` section: off
 
 
-# The output profiles that send an attitude target (the autopilot flies the attitude).
-ATTITUDE_TARGET_PROFILES = ("ardupilot-guided", "px4-offboard")
-
-
 @dataclass(frozen=True)
 class Config:
     """Everything one YAML file holds."""

@@ -16,7 +16,7 @@ from typing import Any
 from quadctl.autopilot.audit import Finding, audit, first_problem
 from quadctl.autopilot.failover import REPORT_FRESH_S, ScriptReport
 from quadctl.autopilot.preflight import read_audit_params
-from quadctl.autopilot.profiles import profile_autopilot
+from quadctl.autopilot.profiles import facts
 from quadctl.core.params import Config
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.params import NoAnswer, ParamReader
@@ -85,7 +85,7 @@ class AutopilotAudit:
         """ArduPilot's failover script as it reports itself: waits up to REPORT_FRESH_S for
         a report when there is none yet (it reports once a second; an audit right after the
         connection may come first). None for PX4, or when no script runs."""
-        if profile_autopilot(self.config.daemon.link.profile) != "ardupilot":
+        if not facts(self.config.daemon.link.profile).failover_script:
             return None
         deadline = self.link.clock() + REPORT_FRESH_S
         while (version := self.script.fresh_version(self.link.clock())) is None:

@@ -406,7 +406,7 @@ class Commands:
         d, f = self.d, self.flight
         if req.get("props_off") is not True:
             return _refuse("motor test: take the propellers off, then confirm with props_off")
-        if d.profile.autopilot not in ("ardupilot", "px4"):
+        if not d.profile.facts.motor_test:
             return _refuse(f"motor test: profile {d.profile.name} has no autopilot")
         if f.state != State.READY:
             why = f": {d.supervisor.not_ready_reason}" if d.supervisor.not_ready_reason else ""
@@ -466,10 +466,8 @@ class Commands:
 
     async def _motor_plan(self) -> list[motor_test.MotorCheck]:
         d = self.d
-        if d.profile.autopilot == "px4":
-            return motor_test.px4_plan(await d.audit.reader.read(list(motor_test.PX4_ROTOR_PARAMS)))
-        frame = (await d.audit.reader.read(["FRAME_TYPE"]))["FRAME_TYPE"]
-        return motor_test.ardupilot_plan(d.config, frame)
+        names = motor_test.plan_params(d.profile.autopilot)
+        return motor_test.plan(d.profile.autopilot, d.config, await d.audit.reader.read(names))
 
     async def _cmd_kill(self, req: dict[str, Any]) -> dict[str, Any]:
         f = self.flight

@@ -31,11 +31,12 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 import quadctl
+from quadctl.autopilot import profiles
 from quadctl.autopilot.failover import REPORT_LOST_S, REPORT_NAME, ScriptReport
 from quadctl.control_socket import ControlServer
 from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller, position_controller
-from quadctl.core.params import ATTITUDE_TARGET_PROFILES, Config
+from quadctl.core.params import Config
 from quadctl.core.trajectory import Trajectory
 from quadctl.core.types import SampleTimes, VehicleState
 from quadctl.daemon.audit import AutopilotAudit
@@ -53,7 +54,7 @@ from quadctl.daemon.loop import (
     tick_interval_s,
 )
 from quadctl.daemon.motors import MotorWatch
-from quadctl.daemon.output import OutputStage, profile_for
+from quadctl.daemon.output import OutputStage
 from quadctl.daemon.sdnotify import Notifier
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.live import LiveFeed
@@ -139,7 +140,8 @@ class FlightDaemon:
             clock=clock,
         )
         self.link.subscribe(self._on_message)
-        self.profile = profile_for(config, dry_run)
+        self.profile = profiles.for_config(config, dry_run)
+        flies = profiles.facts(d.link.profile)  # the controller it needs (a dry run's too)
         self.output = OutputStage(self.link, self.profile)
         self.script = ScriptReport()  # ArduPilot's failover script, as it reports itself
         self.audit = AutopilotAudit(config, self.link, self.script, self._t, self.event)
@@ -148,8 +150,8 @@ class FlightDaemon:
         self.flight = Flight(
             config,
             (
-                position_controller(config.vehicle, config.gains_for(d.link.profile), self.mixer)
-                if d.link.profile in ATTITUDE_TARGET_PROFILES
+                position_controller(config.vehicle, config.gains_for(flies.name), self.mixer)
+                if flies.attitude_targets
                 else ndo_controller(config.vehicle, config.gains, self.mixer)
             ),
             self.mixer,
@@ -413,7 +415,7 @@ class FlightDaemon:
     def _failover_lost(self, now: float) -> str | None:
         """ArduPilot, armed by us: why its failover script is not there (its reports stopped
         for REPORT_LOST_S), or None."""
-        if self.profile.autopilot != "ardupilot" or not self.flight.armed_confirmed:
+        if not self.profile.facts.failover_script or not self.flight.armed_confirmed:
             return None
         if self.script.fresh_version(now, REPORT_LOST_S) is not None:
             return None

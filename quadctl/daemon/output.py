@@ -12,32 +12,11 @@ then only fight it, or fly a vehicle whose mode someone switched back.
 
 from __future__ import annotations
 
-from quadctl.autopilot.profiles import (
-    NoOutput,
-    OutputProfile,
-    ardupilot_guided,
-    ardupilot_passthrough,
-    px4_offboard,
-)
-from quadctl.core.allocation import PwmMap
-from quadctl.core.params import ATTITUDE_TARGET_PROFILES, Config
+from quadctl.autopilot.profiles import OutputProfile
+from quadctl.core.params import Config
 from quadctl.core.types import ControlOutput
 from quadctl.daemon.flight import ARMED_STATES, FLOWN_STATES, Flight, Motors, State
 from quadctl.mavlink.link import MavlinkLink
-
-
-def profile_for(config: Config, dry_run: bool) -> OutputProfile:
-    d, v = config.daemon, config.vehicle
-    if dry_run or d.link.profile == "none":
-        return NoOutput(system_id=d.link.system_id)
-    if d.link.profile == "ardupilot-guided":
-        return ardupilot_guided(v.pwm_min_us, v.pwm_max_us, PwmMap(v.pwm), d.link.system_id)
-    if d.link.profile == "px4-offboard":
-        return px4_offboard(v.pwm_min_us, v.pwm_max_us, PwmMap(v.pwm), d.link.system_id)
-    return ardupilot_passthrough(
-        tuple(m.output_channel for m in v.motors), v.pwm_min_us, v.pwm_max_us, PwmMap(v.pwm),
-        d.link.system_id,
-    )  # fmt: skip
 
 
 def gate(config: Config, flight: Flight, pwm_us: Motors, autopilot_armed: bool) -> Motors:
@@ -64,7 +43,7 @@ class OutputStage:
         # PX4 enters OFFBOARD only with the setpoint stream already running: the attitude
         # targets stream from the connection on, while the autopilot is disarmed. Pulse
         # widths go out only once this daemon armed the vehicle.
-        self.streams_disarmed = profile.name in ATTITUDE_TARGET_PROFILES
+        self.streams_disarmed = profile.facts.attitude_targets
 
     def send(
         self,

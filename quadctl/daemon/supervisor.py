@@ -12,7 +12,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from quadctl.autopilot.profiles import mode_name, profile_autopilot
+from quadctl.autopilot.profiles import facts, mode_name
 from quadctl.core.params import Config, FailsafeParams
 from quadctl.core.types import VehicleState
 from quadctl.daemon.flight import ARMED_STATES, Flight, State, tilt_rad
@@ -168,7 +168,7 @@ class Supervisor:
     def __init__(self, config: Config, limits: Limits) -> None:
         self.fs = config.daemon.failsafe
         self.limits = limits
-        self.autopilot = profile_autopilot(config.daemon.link.profile)
+        self.autopilot = facts(config.daemon.link.profile).autopilot
         self.not_ready_reason = "no autopilot heartbeat yet"
 
     def step(self, obs: Observation, flight: Flight) -> None:

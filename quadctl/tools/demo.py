@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from quadctl.autopilot.parm import load_param_file
+from quadctl.autopilot.profiles import facts
 from quadctl.config import load_config
 from quadctl.control_socket import request_sync
 from quadctl.core.params import LIVE_OFF
@@ -239,7 +240,8 @@ def run_demo(
             # GUIDED_NOGPS: ArduPilot's MOT_PWM_MIN/MAX must be the vehicle's range (the
             # throttle map's), which preflight asks for; the shipped file has the defaults.
             extra: dict[str, tuple[float, int]] = {}
-            if profile == "ardupilot-guided":
+            flies = facts(profile)
+            if flies.autopilot == "ardupilot" and flies.attitude_targets:
                 v = load_config(config).vehicle
                 extra = {"MOT_PWM_MIN": (v.pwm_min_us, PARAM_TYPE_REAL32),
                          "MOT_PWM_MAX": (v.pwm_max_us, PARAM_TYPE_REAL32)}  # fmt: skip

@@ -21,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from quadctl.autopilot.profiles import PROFILES
 from quadctl.core.control.controller import ndo_controller, position_controller
-from quadctl.core.params import ATTITUDE_TARGET_PROFILES, Config
+from quadctl.core.params import Config
 from quadctl.core.types import Reference, SampleTimes, VehicleState
 from quadctl.core.vec import vec3
 from quadctl.recorder import TICK_LAYOUT, FlightLog
@@ -105,9 +106,10 @@ def _ticks(log: FlightLog) -> list[tuple[int, dict[str, dict[str, Any]]]]:
 def rerun(log: FlightLog, config: Config, progress: Progress | None = None) -> RerunResult:
     # The controller the flight flew: an attitude-target profile's position subsystem alone.
     profile = log.metadata.get("quadctl", {}).get("profile", "")
+    flew = PROFILES.get(profile)
     ctl = (
         position_controller(config.vehicle, config.gains_for(profile))
-        if profile in ATTITUDE_TARGET_PROFILES
+        if flew is not None and flew.attitude_targets
         else ndo_controller(config.vehicle, config.gains)
     )
     dt = 1.0 / float(log.metadata.get("quadctl", {}).get("rate_hz", config.loop.rate_hz))
