@@ -149,7 +149,7 @@ MUTATIONS = (
              "            self.request_disarm(force=True)\n", "            pass\n",
              FV + "test_a_half_second_outage_does_what_the_config_says"),
     Mutation("a refused disarm is not forced", DMN,
-             "                await self.link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)\n",
+             "                await self.link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_DISARM)\n",
              "                pass\n",
              FV + "test_a_refused_disarm_is_insisted_on_with_the_forced_one"),
     Mutation("a tick that raises: no minimum as the last word on the ground", DMN,

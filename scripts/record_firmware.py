@@ -219,7 +219,8 @@ def refusals(conn: Any, autopilot: str) -> dict[str, dict[str, Any]]:
     the pilot's everyday mode (Position, STABILIZE), whose ACK is ``mode_change``."""
     from pymavlink import mavutil
 
-    from quadctl.sim import ardupilot, px4
+    from quadctl.autopilot import ardupilot_facts, px4_facts
+    from quadctl.sim import px4
 
     mav = mavutil.mavlink
     custom = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -236,15 +237,15 @@ def refusals(conn: Any, autopilot: str) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {"ready": {"mode_after": _mode(conn)}}
     if autopilot == "px4":
         everyday = px4.POSCTL
-        out["mode_unknown"] = set_mode(px4.custom_mode(15))
-        out["offboard_without_a_stream"] = set_mode(px4.OFFBOARD)
+        out["mode_unknown"] = set_mode(px4_facts.custom_mode(15))
+        out["offboard_without_a_stream"] = set_mode(px4_facts.OFFBOARD)
         out["arm_in_offboard_without_a_stream"] = arm()
         set_mode(px4.LAND)
         out["arm_in_land"] = arm()
     else:
         everyday = 0  # STABILIZE
         out["mode_unknown"] = set_mode(99)
-        set_mode(ardupilot.LAND_MODE)
+        set_mode(ardupilot_facts.LAND)
         out["arm_in_land"] = arm()
     if any(c["ack"] == mav.MAV_RESULT_ACCEPTED for k, c in out.items() if k.startswith("arm")):
         _answer(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)  # not a refusal after all

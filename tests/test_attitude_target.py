@@ -13,7 +13,8 @@ import pytest
 from quadctl.autopilot.audit import audit
 from quadctl.autopilot.failover import SCRIPT_VERSION
 from quadctl.autopilot.parm import load_parm
-from quadctl.autopilot.profiles import PX4_ANGLE_P, ardupilot_guided, px4_offboard
+from quadctl.autopilot.profiles import ardupilot_guided, px4_offboard
+from quadctl.autopilot.px4_facts import ANGLE_P as PX4_ANGLE_P
 from quadctl.core.allocation import Mixer, PwmMap
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap, attitude_target
 from quadctl.core.control.controller import position_controller

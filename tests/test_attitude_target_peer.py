@@ -12,7 +12,8 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from quadctl.autopilot.profiles import ARDUCOPTER_MOTOR_START_S
+from quadctl.autopilot.ardupilot_facts import MOTOR_START_S as ARDUCOPTER_MOTOR_START_S
+from quadctl.autopilot.px4_facts import OFFBOARD
 from quadctl.mavlink import px4_events
 from quadctl.recorder import read_log
 from quadctl.sim import px4
@@ -113,7 +114,7 @@ def test_offboard_without_a_stream_is_granted_disarmed_and_the_arm_refused_as_px
     m = connect(px4_sim, 1)
     m.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
     assert ack(m, MAV.MAV_CMD_DO_SET_MODE) == MAV.MAV_RESULT_ACCEPTED
-    assert wait_for(m, "HEARTBEAT", lambda h: h.custom_mode == px4.OFFBOARD)
+    assert wait_for(m, "HEARTBEAT", lambda h: h.custom_mode == OFFBOARD)
     other = lambda: setpoint(m, 0.0, target_system=7)  # noqa: E731
     wait_for(m, "HEARTBEAT", timeout=1.2, keep=other)  # past the sim's EKF settling (1 s)
     m.mav.command_long_send(1, 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
@@ -151,7 +152,7 @@ def test_setpoint_loss_in_offboard_starts_px4s_own_failsafe(px4_sim: int) -> Non
     t_stop = time.monotonic()  # the companion goes silent
     text = wait_for(m, "STATUSTEXT", lambda t: "Failsafe" in t.text, timeout=5.0)
     assert text is not None
-    hb = wait_for(m, "HEARTBEAT", lambda h: h.custom_mode != px4.OFFBOARD, timeout=3.0)
+    hb = wait_for(m, "HEARTBEAT", lambda h: h.custom_mode != OFFBOARD, timeout=3.0)
     # COM_OBL_RC_ACT 0: Position mode, still armed; not before COM_OF_LOSS_T (1 s).
     assert hb.custom_mode == px4.POSCTL
     assert hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED

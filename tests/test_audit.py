@@ -8,9 +8,9 @@ import re
 
 import pytest
 
+from quadctl.autopilot.ardupilot_facts import GCS_SYSID_NAMES
 from quadctl.autopilot.audit import (
     ADVICE_PARAMS,
-    GCS_SYSID_NAMES,
     LINK_FINDING,
     Finding,
     audit,

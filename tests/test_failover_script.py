@@ -11,7 +11,9 @@ import re
 import pytest
 
 from quadctl.autopilot import failover
-from quadctl.sim.ardupilot import GUIDED_NOGPS_MODE, LAND_MODE, SCRIPT_PWM_RANGE_US, FailoverScript
+from quadctl.autopilot.ardupilot_facts import GUIDED_NOGPS as GUIDED_NOGPS_MODE
+from quadctl.autopilot.ardupilot_facts import LAND as LAND_MODE
+from quadctl.sim.ardupilot import SCRIPT_PWM_RANGE_US, FailoverScript
 
 LUA = failover.SCRIPT_PATH.read_text()
 STABILIZE = 0

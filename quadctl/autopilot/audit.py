@@ -17,7 +17,21 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from quadctl.autopilot import ardupilot_facts as ardupilot
 from quadctl.autopilot import profiles
+from quadctl.autopilot import px4_facts as px4
+from quadctl.autopilot.ardupilot_facts import (
+    FRAME_TYPES,
+    GCS_SYSID_NAMES,
+    GUIDED_THRUST_AS_THRUST,
+    MOTOR1,
+    QUAD_MOTORS,
+    RC_CHANNELS,
+    RC_OPTION_IGNORE_OVERRIDES,
+    RC_PASSTHRU,
+    RCIN1,
+    SERVO_OUTPUTS,
+)
 from quadctl.autopilot.failover import (
     COMPANION_COMPONENT,
     REPORT_NAME,
@@ -26,17 +40,7 @@ from quadctl.autopilot.failover import (
 )
 from quadctl.core.params import Config, MotorSpec
 
-RCIN1 = 51  # SERVOn_FUNCTION of RCIN1; RCINn = 50 + n, n = 1..16
-RC_PASSTHRU = 1  # SERVOn_FUNCTION: output n copies RC input n
-RC_PASSTHROUGH_CHANNELS = 16
-MOTOR1 = 33  # Motor1..4 = 33..36
-QUAD_MOTORS = 4
-SERVO_OUTPUTS = 16
-RC_OPTION_IGNORE_OVERRIDES = 1 << 1
-# ArduPilot 4.7 renamed the GCS system id; older firmware has the old name.
-GCS_SYSID_NAMES = ("MAV_GCS_SYSID", "SYSID_MYGCS")
 ADVICE_PARAMS = ("BRD_SAFETY_DEFLT",)  # only boards with a safety switch have it
-FRAME_TYPES = {0: "plus", 1: "x"}  # FRAME_TYPE → quadctl's vehicle.frame
 MAVLINK2 = 2
 LINK_FINDING = "MAVLink version of this link"  # a finding's "param": the wire, not a parameter
 
@@ -60,12 +64,10 @@ class Finding:
 
 # ---- the attitude-target profiles ---------------------------------------------------
 # What core.attitude_target's throttle map and the lead assume of each autopilot.
-GUIDED_THRUST_AS_THRUST = 1 << 3  # GUID_OPTIONS bit 3
 GUIDED_TIMEOUT_MAX_S = 3.0  # ArduPilot's default; longer flies a dead companion's target longer
-ARDUPILOT_SPIN = dict(zip(("MOT_SPIN_MIN", "MOT_SPIN_MAX"), profiles.ARDUPILOT_SPIN, strict=True))
-PX4_ANGLE_P = dict(zip(("MC_ROLL_P", "MC_PITCH_P"), profiles.PX4_ANGLE_P, strict=True))
-OFFBOARD_LOSS_MAX_S = 1.0  # PX4's default COM_OF_LOSS_T
-PX4_RCL_EXCEPT_OFFBOARD = 1 << 2
+ARDUPILOT_SPIN = dict(zip(("MOT_SPIN_MIN", "MOT_SPIN_MAX"), ardupilot.SPIN, strict=True))
+PX4_ANGLE_P = dict(zip(("MC_ROLL_P", "MC_PITCH_P"), px4.ANGLE_P, strict=True))
+OFFBOARD_LOSS_MAX_S = px4.OF_LOSS_T_DEFAULT_S
 PX4_OBL_ACTIONS = {0: "Position", 1: "Altitude", 2: "Manual", 3: "Return", 4: "Land",
                    5: "Hold", 6: "Terminate", 7: "Disarm"}  # fmt: skip
 PX4_OBL_LAND = 4
@@ -104,12 +106,9 @@ def _guided_params() -> list[str]:
     ]
 
 
-# PX4 ≥ 1.13 assigns outputs by function: PWM_MAIN_FUNCn = 101..108 is Motor1..8
-# (src/lib/mixer_module/output_functions.yaml). Every PX4 build has PWM_MAIN_FUNCn; the
-# PWM range PWM_MAIN_MINn/MAXn exists only where a PWM driver runs (a Pixhawk's outputs,
-# not px4_sitl's simulated ones, nor DShot), so it is read where present.
-PX4_MOTOR1_FUNCTION = 101
-PX4_MAIN_OUTPUTS = 8
+# PX4 ≥ 1.13 assigns outputs by function (px4_facts.MOTOR1_FUNCTION). Every PX4 build has
+# PWM_MAIN_FUNCn; the PWM range PWM_MAIN_MINn/MAXn exists only where a PWM driver runs (a
+# Pixhawk's outputs, not px4_sitl's simulated ones, nor DShot), so it is read where present.
 
 
 def _px4_params() -> list[str]:
@@ -120,16 +119,16 @@ def _px4_params() -> list[str]:
         "COM_RCL_EXCEPT",
         "THR_MDL_FAC",
         *PX4_ANGLE_P,
-        *(f"PWM_MAIN_FUNC{n}" for n in range(1, PX4_MAIN_OUTPUTS + 1)),
+        *(f"PWM_MAIN_FUNC{n}" for n in range(1, px4.MAIN_OUTPUTS + 1)),
     ]
 
 
 def px4_motor_outputs(params: dict[str, float | None]) -> dict[int, int]:
     """Motor number (1..4) → the main output that drives it (PWM_MAIN_FUNCn = 100 + motor)."""
     outputs: dict[int, int] = {}
-    for n in range(1, PX4_MAIN_OUTPUTS + 1):
+    for n in range(1, px4.MAIN_OUTPUTS + 1):
         function = params.get(f"PWM_MAIN_FUNC{n}")
-        motor = int(function) - PX4_MOTOR1_FUNCTION + 1 if function is not None else 0
+        motor = int(function) - px4.MOTOR1_FUNCTION + 1 if function is not None else 0
         if 1 <= motor <= QUAD_MOTORS:
             outputs.setdefault(motor, n)
     return outputs
@@ -289,9 +288,9 @@ def px4_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
         if k not in motors:
             need(
                 f"PWM_MAIN_FUNC{k}",
-                f"{PX4_MOTOR1_FUNCTION + k - 1} (Motor{k}) on some main output",
+                f"{px4.MOTOR1_FUNCTION + k - 1} (Motor{k}) on some main output",
                 f"no PWM_MAIN_FUNCn is Motor{k}: PX4 drives no output with motor {k}'s thrust",
-                f"PWM_MAIN_FUNCn {PX4_MOTOR1_FUNCTION + k - 1} on the output wired to its ESC",
+                f"PWM_MAIN_FUNCn {px4.MOTOR1_FUNCTION + k - 1} on the output wired to its ESC",
             )
             continue
         n = motors[k]
@@ -324,7 +323,7 @@ def px4_audit(config: Config, params: dict[str, float | None]) -> list[Finding]:
             f"COM_OBL_RC_ACT {PX4_OBL_LAND}",
         )
     except_bits = params.get("COM_RCL_EXCEPT")
-    if except_bits is not None and int(except_bits) & PX4_RCL_EXCEPT_OFFBOARD:
+    if except_bits is not None and int(except_bits) & px4.RCL_EXCEPT_OFFBOARD:
         need(
             "COM_RCL_EXCEPT",
             "bit 2 clear with a pilot on RC",
@@ -449,7 +448,7 @@ def passthrough_audit(
             )
     for n, function in servo.items():
         f = int(function or 0)
-        if f == RC_PASSTHRU or RCIN1 <= f < RCIN1 + RC_PASSTHROUGH_CHANNELS:
+        if f == RC_PASSTHRU or RCIN1 <= f < RCIN1 + RC_CHANNELS:
             found.append(
                 Finding(
                     f"SERVO{n}_FUNCTION",

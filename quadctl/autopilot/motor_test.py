@@ -23,19 +23,19 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as MAV
 
+from quadctl.autopilot.ardupilot_facts import QUAD_MOTORS
 from quadctl.autopilot.audit import (
-    QUAD_MOTORS,
     ardupilot_motor_layout,
     motor_bearing_deg,
     motor_is_at,
 )
 from quadctl.autopilot.failover import SCRIPT_FIRST_CHANNEL
 from quadctl.autopilot.profiles import facts
+from quadctl.autopilot.px4_facts import ACTUATOR_TEST_MAX_S
 from quadctl.core.params import Config
 
 MAX_THROTTLE_PCT = 20.0  # a props-off check needs the motor to turn, nothing more
-PX4_ACTUATOR_TEST_MAX_S = 3.0  # PX4's commander caps an actuator test's timeout here
-MAX_SPIN_S = PX4_ACTUATOR_TEST_MAX_S
+MAX_SPIN_S = ACTUATOR_TEST_MAX_S  # PX4's cap, the shorter of the two
 # PX4's motor geometry parameters of rotor i (0-based: Motor i + 1), FRD body frame (m)
 # and the moment coefficient, positive for a counter-clockwise rotor (control_allocator).
 PX4_ROTOR_PARAMS = tuple(

@@ -8,9 +8,9 @@ import contextlib
 import time
 from typing import Any
 
+from quadctl.autopilot.ardupilot_facts import GCS_SYSID_NAMES
 from quadctl.autopilot.audit import (
     ADVICE_PARAMS,
-    GCS_SYSID_NAMES,
     audit,
     first_problem,
     px4_range_params,

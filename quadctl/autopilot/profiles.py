@@ -32,6 +32,8 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.autopilot import ardupilot_facts as ardupilot
+from quadctl.autopilot import px4_facts as px4
 from quadctl.core.allocation import PwmMap
 from quadctl.core.attitude_target import (
     AttitudeTarget,
@@ -42,41 +44,9 @@ from quadctl.core.attitude_target import (
 from quadctl.core.params import Config
 from quadctl.core.types import ControlOutput
 from quadctl.core.vec import Vec3
-from quadctl.mavlink.codec import attitude_target_fields
+from quadctl.mavlink.codec import RC_OVERRIDE_UNCHANGED, attitude_target_fields
 
-UINT16_MAX = 65535
 RC_OVERRIDE_CHANNELS = 18  # MAVLink 2 RC_CHANNELS_OVERRIDE carries 18 channels
-
-
-ARDUPILOT_GUIDED_NOGPS = 20  # ArduCopter/mode.h
-ARDUPILOT_LAND = 9
-# ArduCopter/mode.h Mode::Number, for what a pilot reads in the log and the status.
-ARDUPILOT_MODES = {
-    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
-    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE",
-    16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS",
-    21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID",
-    26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE",
-}  # fmt: skip
-# PX4's custom_mode is main mode << 16 | sub mode << 24 (px4_custom_mode.h).
-PX4_MAIN_MODES = {1: "Manual", 2: "Altitude", 3: "Position", 4: "Auto", 5: "Acro",
-                  6: "Offboard", 7: "Stabilized"}  # fmt: skip
-PX4_AUTO_MODES = {1: "Ready", 2: "Takeoff", 3: "Hold", 4: "Mission", 5: "Return", 6: "Land",
-                  8: "Follow", 9: "Precision land"}  # fmt: skip
-PX4_MAIN_MODE_OFFBOARD = 6  # px4_custom_mode.h: PX4_CUSTOM_MAIN_MODE_OFFBOARD
-PX4_OFFBOARD_CUSTOM_MODE = PX4_MAIN_MODE_OFFBOARD << 16  # HEARTBEAT custom_mode: main << 16
-# ArduPilot's MOT_SPIN_MIN / MOT_SPIN_MAX defaults; PX4 maps thrust 0..1 onto the whole range.
-ARDUPILOT_SPIN = (0.15, 0.95)
-PX4_SPIN = (0.0, 1.0)
-# PX4's MC_ROLL_P / MC_PITCH_P defaults: with an attitude it drops the roll/pitch rate
-# feed-forward, so the attitude is sent ahead by Θ̇_r / P (core.attitude_target).
-PX4_ANGLE_P = (6.5, 6.5)
-# ArduCopter keeps its motors at MOT_SPIN_ARM for ARMING_DELAY_SEC (2 s, ArduCopter/config.h;
-# Copter::motors_output holds the interlock off), then spools up over MOT_SPOOL_TIME
-# (0.5 s default) before a guided thrust reaches them (ModeGuided::angle_control_run). Seen
-# on ArduCopter SITL: a take-off sent 0.7 s after the arm got no thrust for 1.7 s, the
-# position loop wound U1 up to 125 N on a 3 kg vehicle and it leapt off the ground.
-ARDUCOPTER_MOTOR_START_S = 2.0 + 0.5
 
 
 @dataclass(frozen=True)
@@ -132,11 +102,11 @@ def mode_name(autopilot: str, custom_mode: int) -> str:
     ``autopilot`` "px4" or anything else (ArduCopter)."""
     if autopilot == "px4":
         main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-        name = PX4_MAIN_MODES.get(main, f"main mode {main}")
-        if main == 4:
-            name = PX4_AUTO_MODES.get(sub, f"Auto sub mode {sub}")
+        name = px4.MAIN_MODES.get(main, f"main mode {main}")
+        if main == px4.MAIN_AUTO:
+            name = px4.AUTO_MODES.get(sub, f"Auto sub mode {sub}")
         return f"{name} ({custom_mode:#x})"
-    return f"{ARDUPILOT_MODES.get(custom_mode, 'mode')} ({custom_mode})"
+    return f"{ardupilot.MODES.get(custom_mode, 'mode')} ({custom_mode})"
 
 
 class OutputProfile(Protocol):
@@ -286,10 +256,10 @@ class ArduPilotPassthrough:
     shadow: AttitudeTargetProfile
     system_id: int = 255
     facts: ProfileFacts = PROFILES["ardupilot-passthrough"]
-    flight_mode: int = ARDUPILOT_GUIDED_NOGPS
+    flight_mode: int = ardupilot.GUIDED_NOGPS
     # ArduCopter's background flight starts with its motors (the land detector and the
     # altitude controller follow its spool state): the take-off waits as in guided.
-    motor_start_delay_s: float = ARDUCOPTER_MOTOR_START_S
+    motor_start_delay_s: float = ardupilot.MOTOR_START_S
 
     @property
     def name(self) -> str:
@@ -306,7 +276,7 @@ class ArduPilotPassthrough:
             raise ValueError(f"override channels must be distinct in 1..18, got {self.channels}")
 
     def _message(self, values: list[int], target_system: int, target_component: int) -> Any:
-        raw = [UINT16_MAX] * RC_OVERRIDE_CHANNELS
+        raw = [RC_OVERRIDE_UNCHANGED] * RC_OVERRIDE_CHANNELS
         for ch, v in zip(self.channels, values, strict=True):
             raw[ch - 1] = v
         return mavlink2.MAVLink_rc_channels_override_message(target_system, target_component, *raw)
@@ -353,9 +323,9 @@ class ArduPilotPassthrough:
 def ardupilot_guided(pwm_min_us: float, pwm_max_us: float, pwm_map: PwmMap, system_id: int
                      ) -> AttitudeTargetProfile:  # fmt: skip
     return AttitudeTargetProfile(
-        PROFILES["ardupilot-guided"], system_id, ARDUPILOT_GUIDED_NOGPS,
-        ThrottleMap(pwm_min_us, pwm_max_us, *ARDUPILOT_SPIN), pwm_map,
-        motor_start_delay_s=ARDUCOPTER_MOTOR_START_S,
+        PROFILES["ardupilot-guided"], system_id, ardupilot.GUIDED_NOGPS,
+        ThrottleMap(pwm_min_us, pwm_max_us, *ardupilot.SPIN), pwm_map,
+        motor_start_delay_s=ardupilot.MOTOR_START_S,
     )  # fmt: skip
 
 
@@ -368,9 +338,9 @@ def ardupilot_passthrough(channels: tuple[int, ...], pwm_min_us: float, pwm_max_
 def px4_offboard(pwm_min_us: float, pwm_max_us: float, pwm_map: PwmMap, system_id: int
                  ) -> AttitudeTargetProfile:  # fmt: skip
     return AttitudeTargetProfile(
-        PROFILES["px4-offboard"], system_id, PX4_OFFBOARD_CUSTOM_MODE,
-        ThrottleMap(pwm_min_us, pwm_max_us, *PX4_SPIN), pwm_map,
-        (1.0 / PX4_ANGLE_P[0], 1.0 / PX4_ANGLE_P[1], 0.0),
+        PROFILES["px4-offboard"], system_id, px4.OFFBOARD,
+        ThrottleMap(pwm_min_us, pwm_max_us, *px4.SPIN), pwm_map,
+        (1.0 / px4.ANGLE_P[0], 1.0 / px4.ANGLE_P[1], 0.0),
     )  # fmt: skip
 
 

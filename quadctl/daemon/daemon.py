@@ -59,7 +59,7 @@ from quadctl.daemon.sdnotify import Notifier
 from quadctl.daemon.supervisor import Observation, Supervisor, telemetry_verdict
 from quadctl.live import LiveFeed
 from quadctl.mavlink import px4_events
-from quadctl.mavlink.codec import vehicle_state
+from quadctl.mavlink.codec import FORCE_ARM_DISARM, vehicle_state
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.signing import load_key
 from quadctl.trajectory_file import Limits
@@ -491,14 +491,17 @@ class FlightDaemon:
             for _ in range(5):
                 try:
                     result = await self.link.command(
-                        MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, timeout_s=0.5
+                        MAV.MAV_CMD_COMPONENT_ARM_DISARM,
+                        0,
+                        FORCE_ARM_DISARM if force else 0,
+                        timeout_s=0.5,
                     )
                 except TimeoutError:
                     continue
                 if result == MAV.MAV_RESULT_ACCEPTED:
                     return
                 # refused (e.g. "not landed"): the motors are stopped, insist
-                await self.link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+                await self.link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_DISARM)
                 return
 
         self._spawn(go())

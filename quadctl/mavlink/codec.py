@@ -80,6 +80,11 @@ class Position:
 
 
 # Values beyond these are not a flying quadrotor's telemetry: they are rejected as corrupt.
+# The MAVLink common set's magic numbers.
+RC_OVERRIDE_UNCHANGED = 65535  # RC_CHANNELS_OVERRIDE: UINT16_MAX leaves a channel alone
+RC_OVERRIDE_RELEASE_HIGH = 65534  # channels 9..18: UINT16_MAX - 1 releases it to the receiver
+FORCE_ARM_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: arm or disarm regardless
+
 MAX_ABS_POS_M = 10_000.0
 MAX_ABS_VEL_M_S = 100.0
 MAX_ABS_RATE_RAD_S = 50.0  # ~2900 °/s, beyond any MEMS gyro's range

@@ -60,41 +60,45 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from quadctl.autopilot.ardupilot_facts import (
+    FRAME_CLASS_QUAD,
+    MODES,
+    MOTOR1,
+    QUAD_MOTORS,
+    RC_CHANNELS,
+    RC_OPTION_ARMING_CHECK_THROTTLE,
+    RC_OPTION_IGNORE_OVERRIDES,
+    RC_PASSTHRU,
+    RCIN1,
+    SERVO_OUTPUTS,
+    SPIN,
+    STABILIZE,
+)
+from quadctl.autopilot.ardupilot_facts import GUIDED_NOGPS as GUIDED_NOGPS_MODE
+from quadctl.autopilot.ardupilot_facts import LAND as LAND_MODE
 from quadctl.autopilot.failover import COMPANION_COMPONENT, SCRIPT_HOLD_S, SCRIPT_SILENT_S
 from quadctl.core.frames import Quat, rotation_from_quat
 from quadctl.core.vec import Vec3
-
-RC_CHANNELS = 16  # RCIN1..16: what SERVOn_FUNCTION 51..66 can pass through
-SERVO_OUTPUTS = 16
-RCIN1 = 51  # SERVOn_FUNCTION of RCIN1; RCINn = 50 + n
-RC_PASSTHRU = 1  # SERVOn_FUNCTION: output n copies input n
-MOTOR1 = 33  # SERVOn_FUNCTION of Motor1; Motor1..4 = 33..36 on a quad
-QUAD_MOTORS = 4
-FRAME_CLASS_QUAD = 1
 
 # RC_Channel ranges and ArduCopter's dead zones (Copter::init_rc_in).
 RC_MIN_US, RC_TRIM_US, RC_MAX_US = 1100, 1500, 1900
 ANGLE_DZ_US = 20
 THROTTLE_DZ_US = 30
-RC_OPTION_IGNORE_OVERRIDES = 1 << 1
-RC_OPTION_ARMING_CHECK_THROTTLE = 1 << 5
 # A transmitter at rest, as SITL gives one: sticks centred, throttle and switches low.
 RECEIVER_AT_REST_US = (1500, 1500, 1000, 1500, 1000, 1000, 1000, 1000)
 
 LAND_DETECTOR_TRIGGER_S = 1.0
 LAND_DETECTOR_ACCEL_MAX_M_S2 = 1.0
 LAND_DETECTOR_DESCENT_MAX_M_S = 1.0
-ARMING_DELAY_S = 2.0  # ARMING_DELAY_SEC (ArduCopter/config.h): motors at spin-arm after the arm
 CRASH_CHECK_TRIGGER_S = 2.0
 CRASH_CHECK_ANGLE_DEVIATION_DEG = 30.0
 CRASH_CHECK_ACCEL_MAX_M_S2 = 3.0
 ACCEL_FILTER_HZ = 1.0  # land_accel_ef_filter
 
-MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 4: "GUIDED", 9: "LAND", 20: "GUIDED_NOGPS"}
-MANUAL_THROTTLE_MODES = {0}  # STABILIZE (ACRO is not simulated)
-NOT_ARMABLE_MODES = {9}  # LAND
-LAND_MODE = 9
-GUIDED_NOGPS_MODE = 20
+# The modes this ArduCopter flies (ardupilot_facts.MODES names them all).
+MODE_NAMES = {m: MODES[m] for m in (STABILIZE, 2, 4, LAND_MODE, GUIDED_NOGPS_MODE)}
+MANUAL_THROTTLE_MODES = {STABILIZE}  # (ACRO is not simulated)
+NOT_ARMABLE_MODES = {LAND_MODE}
 LAND_SPEED_M_S = 0.5  # LAND_SPEED (cm/s 50) below LAND_ALT_LOW
 
 # ArduCopter's defaults for every parameter these rules read. SITL --model quad sets the
@@ -133,8 +137,8 @@ DEFAULT_PARAMS: dict[str, float] = {
     "ATC_INPUT_TC": 0.15,  # s: input shaping of the attitude target (not modelled: inner_loop)
     "MOT_SPOOL_TIME": 0.5,  # s: spool-up from ground idle once the interlock is on
     "MOT_THST_EXPO": 0.65,  # thrust curve; 0 = linear (the companion linearizes)
-    "MOT_SPIN_MIN": 0.15,
-    "MOT_SPIN_MAX": 0.95,
+    "MOT_SPIN_MIN": SPIN[0],
+    "MOT_SPIN_MAX": SPIN[1],
     # SITL's board has this parameter (no safety switch: 0), as ArduCopter 4.7 SITL answered
     # (tests/data/firmware/ardupilot.json): the audit's advice about it shows here too.
     "BRD_SAFETY_DEFLT": 0.0,
@@ -145,7 +149,6 @@ DEFAULT_PARAMS: dict[str, float] = {
     # packetReceived switches only a port set to 2)
     "SERIAL0_PROTOCOL": 2.0,
 }
-GUIDED_THRUST_AS_THRUST = 1 << 3  # GUID_OPTIONS: SetAttitudeTarget_ThrustAsThrust
 # The simulated receiver, settable like SITL's SIM_ parameters.
 RECEIVER_PARAMS: dict[str, float] = {
     "SIM_RC_CHANCOUNT": 8.0,  # receiver channels, as SITL's (beyond them: no signal)

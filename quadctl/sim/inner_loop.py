@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from quadctl.autopilot import px4_facts
 from quadctl.core.allocation import Mixer, Motors
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
 from quadctl.core.frames import Quat
@@ -74,7 +75,7 @@ ARDUCOPTER_GAINS = InnerLoopGains(
 )
 PX4_GAINS = InnerLoopGains(
     name="PX4 mc_att_control / mc_rate_control defaults",
-    angle_p=(6.5, 6.5, 2.8),
+    angle_p=(*px4_facts.ANGLE_P, 2.8),
     rate_p=(0.15, 0.15, 0.2),
     rate_i=(0.2, 0.2, 0.1),
     rate_d=(0.003, 0.003, 0.0),

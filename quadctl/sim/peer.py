@@ -56,16 +56,30 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from quadctl.autopilot import px4_facts
+from quadctl.autopilot.ardupilot_facts import (
+    ARMING_DELAY_S,
+    GUIDED_THRUST_AS_THRUST,
+    MOTOR1,
+    QUAD_MOTORS,
+    RC_OPTION_IGNORE_OVERRIDES,
+    SERVO_OUTPUTS,
+)
+from quadctl.autopilot.ardupilot_facts import LAND as LAND_MODE
 from quadctl.autopilot.audit import ardupilot_motor_layout
 from quadctl.autopilot.failover import REPORT_NAME, SCRIPT_VERSION
-from quadctl.autopilot.motor_test import PX4_ACTUATOR_TEST_MAX_S, clockwise_rank
+from quadctl.autopilot.motor_test import clockwise_rank
 from quadctl.autopilot.parm import load_param_file
+from quadctl.autopilot.px4_facts import ACTUATOR_TEST_MAX_S as PX4_ACTUATOR_TEST_MAX_S
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
 from quadctl.core.frames import euler_from_quat
 from quadctl.core.params import Config
 from quadctl.core.vec import Vec3
 from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import (
+    FORCE_ARM_DISARM,
+    RC_OVERRIDE_RELEASE_HIGH,
+    RC_OVERRIDE_UNCHANGED,
     attitude_fields,
     attitude_target_from_fields,
     position_fields,
@@ -77,18 +91,11 @@ from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
 from quadctl.sim import px4
 from quadctl.sim.airframe import Airframe
 from quadctl.sim.ardupilot import (
-    ARMING_DELAY_S,
     DEFAULT_PARAMS,
-    GUIDED_THRUST_AS_THRUST,
     LAND_DETECTOR_TRIGGER_S,
-    LAND_MODE,
     LAND_SPEED_M_S,
     MODE_NAMES,
-    MOTOR1,
-    QUAD_MOTORS,
-    RC_OPTION_IGNORE_OVERRIDES,
     RECEIVER_PARAMS,
-    SERVO_OUTPUTS,
     ArduCopterRules,
     Disarm,
     FailoverScript,
@@ -97,10 +104,8 @@ from quadctl.sim.inner_loop import ARDUCOPTER_GAINS, PX4_GAINS, HoldStandIn, Inn
 
 log = logging.getLogger("quadctl.sim")
 MAV = mavlink2
-UINT16_MAX = 65535
 
 MODES = {name: number for number, name in MODE_NAMES.items()}
-FORCE_MAGIC = 21196
 MAX_STREAM_HZ = 250.0  # ArduPilot's practical ceiling at its default 400 Hz loop
 DEFAULT_STREAMS_HZ = {
     "ATTITUDE": 4.0,
@@ -240,7 +245,9 @@ class SimulatedAutopilot:
         # holds of its failsafes), on the same plant.
         v = config.vehicle
         spin = (
-            (0.0, 1.0) if self.px4 else (self.params["MOT_SPIN_MIN"], self.params["MOT_SPIN_MAX"])
+            px4_facts.SPIN
+            if self.px4
+            else (self.params["MOT_SPIN_MIN"], self.params["MOT_SPIN_MAX"])
         )
         self.throttle_map = ThrottleMap(v.pwm_min_us, v.pwm_max_us, *spin)
         self.inner = InnerLoop(
@@ -469,7 +476,7 @@ class SimulatedAutopilot:
             return None if self.hold is None else self.hold.target(t.pos_m, t.vel_m_s, yaw,
                                                                    self._step_s)  # fmt: skip
         if self.px4:
-            if self.mode == px4.OFFBOARD and self.target is not None:
+            if self.mode == px4_facts.OFFBOARD and self.target is not None:
                 return self.target
             if self.hold is not None:
                 return self.hold.target(t.pos_m, t.vel_m_s, yaw, self._step_s)
@@ -579,7 +586,7 @@ class SimulatedAutopilot:
             self._px4_landed, self._px4_land_timer_s = True, 0.0
             return None
         p = self.params
-        if self.mode == px4.OFFBOARD and self.offboard.lost(now, p["COM_OF_LOSS_T"]):
+        if self.mode == px4_facts.OFFBOARD and self.offboard.lost(now, p["COM_OF_LOSS_T"]):
             action = int(p["COM_OBL_RC_ACT"])
             self._event("Failsafe activated: no offboard signal", MAV.MAV_SEVERITY_CRITICAL)
             if action == px4.OBL_DISARM or action == px4.OBL_TERMINATE:
@@ -788,11 +795,13 @@ class SimulatedAutopilot:
     def _on_command_long(self, link: _Link, msg: Any) -> None:
         cmd = int(msg.command)
         if cmd == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
-            result = self._arm_disarm(msg.param1 == 1.0, int(msg.param2) == FORCE_MAGIC)
+            result = self._arm_disarm(msg.param1 == 1.0, int(msg.param2) == FORCE_ARM_DISARM)
             self._ack(link, cmd, result, msg)
         elif cmd == MAV.MAV_CMD_DO_SET_MODE:
             mode = (
-                px4.custom_mode(int(msg.param2), int(msg.param3)) if self.px4 else int(msg.param2)
+                px4_facts.custom_mode(int(msg.param2), int(msg.param3))
+                if self.px4
+                else int(msg.param2)
             )
             self._ack(link, cmd, self._set_mode(mode), msg)
         elif cmd == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -894,7 +903,7 @@ class SimulatedAutopilot:
             self._event(f"mode {mode:#x} is not a mode: ignored", statustext=False)
             return int(MAV.MAV_RESULT_ACCEPTED)
         if (
-            mode == px4.OFFBOARD
+            mode == px4_facts.OFFBOARD
             and self.armed  # disarmed, PX4 grants any mode (its arm checks then refuse)
             and not self.offboard.streaming(self.clock(), self.params["COM_OF_LOSS_T"])
         ):
@@ -937,7 +946,7 @@ class SimulatedAutopilot:
             failures.append("Preflight Fail: ekf2 not ready")
         if self.airframe.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
             failures.append("Preflight Fail: low battery")
-        if self.mode == px4.OFFBOARD and not self.offboard.streaming(
+        if self.mode == px4_facts.OFFBOARD and not self.offboard.streaming(
             self.clock(), self.params["COM_OF_LOSS_T"]
         ):
             failures.append("No offboard signal")
@@ -1027,9 +1036,9 @@ class SimulatedAutopilot:
             return  # RC_Channels::gcs_overrides_enabled: not even recorded
         for ch in range(1, 19):
             value = int(getattr(msg, f"chan{ch}_raw"))
-            if value == UINT16_MAX or (ch > 8 and value == 0):
+            if value == RC_OVERRIDE_UNCHANGED or (ch > 8 and value == 0):
                 continue  # leave this channel alone
-            if (ch <= 8 and value == 0) or (ch > 8 and value == UINT16_MAX - 1):
+            if (ch <= 8 and value == 0) or (ch > 8 and value == RC_OVERRIDE_RELEASE_HIGH):
                 self.rules.overrides.pop(ch, None)  # release to the receiver
                 continue
             self.rules.overrides[ch] = (value, now)

@@ -42,15 +42,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
-    1, 2, 3, 4, 5, 6, 7,
-)  # fmt: skip
-SUB_AUTO_LOITER, SUB_AUTO_LAND = 3, 6
-
-
-def custom_mode(main: int, sub: int = 0) -> int:
-    return (main << 16) | (sub << 24)
-
+from quadctl.autopilot.px4_facts import (
+    ANGLE_P,
+    MAIN_ACRO,
+    MAIN_ALTCTL,
+    MAIN_AUTO,
+    MAIN_MANUAL,
+    MAIN_OFFBOARD,
+    MAIN_POSCTL,
+    MAIN_STABILIZED,
+    SUB_AUTO_LAND,
+    SUB_AUTO_LOITER,
+    custom_mode,
+)
 
 MODE_NAMES = {
     custom_mode(MAIN_MANUAL): "Manual",
@@ -62,7 +66,6 @@ MODE_NAMES = {
     custom_mode(MAIN_OFFBOARD): "Offboard",
     custom_mode(MAIN_STABILIZED): "Stabilized",
 }
-OFFBOARD = custom_mode(MAIN_OFFBOARD)
 POSCTL = custom_mode(MAIN_POSCTL)
 ALTCTL = custom_mode(MAIN_ALTCTL)
 LAND = custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
@@ -81,7 +84,6 @@ PUBLISH_HZ = {"ATTITUDE": 250.0, "LOCAL_POSITION_NED": 125.0}
 EVENT_MODE_OFFBOARD = 7
 EVENT_CRITICAL = 2  # an EVENT's log level (events::Log::Critical)
 OFFBOARD_MIN_RATE_HZ = 2.0
-RCL_EXCEPT_OFFBOARD = 1 << 2
 
 # COM_OBL_RC_ACT → (mode, or an action on the motors)
 OBL_ACTIONS = {0: POSCTL, 1: ALTCTL, 2: STABILIZED, 3: LAND, 4: LAND, 5: HOLD}
@@ -96,8 +98,8 @@ DEFAULT_PARAMS: dict[str, float] = {
     "COM_DISARM_PRFLT": 10.0,
     "COM_DISARM_LAND": 2.0,
     "THR_MDL_FAC": 0.0,
-    "MC_ROLL_P": 6.5,
-    "MC_PITCH_P": 6.5,
+    "MC_ROLL_P": ANGLE_P[0],
+    "MC_PITCH_P": ANGLE_P[1],
     "MC_YAW_P": 2.8,
     **{f"PWM_MAIN_FUNC{n}": float(100 + n if n <= 4 else 0) for n in range(1, 9)},
 }
