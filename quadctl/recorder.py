@@ -37,9 +37,11 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Protocol
+from typing import IO, Annotated, Any, NamedTuple, Protocol, get_type_hints
 
 from quadctl.core.frames import quat_from_euler
+from quadctl.core.types import ControlOutput, Reference, VehicleState
+from quadctl.core.vec import Vec3
 
 HEADER = struct.Struct("<BIQ")
 KIND_TICK, KIND_EVENT, KIND_LINK, KIND_METADATA, KIND_ATTACHMENT = 1, 2, 3, 4, 5
@@ -60,33 +62,171 @@ STATE_NAMES = (
 )  # fmt: skip
 _STATE_NAMES_BEFORE_AUTOPILOT = tuple(n for n in STATE_NAMES if n != "autopilot")
 
-# topic → [(field, width, type)]. One flat tuple of values per tick, in this order. The
-# controller's inputs and its commands are float64, so that ``replay --rerun`` reproduces
-# them bit for bit; diagnostics are float32 (7 significant digits, half the bytes).
+# The tick's record, declared once: a group per topic, each field annotated with its wire
+# type and width; ``TICK_LAYOUT`` (topic → [(field, width, type)]), the CDR schema and the
+# packing all follow from these classes. The controller's inputs and its commands are
+# float64, so that ``replay --rerun`` reproduces them bit for bit; diagnostics are float32
+# (7 significant digits, half the bytes).
 F8, F4, U8, U1, BOOL = "float64", "float32", "uint64", "uint8", "bool"
+NAN3 = (math.nan,) * 3
+NAN4 = (math.nan,) * 4
+
+
+class TimingRecord(NamedTuple):
+    t_s: Annotated[float, F8, 1]  # since the daemon started
+    # since the daemon started: a uint32 wraps in 50 days at 1 kHz
+    tick: Annotated[int, U8, 1]
+    lateness_s: Annotated[float, F4, 1]
+    # the previous tick's, whole (this one is still running)
+    compute_s: Annotated[float, F4, 1]
+    overruns: Annotated[int, U8, 1]
+    att_age_s: Annotated[float, F4, 1]  # the telemetry's ages as the failsafe judged them
+    pos_age_s: Annotated[float, F4, 1]
+    state: Annotated[int, U1, 1]  # the flight state's index in STATE_NAMES
+    dt_s: Annotated[float, F8, 1]  # the interval the controller integrated over
+
+
+class StateRecord(NamedTuple):
+    pos_m: Annotated[Vec3, F8, 3]
+    vel_m_s: Annotated[Vec3, F8, 3]
+    euler_rad: Annotated[Vec3, F8, 3]
+    euler_rate_rad_s: Annotated[Vec3, F8, 3]
+    # when the autopilot measured them, on the clock of /timing t_s
+    pos_time_s: Annotated[float, F8, 1]
+    att_time_s: Annotated[float, F8, 1]
+
+    @staticmethod
+    def of(state: VehicleState | None, pos_time_s: float, att_time_s: float) -> StateRecord:
+        if state is None:
+            return StateRecord(NAN3, NAN3, NAN3, NAN3, pos_time_s, att_time_s)
+        return StateRecord(state.pos_m, state.vel_m_s, state.euler_rad, state.euler_rate_rad_s,
+                           pos_time_s, att_time_s)  # fmt: skip
+
+
+class ReferenceRecord(NamedTuple):
+    pos_m: Annotated[Vec3, F8, 3]
+    vel_m_s: Annotated[Vec3, F8, 3]
+    acc_m_s2: Annotated[Vec3, F8, 3]
+    yaw_rad: Annotated[float, F8, 1]
+    yaw_rate_rad_s: Annotated[float, F8, 1]
+    yaw_acc_rad_s2: Annotated[float, F8, 1]
+    att_ref_rad: Annotated[Vec3, F4, 3]
+    att_rate_ref_rad_s: Annotated[Vec3, F4, 3]
+
+    @staticmethod
+    def of(ref: Reference | None, out: ControlOutput | None) -> ReferenceRecord:
+        nan = math.nan
+        att, rate = (out.att_ref_rad, out.att_rate_ref_rad_s) if out else (NAN3, NAN3)
+        if ref is None:
+            return ReferenceRecord(NAN3, NAN3, NAN3, nan, nan, nan, att, rate)
+        return ReferenceRecord(ref.pos_m, ref.vel_m_s, ref.acc_m_s2, ref.yaw_rad,
+                               ref.yaw_rate_rad_s, ref.yaw_acc_rad_s2, att, rate)  # fmt: skip
+
+
+class ErrorsRecord(NamedTuple):
+    pos_err_m: Annotated[Vec3, F4, 3]
+    vel_err_m_s: Annotated[Vec3, F4, 3]
+    att_err_rad: Annotated[Vec3, F4, 3]
+    sliding_rad_s: Annotated[Vec3, F4, 3]
+
+    @staticmethod
+    def of(out: ControlOutput | None) -> ErrorsRecord:
+        if out is None:
+            return ErrorsRecord(NAN3, NAN3, NAN3, NAN3)
+        return ErrorsRecord(out.pos_err_m, out.vel_err_m_s, out.att_err_rad, out.sliding_rad_s)
+
+
+class ObserverRecord(NamedTuple):
+    dist_pos_m_s2: Annotated[Vec3, F4, 3]
+    dist_att_rad_s2: Annotated[Vec3, F4, 3]
+
+    @staticmethod
+    def of(out: ControlOutput | None) -> ObserverRecord:
+        if out is None:
+            return ObserverRecord(NAN3, NAN3)
+        return ObserverRecord(out.dist_pos_m_s2, out.dist_att_rad_s2)
+
+
+class WrenchRecord(NamedTuple):
+    thrust_cmd_n: Annotated[float, F4, 1]
+    torque_cmd_n_m: Annotated[Vec3, F4, 3]
+    thrust_n: Annotated[float, F4, 1]
+    torque_n_m: Annotated[Vec3, F4, 3]
+
+    @staticmethod
+    def of(out: ControlOutput | None) -> WrenchRecord:
+        if out is None:
+            return WrenchRecord(math.nan, NAN3, math.nan, NAN3)
+        return WrenchRecord(out.thrust_cmd_n, out.torque_cmd_n_m, out.thrust_n, out.torque_n_m)
+
+
+class MotorsRecord(NamedTuple):
+    thrust_n: Annotated[tuple[float, ...], F4, 4]
+    pwm_cmd_us: Annotated[tuple[float, ...], F8, 4]  # what the flight commanded
+    pwm_sent_us: Annotated[tuple[float, ...], F4, 4]  # what the gate let through
+    controlled: Annotated[bool, BOOL, 1]
+    saturated: Annotated[bool, BOOL, 1]
+    motors_at_limit: Annotated[int, U1, 1]
+    tilt_clamped: Annotated[bool, BOOL, 1]
+
+    @staticmethod
+    def of(out: ControlOutput | None, pwm_cmd_us: tuple[float, ...],
+           pwm_sent_us: tuple[float, ...]) -> MotorsRecord:  # fmt: skip
+        if out is None:
+            return MotorsRecord(NAN4, pwm_cmd_us, pwm_sent_us, False, False, 0, False)
+        sat = out.saturation
+        return MotorsRecord(out.motor_thrust_n, pwm_cmd_us, pwm_sent_us, True, sat.any,
+                            sat.motors_at_limit, out.tilt_clamped)  # fmt: skip
+
+
+class TickRecord(NamedTuple):
+    """One tick, whole: what the log and the live view each take (``pack``)."""
+
+    timing: TimingRecord
+    state: StateRecord
+    reference: ReferenceRecord
+    errors: ErrorsRecord
+    observer: ObserverRecord
+    wrench: WrenchRecord
+    motors: MotorsRecord
+
+    def pack(self) -> bytes:
+        """The record as its /tick CDR message, in the declaration's order."""
+        return encode_tick(_flatten(self))
+
+
+# topic → its group: the record's fields, in order (/timing is TickRecord.timing)
+TICK_GROUPS: tuple[tuple[str, type], ...] = tuple(
+    ("/" + name, group) for name, group in get_type_hints(TickRecord).items()
+)
+
+
+def _group_layout(group: type) -> list[tuple[str, int, str]]:
+    """A record group's fields as (name, width, wire type), from its annotations."""
+    hints = get_type_hints(group, include_extras=True)
+    return [(name, hints[name].__metadata__[1], hints[name].__metadata__[0])
+            for name in group._fields]  # type: ignore[attr-defined]  # fmt: skip
+
+
 TICK_LAYOUT: list[tuple[str, list[tuple[str, int, str]]]] = [
-    ("/timing", [("t_s", 1, F8),
-                 ("tick", 1, U8),  # since the daemon started: a uint32 wraps in 50 days at 1 kHz
-                 ("lateness_s", 1, F4), ("compute_s", 1, F4), ("overruns", 1, U8),
-                 ("att_age_s", 1, F4), ("pos_age_s", 1, F4),
-                 ("state", 1, U1),
-                 ("dt_s", 1, F8)]),  # the interval the controller integrated over
-    ("/state", [("pos_m", 3, F8), ("vel_m_s", 3, F8), ("euler_rad", 3, F8),
-                ("euler_rate_rad_s", 3, F8),
-                # when the autopilot measured them, on the clock of /timing t_s
-                ("pos_time_s", 1, F8), ("att_time_s", 1, F8)]),
-    ("/reference", [("pos_m", 3, F8), ("vel_m_s", 3, F8), ("acc_m_s2", 3, F8), ("yaw_rad", 1, F8),
-                    ("yaw_rate_rad_s", 1, F8), ("yaw_acc_rad_s2", 1, F8),
-                    ("att_ref_rad", 3, F4), ("att_rate_ref_rad_s", 3, F4)]),
-    ("/errors", [("pos_err_m", 3, F4), ("vel_err_m_s", 3, F4), ("att_err_rad", 3, F4),
-                 ("sliding_rad_s", 3, F4)]),
-    ("/observer", [("dist_pos_m_s2", 3, F4), ("dist_att_rad_s2", 3, F4)]),
-    ("/wrench", [("thrust_cmd_n", 1, F4), ("torque_cmd_n_m", 3, F4), ("thrust_n", 1, F4),
-                 ("torque_n_m", 3, F4)]),
-    ("/motors", [("thrust_n", 4, F4), ("pwm_cmd_us", 4, F8), ("pwm_sent_us", 4, F4),
-                 ("controlled", 1, BOOL), ("saturated", 1, BOOL), ("motors_at_limit", 1, U1),
-                 ("tilt_clamped", 1, BOOL)]),
-]  # fmt: skip
+    (topic, _group_layout(group)) for topic, group in TICK_GROUPS
+]
+
+
+def _flattener(layout: list[tuple[str, list[tuple[str, int, str]]]]) -> Any:
+    """``record → the flat tuple of its values`` for records of ``layout``, written out from
+    the declaration once, as ``dataclasses`` writes its ``__init__``: each field by its
+    place, vectors spliced in. It runs in the tick: a loop over the fields took three times
+    as long (~9 µs a tick on the 2-core VM, this ~4 µs with the struct's pack)."""
+    items = [
+        f"*r[{g}][{k}]" if width > 1 else f"r[{g}][{k}]"
+        for g, (_, fields) in enumerate(layout)
+        for k, (_, width, _) in enumerate(fields)
+    ]
+    return eval(compile(f"lambda r: ({', '.join(items)},)", "<tick layout>", "eval"))
+
+
+_flatten = _flattener(TICK_LAYOUT)
 TICK_TOPICS = frozenset(topic for topic, _ in TICK_LAYOUT)
 
 # ---- the tick as ROS 2 CDR: one message a tick on /tick --------------------------------

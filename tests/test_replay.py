@@ -362,3 +362,45 @@ def test_a_tick_beyond_float32_or_uint32_still_encodes_and_decodes() -> None:
         -np.inf,
     ]
     assert np.isnan(stock.reference.pos_m[0])
+
+
+def test_each_field_of_the_tick_record_lands_where_the_stock_decoder_reads_it() -> None:
+    """The record is declared once (recorder.TickRecord's groups): packing it and reading the
+    message back with the stock ROS 2 decoder gives every field its own value, by name."""
+    from mcap.records import Schema
+
+    from quadctl.recorder import (
+        F4,
+        TICK_GROUPS,
+        TICK_LAYOUT,
+        TICK_SCHEMA_NAME,
+        TickRecord,
+        tick_schema_text,
+    )
+
+    # a distinct value per field: integers (exact in float32) and flags
+    counter = iter(range(1, 1000))
+
+    def value(width: int, kind: str) -> Any:
+        if kind == "bool":
+            return True
+        if width == 1:
+            return next(counter)
+        return tuple(float(next(counter)) for _ in range(width))
+
+    groups = [
+        group(*(value(width, kind) for _, width, kind in fields))
+        for (_, group), (_, fields) in zip(TICK_GROUPS, TICK_LAYOUT, strict=True)
+    ]
+    record = TickRecord(*groups)
+    schema = Schema(id=1, name=TICK_SCHEMA_NAME, encoding="ros2msg",
+                    data=tick_schema_text().encode())  # fmt: skip
+    decode = DecoderFactory().decoder_for("cdr", schema)
+    assert decode is not None
+    stock = decode(record.pack())
+    for (topic, fields), group in zip(TICK_LAYOUT, groups, strict=True):
+        message = getattr(stock, topic.strip("/"))
+        for (name, width, kind), expected in zip(fields, group, strict=True):
+            got = getattr(message, name)
+            got = tuple(got) if width > 1 else got
+            assert got == expected, (topic, name, kind == F4)

@@ -43,7 +43,7 @@ from quadctl.daemon.audit import AutopilotAudit
 from quadctl.daemon.commands import Commands
 from quadctl.daemon.decide import Decision, decide
 from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
-from quadctl.daemon.flightlog import FlightLog, tick_record
+from quadctl.daemon.flightlog import STATE_INDEX, FlightLog, tick_record
 from quadctl.daemon.loop import (
     PHASE_RATE_SPAN_S,
     FixedRateLoop,
@@ -62,6 +62,7 @@ from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import FORCE_ARM_DISARM, vehicle_state
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.signing import load_key
+from quadctl.recorder import TimingRecord
 from quadctl.trajectory_file import Limits
 
 log = logging.getLogger("quadctl.daemon")
@@ -330,7 +331,7 @@ class FlightDaemon:
             stages.lap, self._close_log_if_disarmed,
         )  # fmt: skip
         self.last_decision = decision
-        pwm_cmd, pwm, out, ref = decision.pwm_cmd_us, decision.pwm_us, decision.out, decision.ref
+        pwm, out = decision.pwm_us, decision.out
         yaw_rad = obs.state.euler_rad[2] if obs.state is not None else 0.0
         took_s = self.clock() - now
         if took_s <= STALE_TICK_PERIODS * self.period_s:
@@ -348,20 +349,11 @@ class FlightDaemon:
         loop = self.loop
         live = self.live is not None and self.live.due(loop.ticks)
         if self.log.open or live:
-            cdr = tick_record(
-                t_s,
-                (loop.ticks, lateness_s, loop.last_compute_s, loop.overruns, dt_s),
-                self.link.attitude,
-                self.link.position,
-                now,
-                self.t0,
-                self.flight.state,
-                obs.state,
-                ref,
-                out,
-                pwm_cmd,
-                pwm,
-            )
+            timing = TimingRecord(
+                t_s, loop.ticks, lateness_s, loop.last_compute_s, loop.overruns, obs.att_age_s,
+                obs.pos_age_s, STATE_INDEX[self.flight.state], dt_s,
+            )  # fmt: skip
+            cdr = tick_record(timing, obs, decision, self.t0).pack()
             log_time_ns = time.time_ns()
             self.log.tick(cdr, log_time_ns)
             if live and self.live is not None:
@@ -384,6 +376,11 @@ class FlightDaemon:
         link = self.link
         att, pos = link.attitude, link.position
         state: VehicleState | None = None
+        nan = math.nan
+        att_age_s = nan if att is None else self.paused.age_s("ATTITUDE", att.received_s, now)
+        pos_age_s = (
+            nan if pos is None else self.paused.age_s("LOCAL_POSITION_NED", pos.received_s, now)
+        )
         if att is None or pos is None:
             fresh, why = False, "no telemetry yet"
         else:
@@ -391,8 +388,8 @@ class FlightDaemon:
             fresh, why = telemetry_verdict(
                 self.config.daemon.failsafe,
                 state,
-                self.paused.age_s("ATTITUDE", att.received_s, now),
-                self.paused.age_s("LOCAL_POSITION_NED", pos.received_s, now),
+                att_age_s,
+                pos_age_s,
                 [(name, link.streams[name].rate_hz(now)) for name in TELEMETRY_STREAMS],
                 link.counters.invalid_telemetry,
             )
@@ -410,6 +407,10 @@ class FlightDaemon:
             loop_starved=loop_starved if self.flight.state in ARMED_STATES else None,
             failover_lost=self._failover_lost(now),
             link_hint=link.silence_hint() if hb is None else "",
+            att_age_s=att_age_s,
+            pos_age_s=pos_age_s,
+            att_measured_s=nan if att is None else att.measured_s,
+            pos_measured_s=nan if pos is None else pos.measured_s,
         )
 
     def _failover_lost(self, now: float) -> str | None:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import os
 import time
 from collections.abc import Callable, Coroutine, Iterable
@@ -18,58 +17,44 @@ from typing import Any
 
 import quadctl
 from quadctl.core.params import Config
-from quadctl.core.types import ControlOutput, Reference, VehicleState
-from quadctl.daemon.flight import Motors, State
-from quadctl.mavlink.link import Stamped
-from quadctl.recorder import KIND_LINK, STATE_NAMES, LogWriter, encode_tick, platform_id
+from quadctl.daemon.decide import Decision
+from quadctl.daemon.flight import State
+from quadctl.daemon.supervisor import Observation
+from quadctl.recorder import (
+    KIND_LINK,
+    STATE_NAMES,
+    ErrorsRecord,
+    LogWriter,
+    MotorsRecord,
+    ObserverRecord,
+    ReferenceRecord,
+    StateRecord,
+    TickRecord,
+    TimingRecord,
+    WrenchRecord,
+    platform_id,
+)
 
-NAN3 = (math.nan,) * 3
 # The log's encoding of the flight state (recorder.STATE_NAMES): a State it does not name
 # stops the daemon here, at import, not a flight's log at its first tick in that state.
 STATE_INDEX = {s: STATE_NAMES.index(s.value) for s in State}
 
 
-def tick_record(
-    t_s: float,
-    timing: tuple[int, float, float, int, float],
-    att: Stamped | None,
-    pos: Stamped | None,
-    now: float,
-    t0: float,
-    flight_state: State,
-    state: VehicleState | None,
-    ref: Reference | None,
-    out: ControlOutput | None,
-    pwm_cmd: Motors,
-    pwm_sent: Motors,
-) -> bytes:
-    """One tick's record, packed (``recorder.TICK_LAYOUT``): for the flight's log and the
-    live view alike; ``timing`` = (tick, lateness s, compute s, overruns, dt s)."""
-    tick, lateness_s, compute_s, overruns, dt_s = timing
-    s = state or VehicleState(NAN3, NAN3, NAN3, NAN3)
-    o = out
-    values: list[Any] = [
-        t_s, tick, lateness_s, compute_s, overruns,
-        now - att.received_s if att else math.nan, now - pos.received_s if pos else math.nan,
-        STATE_INDEX[flight_state], dt_s,
-        *s.pos_m, *s.vel_m_s, *s.euler_rad, *s.euler_rate_rad_s,
-        pos.measured_s - t0 if pos else math.nan,
-        att.measured_s - t0 if att else math.nan,
-        *(ref.pos_m if ref else NAN3), *(ref.vel_m_s if ref else NAN3),
-        *(ref.acc_m_s2 if ref else NAN3),
-        ref.yaw_rad if ref else math.nan, ref.yaw_rate_rad_s if ref else math.nan,
-        ref.yaw_acc_rad_s2 if ref else math.nan,
-        *(o.att_ref_rad if o else NAN3), *(o.att_rate_ref_rad_s if o else NAN3),
-        *(o.pos_err_m if o else NAN3), *(o.vel_err_m_s if o else NAN3),
-        *(o.att_err_rad if o else NAN3), *(o.sliding_rad_s if o else NAN3),
-        *(o.dist_pos_m_s2 if o else NAN3), *(o.dist_att_rad_s2 if o else NAN3),
-        o.thrust_cmd_n if o else math.nan, *(o.torque_cmd_n_m if o else NAN3),
-        o.thrust_n if o else math.nan, *(o.torque_n_m if o else NAN3),
-        *(o.motor_thrust_n if o else (math.nan,) * 4), *pwm_cmd, *pwm_sent,
-        o is not None, o is not None and o.saturation.any,
-        o.saturation.motors_at_limit if o else 0, o is not None and o.tilt_clamped,
-    ]  # fmt: skip
-    return encode_tick(values)
+def tick_record(timing: TimingRecord, obs: Observation, decision: Decision, t0: float
+                ) -> TickRecord:  # fmt: skip
+    """One tick's record, whole, for the flight's log and the live view alike: ``timing``
+    as the loop measured it, the telemetry as the tick observed and judged it, the
+    decision as it was sent; measurement times from ``t0`` (the daemon's start)."""
+    out = decision.out
+    return TickRecord(
+        timing,
+        StateRecord.of(obs.state, obs.pos_measured_s - t0, obs.att_measured_s - t0),
+        ReferenceRecord.of(decision.ref, out),
+        ErrorsRecord.of(out),
+        ObserverRecord.of(out),
+        WrenchRecord.of(out),
+        MotorsRecord.of(out, decision.pwm_cmd_us, decision.pwm_us),
+    )
 
 
 class FlightLog:
