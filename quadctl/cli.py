@@ -308,7 +308,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     _plots_wanted(args.plot)
-    from quadctl.recorder import platform_id, read_log, rewrite_complete
+    from quadctl.recorder import read_log
+    from quadctl.recorder.reader import platform_id, rewrite_complete
     from quadctl.tools.client import EXIT_INVALID_FILE, ClientError
     from quadctl.tools.replay import (
         RERUN_TOLERANCE_US,

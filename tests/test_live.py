@@ -11,7 +11,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from quadctl.recorder import CHANNELS, TICK_LAYOUT, read_log
+from quadctl.recorder import read_log
+from quadctl.recorder.channels import CHANNELS
+from quadctl.recorder.layout import TICK_LAYOUT
 from quadctl.sim.ports import free_loopback_port
 from tests.foxglove_client import FoxgloveClient
 from tests.rig import HOLD_ALT_M, rig, write_config

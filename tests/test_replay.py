@@ -18,7 +18,10 @@ import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from quadctl.recorder import TICK_LAYOUT, foxglove_log, platform_id, read_log
+from quadctl.recorder import read_log
+from quadctl.recorder.channels import foxglove_log
+from quadctl.recorder.layout import TICK_LAYOUT
+from quadctl.recorder.reader import platform_id
 from quadctl.tools.replay import RERUN_TOLERANCE_US
 from quadctl.tools.summary import summarize
 from tests.conftest import DEFAULT_CONFIG
@@ -333,7 +336,7 @@ def test_a_tick_beyond_float32_or_uint32_still_encodes_and_decodes() -> None:
     tick; a tick counter past 2**32 (50 days at 1 kHz) fits; the stock decoder agrees."""
     from mcap.records import Schema
 
-    from quadctl.recorder import (
+    from quadctl.recorder.layout import (
         TICK_SCHEMA_NAME,
         TickDecoder,
         encode_tick,
@@ -369,7 +372,7 @@ def test_each_field_of_the_tick_record_lands_where_the_stock_decoder_reads_it() 
     message back with the stock ROS 2 decoder gives every field its own value, by name."""
     from mcap.records import Schema
 
-    from quadctl.recorder import (
+    from quadctl.recorder.layout import (
         F4,
         TICK_GROUPS,
         TICK_LAYOUT,

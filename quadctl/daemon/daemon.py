@@ -62,7 +62,7 @@ from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import FORCE_ARM_DISARM, vehicle_state
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.signing import load_key
-from quadctl.recorder import TimingRecord
+from quadctl.recorder.layout import TimingRecord
 from quadctl.trajectory_file import Limits
 
 log = logging.getLogger("quadctl.daemon")

@@ -20,11 +20,10 @@ from quadctl.core.params import Config
 from quadctl.daemon.decide import Decision
 from quadctl.daemon.flight import State
 from quadctl.daemon.supervisor import Observation
-from quadctl.recorder import (
+from quadctl.recorder.layout import (
     KIND_LINK,
     STATE_NAMES,
     ErrorsRecord,
-    LogWriter,
     MotorsRecord,
     ObserverRecord,
     ReferenceRecord,
@@ -32,8 +31,9 @@ from quadctl.recorder import (
     TickRecord,
     TimingRecord,
     WrenchRecord,
-    platform_id,
 )
+from quadctl.recorder.reader import platform_id
+from quadctl.recorder.writer import LogWriter
 
 # The log's encoding of the flight state (recorder.STATE_NAMES): a State it does not name
 # stops the daemon here, at import, not a flight's log at its first tick in that state.

@@ -26,7 +26,8 @@ from quadctl.core.control.controller import ndo_controller, position_controller
 from quadctl.core.params import Config
 from quadctl.core.types import Reference, SampleTimes, VehicleState
 from quadctl.core.vec import vec3
-from quadctl.recorder import TICK_LAYOUT, FlightLog
+from quadctl.recorder import FlightLog
+from quadctl.recorder.layout import TICK_LAYOUT
 
 Progress = Callable[[int, int], None]
 
