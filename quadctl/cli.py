@@ -15,7 +15,7 @@ import quadctl
 from quadctl.config import ConfigError, load_config
 
 if TYPE_CHECKING:
-    from quadctl.core.params import Config
+    from quadctl.settings import Config
     from quadctl.sim.scenario import Metrics
 
 DESCRIPTION = (

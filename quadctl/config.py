@@ -17,18 +17,8 @@ import yaml
 from quadctl.autopilot.profiles import PROFILES
 from quadctl.core.allocation import Mixer, PwmMap
 from quadctl.core.params import (
-    AUDIT_MODES,
-    FAILSAFE_ACTIONS,
-    LIVE_OFF,
-    RETIRED_FAILSAFE_KEYS,
-    Config,
-    DaemonParams,
-    FailsafeParams,
-    FlightParams,
     Gains,
     GainSchedule,
-    LinkParams,
-    LiveParams,
     LoopParams,
     MotorSpec,
     PwmPolynomial,
@@ -37,6 +27,18 @@ from quadctl.core.params import (
     VehicleParams,
 )
 from quadctl.core.vec import Vec3
+from quadctl.settings import (
+    AUDIT_MODES,
+    FAILSAFE_ACTIONS,
+    LIVE_OFF,
+    RETIRED_FAILSAFE_KEYS,
+    Config,
+    DaemonParams,
+    FailsafeParams,
+    FlightParams,
+    LinkParams,
+    LiveParams,
+)
 
 LOOP_RATE_RANGE_HZ = (50.0, 1000.0)
 

@@ -24,11 +24,11 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from quadctl.core.params import LiveParams
 from quadctl.recorder.channels import LogChannels
 from quadctl.recorder.layout import HEADER, KIND_LINK
 from quadctl.recorder.process import read_exact
 from quadctl.recorder.writer import FramePipe
+from quadctl.settings import LiveParams
 
 INSTALL_HINT = f"{sys.executable} -m pip install 'foxglove-sdk>=0.30' (the 'live' extra)"
 SERVER_NAME = "quadctl"

@@ -6,7 +6,7 @@ import pytest
 
 from quadctl.config import load_config
 from quadctl.core.allocation import Mixer
-from quadctl.core.params import Config
+from quadctl.settings import Config
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO / "config" / "s500.yaml"

@@ -7,7 +7,8 @@ import pytest
 
 from quadctl.config import frame_preset
 from quadctl.core.allocation import Mixer, PwmMap
-from quadctl.core.params import Config, MotorSpec
+from quadctl.core.params import MotorSpec
+from quadctl.settings import Config
 
 
 def test_hover_pulse_width_is_eq82_at_quarter_weight(config: Config, mixer: Mixer) -> None:

@@ -65,16 +65,19 @@ def test_only_the_cli_imports_the_daemon() -> None:
 # top-level modules are the config, the flight log's format, the control socket's protocol
 # and the trajectory files: read by the daemon and the tools alike.
 SHARED = {"config", "recorder", "live", "control_socket", "trajectory_file"}
+# The settings (what a config file holds, frozen) are read by every part but core, which
+# has its own vehicle and gain parameters and needs nothing of the daemon's.
 MAY_IMPORT = {
     "core": {"core"},
-    "mavlink": {"core", "mavlink"},
-    "autopilot": {"core", "mavlink", "autopilot"},
-    "daemon": {"core", "mavlink", "autopilot", "daemon"} | SHARED,
-    "sim": {"core", "mavlink", "autopilot", "sim"},
-    "tools": {"core", "mavlink", "autopilot", "sim", "tools"} | SHARED,
-    **{name: {"core", "mavlink"} | SHARED for name in SHARED},
+    "settings": {"core"},
+    "mavlink": {"core", "mavlink", "settings"},
+    "autopilot": {"core", "mavlink", "autopilot", "settings"},
+    "daemon": {"core", "mavlink", "autopilot", "daemon", "settings"} | SHARED,
+    "sim": {"core", "mavlink", "autopilot", "sim", "settings"},
+    "tools": {"core", "mavlink", "autopilot", "sim", "tools", "settings"} | SHARED,
+    **{name: {"core", "mavlink", "settings"} | SHARED for name in SHARED},
     # the config checks a profile's name against the profiles' own table
-    "config": {"core", "mavlink", "autopilot"} | SHARED,
+    "config": {"core", "mavlink", "autopilot", "settings"} | SHARED,
 }
 
 

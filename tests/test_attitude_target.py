@@ -18,10 +18,10 @@ from quadctl.autopilot.px4_facts import ANGLE_P as PX4_ANGLE_P
 from quadctl.core.allocation import Mixer, PwmMap
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap, attitude_target
 from quadctl.core.control.controller import position_controller
-from quadctl.core.params import Config
 from quadctl.core.trajectory import Hover, paper_circle
 from quadctl.core.types import VehicleState
 from quadctl.mavlink.codec import attitude_target_fields, attitude_target_from_fields
+from quadctl.settings import Config
 from quadctl.sim import px4
 from quadctl.sim.ardupilot import DEFAULT_PARAMS
 from quadctl.sim.disturbance import PaperGust

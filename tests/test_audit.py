@@ -20,7 +20,8 @@ from quadctl.autopilot.audit import (
 from quadctl.autopilot.failover import SCRIPT_PATH, SCRIPT_VERSION
 from quadctl.autopilot.parm import load_parm
 from quadctl.config import frame_preset
-from quadctl.core.params import Config, MotorSpec
+from quadctl.core.params import MotorSpec
+from quadctl.settings import Config
 from quadctl.sim.ardupilot import DEFAULT_PARAMS
 from tests.conftest import AUTOPILOT_PARAMS
 

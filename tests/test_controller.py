@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from quadctl.core.control.controller import baseline_controller, ndo_controller
-from quadctl.core.params import Config
 from quadctl.core.trajectory import Hover
 from quadctl.core.types import VehicleState
+from quadctl.settings import Config
 from quadctl.sim.plant import Plant
 from quadctl.sim.scenario import LinkTiming, fly, paper_scenario
 from quadctl.tools.summary import pwm_steps

@@ -16,7 +16,6 @@ import yaml
 from pymavlink.dialects.v20 import ardupilotmega as MAV
 
 from quadctl.config import load_config
-from quadctl.core.params import Config
 from quadctl.core.trajectory import Circle
 from quadctl.daemon.commands import ARM_RETRY_S, PREARM_WAIT_S
 from quadctl.daemon.flight import BLIND_DESCENT_FRACTION, BLIND_LIMIT_S, State
@@ -27,6 +26,7 @@ from quadctl.daemon.loop import (
     PHASE_WINDOW_S,
     LoopHealth,
 )
+from quadctl.settings import Config
 from quadctl.sim.peer import MODES
 from quadctl.tools.demo import TRAJECTORY as DEMO_TRAJECTORY
 from quadctl.tools.summary import summarize

@@ -18,7 +18,7 @@ from quadctl.core.frames import (
     thrust_axis,
 )
 from quadctl.core.model import RigidBodyModel
-from quadctl.core.params import Config
+from quadctl.settings import Config
 
 RNG = np.random.default_rng(1)
 ATTITUDES = [tuple(RNG.uniform([-1.0, -1.2, -3.1], [1.0, 1.2, 3.1])) for _ in range(20)]

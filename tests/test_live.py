@@ -121,8 +121,8 @@ def test_without_foxglove_sdk_the_daemon_says_what_to_install_and_serves_nothing
     """``sys.modules[name] = None`` is Python's own way to make a package absent."""
     import sys
 
-    from quadctl.core.params import LIVE_OFF
     from quadctl.live import LiveFeed
+    from quadctl.settings import LIVE_OFF
 
     monkeypatch.setitem(sys.modules, "foxglove", None)
     said: list[str] = []

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from quadctl.core.params import Config
+from quadctl.settings import Config
 from quadctl.sim.scenario import metrics, paper_scenario
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from quadctl.core.frames import rotation_from_quat
-from quadctl.core.params import Config
+from quadctl.settings import Config
 from quadctl.sim.disturbance import PaperGust, Turbulence, Wind
 from quadctl.sim.plant import Plant
 

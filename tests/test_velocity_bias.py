@@ -9,8 +9,8 @@ import numpy as np
 
 from quadctl.core.control.controller import ndo_controller
 from quadctl.core.control.velocity_bias import VelocityBias
-from quadctl.core.params import Config
 from quadctl.core.trajectory import Hover
+from quadctl.settings import Config
 from quadctl.sim.plant import Plant
 from quadctl.sim.scenario import fly
 

@@ -37,11 +37,11 @@ from typing import Any
 
 from quadctl.config import load_config
 from quadctl.core.allocation import Mixer
-from quadctl.core.params import Config
 from quadctl.daemon import FlightDaemon
 from quadctl.daemon.flight import Flight, State, tilt_rad
 from quadctl.mavlink.transport import Transport
 from quadctl.recorder import FlightLog, read_log
+from quadctl.settings import Config
 from quadctl.sim.ardupilot import Disarm
 from quadctl.sim.peer import PeerOptions, SimulatedAutopilot
 from quadctl.sim.plant import Plant

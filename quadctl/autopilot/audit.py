@@ -38,7 +38,8 @@ from quadctl.autopilot.failover import (
     SCRIPT_FIRST_CHANNEL,
     SCRIPT_VERSION,
 )
-from quadctl.core.params import Config, MotorSpec
+from quadctl.core.params import MotorSpec
+from quadctl.settings import Config
 
 ADVICE_PARAMS = ("BRD_SAFETY_DEFLT",)  # only boards with a safety switch have it
 MAVLINK2 = 2

@@ -32,7 +32,7 @@ from quadctl.autopilot.audit import (
 from quadctl.autopilot.failover import SCRIPT_FIRST_CHANNEL
 from quadctl.autopilot.profiles import facts
 from quadctl.autopilot.px4_facts import ACTUATOR_TEST_MAX_S
-from quadctl.core.params import Config
+from quadctl.settings import Config
 
 MAX_THROTTLE_PCT = 20.0  # a props-off check needs the motor to turn, nothing more
 MAX_SPIN_S = ACTUATOR_TEST_MAX_S  # PX4's cap, the shorter of the two

@@ -18,10 +18,10 @@ from quadctl.autopilot.audit import (
 )
 from quadctl.autopilot.failover import REPORT_FRESH_S, ScriptReport
 from quadctl.autopilot.profiles import facts
-from quadctl.core.params import Config
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.params import NoAnswer, ParamReader
 from quadctl.mavlink.signing import load_key
+from quadctl.settings import Config
 
 HEARTBEAT_WAIT_S = 5.0
 ADVICE_RETRIES = 5  # advice only: a name lost five times over is taken as absent, harmlessly

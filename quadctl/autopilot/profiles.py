@@ -41,10 +41,10 @@ from quadctl.core.attitude_target import (
     attitude_target,
     level_target,
 )
-from quadctl.core.params import Config
 from quadctl.core.types import ControlOutput
 from quadctl.core.vec import Vec3
 from quadctl.mavlink.codec import RC_OVERRIDE_UNCHANGED, attitude_target_fields
+from quadctl.settings import Config
 
 RC_OVERRIDE_CHANNELS = 18  # MAVLink 2 RC_CHANNELS_OVERRIDE carries 18 channels
 

@@ -17,9 +17,9 @@ from quadctl.autopilot.audit import Finding, audit, first_problem
 from quadctl.autopilot.failover import REPORT_FRESH_S, ScriptReport
 from quadctl.autopilot.preflight import read_audit_params
 from quadctl.autopilot.profiles import facts
-from quadctl.core.params import Config
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.params import NoAnswer, ParamReader
+from quadctl.settings import Config
 
 # What an audit read is reused for this long (`preflight`, then `arm`), unless a
 # PARAM_VALUE nobody asked for came in between (a parameter changed): an autopilot that

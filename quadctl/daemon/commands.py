@@ -18,7 +18,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from quadctl.autopilot import motor_test, profiles
 from quadctl.autopilot.profiles import OutputProfile
-from quadctl.core.params import Config
 from quadctl.core.trajectory import Quintic, Trajectory, TrajectorySequence
 from quadctl.daemon.audit import AutopilotAudit
 from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
@@ -27,6 +26,7 @@ from quadctl.daemon.loop import FixedRateLoop
 from quadctl.daemon.supervisor import Supervisor
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.params import NoAnswer
+from quadctl.settings import Config
 from quadctl.trajectory_file import (
     Limits,
     TrajectoryError,

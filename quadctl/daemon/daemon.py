@@ -36,7 +36,6 @@ from quadctl.autopilot.failover import REPORT_LOST_S, REPORT_NAME, ScriptReport
 from quadctl.control_socket import ControlServer
 from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller, position_controller
-from quadctl.core.params import Config
 from quadctl.core.trajectory import Trajectory
 from quadctl.core.types import SampleTimes, VehicleState
 from quadctl.daemon.audit import AutopilotAudit
@@ -63,6 +62,7 @@ from quadctl.mavlink.codec import FORCE_ARM_DISARM, vehicle_state
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.mavlink.signing import load_key
 from quadctl.recorder.layout import TimingRecord
+from quadctl.settings import Config
 from quadctl.trajectory_file import Limits
 
 log = logging.getLogger("quadctl.daemon")

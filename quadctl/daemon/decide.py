@@ -13,11 +13,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from quadctl.core.params import Config
 from quadctl.core.types import ControlOutput, Reference, SampleTimes
 from quadctl.daemon.flight import Flight, Motors
 from quadctl.daemon.output import gate
 from quadctl.daemon.supervisor import Observation, Supervisor
+from quadctl.settings import Config
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,6 @@ from typing import Any
 
 from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import Controller
-from quadctl.core.params import Config
 from quadctl.core.trajectory import (
     Hover,
     Segment,
@@ -35,6 +34,7 @@ from quadctl.core.trajectory import (
     takeoff,
 )
 from quadctl.core.types import ControlOutput, Reference, SampleTimes, VehicleState
+from quadctl.settings import Config
 
 BLIND_DESCENT_FRACTION = 0.9  # thrust/weight while descending without telemetry
 BLIND_LIMIT_S = 5.0  # blind flight longer than this cuts the motors

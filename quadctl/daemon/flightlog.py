@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 import quadctl
-from quadctl.core.params import Config
 from quadctl.daemon.decide import Decision
 from quadctl.daemon.flight import State
 from quadctl.daemon.supervisor import Observation
@@ -34,6 +33,7 @@ from quadctl.recorder.layout import (
 )
 from quadctl.recorder.reader import platform_id
 from quadctl.recorder.writer import LogWriter
+from quadctl.settings import Config
 
 # The log's encoding of the flight state (recorder.STATE_NAMES): a State it does not name
 # stops the daemon here, at import, not a flight's log at its first tick in that state.

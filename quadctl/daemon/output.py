@@ -13,10 +13,10 @@ then only fight it, or fly a vehicle whose mode someone switched back.
 from __future__ import annotations
 
 from quadctl.autopilot.profiles import OutputProfile
-from quadctl.core.params import Config
 from quadctl.core.types import ControlOutput
 from quadctl.daemon.flight import ARMED_STATES, FLOWN_STATES, Flight, Motors, State
 from quadctl.mavlink.link import MavlinkLink
+from quadctl.settings import Config
 
 
 def gate(config: Config, flight: Flight, pwm_us: Motors, autopilot_armed: bool) -> Motors:

@@ -13,9 +13,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from quadctl.autopilot.profiles import facts, mode_name
-from quadctl.core.params import Config, FailsafeParams
 from quadctl.core.types import VehicleState
 from quadctl.daemon.flight import ARMED_STATES, Flight, State, tilt_rad
+from quadctl.settings import Config, FailsafeParams
 from quadctl.trajectory_file import Limits
 
 # ArduPilot's own words when it disarms itself in the air (events.cpp announce_failsafe,

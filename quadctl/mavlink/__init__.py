@@ -4,5 +4,6 @@ code that knows NED and FRD), the lean telemetry decoder, signing, parameter rea
 PX4's event texts.
 
 Owns MAVLink as bytes and messages, not what an autopilot means by them (that is
-``quadctl.autopilot``). Imports ``quadctl.core`` and ``quadctl.mavlink`` only.
+``quadctl.autopilot``). Imports ``quadctl.core``, ``quadctl.settings`` and ``quadctl.mavlink``
+only.
 """

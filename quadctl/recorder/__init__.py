@@ -24,7 +24,7 @@ daemon's non-blocking handle on the writer process), ``process`` (the writer pro
 ``python -m quadctl.recorder write OUT.mcap``), ``reader`` (``read_log``, whole or cut).
 Reading a log is this package's public face: ``from quadctl.recorder import read_log``.
 
-Imports ``quadctl.core`` and ``quadctl.recorder`` only.
+Imports ``quadctl.core``, ``quadctl.settings`` and ``quadctl.recorder`` only.
 """
 
 from quadctl.recorder.reader import FlightLog, read_log

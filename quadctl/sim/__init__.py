@@ -4,6 +4,6 @@ scenarios and their link timing (``scenario``), the simulated autopilot over rea
 loops in ``inner_loop``; free listening ports in ``ports``), and the real firmware's
 harness (``sitl``: ArduCopter SITL and PX4 SIH in a private network namespace).
 
-Imports ``quadctl.core``, ``quadctl.mavlink``, ``quadctl.autopilot`` and ``quadctl.sim``;
-never the daemon (what it simulates is the daemon's counterpart, not the daemon).
+Imports ``quadctl.core``, ``quadctl.settings``, ``quadctl.mavlink``, ``quadctl.autopilot`` and
+``quadctl.sim``; never the daemon (what it simulates is the daemon's counterpart, not the daemon).
 """

@@ -16,9 +16,9 @@ from pathlib import Path
 from typing import Any
 
 from quadctl.core.allocation import Mixer
-from quadctl.core.params import Config
 from quadctl.core.vec import Vec3
 from quadctl.mavlink.codec import ned_to_up
+from quadctl.settings import Config
 from quadctl.sim.disturbance import Combined, Disturbance, PaperGust, Turbulence, Wind
 from quadctl.sim.plant import Plant
 

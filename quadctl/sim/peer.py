@@ -73,7 +73,6 @@ from quadctl.autopilot.parm import load_param_file
 from quadctl.autopilot.px4_facts import ACTUATOR_TEST_MAX_S as PX4_ACTUATOR_TEST_MAX_S
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
 from quadctl.core.frames import euler_from_quat
-from quadctl.core.params import Config
 from quadctl.core.vec import Vec3
 from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import (
@@ -88,6 +87,7 @@ from quadctl.mavlink.link import reset_parser
 from quadctl.mavlink.params import decode_param, encode_param
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
+from quadctl.settings import Config
 from quadctl.sim import px4
 from quadctl.sim.airframe import Airframe
 from quadctl.sim.ardupilot import (

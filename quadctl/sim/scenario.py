@@ -18,10 +18,11 @@ import numpy as np
 from quadctl.core.allocation import Mixer
 from quadctl.core.attitude_target import attitude_target
 from quadctl.core.control.controller import Controller, baseline_controller, ndo_controller
-from quadctl.core.params import Config, VehicleParams
+from quadctl.core.params import VehicleParams
 from quadctl.core.trajectory import Trajectory, paper_circle
 from quadctl.core.types import SampleTimes, VehicleState
 from quadctl.mavlink.clock import StampClock
+from quadctl.settings import Config
 from quadctl.sim.disturbance import Disturbance, PaperGust
 from quadctl.sim.inner_loop import InnerLoop
 from quadctl.sim.plant import Plant

@@ -19,8 +19,8 @@ from quadctl.autopilot.parm import load_param_file
 from quadctl.autopilot.profiles import facts
 from quadctl.config import load_config
 from quadctl.control_socket import request_sync
-from quadctl.core.params import LIVE_OFF
 from quadctl.recorder import read_log
+from quadctl.settings import LIVE_OFF
 from quadctl.sim.ports import free_loopback_port
 from quadctl.sim.sitl import (
     PARAM_TYPE_REAL32,

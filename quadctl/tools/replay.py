@@ -23,11 +23,11 @@ import numpy as np
 
 from quadctl.autopilot.profiles import PROFILES
 from quadctl.core.control.controller import ndo_controller, position_controller
-from quadctl.core.params import Config
 from quadctl.core.types import Reference, SampleTimes, VehicleState
 from quadctl.core.vec import vec3
 from quadctl.recorder import FlightLog
 from quadctl.recorder.layout import TICK_LAYOUT
+from quadctl.settings import Config
 
 Progress = Callable[[int, int], None]
 

@@ -28,8 +28,9 @@ import numpy as np
 from quadctl.config import load_config
 from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller
-from quadctl.core.params import Config, Gains
+from quadctl.core.params import Gains
 from quadctl.core.trajectory import paper_circle
+from quadctl.settings import Config
 from quadctl.sim.disturbance import Combined, Disturbance, PaperGust, Turbulence, Wind
 from quadctl.sim.plant import Plant
 from quadctl.sim.scenario import LinkTiming, fly, mismatched
