@@ -486,14 +486,13 @@ def cmd_motor_test(args: argparse.Namespace) -> int:
 def cmd_upload(args: argparse.Namespace) -> int:
     import yaml
 
-    from quadctl.daemon import trajectory_limits
     from quadctl.tools.client import EXIT_INVALID_FILE, ClientError, call
-    from quadctl.trajectory_file import TrajectoryError, load_trajectory_file, validate
+    from quadctl.trajectory_file import Limits, TrajectoryError, load_trajectory_file, validate
 
     config = load_config(_vehicle_config_path(args.config))
     try:  # the daemon's own checks, before anything is sent
         traj = load_trajectory_file(args.file)
-        validate(traj, trajectory_limits(config), args.file)
+        validate(traj, Limits.of(config), args.file)
     except TrajectoryError as exc:
         raise ClientError(EXIT_INVALID_FILE, f"invalid trajectory: {exc}") from exc
     doc = yaml.safe_load(Path(args.file).read_text())

@@ -37,6 +37,7 @@ from typing import Any
 import yaml
 
 from quadctl.config import ConfigError, Section
+from quadctl.core.allocation import Mixer
 from quadctl.core.trajectory import (
     Circle,
     Hover,
@@ -46,6 +47,7 @@ from quadctl.core.trajectory import (
     TrajectorySequence,
 )
 from quadctl.core.vec import Vec3
+from quadctl.settings import Config
 
 MAX_DURATION_S = 3600.0
 SAMPLE_HZ = 50.0  # validation sampling; the shapes are smooth far below this
@@ -66,6 +68,14 @@ class Limits:
     max_thrust_n: float  # all four motors at f_max
     mass_kg: float
     gravity_m_s2: float
+
+    @staticmethod
+    def of(config: Config) -> Limits:
+        """What an upload to a vehicle of ``config`` must respect: the geofence, the speed
+        limit, tilt and thrust margins (the daemon's check and the CLI's, before the upload)."""
+        f, v = config.daemon.flight, config.vehicle
+        return Limits(f.fence_min_m, f.fence_max_m, f.max_speed_m_s, config.gains.tilt_max_rad,
+                      4 * Mixer(v).thrust_max_n, v.mass_kg, v.gravity_m_s2)  # fmt: skip
 
 
 def parse_trajectory(data: object, source: str) -> Trajectory:

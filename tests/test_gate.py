@@ -13,11 +13,11 @@ from quadctl.config import load_config
 from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller
 from quadctl.core.types import VehicleState
-from quadctl.daemon.daemon import trajectory_limits
 from quadctl.daemon.decide import decide
 from quadctl.daemon.flight import Flight, State
 from quadctl.daemon.output import gate
 from quadctl.daemon.supervisor import Observation, Supervisor
+from quadctl.trajectory_file import Limits
 from tests.conftest import DEFAULT_CONFIG
 
 CONFIG = load_config(DEFAULT_CONFIG)
@@ -82,6 +82,6 @@ def test_the_gate_has_the_last_word_in_a_tick() -> None:
     obs = Observation(now_s=10.0, state=level, fresh=True, why_not_fresh="",
                       heartbeat_age_s=0.1, autopilot_armed=True, autopilot_mode=0,
                       statustexts=[])  # fmt: skip
-    supervisor = Supervisor(CONFIG, trajectory_limits(CONFIG))
+    supervisor = Supervisor(CONFIG, Limits.of(CONFIG))
     decision = decide(CONFIG, flight, supervisor, obs, 1.0 / CONFIG.loop.rate_hz, None)
     assert decision.pwm_cmd_us == CLIMB and decision.pwm_us == (MIN,) * 4

@@ -12,7 +12,6 @@ from quadctl.daemon.daemon import (
     ControlLoopFailed,
     FlightDaemon,
     LinkSetupError,
-    trajectory_limits,
 )
 from quadctl.daemon.flight import State
 from quadctl.daemon.loop import PausedTime
@@ -23,5 +22,4 @@ __all__ = [
     "LinkSetupError",
     "PausedTime",
     "State",
-    "trajectory_limits",
 ]

@@ -88,21 +88,6 @@ class ControlLoopFailed(RuntimeError):
     """A tick raised: the daemon handed the vehicle over (or, on the ground, cut) and exited."""
 
 
-def trajectory_limits(config: Config) -> Limits:
-    """What an upload must respect: the geofence, the speed limit, tilt and thrust margins."""
-    f = config.daemon.flight
-    v = config.vehicle
-    return Limits(
-        f.fence_min_m,
-        f.fence_max_m,
-        f.max_speed_m_s,
-        config.gains.tilt_max_rad,
-        4 * Mixer(v).thrust_max_n,
-        v.mass_kg,
-        v.gravity_m_s2,
-    )
-
-
 class FlightDaemon:
     def __init__(
         self,
@@ -146,7 +131,7 @@ class FlightDaemon:
         self.output = OutputStage(self.link, self.profile)
         self.script = ScriptReport()  # ArduPilot's failover script, as it reports itself
         self.audit = AutopilotAudit(config, self.link, self.script, self._t, self.event)
-        self.limits = trajectory_limits(config)
+        self.limits = Limits.of(config)
         self.mixer = Mixer(config.vehicle)
         self.flight = Flight(
             config,
