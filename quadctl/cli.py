@@ -509,7 +509,7 @@ def cmd_preflight(args: argparse.Namespace) -> int:
 
     from quadctl.autopilot.preflight import audit_over_link
     from quadctl.autopilot.profiles import facts
-    from quadctl.mavlink.params import NoAnswer
+    from quadctl.mavlink.param_protocol import NoAnswer
     from quadctl.mavlink.signing import SigningKeyError
     from quadctl.tools.client import (
         EXIT_MISMATCH,

@@ -40,7 +40,7 @@ from quadctl.autopilot.audit import _guided_params, _px4_params, required_params
 from quadctl.config import load_config  # noqa: E402
 from quadctl.mavlink import px4_events  # noqa: E402
 from quadctl.mavlink.link import REREQUEST_FRACTION  # noqa: E402
-from quadctl.mavlink.params import decode_param, encodes_bytewise  # noqa: E402
+from quadctl.mavlink.param_protocol import decode_param, encodes_bytewise  # noqa: E402
 from quadctl.sim import sitl  # noqa: E402
 
 OUT = REPO / "tests" / "data" / "firmware"

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from quadctl.mavlink.params import READ_TIMEOUT_S
+from quadctl.mavlink.param_protocol import READ_TIMEOUT_S
 from tests.faultproxy import Faults
 from tests.rig import rig, write_config
 

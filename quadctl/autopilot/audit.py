@@ -2,7 +2,7 @@
 
 Pure: parameter values (and what the failover script reported) in, findings out.
 ``quadctl preflight`` and the daemon (before every arm) read the parameters
-(``mavlink.params``) and call ``audit``. Each rule says what the autopilot would do
+(``mavlink.param_protocol``) and call ``audit``. Each rule says what the autopilot would do
 otherwise, from its source (the reasons are the ones the shipped parameter files give
 line by line).
 

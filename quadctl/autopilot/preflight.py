@@ -19,7 +19,7 @@ from quadctl.autopilot.audit import (
 from quadctl.autopilot.failover import REPORT_FRESH_S, ScriptReport
 from quadctl.autopilot.profiles import facts
 from quadctl.mavlink.link import MavlinkLink
-from quadctl.mavlink.params import NoAnswer, ParamReader
+from quadctl.mavlink.param_protocol import NoAnswer, ParamReader
 from quadctl.mavlink.signing import load_key
 from quadctl.settings import Config
 

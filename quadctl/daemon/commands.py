@@ -19,13 +19,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from quadctl.autopilot import motor_test, profiles
 from quadctl.autopilot.profiles import OutputProfile
 from quadctl.core.trajectory import Quintic, Trajectory, TrajectorySequence
-from quadctl.daemon.audit import AutopilotAudit
+from quadctl.daemon.autopilot_audit import AutopilotAudit
 from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
-from quadctl.daemon.flightlog import FlightLog
+from quadctl.daemon.flightlog import FlightRecording
 from quadctl.daemon.loop import FixedRateLoop
 from quadctl.daemon.supervisor import Supervisor
 from quadctl.mavlink.link import MavlinkLink
-from quadctl.mavlink.params import NoAnswer
+from quadctl.mavlink.param_protocol import NoAnswer
 from quadctl.settings import Config
 from quadctl.trajectory_file import (
     Limits,
@@ -74,7 +74,7 @@ class Daemon(Protocol):
     limits: Limits
     link: MavlinkLink
     audit: AutopilotAudit
-    log: FlightLog
+    log: FlightRecording
     loop: FixedRateLoop
     uploaded: Trajectory | None
     uploaded_source: str

@@ -38,11 +38,11 @@ from quadctl.core.allocation import Mixer
 from quadctl.core.control.controller import ndo_controller, position_controller
 from quadctl.core.trajectory import Trajectory
 from quadctl.core.types import SampleTimes, VehicleState
-from quadctl.daemon.audit import AutopilotAudit
+from quadctl.daemon.autopilot_audit import AutopilotAudit
 from quadctl.daemon.commands import Commands
 from quadctl.daemon.decide import Decision, decide
 from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
-from quadctl.daemon.flightlog import STATE_INDEX, FlightLog, tick_record
+from quadctl.daemon.flightlog import STATE_INDEX, FlightRecording, tick_record
 from quadctl.daemon.loop import (
     PHASE_RATE_SPAN_S,
     FixedRateLoop,
@@ -166,7 +166,7 @@ class FlightDaemon:
         self.paused = PausedTime(self.period_s)
         self.stages = StageClock()
         self.health = LoopHealth(self.period_s, d.failsafe.loop_min_rate_fraction)
-        self.log = FlightLog(
+        self.log = FlightRecording(
             Path(log_dir or d.log_dir), config, self.profile.name, dry_run, self._spawn, self.event
         )
         self.uploaded: Trajectory | None = None

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from quadctl.core.types import ControlOutput, Reference, SampleTimes
-from quadctl.daemon.flight import Flight, Motors
+from quadctl.daemon.flight import Flight, PulseWidths
 from quadctl.daemon.output import gate
 from quadctl.daemon.supervisor import Observation, Supervisor
 from quadctl.settings import Config
@@ -22,8 +22,8 @@ from quadctl.settings import Config
 
 @dataclass(frozen=True)
 class Decision:
-    pwm_cmd_us: Motors  # what the flight commanded
-    pwm_us: Motors  # what the gate lets through: what is sent
+    pwm_cmd_us: PulseWidths  # what the flight commanded
+    pwm_us: PulseWidths  # what the gate lets through: what is sent
     out: ControlOutput | None  # the controller's output (None: not controlled)
     ref: Reference | None
 

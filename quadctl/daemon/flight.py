@@ -86,7 +86,7 @@ FLYING_STATES = {State.TAKEOFF, State.TRACKING, State.HOLD, State.LANDING}
 ACTION_RANK = {"hold": 1, "land": 2, "handover": 3, "cut": 4}
 
 Emit = Callable[..., Any]  # emit(kind, **fields): one event for the log and the journal
-Motors = tuple[float, ...]
+PulseWidths = tuple[float, ...]  # µs, one a motor, in motor order
 
 
 class Flight:
@@ -118,8 +118,8 @@ class Flight:
         self.on_transition = on_transition
         v = config.vehicle
         self.period_s = 1.0 / config.loop.rate_hz
-        self.pwm_min: Motors = (v.pwm_min_us,) * 4
-        self.pwm_idle: Motors = (config.daemon.flight.idle_pwm_us,) * 4
+        self.pwm_min: PulseWidths = (v.pwm_min_us,) * 4
+        self.pwm_idle: PulseWidths = (config.daemon.flight.idle_pwm_us,) * 4
         self.state = State.DISCONNECTED
         self.state_reason = "starting"
         self.failsafe_action: str | None = None
@@ -287,7 +287,7 @@ class Flight:
         fresh: bool,
         dt_s: float,
         times: SampleTimes | None,
-    ) -> tuple[Motors, ControlOutput | None, Reference | None]:
+    ) -> tuple[PulseWidths, ControlOutput | None, Reference | None]:
         """What the motors should get, the controller's output and the reference it used."""
         s = self.state
         controlled = s in FLYING_STATES or (
@@ -312,7 +312,7 @@ class Flight:
         self._progress(now, t, state)
         return out.pwm_us, out, ref
 
-    def _blind(self, now: float) -> Motors:
+    def _blind(self, now: float) -> PulseWidths:
         """No usable telemetry: level thrust, no torque. Hold hovers, land sinks, then cut."""
         if self.blind_since is None:
             self.blind_since = now

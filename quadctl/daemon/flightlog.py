@@ -57,7 +57,7 @@ def tick_record(timing: TimingRecord, obs: Observation, decision: Decision, t0: 
     )
 
 
-class FlightLog:
+class FlightRecording:
     def __init__(
         self,
         log_dir: Path,

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 from quadctl.autopilot.profiles import OutputProfile
 from quadctl.core.types import ControlOutput
-from quadctl.daemon.flight import ARMED_STATES, FLOWN_STATES, Flight, Motors, State
+from quadctl.daemon.flight import ARMED_STATES, FLOWN_STATES, Flight, PulseWidths, State
 from quadctl.mavlink.link import MavlinkLink
 from quadctl.settings import Config
 
 
-def gate(config: Config, flight: Flight, pwm_us: Motors, autopilot_armed: bool) -> Motors:
+def gate(config: Config, flight: Flight, pwm_us: PulseWidths, autopilot_armed: bool) -> PulseWidths:
     """What may reach the motors of what the flight commands (µs, motor order)."""
     if (
         flight.kill_requested
@@ -47,7 +47,7 @@ class OutputStage:
 
     def send(
         self,
-        pwm_us: Motors,
+        pwm_us: PulseWidths,
         state: State,
         out: ControlOutput | None = None,
         yaw_rad: float = 0.0,

@@ -84,7 +84,7 @@ from quadctl.mavlink.codec import (
     position_fields,
 )
 from quadctl.mavlink.link import reset_parser
-from quadctl.mavlink.params import decode_param, encode_param
+from quadctl.mavlink.param_protocol import decode_param, encode_param
 from quadctl.mavlink.signing import advance_timestamp, enable_signing
 from quadctl.mavlink.transport import Transport, make_transport, parse_endpoint
 from quadctl.settings import Config

@@ -34,7 +34,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from quadctl.mavlink.params import decode_param, encode_param
+from quadctl.mavlink.param_protocol import decode_param, encode_param
 
 MAV = mavlink2
 ARDUCOPTER_ENV = "QUADCTL_ARDUCOPTER_SITL"

@@ -18,7 +18,7 @@ from quadctl.autopilot.failover import REPORT_FRESH_S, ScriptReport
 from quadctl.autopilot.preflight import read_audit_params
 from quadctl.autopilot.profiles import facts
 from quadctl.mavlink.link import MavlinkLink
-from quadctl.mavlink.params import NoAnswer, ParamReader
+from quadctl.mavlink.param_protocol import NoAnswer, ParamReader
 from quadctl.settings import Config
 
 # What an audit read is reused for this long (`preflight`, then `arm`), unless a
