@@ -34,6 +34,7 @@ from quadctl.settings import (
     RETIRED_FAILSAFE_KEYS,
     Config,
     DaemonParams,
+    FailsafeAction,
     FailsafeParams,
     FlightParams,
     LinkParams,
@@ -432,18 +433,18 @@ def _daemon(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Daemon
         heartbeat_timeout_s=fs.number("heartbeat_timeout_s", gt=0.0, le=30.0),
         tilt_max_rad=math.radians(fs.number("tilt_max_deg", gt=0.0, le=90.0)),
         land_timeout_s=fs.number("land_timeout_s", gt=0.0, le=600.0),
-        on_telemetry_loss=fs.choice("on_telemetry_loss", FAILSAFE_ACTIONS),
-        on_heartbeat_loss=fs.choice("on_heartbeat_loss", FAILSAFE_ACTIONS),
-        on_geofence=fs.choice("on_geofence", FAILSAFE_ACTIONS),
+        on_telemetry_loss=FailsafeAction(fs.choice("on_telemetry_loss", FAILSAFE_ACTIONS)),
+        on_heartbeat_loss=FailsafeAction(fs.choice("on_heartbeat_loss", FAILSAFE_ACTIONS)),
+        on_geofence=FailsafeAction(fs.choice("on_geofence", FAILSAFE_ACTIONS)),
         fence_cut_margin_m=(  # optional: configs (and logs) from before 0.8 have none
             fs.number("fence_cut_margin_m", gt=0.0, le=100.0)
             if fs.has("fence_cut_margin_m") and fs.raw("fence_cut_margin_m") is not None
             else None
         ),
-        on_tilt=fs.choice("on_tilt", FAILSAFE_ACTIONS),
-        on_stop_request=fs.choice("on_stop_request", FAILSAFE_ACTIONS),
+        on_tilt=FailsafeAction(fs.choice("on_tilt", FAILSAFE_ACTIONS)),
+        on_stop_request=FailsafeAction(fs.choice("on_stop_request", FAILSAFE_ACTIONS)),
         loop_min_rate_fraction=fs.number("loop_min_rate_fraction", ge=0.0, lt=1.0),
-        on_loop_starved=fs.choice("on_loop_starved", FAILSAFE_ACTIONS),
+        on_loop_starved=FailsafeAction(fs.choice("on_loop_starved", FAILSAFE_ACTIONS)),
     )
     for key in RETIRED_FAILSAFE_KEYS:  # old configs and flight logs: no effect now
         if fs.has(key):

@@ -9,13 +9,25 @@ Imports ``quadctl.core`` only: every part of the tree may read its settings.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 from quadctl.core.params import Gains, LoopParams, SimParams, VehicleParams
 from quadctl.core.vec import Vec3
 
-# handover: quadctl goes silent and the autopilot's failover lands the vehicle (the shipped
-# script on ArduPilot, COM_OBL_RC_ACT on PX4), flying on the autopilot's own sensors.
-FAILSAFE_ACTIONS = ("hold", "land", "handover", "cut")
+
+class FailsafeAction(StrEnum):
+    """What a failsafe does, weakest first: a stronger one overrides a weaker, never the
+    other way (daemon.flight.Flight.failsafe)."""
+
+    HOLD = "hold"  # hover where the vehicle is
+    LAND = "land"  # quadctl's own landing
+    # quadctl goes silent and the autopilot's failover lands the vehicle (the shipped
+    # script on ArduPilot, COM_OBL_RC_ACT on PX4), flying on the autopilot's own sensors
+    HANDOVER = "handover"
+    CUT = "cut"  # the motors to their minimum and the autopilot disarmed
+
+
+FAILSAFE_ACTIONS = tuple(a.value for a in FailsafeAction)  # what a config may name
 # Keys of configs before the autopilots' failover (kept in old flight logs): read, no effect.
 # The autopilot owns the motors in every profile now: its disarm stops them, and a mode
 # change is its own flight (State.AUTOPILOT).
@@ -45,17 +57,17 @@ class FailsafeParams:
     heartbeat_timeout_s: float  # autopilot heartbeat older than this
     tilt_max_rad: float  # measured tilt beyond this
     land_timeout_s: float  # a landing that has not touched down by then cuts the motors
-    on_telemetry_loss: str  # each: hold | land | handover | cut
-    on_heartbeat_loss: str
-    on_geofence: str
+    on_telemetry_loss: FailsafeAction  # each: hold | land | handover | cut
+    on_heartbeat_loss: FailsafeAction
+    on_geofence: FailsafeAction
     # Beyond the fence by more than this (m) on any axis: cut, whatever on_geofence did
     # (a hard fence for a site where a fly-away is worse than a drop); None = never.
     fence_cut_margin_m: float | None
-    on_tilt: str
-    on_stop_request: str
+    on_tilt: FailsafeAction
+    on_stop_request: FailsafeAction
     # The control loop's own health over the last second (daemon.loop.LoopHealth):
     loop_min_rate_fraction: float  # starved below this fraction of loop.rate_hz; 0 = off
-    on_loop_starved: str  # hold | land | handover | cut
+    on_loop_starved: FailsafeAction  # hold | land | handover | cut
 
 
 @dataclass(frozen=True)

@@ -26,15 +26,17 @@ MIN, MAX, IDLE = V.pwm_min_us, V.pwm_max_us, CONFIG.daemon.flight.idle_pwm_us
 CLIMB = (1700.0, 1650.0, 1720.0, 1680.0)  # a controller's command in flight
 
 
-def _flight(state: State, **flags: Any) -> Flight:
-    """A flight in ``state``, armed by request and confirmed unless ``flags`` say not."""
+def _flight(state: State, armed_confirmed: bool = True, kill_requested: bool = False) -> Flight:
+    """A flight in ``state``, armed by request and confirmed unless told not, killed if
+    told so (through the flight's own intents, then put in ``state``)."""
     mixer = Mixer(V)
     flight = Flight(CONFIG, ndo_controller(V, CONFIG.gains, mixer), mixer, t0_s=0.0,
                     emit=lambda kind, **f: f, on_disarm=lambda force: None)  # fmt: skip
-    flight.state = state
-    flight.armed_confirmed = flags.pop("armed_confirmed", True)
-    for name, value in flags.items():
-        setattr(flight, name, value)
+    if armed_confirmed:
+        flight.confirm_armed(mode=20, at_s=0.0)
+    if kill_requested:
+        flight.request_kill(0.0)
+    flight.state = state  # the state under test, whatever the intents moved it to
     return flight
 
 

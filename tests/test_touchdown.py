@@ -32,8 +32,8 @@ def landing(on_ground: bool) -> tuple[Flight, list[dict[str, Any]], list[bool]]:
     flight = Flight(CONFIG, ndo_controller(CONFIG.vehicle, CONFIG.gains, mixer), mixer,
                     t0_s=0.0, emit=lambda kind, **f: events.append({"kind": kind, **f}),
                     on_disarm=disarms.append)  # fmt: skip
+    flight.confirm_armed(mode=20, at_s=0.0)
     flight.state = State.LANDING
-    flight.armed_confirmed = True
     flight.autopilot_on_ground = on_ground
     return flight, events, disarms
 

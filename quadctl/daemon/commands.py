@@ -20,7 +20,7 @@ from quadctl.autopilot import motor_test, profiles
 from quadctl.autopilot.profiles import OutputProfile
 from quadctl.core.trajectory import Quintic, Trajectory, TrajectorySequence
 from quadctl.daemon.autopilot_audit import AutopilotAudit
-from quadctl.daemon.flight import ARMED_STATES, FLYING_STATES, Flight, State
+from quadctl.daemon.flight import Flight, State
 from quadctl.daemon.flightlog import FlightRecording
 from quadctl.daemon.loop import FixedRateLoop
 from quadctl.daemon.supervisor import Supervisor
@@ -50,14 +50,6 @@ def mode_name(profile: OutputProfile) -> str:
 
 def _refuse(text: str) -> dict[str, Any]:
     return {"ok": False, "error": text}
-
-
-# Once the autopilot flies the vehicle itself (State.AUTOPILOT) quadctl takes no command but
-# a kill: a pilot takes over with the autopilot's own modes, quadctl only after the disarm.
-AUTOPILOT_FLIES = (
-    "the autopilot flies the vehicle ({reason}): quadctl commands nothing until it disarms; "
-    "a safety pilot takes over with the autopilot's modes, `quadctl kill` stops the motors"
-)
 
 
 class Daemon(Protocol):
@@ -155,18 +147,16 @@ class Commands:
                 return _refuse(f"{problem} (log_required is true)")
             d.event("log", message=f"flying without a log: {problem}")
         t_ask = self.d.clock()
-        self.flight.arming = True
-        try:
-            return await self._arm(t_ask)
-        except asyncio.CancelledError:
-            # The client hung up (control_socket): it was told the arm failed, so undo what
-            # the arm got to. The disarm goes out directly (not as the flight's pending
-            # disarm): if the autopilot never armed, it is a no-op.
-            d.close_log()
-            self.flight.on_disarm(False)
-            raise
-        finally:
-            self.flight.arming = False
+        with self.flight.arm_in_progress():
+            try:
+                return await self._arm(t_ask)
+            except asyncio.CancelledError:
+                # The client hung up (control_socket): it was told the arm failed, so undo
+                # what the arm got to. The disarm goes out directly (not as the flight's
+                # pending disarm): if the autopilot never armed, it is a no-op.
+                d.close_log()
+                self.flight.on_disarm(False)
+                raise
 
     async def _enter_mode(self, t_ask: float) -> str | None:
         """The profile's flight mode, before arming (why it failed, or None).
@@ -274,16 +264,8 @@ class Commands:
 
     async def _cmd_disarm(self, req: dict[str, Any]) -> dict[str, Any]:
         f = self.flight
-        if f.state not in ARMED_STATES:
-            return {"ok": True, "state": f.state.value}
-        if f.state == State.AUTOPILOT:
-            return _refuse(AUTOPILOT_FLIES.format(reason=f.state_reason))
-        if f.state != State.ARMED and not f.landed and f.failsafe_action != "cut":
-            return _refuse(
-                f"vehicle is flying ({f.state.value}): use land, or kill in an emergency"
-            )
-        f.kill_requested = True  # motors to minimum before the autopilot disarms
-        f.request_disarm(force=False)
+        if (refused := f.request_disarm_on_ground()) is not None:
+            return _refuse(refused)
         return {"ok": True, "state": f.state.value}
 
     async def _cmd_takeoff(self, req: dict[str, Any]) -> dict[str, Any]:
@@ -370,31 +352,14 @@ class Commands:
 
     async def _cmd_hold(self, req: dict[str, Any]) -> dict[str, Any]:
         f = self.flight
-        if f.state == State.AUTOPILOT:
-            return _refuse(AUTOPILOT_FLIES.format(reason=f.state_reason))
-        if f.state not in (State.TAKEOFF, State.TRACKING, State.LANDING, State.HOLD):
-            return _refuse(f"hold needs a flying state, not {f.state.value}")
-        f.begin_hold(self.d.clock())
-        f.transition(State.HOLD, "hold by request")
+        if (refused := f.request_hold(self.d.clock())) is not None:
+            return _refuse(refused)
         return {"ok": True, "state": f.state.value}
 
     async def _cmd_land(self, req: dict[str, Any]) -> dict[str, Any]:
         f = self.flight
-        allowed = f.state in FLYING_STATES or (
-            f.state == State.FAILSAFE and f.failsafe_action == "hold"
-        )
-        if f.state == State.LANDING or (f.state == State.FAILSAFE and f.failsafe_action == "land"):
-            return {"ok": True, "state": f.state.value}
-        if f.state == State.AUTOPILOT:
-            return _refuse(AUTOPILOT_FLIES.format(reason=f.state_reason))
-        if not allowed:
-            return _refuse(f"land needs a flying state, not {f.state.value}")
-        f.begin_landing(self.d.clock())
-        if f.state == State.FAILSAFE:
-            f.failsafe_action = "land"
-            self.d.event("failsafe", reason="land by request", action="land")
-        else:
-            f.transition(State.LANDING, "land by request")
+        if (refused := f.request_land(self.d.clock())) is not None:
+            return _refuse(refused)
         return {"ok": True, "state": f.state.value}
 
     async def _cmd_motor_test(self, req: dict[str, Any]) -> dict[str, Any]:
@@ -436,33 +401,38 @@ class Commands:
         if self._state() != State.READY:  # the parameter reads took a moment
             return _refuse(f"state changed to {f.state.value} during the motor test's set-up")
         check = plan[motor - 1]
-        t_ask = d.clock()
-        f.motor_testing = True
         self._testing = check
-        try:
-            command, params = motor_test.command(d.profile.autopilot, check, throttle, seconds)
+        with f.motor_test_in_progress():
             try:
-                result = await d.link.command(command, *params)
-            except TimeoutError:
-                return _refuse(f"motor test: the autopilot did not answer command {command}")
-            if result != MAV.MAV_RESULT_ACCEPTED:
-                detail = self._autopilot_said(t_ask)
-                return _refuse(f"motor test: the autopilot refused (MAV_RESULT {result}){detail}")
-            d.event("motor_test", motor=motor, where=check.where, spin=check.spin,
-                    throttle_pct=throttle, seconds=seconds)  # fmt: skip
-            # ArduPilot arms its motors for the test (its heartbeat shows armed meanwhile):
-            # done at a heartbeat after the test's time that shows it disarmed again.
-            end = t_ask + seconds
-            deadline = end + d.config.daemon.failsafe.heartbeat_timeout_s
-            while d.clock() < deadline:
-                hb = d.link.autopilot_heartbeat
-                if hb is not None and hb.received_s >= end and not d.link.autopilot_armed():
-                    return {"ok": True, "motor": motor, "line": check.line()}
-                await asyncio.sleep(0.05)
-            return _refuse("motor test: no disarmed heartbeat from the autopilot after the test")
-        finally:
-            f.motor_testing = False
-            self._testing = None
+                return await self._spin(check, throttle, seconds)
+            finally:
+                self._testing = None
+
+    async def _spin(self, check: motor_test.MotorCheck, throttle: float, seconds: float
+                    ) -> dict[str, Any]:  # fmt: skip
+        """The autopilot's motor test of ``check``'s motor, until it answers it stopped."""
+        d, motor = self.d, check.motor
+        t_ask = d.clock()
+        command, params = motor_test.command(d.profile.autopilot, check, throttle, seconds)
+        try:
+            result = await d.link.command(command, *params)
+        except TimeoutError:
+            return _refuse(f"motor test: the autopilot did not answer command {command}")
+        if result != MAV.MAV_RESULT_ACCEPTED:
+            detail = self._autopilot_said(t_ask)
+            return _refuse(f"motor test: the autopilot refused (MAV_RESULT {result}){detail}")
+        d.event("motor_test", motor=motor, where=check.where, spin=check.spin,
+                throttle_pct=throttle, seconds=seconds)  # fmt: skip
+        # ArduPilot arms its motors for the test (its heartbeat shows armed meanwhile):
+        # done at a heartbeat after the test's time that shows it disarmed again.
+        end = t_ask + seconds
+        deadline = end + d.config.daemon.failsafe.heartbeat_timeout_s
+        while d.clock() < deadline:
+            hb = d.link.autopilot_heartbeat
+            if hb is not None and hb.received_s >= end and not d.link.autopilot_armed():
+                return {"ok": True, "motor": motor, "line": check.line()}
+            await asyncio.sleep(0.05)
+        return _refuse("motor test: no disarmed heartbeat from the autopilot after the test")
 
     async def _motor_plan(self) -> list[motor_test.MotorCheck]:
         d = self.d
@@ -471,9 +441,7 @@ class Commands:
 
     async def _cmd_kill(self, req: dict[str, Any]) -> dict[str, Any]:
         f = self.flight
-        f.kill_requested = True  # the very next tick sends the minimum
-        if f.state in ARMED_STATES:
-            f.failsafe(self.d.clock(), "cut", "kill requested")
+        f.request_kill(self.d.clock())  # the very next tick sends the minimum
         if self._testing is not None:  # the autopilot's own motor test: it stops it now
             command, params = motor_test.stop_command(self.d.profile.autopilot, self._testing)
             link = self.d.link  # sent, not awaited: a kill answers at once

@@ -17,8 +17,9 @@ States (every transition is an event with its reason)::
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict
 from enum import StrEnum
 from typing import Any
@@ -34,7 +35,7 @@ from quadctl.core.trajectory import (
     takeoff,
 )
 from quadctl.core.types import ControlOutput, Reference, SampleTimes, VehicleState
-from quadctl.settings import Config
+from quadctl.settings import Config, FailsafeAction
 
 BLIND_DESCENT_FRACTION = 0.9  # thrust/weight while descending without telemetry
 BLIND_LIMIT_S = 5.0  # blind flight longer than this cuts the motors
@@ -83,7 +84,13 @@ ARMED_STATES = {
 FLOWN_STATES = ARMED_STATES - {State.AUTOPILOT}
 FLYING_STATES = {State.TAKEOFF, State.TRACKING, State.HOLD, State.LANDING}
 # handover: go silent, and the autopilot's failover lands the vehicle (State.AUTOPILOT).
-ACTION_RANK = {"hold": 1, "land": 2, "handover": 3, "cut": 4}
+ACTION_RANK = {action: rank for rank, action in enumerate(FailsafeAction, 1)}
+# Once the autopilot flies the vehicle itself (State.AUTOPILOT) quadctl takes no command but
+# a kill: a pilot takes over with the autopilot's own modes, quadctl only after the disarm.
+AUTOPILOT_FLIES = (
+    "the autopilot flies the vehicle ({reason}): quadctl commands nothing until it disarms; "
+    "a safety pilot takes over with the autopilot's modes, `quadctl kill` stops the motors"
+)
 
 Emit = Callable[..., Any]  # emit(kind, **fields): one event for the log and the journal
 PulseWidths = tuple[float, ...]  # µs, one a motor, in motor order
@@ -96,6 +103,12 @@ class Flight:
     daemon sends the command); ``on_transition(old, new)`` lets the daemon react to
     connection changes (audit a new autopilot). ``t0_s`` is the flight clock's zero,
     for the times in ``last_failsafe``.
+
+    What others may ask of it are its intents, each with its own guard: ``request_kill``,
+    ``request_disarm_on_ground``, ``request_land``, ``request_hold`` (the pilot's; the
+    guarded ones return why not, or None), ``confirm_armed`` and ``disarmed`` (what the
+    autopilot said), ``failsafe`` (the rules' verdicts), ``arm_in_progress`` and
+    ``motor_test_in_progress`` (while a command owns the state). Its flags are read-only.
     """
 
     def __init__(
@@ -122,7 +135,7 @@ class Flight:
         self.pwm_idle: PulseWidths = (config.daemon.flight.idle_pwm_us,) * 4
         self.state = State.DISCONNECTED
         self.state_reason = "starting"
-        self.failsafe_action: str | None = None
+        self.failsafe_action: FailsafeAction | None = None
         self.failsafe_reason: str | None = None
         self.last_failsafe: dict[str, Any] | None = None
         self.last_state: VehicleState | None = None  # the last fresh one
@@ -137,13 +150,116 @@ class Flight:
         # set by the daemon each tick.
         self.autopilot_on_ground = False
         self.blind_since: float | None = None
-        self.kill_requested = False
-        self.armed_confirmed = False
         self.armed_mode: int | None = None
         self.armed_at_s = 0.0
-        self.disarm_pending = False
-        self.arming = False  # an arm request owns the state until the autopilot answers
-        self.motor_testing = False  # a props-off motor test owns it until its motor stops
+        self._kill_requested = False
+        self._armed_confirmed = False
+        self._disarm_pending = False
+        self._arming = False  # an arm request owns the state until the autopilot answers
+        self._motor_testing = False  # a props-off motor test owns it until its motor stops
+
+    # ---- flags, read-only: the intents below set them -----------------------------------
+
+    @property
+    def kill_requested(self) -> bool:
+        """A kill was asked for: the minimum on every motor until the disarm."""
+        return self._kill_requested
+
+    @property
+    def armed_confirmed(self) -> bool:
+        """The autopilot's heartbeat showed it armed by this daemon's request."""
+        return self._armed_confirmed
+
+    @property
+    def disarm_pending(self) -> bool:
+        """This daemon asked the autopilot to disarm, and it has not yet."""
+        return self._disarm_pending
+
+    @property
+    def arming(self) -> bool:
+        return self._arming
+
+    @property
+    def motor_testing(self) -> bool:
+        return self._motor_testing
+
+    @contextlib.contextmanager
+    def arm_in_progress(self) -> Iterator[None]:
+        """While an arm request waits for the autopilot, it owns the state (the supervisor
+        leaves the readiness alone)."""
+        self._arming = True
+        try:
+            yield
+        finally:
+            self._arming = False
+
+    @contextlib.contextmanager
+    def motor_test_in_progress(self) -> Iterator[None]:
+        """While the autopilot's motor test spins a motor, it owns the state."""
+        self._motor_testing = True
+        try:
+            yield
+        finally:
+            self._motor_testing = False
+
+    # ---- the pilot's intents ---------------------------------------------------------
+
+    def request_kill(self, now: float) -> None:
+        """The emergency stop: the minimum from the very next tick, whatever the state;
+        armed, a cut failsafe (and the forced disarm)."""
+        self._kill_requested = True
+        if self.state in ARMED_STATES:
+            self.failsafe(now, FailsafeAction.CUT, "kill requested")
+
+    def request_disarm_on_ground(self) -> str | None:
+        """A disarm on the ground (armed idle, landed, or after a cut): the minimum first,
+        then the autopilot's disarm. Why not (in the air, or the autopilot flies), or None."""
+        if self.state not in ARMED_STATES:
+            return None
+        if self.state == State.AUTOPILOT:
+            return AUTOPILOT_FLIES.format(reason=self.state_reason)
+        if (
+            self.state != State.ARMED
+            and not self.landed
+            and self.failsafe_action != FailsafeAction.CUT
+        ):
+            return f"vehicle is flying ({self.state.value}): use land, or kill in an emergency"
+        self._kill_requested = True  # motors to minimum before the autopilot disarms
+        self.request_disarm(force=False)
+        return None
+
+    def request_hold(self, now: float) -> str | None:
+        """Hover where the vehicle is, from a flying state. Why not, or None."""
+        if self.state == State.AUTOPILOT:
+            return AUTOPILOT_FLIES.format(reason=self.state_reason)
+        if self.state not in FLYING_STATES:
+            return f"hold needs a flying state, not {self.state.value}"
+        self.begin_hold(now)
+        self.transition(State.HOLD, "hold by request")
+        return None
+
+    def request_land(self, now: float) -> str | None:
+        """Land from a flying state, or from a hold failsafe (the failsafe becomes a land).
+        Already landing: nothing to do. Why not, or None."""
+        in_failsafe = self.state == State.FAILSAFE
+        if self.state == State.LANDING or (
+            in_failsafe and self.failsafe_action == FailsafeAction.LAND
+        ):
+            return None
+        if self.state == State.AUTOPILOT:
+            return AUTOPILOT_FLIES.format(reason=self.state_reason)
+        if not (
+            self.state in FLYING_STATES
+            or (in_failsafe and self.failsafe_action == FailsafeAction.HOLD)
+        ):
+            return f"land needs a flying state, not {self.state.value}"
+        self.begin_landing(now)
+        if in_failsafe:
+            self.failsafe_action = FailsafeAction.LAND
+            self.emit("failsafe", reason="land by request", action=FailsafeAction.LAND)
+        else:
+            self.transition(State.LANDING, "land by request")
+        return None
 
     # ---- states ----------------------------------------------------------------------
 
@@ -158,26 +274,29 @@ class Flight:
         if self.on_transition is not None:
             self.on_transition(old, new)
 
-    def failsafe(self, now: float, action: str, reason: str) -> None:
+    def failsafe(self, now: float, action: FailsafeAction | str, reason: str) -> None:
         """Act on a failsafe: the stronger action wins (hold < land < handover < cut), once
         each. Once the autopilot flies the vehicle only a cut (a kill) still acts."""
+        action = FailsafeAction(action)
         if self.state == State.ARMED or self.landed:
-            action = "cut"  # on the ground the only safe reaction is to stop
+            action = FailsafeAction.CUT  # on the ground the only safe reaction is to stop
         in_failsafe = self.state in (State.FAILSAFE, State.AUTOPILOT)
-        current = ACTION_RANK.get(self.failsafe_action or "", 0) if in_failsafe else 0
+        current = ACTION_RANK[self.failsafe_action] if in_failsafe and self.failsafe_action else 0
         if ACTION_RANK[action] <= current:
             return
         self.failsafe_action = action
         self.failsafe_reason = reason
         self.last_failsafe = {"reason": reason, "action": action, "t_s": round(now - self.t0_s, 3)}
         self.emit("failsafe", reason=reason, action=action)
-        if action == "handover":  # silent from now on: the autopilot flies the vehicle down
+        if (
+            action == FailsafeAction.HANDOVER
+        ):  # silent from now on: the autopilot flies the vehicle down
             self.transition(State.AUTOPILOT, reason)
             return
         self.transition(State.FAILSAFE, f"{reason}: {action}")
-        if action == "hold":
+        if action == FailsafeAction.HOLD:
             self.begin_hold(now)
-        elif action == "land":
+        elif action == FailsafeAction.LAND:
             self.begin_landing(now)
         else:
             self.request_disarm(force=True)
@@ -185,10 +304,11 @@ class Flight:
     def autopilot_took_over(self, now: float, reason: str) -> None:
         """The autopilot left our mode in flight: it flies (its failover, its failsafe or a
         pilot); quadctl goes silent until it disarms (on the ground, idle: a cut)."""
-        self.failsafe(now, "handover", reason)
+        self.failsafe(now, FailsafeAction.HANDOVER, reason)
 
     def request_disarm(self, force: bool) -> None:
-        self.disarm_pending = True
+        """Ask the autopilot to disarm (``force``: whatever it thinks of the landing)."""
+        self._disarm_pending = True
         self.on_disarm(force)
 
     def confirm_armed(self, mode: int, at_s: float) -> None:
@@ -196,7 +316,7 @@ class Flight:
         clock): idle on the ground."""
         self.armed_mode = mode
         self.armed_at_s = at_s
-        self.armed_confirmed = True
+        self._armed_confirmed = True
         self.transition(State.ARMED, "armed by request")
 
     def disarmed(self, reason: str) -> None:
@@ -204,11 +324,11 @@ class Flight:
         self.reset()
 
     def reset(self) -> None:
-        self.armed_confirmed = False
+        self._armed_confirmed = False
         self.armed_mode = None
-        self.disarm_pending = False
+        self._disarm_pending = False
         self.landed = False
-        self.kill_requested = False
+        self._kill_requested = False
         self.failsafe_action = None
         self.failsafe_reason = None
         self.active = None
@@ -216,7 +336,7 @@ class Flight:
         self.touchdown_since = None
 
     def landing(self) -> bool:
-        return self.state == State.LANDING or self.failsafe_action == "land"
+        return self.state == State.LANDING or self.failsafe_action == FailsafeAction.LAND
 
     def landing_overdue(self, now: float) -> bool:
         return (
@@ -291,7 +411,8 @@ class Flight:
         """What the motors should get, the controller's output and the reference it used."""
         s = self.state
         controlled = s in FLYING_STATES or (
-            s == State.FAILSAFE and self.failsafe_action in ("hold", "land")
+            s == State.FAILSAFE
+            and self.failsafe_action in (FailsafeAction.HOLD, FailsafeAction.LAND)
         )
         if s == State.ARMED:
             return self.pwm_idle, None, None
@@ -316,11 +437,13 @@ class Flight:
         """No usable telemetry: level thrust, no torque. Hold hovers, land sinks, then cut."""
         if self.blind_since is None:
             self.blind_since = now
-        if now - self.blind_since > BLIND_LIMIT_S or self.failsafe_action == "cut":
-            if self.failsafe_action != "cut":
-                self.failsafe(now, "cut", f"no usable telemetry for {BLIND_LIMIT_S:g} s")
+        if now - self.blind_since > BLIND_LIMIT_S or self.failsafe_action == FailsafeAction.CUT:
+            if self.failsafe_action != FailsafeAction.CUT:
+                self.failsafe(
+                    now, FailsafeAction.CUT, f"no usable telemetry for {BLIND_LIMIT_S:g} s"
+                )
             return self.pwm_min
-        fraction = BLIND_DESCENT_FRACTION if self.failsafe_action == "land" else 1.0
+        fraction = BLIND_DESCENT_FRACTION if self.failsafe_action == FailsafeAction.LAND else 1.0
         f = fraction * self.config.vehicle.weight_n / 4
         return (self.mixer.pwm.thrust_to_pwm_us(f),) * 4
 
@@ -334,12 +457,12 @@ class Flight:
                 if t >= self.active.duration_s + TAKEOFF_GRACE_S:
                     height = top_z - self.ground_z
                     if climbed < TAKEOFF_MIN_CLIMB_FRACTION * height:
-                        self.failsafe(now, "cut", (
+                        self.failsafe(now, FailsafeAction.CUT, (
                             f"take-off: climbed {climbed:.2f} m of {height:.2f} in {t:.1f} s: "
                             "the motor commands are not reaching the motors (check the "
                             "output channels and the autopilot's servo functions)"))  # fmt: skip
                     else:
-                        self.failsafe(now, "land", f"take-off: at {climbed:.2f} m of "
+                        self.failsafe(now, FailsafeAction.LAND, f"take-off: at {climbed:.2f} m of "
                                       f"{height:.2f} after {t:.1f} s")  # fmt: skip
                 return  # the reference holds at the top meanwhile
             self.transition(State.HOLD, "take-off complete")
