@@ -30,9 +30,12 @@ def test_core_imports_only_core_numpy_and_stdlib_without_io() -> None:
             assert top not in FORBIDDEN_IN_CORE, f"{path}: imports {name}"
 
 
+CLI = PKG / "cli"
+
+
 def test_nothing_imports_the_cli() -> None:
     for path in PKG.rglob("*.py"):
-        if path.name != "cli.py":
+        if CLI not in path.parents:
             assert "quadctl.cli" not in _imports(path), (
                 path
             )  # (quadctl.tools.client is not the CLI)
@@ -57,7 +60,7 @@ def test_the_daemons_flight_and_rules_are_pure() -> None:
 
 def test_only_the_cli_imports_the_daemon() -> None:
     for path in PKG.rglob("*.py"):
-        if path.parent.name != "daemon" and path.name != "cli.py":
+        if path.parent.name != "daemon" and CLI not in path.parents:
             assert not any(n.startswith("quadctl.daemon") for n in _imports(path)), path
 
 

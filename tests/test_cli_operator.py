@@ -209,7 +209,7 @@ def test_a_bare_kill_reaches_the_daemon_of_the_vehicle_config(tmp_path: Path) ->
 def test_a_kill_without_a_readable_config_still_tries_the_shipped_socket(tmp_path: Path) -> None:
     """An operator who cannot read the config (not in its group, or it is broken) is told so,
     and the emergency stop goes to the socket every shipped config names."""
-    from quadctl.cli import DEFAULT_SOCKET
+    from quadctl.cli.common import DEFAULT_SOCKET
 
     missing = tmp_path / "nowhere.yaml"
     res = subprocess.run(
@@ -233,14 +233,14 @@ def test_a_kill_without_a_readable_config_still_tries_the_shipped_socket(tmp_pat
 def test_the_installed_config_is_the_default_where_it_exists(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from quadctl import cli
+    from quadctl.cli import common
 
     monkeypatch.delenv("QUADCTL_CONFIG", raising=False)
     installed = tmp_path / "etc-quadctl.yaml"
-    monkeypatch.setattr(cli, "SYSTEM_CONFIG", installed)
-    assert cli._vehicle_config_path(None) == cli.VEHICLE_CONFIG  # a checkout, not installed
+    monkeypatch.setattr(common, "SYSTEM_CONFIG", installed)
+    assert common.vehicle_config_path(None) == common.VEHICLE_CONFIG  # a checkout
     installed.write_text("base: whatever.yaml\n")
-    assert cli._vehicle_config_path(None) == installed
+    assert common.vehicle_config_path(None) == installed
     monkeypatch.setenv("QUADCTL_CONFIG", str(tmp_path / "env.yaml"))
-    assert cli._vehicle_config_path(None) == tmp_path / "env.yaml"
-    assert cli._vehicle_config_path("given.yaml") == Path("given.yaml")
+    assert common.vehicle_config_path(None) == tmp_path / "env.yaml"
+    assert common.vehicle_config_path("given.yaml") == Path("given.yaml")

@@ -63,7 +63,7 @@ def test_the_unit_the_installed_cli_and_the_shipped_configs_agree_on_paths() -> 
     """The unit runs the config the operator's bare commands read, and the socket those
     commands fall back to is the one the unit's RuntimeDirectory holds and every shipped
     vehicle config names."""
-    from quadctl.cli import DEFAULT_SOCKET, SYSTEM_CONFIG, VEHICLE_CONFIG
+    from quadctl.cli.common import DEFAULT_SOCKET, SYSTEM_CONFIG, VEHICLE_CONFIG
     from quadctl.config import load_config
 
     text = UNIT.read_text()

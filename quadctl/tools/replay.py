@@ -21,12 +21,14 @@ from typing import Any
 
 import numpy as np
 
+import quadctl
 from quadctl.autopilot.profiles import PROFILES
 from quadctl.core.control.controller import ndo_controller, position_controller
 from quadctl.core.types import Reference, SampleTimes, VehicleState
 from quadctl.core.vec import vec3
 from quadctl.recorder import FlightLog
 from quadctl.recorder.layout import TICK_LAYOUT
+from quadctl.recorder.reader import platform_id
 from quadctl.settings import Config
 
 Progress = Callable[[int, int], None]
@@ -222,3 +224,39 @@ def detail_table(log: FlightLog) -> str:
         )
     )
     return "\n".join(lines)
+
+
+def rerun_report(log: FlightLog, result: RerunResult, other_config: str | None
+                 ) -> tuple[list[str], bool]:  # fmt: skip
+    """What ``replay --rerun`` says of ``result`` (the log re-run with its own config, or
+    with ``other_config``'s gains), and whether it holds: bit for bit where the flight's
+    version and platform are this one's, within RERUN_TOLERANCE_US where they are not."""
+    which = other_config or "the flight's own config"
+    lines = [
+        f"rerun with {which}: {result.ticks} controlled ticks, {result.identical} identical, "
+        f"max |ΔPWM| {result.max_abs_diff_us:.6g} us" + (" — bit for bit" if result.exact else "")
+    ]
+    if other_config and result.ticks:
+        d = result.rerun_pwm_us - result.logged_pwm_us
+        lines.append(
+            f"  other gains vs flown: ΔPWM RMS {np.sqrt(np.mean(d**2)):.1f} us; "
+            f"PWM range flown "
+            f"{result.logged_pwm_us.min():.0f}..{result.logged_pwm_us.max():.0f}, "
+            f"rerun {result.rerun_pwm_us.min():.0f}..{result.rerun_pwm_us.max():.0f} us"
+        )
+    meta = log.metadata.get("quadctl", {})
+    flown_by, flown_on = meta.get("version"), meta.get("platform")
+    here = platform_id()
+    same = flown_by == quadctl.__version__ and flown_on == here
+    if not result.exact:
+        verdict = (
+            "the same, so it must be exact"
+            if same
+            else f"the last bits may differ; it must hold within {RERUN_TOLERANCE_US:g} us"
+        )
+        lines.append(
+            f"  (flown by quadctl {flown_by or 'unknown'} on "
+            f"{flown_on or 'an unrecorded platform'}, re-run by {quadctl.__version__} on "
+            f"{here}: {verdict})"
+        )
+    return lines, result.holds(same)
