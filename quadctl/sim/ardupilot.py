@@ -79,6 +79,7 @@ from quadctl.autopilot.ardupilot_facts import LAND as LAND_MODE
 from quadctl.autopilot.failover import COMPANION_COMPONENT, SCRIPT_HOLD_S, SCRIPT_SILENT_S
 from quadctl.core.frames import Quat, rotation_from_quat
 from quadctl.core.vec import Vec3
+from quadctl.sim.autopilot_rules import Disarm
 
 # RC_Channel ranges and ArduCopter's dead zones (Copter::init_rc_in).
 RC_MIN_US, RC_TRIM_US, RC_MAX_US = 1100, 1500, 1900
@@ -165,14 +166,6 @@ class Sticks:
     pitch: int
     throttle: int
     yaw: int
-
-
-@dataclass(frozen=True)
-class Disarm:
-    """An automatic disarm: the STATUSTEXT ArduPilot sends (None: it sends none) and why."""
-
-    text: str | None
-    method: str
 
 
 def angle_in(radio_us: int) -> int:

@@ -97,9 +97,9 @@ from quadctl.sim.ardupilot import (
     MODE_NAMES,
     RECEIVER_PARAMS,
     ArduCopterRules,
-    Disarm,
     FailoverScript,
 )
+from quadctl.sim.autopilot_rules import Disarm, SetpointArrivals
 from quadctl.sim.inner_loop import ARDUCOPTER_GAINS, PX4_GAINS, HoldStandIn, InnerLoop
 
 log = logging.getLogger("quadctl.sim")
@@ -255,18 +255,16 @@ class SimulatedAutopilot:
         )
         self.target: AttitudeTarget | None = None  # the last SET_ATTITUDE_TARGET, as taken
         self.target_climb_m_s: float | None = None  # ArduPilot without GUID_OPTIONS bit 3
-        self.offboard = px4.OffboardWatch()  # setpoint arrivals (monotonic s)
+        self.setpoints = SetpointArrivals()  # the companion's setpoints (monotonic s)
+        # PX4's commander and land detector (its rules); ArduCopter's are self.rules
+        self.px4_rules = px4.Px4Rules(self.params, self.setpoints) if self.px4 else None
         self.hold: HoldStandIn | None = None  # the autopilot flying itself (failsafe, timeout)
         self._climb: HoldStandIn | None = None  # its z controller (thrust as a climb rate)
         self._step_s = 1.0 / config.sim.rate_hz
         self._inner_clock_s = 0.0
-        self._px4_landed = True
-        self._px4_land_timer_s = 0.0
-        self._px4_armed_s = 0.0
         self._armed_s = 0.0
         self._spool_from_s: float | None = None  # ArduCopter: its spool-up began (guided)
         self._spooled = False
-        self._px4_took_off = False
         self._last_target: AttitudeTarget | None = None  # what the inner loop flew last
         self.boot_s = self.clock()
         self._skipped_s = 0.0  # wall time the plant skipped (dropped backlogs)
@@ -297,7 +295,8 @@ class SimulatedAutopilot:
             await self.attach(make_transport(parse_endpoint(url)))
         self.boot_s = self.clock()
         self._event(
-            f"sim: ArduCopter peer up on {', '.join(self.options.endpoints)}"
+            f"sim: {'PX4' if self.px4 else 'ArduCopter'} peer up on "
+            f"{', '.join(self.options.endpoints)}"
             + (f", parameters from {self.options.param_file}" if self.options.param_file else "")
             + f"; ESCs on outputs {', '.join(map(str, self.options.esc_outputs))}",
             statustext=False,
@@ -376,7 +375,8 @@ class SimulatedAutopilot:
                 return testing[1]
             if not self.armed:
                 return px4.DISARMED_US
-            mix = self.rules.mixer_pwm_us
+            assert self.px4_rules is not None
+            mix = self.px4_rules.mixer_pwm_us
             return round(mix[n - 1]) if mix is not None else int(px4.OUTPUT_RANGE_US[0])
         func = int(self.params[f"SERVO{n}_FUNCTION"])
         if testing is not None and MOTOR1 <= func < MOTOR1 + QUAD_MOTORS:
@@ -427,8 +427,12 @@ class SimulatedAutopilot:
         esc = tuple(float(self._servo_output(n)) for n in self.options.esc_outputs)
         self.airframe.step(esc, dt)
         t = self.plant.truth()
-        if self.px4:
-            verdict = self._px4_update(dt, now)
+        if self.px4_rules is not None:
+            verdict, said = self.px4_rules.update(
+                dt, now, self.armed, self.mode, self._throttle_out, t.vel_m_s[2], t.on_ground
+            )
+            if said is not None:
+                self._event(said, MAV.MAV_SEVERITY_CRITICAL)
         else:
             flown = self.target if self._guided() and self.hold is None else None
             own_throttle = self._guided() or self.mode == LAND_MODE
@@ -481,7 +485,7 @@ class SimulatedAutopilot:
             if self.hold is not None:
                 return self.hold.target(t.pos_m, t.vel_m_s, yaw, self._step_s)
             return AttitudeTarget((0.0, 0.0, yaw), (0.0, 0.0, 0.0), 0.0)  # Stabilized, stick down
-        last = self.offboard.last_s()
+        last = self.setpoints.last_s()
         timeout = self.params["GUID_TIMEOUT"]
         if self.target is None or last is None or now - last > timeout:
             if self.hold is None and self.target is not None:  # ModeGuided: angle timeout
@@ -531,21 +535,23 @@ class SimulatedAutopilot:
     def _fly_inner(self, dt: float, now: float) -> None:
         target = self._flown_target(now)
         self._last_target = target
+        # whose mixer this is: PX4's rules, or ArduCopter's (its Motor outputs)
+        own: px4.Px4Rules | ArduCopterRules = self.px4_rules or self.rules
         if target is None:
-            if self.rules.mixer_pwm_us is not None:  # the loop stops: start afresh next time
-                self.rules.mixer_pwm_us = None
+            if own.mixer_pwm_us is not None:  # the loop stops: start afresh next time
+                own.mixer_pwm_us = None
                 self.inner.reset()
             return
         self._inner_clock_s += dt
         if (
-            self.rules.mixer_pwm_us is not None
+            own.mixer_pwm_us is not None
             and self._inner_clock_s < 1.0 / self.inner.gains.loop_hz - 1e-9
         ):
             return
         t = self.plant.truth()
         landed = t.on_ground and target.throttle < 0.05
         self.inner.thrust_expo = 0.0 if self.px4 else self.params["MOT_THST_EXPO"]
-        self.rules.mixer_pwm_us = self.inner.step(
+        own.mixer_pwm_us = self.inner.step(
             max(self._inner_clock_s, dt), t.quat, t.rate_body_rad_s, target, landed
         )
         self._inner_clock_s = 0.0
@@ -560,7 +566,7 @@ class SimulatedAutopilot:
         if self.px4:
             # mavlink_receiver: an attitude with its thrust (thrust_body z = −thrust); the
             # roll/pitch rates are not used with an attitude (the inner loop's rate_ff).
-            self.offboard.received(now)
+            self.setpoints.received(now)
             self.target = attitude_target_from_fields(q, rates, min(max(msg.thrust, 0.0), 1.0))  # type: ignore[arg-type]
             return
         if self.script is not None:
@@ -574,45 +580,11 @@ class SimulatedAutopilot:
             up, down = self.params["WPNAV_SPEED_UP"] / 100, self.params["WPNAV_SPEED_DN"] / 100
             climb = (t - 0.5) * 2.0 * (up if t > 0.5 else down)
             throttle = 0.0
-        self.offboard.received(now)
+        self.setpoints.received(now)
         self.target = attitude_target_from_fields(q, rates, max(throttle, 0.0))  # type: ignore[arg-type]
         self.target_climb_m_s = climb
 
     # ---- PX4 ---------------------------------------------------------------------------
-
-    def _px4_update(self, dt: float, now: float) -> Disarm | int | None:
-        """Offboard loss, land detector, auto-disarm (PX4's rules, px4.py)."""
-        if not self.armed:
-            self._px4_landed, self._px4_land_timer_s = True, 0.0
-            return None
-        p = self.params
-        if self.mode == px4_facts.OFFBOARD and self.offboard.lost(now, p["COM_OF_LOSS_T"]):
-            action = int(p["COM_OBL_RC_ACT"])
-            self._event("Failsafe activated: no offboard signal", MAV.MAV_SEVERITY_CRITICAL)
-            if action == px4.OBL_DISARM or action == px4.OBL_TERMINATE:
-                return Disarm("Failsafe: disarming", "OFFBOARD_LOSS")
-            return px4.OBL_ACTIONS.get(action, px4.LAND)
-        t = self.plant.truth()
-        throttle = self._throttle_out
-        # mc_land_detector, reduced: on the ground (or still) with low thrust.
-        low = throttle < 0.15 and abs(t.vel_m_s[2]) < 0.5
-        if self._px4_landed:
-            if throttle > 0.3 and not t.on_ground:
-                self._px4_landed = False
-        elif low and t.on_ground:
-            self._px4_landed = True
-        if self._px4_landed:
-            self._px4_land_timer_s += dt
-            flown = now - self._px4_armed_s
-            limit = p["COM_DISARM_LAND"] if self._px4_took_off else p["COM_DISARM_PRFLT"]
-            if limit > 0 and (
-                self._px4_land_timer_s >= limit if self._px4_took_off else flown >= limit
-            ):
-                return Disarm(None, "LAND_DETECTOR" if self._px4_took_off else "PREFLIGHT_TIMEOUT")
-        else:
-            self._px4_took_off = True
-            self._px4_land_timer_s = 0.0
-        return None
 
     # ---- telemetry -------------------------------------------------------------------
 
@@ -672,7 +644,7 @@ class SimulatedAutopilot:
                 int(a.current_a * 100), int(a.battery_remaining * 100), 0, 0, 0, 0, 0, 0,
             )  # fmt: skip
         if name == "EXTENDED_SYS_STATE":
-            on_ground = not self.armed or (self.px4 and self._px4_landed)
+            on_ground = not self.armed or (self.px4_rules is not None and self.px4_rules.landed)
             landed = MAV.MAV_LANDED_STATE_ON_GROUND if on_ground else MAV.MAV_LANDED_STATE_IN_AIR
             return MAV.MAVLink_extended_sys_state_message(MAV.MAV_VTOL_STATE_UNDEFINED, landed)
         if name == "SERVO_OUTPUT_RAW":
@@ -905,7 +877,7 @@ class SimulatedAutopilot:
         if (
             mode == px4_facts.OFFBOARD
             and self.armed  # disarmed, PX4 grants any mode (its arm checks then refuse)
-            and not self.offboard.streaming(self.clock(), self.params["COM_OF_LOSS_T"])
+            and not (self.px4_rules is not None and self.px4_rules.streaming(self.clock()))
         ):
             self._event("Switching to Offboard is currently not possible", statustext=False)
             self._px4_event("commander_modeswitch_not_avail", px4.EVENT_CRITICAL,
@@ -946,13 +918,8 @@ class SimulatedAutopilot:
             failures.append("Preflight Fail: ekf2 not ready")
         if self.airframe.battery_voltage_v() < self.params["BATT_ARM_VOLT"]:
             failures.append("Preflight Fail: low battery")
-        if self.mode == px4_facts.OFFBOARD and not self.offboard.streaming(
-            self.clock(), self.params["COM_OF_LOSS_T"]
-        ):
-            failures.append("No offboard signal")
-        if self.mode == px4.LAND:
-            failures.append("Mode not suitable for arming")
-        return failures
+        assert self.px4_rules is not None
+        return failures + self.px4_rules.mode_arming_failures(self.mode, self.clock())
 
     def _arm_disarm(self, arm: bool, force: bool) -> int:
         if arm:
@@ -971,13 +938,14 @@ class SimulatedAutopilot:
                 return int(MAV.MAV_RESULT_FAILED)
             self.armed = True
             self.rules.on_armed()
-            self._px4_armed_s, self._px4_took_off, self._px4_landed = self.clock(), False, True
+            if self.px4_rules is not None:
+                self.px4_rules.on_armed(self.clock())
             self._armed_s, self._spool_from_s, self._spooled = self.clock(), None, False
             self._event("Arming motors" + (" (forced)" if force else ""))
             return int(MAV.MAV_RESULT_ACCEPTED)
         if not self.armed:
             return int(MAV.MAV_RESULT_ACCEPTED)
-        allowed = self._px4_landed if self.px4 else self.rules.gcs_disarm_allowed()
+        allowed = self.px4_rules.landed if self.px4_rules else self.rules.gcs_disarm_allowed()
         if not force and not allowed:
             self._event("MAVLink disarm refused: the land detector says flying", statustext=False)
             return int(MAV.MAV_RESULT_FAILED)

@@ -51,10 +51,12 @@ from quadctl.autopilot.px4_facts import (
     MAIN_OFFBOARD,
     MAIN_POSCTL,
     MAIN_STABILIZED,
+    OFFBOARD,
     SUB_AUTO_LAND,
     SUB_AUTO_LOITER,
     custom_mode,
 )
+from quadctl.sim.autopilot_rules import Disarm, SetpointArrivals
 
 MODE_NAMES = {
     custom_mode(MAIN_MANUAL): "Manual",
@@ -113,25 +115,67 @@ DISARMED_US = 900  # PWM_MAIN_DISn's default
 
 
 @dataclass
-class OffboardWatch:
-    """Setpoint arrivals, for OFFBOARD's entry and loss rules."""
+class Px4Rules:
+    """PX4's commander and land detector as this sim models them (what ``ArduCopterRules`` is
+    for ArduCopter): the setpoint stream OFFBOARD needs and its loss, the land detector and
+    the auto-disarm, the arming checks that depend on the mode, its own mixer's outputs."""
 
-    times_s: list[float] = field(default_factory=list)
+    params: dict[str, float]
+    offboard: SetpointArrivals = field(default_factory=SetpointArrivals)
+    landed: bool = True  # its land detector's verdict
+    land_timer_s: float = 0.0  # landed this long
+    armed_s: float = 0.0  # when it armed (monotonic s)
+    took_off: bool = False  # since the arm
+    # What its mixer puts on Motor1..4 (µs) while its attitude loop flies; None: it does not.
+    mixer_pwm_us: tuple[float, ...] | None = None
 
-    def received(self, now_s: float) -> None:
-        self.times_s.append(now_s)
-        del self.times_s[:-8]
+    def on_armed(self, now_s: float) -> None:
+        self.armed_s, self.took_off, self.landed = now_s, False, True
 
-    def last_s(self) -> float | None:
-        return self.times_s[-1] if self.times_s else None
+    def streaming(self, now_s: float) -> bool:
+        """OFFBOARD may start: setpoints within COM_OF_LOSS_T, at 2 Hz at least."""
+        return self.offboard.streaming(now_s, self.params["COM_OF_LOSS_T"], OFFBOARD_MIN_RATE_HZ)
 
-    def streaming(self, now_s: float, loss_s: float) -> bool:
-        """A setpoint within ``loss_s`` and the last ones at ≥ 2 Hz: OFFBOARD may start."""
-        if len(self.times_s) < 2 or now_s - self.times_s[-1] > loss_s:
-            return False
-        span = self.times_s[-1] - self.times_s[0]
-        return span > 0 and (len(self.times_s) - 1) / span >= OFFBOARD_MIN_RATE_HZ
+    def update(
+        self, dt: float, now_s: float, armed: bool, mode: int, throttle: float,
+        climb_m_s: float, on_ground: bool,
+    ) -> tuple[Disarm | int | None, str | None]:  # fmt: skip
+        """One step of offboard loss, land detector, auto-disarm: (a disarm, a mode to
+        enter, or None; what PX4 says of it, or None)."""
+        if not armed:
+            self.landed, self.land_timer_s = True, 0.0
+            return None, None
+        p = self.params
+        if mode == OFFBOARD and self.offboard.lost(now_s, p["COM_OF_LOSS_T"]):
+            action = int(p["COM_OBL_RC_ACT"])
+            said = "Failsafe activated: no offboard signal"
+            if action in (OBL_DISARM, OBL_TERMINATE):
+                return Disarm("Failsafe: disarming", "OFFBOARD_LOSS"), said
+            return OBL_ACTIONS.get(action, LAND), said
+        # mc_land_detector, reduced: on the ground (or still) with low thrust.
+        low = throttle < 0.15 and abs(climb_m_s) < 0.5
+        if self.landed:
+            if throttle > 0.3 and not on_ground:
+                self.landed = False
+        elif low and on_ground:
+            self.landed = True
+        if self.landed:
+            self.land_timer_s += dt
+            flown = now_s - self.armed_s
+            limit = p["COM_DISARM_LAND"] if self.took_off else p["COM_DISARM_PRFLT"]
+            if limit > 0 and (self.land_timer_s >= limit if self.took_off else flown >= limit):
+                method = "LAND_DETECTOR" if self.took_off else "PREFLIGHT_TIMEOUT"
+                return Disarm(None, method), None
+        else:
+            self.took_off = True
+            self.land_timer_s = 0.0
+        return None, None
 
-    def lost(self, now_s: float, loss_s: float) -> bool:
-        last = self.last_s()
-        return last is None or now_s - last > loss_s
+    def mode_arming_failures(self, mode: int, now_s: float) -> list[str]:
+        """The arming checks that depend on the mode (PX4 1.15's words)."""
+        failures = []
+        if mode == OFFBOARD and not self.streaming(now_s):
+            failures.append("No offboard signal")
+        if mode == LAND:
+            failures.append("Mode not suitable for arming")
+        return failures
