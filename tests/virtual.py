@@ -43,7 +43,8 @@ from quadctl.mavlink.transport import Transport
 from quadctl.recorder import FlightLog, read_log
 from quadctl.settings import Config
 from quadctl.sim.autopilot_rules import Disarm
-from quadctl.sim.peer import PeerOptions, SimulatedAutopilot
+from quadctl.sim.options import PeerOptions
+from quadctl.sim.peer import SimulatedAutopilot
 from quadctl.sim.plant import Plant
 from tests.conftest import AUTOPILOT_PARAMS, DEFAULT_CONFIG
 

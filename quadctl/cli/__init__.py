@@ -34,6 +34,7 @@ from quadctl.cli.operator import (
 from quadctl.cli.service import cmd_run
 from quadctl.cli.simulation import cmd_demo, cmd_sim, cmd_simulate
 from quadctl.config import ConfigError
+from quadctl.sim.options import PeerOptions
 
 DESCRIPTION = (
     "quadctl: MAVLink offboard flight control for a Pixhawk companion computer (NDO + "
@@ -45,47 +46,67 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="quadctl", description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    sim = sub.add_parser("simulate", help="fly the paper's scenario in process, NDO vs baseline")
-    sim.add_argument("--config", help=f"vehicle/gain config (default {DEFAULT_CONFIG})")
-    sim.add_argument("--duration", type=float, default=40.0, help="seconds (default 40)")
-    sim.add_argument("--rate", type=float, default=None, help="control rate, Hz (default: config)")
-    sim.add_argument(
+    simulate = sub.add_parser(
+        "simulate", help="fly the paper's scenario in process, NDO vs baseline"
+    )
+    simulate.add_argument("--config", help=f"vehicle/gain config (default {DEFAULT_CONFIG})")
+    simulate.add_argument("--duration", type=float, default=40.0, help="seconds (default 40)")
+    simulate.add_argument(
+        "--rate", type=float, default=None, help="control rate, Hz (default: config)"
+    )
+    simulate.add_argument(
         "--mismatch", type=float, default=0.0, help="plant mass/inertia error, e.g. 0.2 for +20%%"
     )
-    sim.add_argument("--out", default="out", help="directory for the figures (default ./out)")
-    sim.add_argument("--no-plot", action="store_true", help="print the table only")
-    sim.set_defaults(func=cmd_simulate)
+    simulate.add_argument("--out", default="out", help="directory for the figures (default ./out)")
+    simulate.add_argument("--no-plot", action="store_true", help="print the table only")
+    simulate.set_defaults(func=cmd_simulate)
 
-    peer = sub.add_parser("sim", help="run the simulated ArduPilot peer (real MAVLink, real time)")
+    peer = sub.add_parser(
+        "sim", help="run the simulated autopilot, ArduCopter or PX4 (real MAVLink, real time)"
+    )
     peer.add_argument("--config", help="vehicle config the simulated airframe uses")
     peer.add_argument(
         "--listen", action="append", help="endpoint, repeatable (default udpin:127.0.0.1:14550)"
     )
-    peer.add_argument("--sysid", type=int, default=1, help="autopilot system id (default 1)")
+    o = PeerOptions(endpoints=[])  # the defaults, from the options themselves
+    peer.add_argument(
+        "--sysid",
+        type=int,
+        default=o.system_id,
+        help=f"autopilot system id (default {o.system_id})",
+    )
     peer.add_argument(
         "--autopilot",
         choices=("ardupilot", "px4"),
-        default="ardupilot",
-        help="the autopilot it is: ArduCopter's rules (default) or PX4's",
+        default=o.autopilot,
+        help=f"the autopilot it is: ArduCopter's rules or PX4's (default {o.autopilot})",
     )
-    peer.add_argument("--ekf-settle", type=float, default=1.0, help="s before pre-arm passes")
+    peer.add_argument(
+        "--ekf-settle", type=float, default=o.ekf_settle_s, help="s before pre-arm passes"
+    )
     peer.add_argument(
         "--refuse-disarmed-motors",
         action="store_true",
         help="hold passthrough motors at minimum while disarmed (real ArduPilot does not)",
     )
-    peer.add_argument("--wind-speed", type=float, default=0.0, help="m/s (SIM_WIND_SPD)")
-    peer.add_argument("--wind-dir", type=float, default=0.0, help="deg, from (SIM_WIND_DIR)")
-    peer.add_argument("--turbulence", type=float, default=0.0, help="m/s std (SIM_WIND_TURB)")
-    peer.add_argument("--noise-pos", type=float, default=0.0, help="position noise std, m")
-    peer.add_argument("--noise-att", type=float, default=0.0, help="attitude noise std, rad")
-    peer.add_argument("--noise-rate", type=float, default=0.0, help="body-rate noise std, rad/s")
-    peer.add_argument("--latency", type=float, default=0.0, help="fixed telemetry latency, s")
-    peer.add_argument("--seed", type=int, default=0)
+    for flag, default, what in (
+        ("--wind-speed", o.wind_speed_m_s, "m/s (SIM_WIND_SPD)"),
+        ("--wind-dir", o.wind_dir_deg, "deg, from (SIM_WIND_DIR)"),
+        ("--turbulence", o.turbulence_m_s, "m/s std (SIM_WIND_TURB)"),
+        ("--noise-pos", o.noise_pos_m, "position noise std, m"),
+        ("--noise-att", o.noise_att_rad, "attitude noise std, rad"),
+        ("--noise-rate", o.noise_rate_rad_s, "body-rate noise std, rad/s"),
+        ("--latency", o.latency_s, "fixed telemetry latency, s"),
+    ):
+        peer.add_argument(flag, type=float, default=default, help=what)
+    peer.add_argument("--seed", type=int, default=o.seed)
     peer.add_argument("--signing-key", help="MAVLink 2 signing key file (mode 600)")
     peer.add_argument("--truth-mcap", help="write ground truth at 100 Hz to this MCAP file")
-    peer.add_argument("--start", type=vec3_arg, default=(0.0, 0.0, 0.0), help="X,Y,Z start (z up)")
-    peer.add_argument("--battery", type=float, default=1.0, help="start charge fraction 0..1")
+    peer.add_argument("--start", type=vec3_arg, default=o.start_pos_m, help="X,Y,Z start (z up)")
+    peer.add_argument(
+        "--battery", type=float, default=o.battery_start_fraction,
+        help="start charge fraction 0..1",
+    )  # fmt: skip
     peer.add_argument(
         "--gust", choices=("none", "paper"), default="none", help="add the Sec. VII gust"
     )
@@ -98,8 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
     peer.add_argument(
         "--esc-outputs",
         type=outputs_arg,
-        default=(1, 2, 3, 4),
-        help="servo outputs wired to the ESCs of motors 1..4 (default 1,2,3,4)",
+        default=o.esc_outputs,
+        help="servo outputs wired to the ESCs of motors 1..4 (default "
+        + ",".join(map(str, o.esc_outputs))
+        + ")",
     )
     peer.add_argument(
         "--no-failover-script",

@@ -72,7 +72,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     from quadctl.autopilot.parm import ParmError
     from quadctl.mavlink.signing import SigningKeyError, load_key
-    from quadctl.sim.peer import PeerOptions, run_peer
+    from quadctl.sim.options import PeerOptions
+    from quadctl.sim.peer import run_peer
 
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr

@@ -50,7 +50,6 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -73,7 +72,6 @@ from quadctl.autopilot.parm import load_param_file
 from quadctl.autopilot.px4_facts import ACTUATOR_TEST_MAX_S as PX4_ACTUATOR_TEST_MAX_S
 from quadctl.core.attitude_target import AttitudeTarget, ThrottleMap
 from quadctl.core.frames import euler_from_quat
-from quadctl.core.vec import Vec3
 from quadctl.mavlink import px4_events
 from quadctl.mavlink.codec import (
     FORCE_ARM_DISARM,
@@ -101,6 +99,7 @@ from quadctl.sim.ardupilot import (
 )
 from quadctl.sim.autopilot_rules import Disarm, SetpointArrivals
 from quadctl.sim.inner_loop import ARDUCOPTER_GAINS, PX4_GAINS, HoldStandIn, InnerLoop
+from quadctl.sim.options import PeerOptions
 
 log = logging.getLogger("quadctl.sim")
 MAV = mavlink2
@@ -117,35 +116,6 @@ DEFAULT_STREAMS_HZ = {
 # the Onboard mode's EXTENDED_SYS_STATE); the sim's ArduPilot sends none.
 PX4_EXTENDED_SYS_STATE_HZ = 5.0
 STREAMABLE = {*DEFAULT_STREAMS_HZ, "EXTENDED_SYS_STATE"}
-
-
-@dataclass
-class PeerOptions:
-    endpoints: list[str]
-    system_id: int = 1
-    component_id: int = 1
-    ekf_settle_s: float = 1.0  # pre-arm refuses until this long after start
-    refuse_disarmed_motors: bool = False
-    wind_speed_m_s: float = 0.0
-    wind_dir_deg: float = 0.0  # direction the wind comes from, like SIM_WIND_DIR
-    turbulence_m_s: float = 0.0
-    noise_pos_m: float = 0.0
-    noise_att_rad: float = 0.0
-    noise_rate_rad_s: float = 0.0
-    latency_s: float = 0.0
-    seed: int = 0
-    signing_key: bytes | None = None
-    truth_mcap: Path | None = None
-    start_pos_m: Vec3 = (0.0, 0.0, 0.0)
-    battery_capacity_mah: float = 2200.0
-    battery_start_fraction: float = 1.0
-    paper_gust: bool = False  # add the paper's Sec. VII gust to the wind
-    # a .parm (ArduPilot) or QGroundControl .params (PX4) loaded over the defaults at start
-    param_file: Path | None = None
-    esc_outputs: tuple[int, ...] = (1, 2, 3, 4)  # servo output wired to motor 1..4's ESC
-    autopilot: str = "ardupilot"  # personality: "ardupilot" (ArduCopter) or "px4"
-    # ArduPilot: quadctl_failover.lua is on the SD card (it runs if SCR_ENABLE is 1 at boot)
-    failover_script: bool = True
 
 
 @dataclass(frozen=True)
