@@ -85,12 +85,12 @@ async def wait_script_report(link: MavlinkLink, report: ScriptReport) -> float |
 async def audit_over_link(config: Config, url: str | None = None) -> dict[str, Any]:
     """The audit result, in the daemon's shape. Raises NoAnswer when the autopilot stays
     silent and OSError when the link cannot be opened."""
-    d = config.daemon.link
+    ours = config.daemon.link
     link = MavlinkLink(
-        url or d.url,
-        system_id=d.system_id,
-        component_id=d.component_id,
-        signing_key=load_key(d.signing_key_file) if d.signing_key_file else None,
+        url or ours.url,
+        system_id=ours.system_id,
+        component_id=ours.component_id,
+        signing_key=load_key(ours.signing_key_file) if ours.signing_key_file else None,
     )
     reader = ParamReader(link)
     await link.start()

@@ -347,16 +347,16 @@ def px4_offboard(pwm_min_us: float, pwm_max_us: float, pwm_map: PwmMap, system_i
 def for_config(config: Config, dry_run: bool = False) -> OutputProfile:
     """The output profile ``config`` names, built from its vehicle (``dry_run``: sends
     nothing, whatever the config names)."""
-    d, v = config.daemon, config.vehicle
-    name = facts(d.link.profile).name
+    link, v = config.daemon.link, config.vehicle
+    name = facts(link.profile).name
     if dry_run or name == "none":
-        return NoOutput(system_id=d.link.system_id)
+        return NoOutput(system_id=link.system_id)
     pwm_map = PwmMap(v.pwm)
     if name == "ardupilot-guided":
-        return ardupilot_guided(v.pwm_min_us, v.pwm_max_us, pwm_map, d.link.system_id)
+        return ardupilot_guided(v.pwm_min_us, v.pwm_max_us, pwm_map, link.system_id)
     if name == "px4-offboard":
-        return px4_offboard(v.pwm_min_us, v.pwm_max_us, pwm_map, d.link.system_id)
+        return px4_offboard(v.pwm_min_us, v.pwm_max_us, pwm_map, link.system_id)
     return ardupilot_passthrough(
         tuple(m.output_channel for m in v.motors), v.pwm_min_us, v.pwm_max_us, pwm_map,
-        d.link.system_id,
+        link.system_id,
     )  # fmt: skip

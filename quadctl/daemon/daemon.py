@@ -106,28 +106,28 @@ class FlightDaemon:
         virtual one)."""
         self.config = config
         self.clock = clock
-        d = config.daemon
+        settings = config.daemon
         self.period_s = 1.0 / config.loop.rate_hz
         self.dry_run = dry_run
         self.t0 = clock()  # the flight clock's zero: event and log times count from it
-        key = load_key(d.link.signing_key_file) if d.link.signing_key_file else None
-        rate = d.link.telemetry_rate_hz
+        key = load_key(settings.link.signing_key_file) if settings.link.signing_key_file else None
+        rate = settings.link.telemetry_rate_hz
         # Heartbeats carry armed state and mode. At the autopilot's default 1 Hz, 30 % loss
         # loses four in a row (a 5 s gap) every three minutes or so; 4 Hz rides through.
         streams = {"ATTITUDE": rate, "LOCAL_POSITION_NED": rate}
-        if d.link.heartbeat_rate_hz > 1.0:
-            streams["HEARTBEAT"] = d.link.heartbeat_rate_hz
+        if settings.link.heartbeat_rate_hz > 1.0:
+            streams["HEARTBEAT"] = settings.link.heartbeat_rate_hz
         self.link = MavlinkLink(
-            link_url or d.link.url,
-            system_id=d.link.system_id,
-            component_id=d.link.component_id,
+            link_url or settings.link.url,
+            system_id=settings.link.system_id,
+            component_id=settings.link.component_id,
             streams=streams,
             signing_key=key,
             clock=clock,
         )
         self.link.subscribe(self._on_message)
         self.profile = profiles.for_config(config, dry_run)
-        flies = profiles.facts(d.link.profile)  # the controller it needs (a dry run's too)
+        flies = profiles.facts(settings.link.profile)  # the controller it needs (a dry run's too)
         self.output = OutputStage(self.link, self.profile)
         self.script = ScriptReport()  # ArduPilot's failover script, as it reports itself
         self.audit = AutopilotAudit(config, self.link, self.script, self._t, self.event)
@@ -148,8 +148,10 @@ class FlightDaemon:
         )
         self.supervisor = Supervisor(config, self.limits)
         self.commands = Commands(self)
-        group = d.socket_group if socket_group == "" else socket_group
-        self.server = ControlServer(socket_path or d.socket_path, group, self.commands.handle)
+        group = settings.socket_group if socket_group == "" else socket_group
+        self.server = ControlServer(
+            socket_path or settings.socket_path, group, self.commands.handle
+        )
         self.notifier = Notifier()
         self.phase = StreamPhase(
             self.period_s, self._newest_arrival, self._stream_rates_hz, self.link.wait_readable
@@ -165,9 +167,14 @@ class FlightDaemon:
         )
         self.paused = PausedTime(self.period_s)
         self.stages = StageClock()
-        self.health = LoopHealth(self.period_s, d.failsafe.loop_min_rate_fraction)
+        self.health = LoopHealth(self.period_s, settings.failsafe.loop_min_rate_fraction)
         self.log = FlightRecording(
-            Path(log_dir or d.log_dir), config, self.profile.name, dry_run, self._spawn, self.event
+            Path(log_dir or settings.log_dir),
+            config,
+            self.profile.name,
+            dry_run,
+            self._spawn,
+            self.event,
         )
         self.uploaded: Trajectory | None = None
         self.uploaded_source = ""

@@ -237,9 +237,9 @@ def rerun_report(log: FlightLog, result: RerunResult, other_config: str | None
         f"max |ΔPWM| {result.max_abs_diff_us:.6g} us" + (" — bit for bit" if result.exact else "")
     ]
     if other_config and result.ticks:
-        d = result.rerun_pwm_us - result.logged_pwm_us
+        diff_us = result.rerun_pwm_us - result.logged_pwm_us
         lines.append(
-            f"  other gains vs flown: ΔPWM RMS {np.sqrt(np.mean(d**2)):.1f} us; "
+            f"  other gains vs flown: ΔPWM RMS {np.sqrt(np.mean(diff_us**2)):.1f} us; "
             f"PWM range flown "
             f"{result.logged_pwm_us.min():.0f}..{result.logged_pwm_us.max():.0f}, "
             f"rerun {result.rerun_pwm_us.min():.0f}..{result.rerun_pwm_us.max():.0f} us"
