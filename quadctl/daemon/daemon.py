@@ -318,9 +318,12 @@ class FlightDaemon:
         landed_s, landed = self.landed_state
         fresh_landed = now - landed_s < LANDED_STATE_FRESH_S
         self.flight.autopilot_on_ground = fresh_landed and landed == MAV.MAV_LANDED_STATE_ON_GROUND
+        # A flight the autopilot disarmed on an earlier tick: its log closes before the rules
+        # make the connection ready again (``decide`` observes first, which moves no state).
+        self._close_log_if_disarmed()
         decision = decide(
             self.config, self.flight, self.supervisor, obs, dt_s, self._sample_times(now),
-            stages.lap, self._close_log_if_disarmed,
+            stages.lap,
         )  # fmt: skip
         self.last_decision = decision
         pwm, out = decision.pwm_us, decision.out

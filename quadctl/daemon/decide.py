@@ -40,14 +40,11 @@ def decide(
     dt_s: float,
     times: SampleTimes | None,
     lap: Callable[[str], None] = _no_lap,
-    before_rules: Callable[[], None] | None = None,
 ) -> Decision:
-    """``lap(stage)`` after each stage (the daemon's stage clock); ``before_rules`` runs
-    between the observation and the rules (the daemon closes a disarmed flight's log)."""
+    """``lap(stage)`` after each stage (the daemon's stage clock). Values flow one way: the
+    observation in, the decision out; nothing here calls back into the daemon."""
     flight.observe(obs.state, obs.fresh)
     lap("observe")
-    if before_rules is not None:
-        before_rules()
     supervisor.step(obs, flight)
     lap("supervise")
     pwm_cmd, out, ref = flight.command(obs.now_s, obs.state, obs.fresh, dt_s, times)
