@@ -4,6 +4,9 @@ Every key is required (a flight config should say what it means, not inherit a
 default silently), unknown keys are rejected (a typo would otherwise be ignored), and
 each number is checked for type, finiteness and range. Duplicate keys in a mapping are
 an error too: PyYAML would otherwise keep the last one without a word.
+
+Size: one validator per section, each key checked where it is read: the schema is this
+code, and its error messages name the key they check.
 """
 
 from __future__ import annotations

@@ -164,3 +164,22 @@ def test_the_profile_rule_sees_a_comparison_where_one_is() -> None:
     from quadctl.autopilot.profiles import PROFILES
 
     assert len(_profile_names_compared(PKG / "autopilot" / "profiles.py", set(PROFILES))) >= 2
+
+
+# A module this long has a reason, or it should be split (an engineer reading the tree
+# finds either the reason or the parts).
+MODULE_LINES_MAX = 450
+
+
+def test_a_module_over_450_lines_says_why_in_its_docstring() -> None:
+    long = {
+        path: len(path.read_text().splitlines())
+        for path in PKG.rglob("*.py")
+        if len(path.read_text().splitlines()) > MODULE_LINES_MAX
+    }
+    silent = [
+        f"{path.relative_to(PKG.parent)} ({n} lines)"
+        for path, n in sorted(long.items())
+        if "Size:" not in (ast.get_docstring(ast.parse(path.read_text())) or "")
+    ]
+    assert silent == [], f"over {MODULE_LINES_MAX} lines without a 'Size:' reason: {silent}"

@@ -8,6 +8,8 @@ line by line).
 
 A finding is *required* (the daemon refuses to arm on it, unless ``daemon.audit: warn``)
 or advice (printed, logged, never refused).
+
+Size: every rule of every profile with its why, in the order a user fixes them.
 """
 
 from __future__ import annotations

@@ -4,6 +4,9 @@ turned into what the flight should do.
 A handler may await (the audit, the autopilot's answer, a trajectory's check); the
 control loop ticks meanwhile, so a handler looks at the state again after each await
 before it acts.
+
+Size: one handler per control-socket command, each with its checks and its awaits;
+the guards of the flight's intents live in ``flight``.
 """
 
 from __future__ import annotations

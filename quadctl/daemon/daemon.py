@@ -12,6 +12,9 @@ Each part lives in its own module of this package: ``loop`` (the clock), ``super
 with the virtual-time tests), ``output`` (gating), ``motors`` (chatter and saturation
 watched in flight), ``commands`` (the control socket), ``audit`` (the autopilot's setup),
 ``flightlog`` (the MCAP's lifecycle).
+
+Size: the wiring, the tick and what happens when the tick fails (handover, cut, exit),
+around parts that each live in a module of their own.
 """
 
 from __future__ import annotations

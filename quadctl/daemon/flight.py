@@ -13,6 +13,9 @@ States (every transition is an event with its reason)::
     from any armed state: the autopilot flies the vehicle (its failover lands it once quadctl
     goes silent, or its own failsafe or a pilot's mode took over); quadctl sends nothing and
     waits for the disarm, taking no command but a kill.
+
+Size: the states, the phases and the intents that move them are one state machine;
+apart, a guard would live away from the state it guards.
 """
 
 from __future__ import annotations

@@ -7,6 +7,9 @@ event loop (``precise_event_loop``) waits in ``select()``, precise to microsecon
 tick is one wake-up; on another loop (epoll rounds its timeout up to whole milliseconds)
 it sleeps until shortly before and waits the last stretch with ``time.sleep``. A tick
 that overruns into the next period skips the periods it missed: never a burst of ticks.
+
+Size: the clock, the pause accounting, the collection in the slack, the watchdog and
+``LoopHealth`` all read the same deadlines; apart, each would keep its own copy.
 """
 
 from __future__ import annotations

@@ -9,6 +9,9 @@ counters for every kind of packet we drop.
 Received messages are parsed as they arrive (in the datagram/reader callback) and handed
 to subscribers; the newest ATTITUDE and LOCAL_POSITION_NED are kept decoded in the
 core's frame, so the control loop reads them without parsing anything.
+
+Size: one transport's parse, stamps, streams, commands and heartbeats share the link's
+state (what arrived, when, from whom).
 """
 
 from __future__ import annotations

@@ -53,6 +53,9 @@ controller outside the guided modes and LAND (there the Motor outputs follow the
 stick only; in GUIDED / GUIDED_NOGPS ``sim.inner_loop`` flies the attitude target on them,
 ``mixer_pwm_us``), its EKF (positions are exact), the no-pulse RC timeout, GPS and compass
 checks.
+
+Size: ArduCopter's rules and defaults, each named after the source it is read from: one
+module per firmware.
 """
 
 from __future__ import annotations

@@ -34,6 +34,11 @@ the motors' ESCs are on outputs ``esc_outputs`` (1..4), so with ArduPilot's defa
 
 Several endpoints can be open at once (the daemon and a ground station), each with its
 own stream rates, like an autopilot's serial ports.
+
+Size: still one class for both autopilots' endpoint (the MAVLink server, the parameter
+protocol, the streams, the latency queue, the real-time runner), with ArduCopter's and
+PX4's rules in objects of their own (``ArduCopterRules``, ``Px4Rules``); splitting the
+endpoint from one personality per firmware is open work.
 """
 
 from __future__ import annotations

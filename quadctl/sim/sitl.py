@@ -13,6 +13,9 @@ that it runs in a fresh one with its loopback up.
 The binaries come from the environment (``QUADCTL_ARDUCOPTER_SITL``: the ``arducopter``
 binary; ``QUADCTL_PX4_SITL``: the PX4 build directory holding ``bin/px4`` and ``etc/``),
 which ``scripts/test`` and ``scripts/demo`` point at ``../shared/sitl/`` when it exists.
+
+Size: both firmwares' start, parameter protocol and the motion-capture bridge; a module
+per firmware would repeat the start and the parameter load.
 """
 
 from __future__ import annotations

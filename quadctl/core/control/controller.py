@@ -30,6 +30,9 @@ the autopilot's own attitude and rate loops follow. d̂_Θ and the sliding-mode 
 computed; the position observer is told that U1 (within what four motors can give) was
 applied along the measured thrust axis, so what the autopilot's loops make of it (their lag,
 its thrust map's error) shows up in d̂_p, where the position law cancels it.
+
+Size: the one tick of the law, in the order above, with its state between ticks; each
+equation lives in the module its step names.
 """
 
 from __future__ import annotations
