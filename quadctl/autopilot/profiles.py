@@ -160,14 +160,10 @@ class OutputProfile(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class NoOutput:
-    """Dry run: compute everything, command nothing."""
+class _Named:
+    """A profile's name and whose rules it follows, from its facts."""
 
-    system_id: int = 255
-    facts: ProfileFacts = PROFILES["none"]
-    flight_mode: int | None = None
-    motor_start_delay_s: float = 0.0
+    facts: ProfileFacts
 
     @property
     def name(self) -> str:
@@ -176,6 +172,16 @@ class NoOutput:
     @property
     def autopilot(self) -> str:
         return self.facts.autopilot
+
+
+@dataclass(frozen=True)
+class NoOutput(_Named):
+    """Dry run: compute everything, command nothing."""
+
+    system_id: int = 255
+    facts: ProfileFacts = PROFILES["none"]
+    flight_mode: int | None = None
+    motor_start_delay_s: float = 0.0
 
     def motor_messages(
         self,
@@ -192,7 +198,7 @@ class NoOutput:
 
 
 @dataclass(frozen=True)
-class AttitudeTargetProfile:
+class AttitudeTargetProfile(_Named):
     """SET_ATTITUDE_TARGET each tick: ``ardupilot-guided`` or ``px4-offboard``.
 
     What the motors may get is still decided by the gate in pulse widths (``daemon.output``):
@@ -208,14 +214,6 @@ class AttitudeTargetProfile:
     pwm_map: PwmMap
     lead_s: Vec3 = (0.0, 0.0, 0.0)
     motor_start_delay_s: float = 0.0
-
-    @property
-    def name(self) -> str:
-        return self.facts.name
-
-    @property
-    def autopilot(self) -> str:
-        return self.facts.autopilot
 
     def target(
         self, pwm_us: tuple[float, ...], out: ControlOutput | None, yaw_rad: float
@@ -246,7 +244,7 @@ class AttitudeTargetProfile:
 
 
 @dataclass(frozen=True)
-class ArduPilotPassthrough:
+class ArduPilotPassthrough(_Named):
     """The pulse widths on RC 9..12 and, beside them, the same tick's attitude target for
     ArduPilot's controllers in the background (``shadow``)."""
 
@@ -260,14 +258,6 @@ class ArduPilotPassthrough:
     # ArduCopter's background flight starts with its motors (the land detector and the
     # altitude controller follow its spool state): the take-off waits as in guided.
     motor_start_delay_s: float = ardupilot.MOTOR_START_S
-
-    @property
-    def name(self) -> str:
-        return self.facts.name
-
-    @property
-    def autopilot(self) -> str:
-        return self.facts.autopilot
 
     def __post_init__(self) -> None:
         if len(set(self.channels)) != len(self.channels) or not all(
