@@ -375,13 +375,15 @@ class FlightDaemon:
         att, pos = link.attitude, link.position
         state: VehicleState | None = None
         nan = math.nan
-        att_age_s = nan if att is None else self.paused.age_s("ATTITUDE", att.received_s, now)
-        pos_age_s = (
-            nan if pos is None else self.paused.age_s("LOCAL_POSITION_NED", pos.received_s, now)
-        )
         if att is None or pos is None:
             fresh, why = False, "no telemetry yet"
+            # Not judged yet: their ages as they stand (the pause accounting starts with
+            # the first tick that judges a pair, as it always did).
+            att_age_s = nan if att is None else now - att.received_s
+            pos_age_s = nan if pos is None else now - pos.received_s
         else:
+            att_age_s = self.paused.age_s("ATTITUDE", att.received_s, now)
+            pos_age_s = self.paused.age_s("LOCAL_POSITION_NED", pos.received_s, now)
             state = self._from_takeoff_point(vehicle_state(att.value, pos.value))
             fresh, why = telemetry_verdict(
                 self.config.daemon.failsafe,

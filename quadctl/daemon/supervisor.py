@@ -45,8 +45,8 @@ class Observation:
     failover_lost: str | None = None
     link_hint: str = ""  # MavlinkLink.silence_hint(): what arrived on a link never heard
     # The newest attitude's and position's ages as the telemetry rule judged them (a pause
-    # of the daemon's own not counted: daemon.pause), and when the autopilot measured them;
-    # nan before the first of each.
+    # of the daemon's own not counted: daemon.pause; before both have arrived, as they
+    # stand), and when the autopilot measured them; nan before the first of each.
     att_age_s: float = math.nan
     pos_age_s: float = math.nan
     att_measured_s: float = math.nan
