@@ -274,6 +274,12 @@ def start(
         preexec_fn=None if realtime_priority is None else _fifo(realtime_priority),
     )  # fmt: skip
     sitl = Sitl(autopilot, proc, work, log_path, log)
+    if realtime_priority is not None and os.sched_getscheduler(proc.pid) != os.SCHED_FIFO:
+        log.write(
+            f"quadctl: SCHED_FIFO {realtime_priority} refused: the firmware runs at "
+            "normal priority, and a busy machine can pause its streams\n".encode()
+        )
+        log.flush()  # fmt: skip
     try:
         if autopilot == "ardupilot":
             _wait_tcp(ARDUPILOT_PORTS[0], proc, 30.0)
@@ -297,7 +303,10 @@ def start(
 
 def _fifo(priority: int) -> Callable[[], None]:
     def set_scheduler() -> None:  # in the child, before exec: the firmware starts real-time
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        # Without the privilege (a user namespace has no CAP_SYS_NICE where it counts) it
+        # starts at normal priority, as daemon.sched.request_fifo does, and start() says so.
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
     return set_scheduler
 
