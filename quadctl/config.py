@@ -430,24 +430,28 @@ def _daemon(sec: Section, vehicle: VehicleParams, loop_rate_hz: float) -> Daemon
     link_sec.finish()
 
     fs = sec.section("failsafe")
+
+    def action(key: str) -> FailsafeAction:
+        return FailsafeAction(fs.choice(key, FAILSAFE_ACTIONS))
+
     failsafe = FailsafeParams(
         telemetry_timeout_s=fs.number("telemetry_timeout_s", gt=0.0, le=5.0),
         telemetry_min_rate_hz=fs.number("telemetry_min_rate_hz", ge=0.0, le=500.0),
         heartbeat_timeout_s=fs.number("heartbeat_timeout_s", gt=0.0, le=30.0),
         tilt_max_rad=math.radians(fs.number("tilt_max_deg", gt=0.0, le=90.0)),
         land_timeout_s=fs.number("land_timeout_s", gt=0.0, le=600.0),
-        on_telemetry_loss=FailsafeAction(fs.choice("on_telemetry_loss", FAILSAFE_ACTIONS)),
-        on_heartbeat_loss=FailsafeAction(fs.choice("on_heartbeat_loss", FAILSAFE_ACTIONS)),
-        on_geofence=FailsafeAction(fs.choice("on_geofence", FAILSAFE_ACTIONS)),
+        on_telemetry_loss=action("on_telemetry_loss"),
+        on_heartbeat_loss=action("on_heartbeat_loss"),
+        on_geofence=action("on_geofence"),
         fence_cut_margin_m=(  # optional: configs (and logs) from before 0.8 have none
             fs.number("fence_cut_margin_m", gt=0.0, le=100.0)
             if fs.has("fence_cut_margin_m") and fs.raw("fence_cut_margin_m") is not None
             else None
         ),
-        on_tilt=FailsafeAction(fs.choice("on_tilt", FAILSAFE_ACTIONS)),
-        on_stop_request=FailsafeAction(fs.choice("on_stop_request", FAILSAFE_ACTIONS)),
+        on_tilt=action("on_tilt"),
+        on_stop_request=action("on_stop_request"),
         loop_min_rate_fraction=fs.number("loop_min_rate_fraction", ge=0.0, lt=1.0),
-        on_loop_starved=FailsafeAction(fs.choice("on_loop_starved", FAILSAFE_ACTIONS)),
+        on_loop_starved=action("on_loop_starved"),
     )
     for key in RETIRED_FAILSAFE_KEYS:  # old configs and flight logs: no effect now
         if fs.has(key):

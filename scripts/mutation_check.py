@@ -11,8 +11,9 @@ test's failure is not a catch. First the same tests run on the unmutated copy, a
 pass there, so a flaky or broken test cannot pass for a catch. The tests are in virtual time
 or pure, so the check costs CPU, not wall-clock waits, but two (a bug planted in the real
 daemon's tick) fly the rig in real time; ``scripts/test`` runs the check beside the suite at
-nice 19 and, with ``--after``, those two once the real-firmware tier is done. Exit 0 when every mutation is caught, 1 when one is not, 2 when the
-unmutated tests fail or a mutation's line is not in its file exactly once.
+nice 19 and, with ``--after``, those two once the real-firmware tier is done. Exit 0 when
+every mutation is caught, 1 when one is not, 2 when the unmutated tests fail or a mutation's
+line is not in its file exactly once.
 """
 
 from __future__ import annotations

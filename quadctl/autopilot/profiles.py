@@ -97,6 +97,13 @@ def facts(profile: str) -> ProfileFacts:
         ) from None
 
 
+def flew_attitude_targets(logged: str) -> bool:
+    """Whether the profile a flight log recorded (its "quadctl" metadata) sent attitude
+    targets; False for a name this version does not know (an older log's, or none)."""
+    flew = PROFILES.get(logged)
+    return flew is not None and flew.attitude_targets
+
+
 def mode_name(autopilot: str, custom_mode: int) -> str:
     """A HEARTBEAT custom_mode as the autopilot's ground stations name it, with its number:
     ``autopilot`` "px4" or anything else (ArduCopter)."""

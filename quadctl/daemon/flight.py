@@ -291,9 +291,8 @@ class Flight:
         self.failsafe_reason = reason
         self.last_failsafe = {"reason": reason, "action": action, "t_s": round(now - self.t0_s, 3)}
         self.emit("failsafe", reason=reason, action=action)
-        if (
-            action == FailsafeAction.HANDOVER
-        ):  # silent from now on: the autopilot flies the vehicle down
+        if action == FailsafeAction.HANDOVER:
+            # silent from now on: the autopilot flies the vehicle down
             self.transition(State.AUTOPILOT, reason)
             return
         self.transition(State.FAILSAFE, f"{reason}: {action}")

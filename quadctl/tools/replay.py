@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 import quadctl
-from quadctl.autopilot.profiles import PROFILES
+from quadctl.autopilot.profiles import flew_attitude_targets
 from quadctl.core.control.controller import ndo_controller, position_controller
 from quadctl.core.types import Reference, SampleTimes, VehicleState
 from quadctl.core.vec import vec3
@@ -109,10 +109,9 @@ def _ticks(log: FlightLog) -> list[tuple[int, dict[str, dict[str, Any]]]]:
 def rerun(log: FlightLog, config: Config, progress: Progress | None = None) -> RerunResult:
     # The controller the flight flew: an attitude-target profile's position subsystem alone.
     profile = log.metadata.get("quadctl", {}).get("profile", "")
-    flew = PROFILES.get(profile)
     ctl = (
         position_controller(config.vehicle, config.gains_for(profile))
-        if flew is not None and flew.attitude_targets
+        if flew_attitude_targets(profile)
         else ndo_controller(config.vehicle, config.gains)
     )
     dt = 1.0 / float(log.metadata.get("quadctl", {}).get("rate_hz", config.loop.rate_hz))

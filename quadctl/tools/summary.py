@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from quadctl.autopilot.profiles import PROFILES
+from quadctl.autopilot.profiles import flew_attitude_targets
 from quadctl.recorder import FlightLog
 
 # A single-tick PWM excursion: a step of more than this that the next tick reverses.
@@ -201,12 +201,6 @@ def _attitude_target_lines(s: Summary) -> list[str]:
     ]
 
 
-def _attitude_targets(profile: str) -> bool:
-    """Whether the flight's profile (as its log recorded it) sent attitude targets."""
-    flew = PROFILES.get(profile)
-    return flew is not None and flew.attitude_targets
-
-
 def format_summary(s: Summary) -> str:
     lines = [
         f"flight: {s.duration_s:.1f} s, {s.ticks} ticks ({s.rate_hz:.1f} Hz achieved), "
@@ -224,7 +218,7 @@ def format_summary(s: Summary) -> str:
         f"max {100 * s.max_err_m:.2f} cm; per axis "
         + " / ".join(f"{100 * v:.2f}" for v in s.rms_err_axis_m)
         + " cm",
-        *(_attitude_target_lines(s) if _attitude_targets(s.profile) else _pwm_lines(s)),
+        *(_attitude_target_lines(s) if flew_attitude_targets(s.profile) else _pwm_lines(s)),
         "transitions: " + ", ".join(f"{e['from']}→{e['to']}" for e in s.transitions),
         "failsafes: "
         + (
